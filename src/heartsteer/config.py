@@ -1,0 +1,223 @@
+"""Configuration of the simulation stages: defaults per scene, schema, loading.
+
+The core packages never see a file: the CLI calls :func:`load_config`, which
+merges a user's YAML over the scene defaults, validates the result against
+:data:`SCHEMA` (JSON-Schema 2020-12) and returns a plain dict. Errors name the
+key, e.g. ``config key simulation.dt: -1 is less than or equal to the minimum of 0``.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import yaml
+
+from heartsteer.errors import ConfigError
+
+SCENES = ("thin_shell", "skirt", "heart", "mesh")
+
+#: Top-level keys that belong to other stages' configs and may share a file.
+OTHER_STAGE_KEYS = frozenset({"segment", "register", "control", "report", "study", "edits", "patient"})
+
+_POS = {"type": "number", "exclusiveMinimum": 0}
+_NONNEG = {"type": "number", "minimum": 0}
+_VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+
+#: JSON-Schema of a simulation config. Every key has a description.
+SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "type": "object",
+    "additionalProperties": False,
+    "properties": {
+        "scene": {"enum": list(SCENES), "description": "Built-in scene, or 'mesh' for mesh.file."},
+        "mesh": {
+            "type": "object", "additionalProperties": False,
+            "description": "Geometry of the object.",
+            "properties": {
+                "file": {"type": ["string", "null"], "description": "Mesh file (VTU, VTK, OBJ, STL, ...) for scene 'mesh'."},
+                "scale": {**_POS, "description": "Factor from file units to mm."},
+                "thickness": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Shell thickness (mm) for lumped masses of triangle meshes."},
+                "resolution": {**_POS, "description": "Heart: node density relative to the default 3372-node mesh."},
+                "layers": {"type": "integer", "minimum": 2, "description": "Heart: wall layers."},
+                "nx": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along x."},
+                "ny": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along y."},
+                "spacing": {**_POS, "description": "Thin shell: node spacing, mm."},
+                "n_around": {"type": "integer", "minimum": 3, "description": "Skirt: nodes around."},
+                "n_rings": {"type": "integer", "minimum": 2, "description": "Skirt: rings from waist to hem."},
+            },
+        },
+        "material": {
+            "type": "object", "additionalProperties": False,
+            "description": "Mass and spring parameters.",
+            "properties": {
+                "density": {**_POS, "description": "g/mm^3 (1.06e-3 for myocardium)."},
+                "youngs_modulus": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Pa; springs get k = E * l0 * kind weight. Overrides 'stiffness'."},
+                "stiffness": {
+                    "type": "object", "additionalProperties": False,
+                    "description": "Spring stiffness per kind, g/s^2 (used when youngs_modulus is null).",
+                    "properties": {k: {**_NONNEG, "description": f"{k} springs, g/s^2"} for k in ("structural", "shear", "bending", "transmural")},
+                },
+                "kind_weights": {
+                    "type": "object", "additionalProperties": False,
+                    "description": "Relative stiffness per kind under youngs_modulus.",
+                    "properties": {k: {**_NONNEG, "description": f"weight of {k} springs"} for k in ("structural", "shear", "bending", "transmural")},
+                },
+                "damping_ratio": {**_NONNEG, "description": "Spring damping as a fraction of critical."},
+            },
+        },
+        "simulation": {
+            "type": "object", "additionalProperties": False,
+            "description": "Time stepping.",
+            "properties": {
+                "dt": {**_POS, "description": "Step, s."},
+                "duration": {**_POS, "description": "Simulated time, s."},
+                "integrator": {"enum": ["bdf2", "backward_euler", "symplectic_euler"], "description": "Time integrator."},
+                "output_dt": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Interval between stored samples, s (null: every step)."},
+                "gravity": {**_VEC3, "description": "mm/s^2."},
+                "drag": {**_NONNEG, "description": "Viscous drag on every node, 1/s."},
+            },
+        },
+        "anchors": {
+            "type": "object", "additionalProperties": False,
+            "description": "Springs tying the heart's base ring to its rest position.",
+            "properties": {
+                "stiffness": {**_NONNEG, "description": "g/s^2 per anchored node."},
+                "damping_ratio": {**_NONNEG, "description": "Fraction of critical damping."},
+            },
+        },
+        "heartbeat": {
+            "type": "object", "additionalProperties": False,
+            "description": "Active strain of the myocardium in the pilot.",
+            "properties": {
+                "enabled": {"type": "boolean", "description": "Beat the heart."},
+                "period": {**_POS, "description": "Cardiac cycle, s."},
+                "systole": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1, "description": "Phase of peak contraction (fraction of the cycle)."},
+                "relaxation": {"type": "number", "exclusiveMinimum": 0, "maximum": 1, "description": "Phase at which relaxation ends."},
+                "fibre": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain along the fibres."},
+                "sheet": {"type": "number", "minimum": 0, "description": "Active strain across the wall."},
+                "cross": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain across the fibres in the wall plane."},
+            },
+        },
+        "solver": {
+            "type": "object", "additionalProperties": False,
+            "description": "Linear solver and divergence detection.",
+            "properties": {
+                "rtol": {**_POS, "description": "CG relative residual."},
+                "atol": {**_NONNEG, "description": "CG absolute residual floor."},
+                "max_iterations": {"type": "integer", "minimum": 1, "description": "CG iteration cap per step."},
+                "speed_limit": {**_POS, "description": "A node faster than this (mm/s) means divergence."},
+            },
+        },
+    },
+}
+
+_COMMON = {
+    "simulation": {"integrator": "bdf2", "drag": 0.0, "gravity": [0.0, 0.0, 0.0], "output_dt": None},
+    "solver": {"rtol": 1e-6, "atol": 0.0, "max_iterations": 500, "speed_limit": 1e5},
+}
+
+#: Defaults of each built-in scene.
+SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
+    "thin_shell": {
+        "mesh": {"nx": 20, "ny": 20, "spacing": 5.0, "thickness": 1.0},
+        "material": {"density": 1.0e-3, "youngs_modulus": None,
+                     "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
+                     "damping_ratio": 0.05},
+        "simulation": {"dt": 1e-3, "duration": 0.5, "gravity": [0.0, 0.0, -9810.0], "output_dt": 0.01},
+    },
+    "skirt": {
+        "mesh": {"n_around": 36, "n_rings": 55, "thickness": 1.0},
+        "material": {"density": 3.0e-4, "youngs_modulus": None,
+                     "stiffness": {"structural": 2.0e4, "shear": 4.0e3, "bending": 5.0e2},
+                     "damping_ratio": 0.05},
+        "simulation": {"dt": 2e-3, "duration": 2.0, "gravity": [0.0, 0.0, -9810.0],
+                       "drag": 0.5, "output_dt": 0.02},
+    },
+    "heart": {
+        "mesh": {"resolution": 1.0, "layers": 4},
+        "material": {"density": 1.06e-3, "youngs_modulus": 2.0e4, "damping_ratio": 0.2,
+                     "kind_weights": {"structural": 1.0, "shear": 0.5, "bending": 0.25, "transmural": 1.0}},
+        "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
+        "anchors": {"stiffness": 2.0e5, "damping_ratio": 1.0},
+        "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
+                      "fibre": -0.15, "sheet": 0.35, "cross": -0.10},
+    },
+    "mesh": {
+        "mesh": {"file": None, "scale": 1.0, "thickness": 2.0},
+        "material": {"density": 1.06e-3, "youngs_modulus": None,
+                     "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
+                     "damping_ratio": 0.1},
+        "simulation": {"dt": 1e-3, "duration": 0.5, "gravity": [0.0, 0.0, -9810.0], "output_dt": 0.01},
+    },
+}
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    """``over`` merged into a copy of ``base``, dicts recursively."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def defaults(scene: str) -> dict:
+    if scene not in SCENE_DEFAULTS:
+        raise ConfigError(f"config key scene: unknown scene {scene!r}; expected one of {', '.join(SCENES)}")
+    return deep_merge(deep_merge(_COMMON, SCENE_DEFAULTS[scene]), {"scene": scene})
+
+
+def read_yaml(path: str | os.PathLike[str]) -> dict:
+    """A YAML mapping from a file, or ConfigError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config must be a mapping of keys, got {type(data).__name__}")
+    return data
+
+
+def validate(config: dict, schema: dict | None = None) -> None:
+    """Raise ConfigError naming the first offending key."""
+    validator = jsonschema.Draft202012Validator(schema or SCHEMA)
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        err = errors[0]
+        key = ".".join(str(p) for p in err.absolute_path) or "(top level)"
+        raise ConfigError(f"config key {key}: {err.message}")
+
+
+def load_config(path: str | os.PathLike[str] | None = None, *, scene: str | None = None,
+                overrides: dict | None = None) -> dict:
+    """Scene defaults, then the file at ``path``, then ``overrides``; validated."""
+    user = read_yaml(path) if path is not None else {}
+    # Keys of the other stages may share the file; anything else is a typo.
+    for key in user:
+        if key not in SCHEMA["properties"] and key not in OTHER_STAGE_KEYS:
+            raise ConfigError(f"config key {key}: unknown key")
+    user = {k: v for k, v in user.items() if k in SCHEMA["properties"]}
+    scene = scene or user.get("scene") or "heart"
+    if user.get("scene") not in (None, scene):
+        raise ConfigError(f"config key scene: the file says {user['scene']!r} but {scene!r} was asked for")
+    if scene not in SCENES:
+        raise ConfigError(f"config key scene: unknown scene {scene!r}; expected one of {', '.join(SCENES)}")
+    validate(user)
+    config = deep_merge(defaults(scene), user)
+    if overrides:
+        config = deep_merge(config, overrides)
+    validate(config)
+    return config

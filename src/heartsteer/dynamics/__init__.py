@@ -1,0 +1,20 @@
+"""Mass-spring dynamics: Model/State/Control, force kernels, BDF2 and explicit integrators."""
+
+from heartsteer.dynamics.heartbeat import Activation, active_strain
+from heartsteer.dynamics.integrators import (
+    BDF2,
+    INTEGRATORS,
+    BackwardEuler,
+    SolverOptions,
+    SymplecticEuler,
+    energy,
+    make_integrator,
+)
+from heartsteer.dynamics.model import Control, Model, State, build_model
+from heartsteer.dynamics.simulate import Trajectory, simulate
+
+__all__ = [
+    "Activation", "active_strain", "BDF2", "BackwardEuler", "SymplecticEuler", "INTEGRATORS",
+    "SolverOptions", "energy", "make_integrator", "Control", "Model", "State", "build_model",
+    "Trajectory", "simulate",
+]

@@ -1,0 +1,334 @@
+"""numba kernels of the mass-spring dynamics.
+
+All kernels work on a fixed sparsity pattern: the spring list. The system
+matrix of the implicit step,
+
+    A = M - a ∂F/∂v - b ∂F/∂q,
+
+is never formed. Each spring s contributes the symmetric 3×3 block
+``S_s = beta_s I + alpha_s n_s n_sᵀ`` at (i, i) and (j, j) and ``-S_s`` at
+(i, j) and (j, i), so ``A x`` is a diagonal term plus one pass over the
+springs. Node-local terms (mass, drag, anchors) are a scalar per node.
+
+These are private: call them through :mod:`heartsteer.dynamics.integrators`,
+which checks shapes and dtypes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+
+
+@njit(**_OPTS)
+def spring_forces(q, v, index, rest, stiffness, damping, forces):
+    """Add the spring forces ``f_i = -(k (|d| - l0) + k_d (Δv·d̂)) d̂`` to ``forces``."""
+    for s in range(index.shape[0]):
+        i = index[s, 0]
+        j = index[s, 1]
+        dx = q[i, 0] - q[j, 0]
+        dy = q[i, 1] - q[j, 1]
+        dz = q[i, 2] - q[j, 2]
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        inv = 1.0 / length
+        nx = dx * inv
+        ny = dy * inv
+        nz = dz * inv
+        dvn = (v[i, 0] - v[j, 0]) * nx + (v[i, 1] - v[j, 1]) * ny + (v[i, 2] - v[j, 2]) * nz
+        mag = stiffness[s] * (length - rest[s]) + damping[s] * dvn
+        forces[i, 0] -= mag * nx
+        forces[i, 1] -= mag * ny
+        forces[i, 2] -= mag * nz
+        forces[j, 0] += mag * nx
+        forces[j, 1] += mag * ny
+        forces[j, 2] += mag * nz
+
+
+@njit(**_OPTS)
+def linearize(q, v, w, p, index, rest, stiffness, damping, a, b,
+              forces, kw, alpha, beta, normal, block):
+    """One pass over the springs for an implicit step.
+
+    Adds the spring forces to ``forces`` and ``K̃ w`` to ``kw``, where K̃ is
+    ∂F/∂q with the compressive geometric part clamped (so -K̃ stays positive
+    semi-definite and CG applies) and without the non-symmetric derivative
+    of the damping force. The parts K̃ leaves out, ``(∂F/∂q - K̃) p``, are
+    added to ``kw`` for a predicted position change ``p``: their error is then
+    O(h²) per step instead of O(h), which keeps BDF2 second order (a single
+    linearization with an inexact Jacobian is only first order).
+    Stores each spring's block of ``A`` as (``alpha``, ``beta``, ``normal``)
+    and adds it to the per-node diagonal blocks ``block`` (n, 3, 3).
+    """
+    for s in range(index.shape[0]):
+        i = index[s, 0]
+        j = index[s, 1]
+        dx = q[i, 0] - q[j, 0]
+        dy = q[i, 1] - q[j, 1]
+        dz = q[i, 2] - q[j, 2]
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        inv = 1.0 / length
+        nx = dx * inv
+        ny = dy * inv
+        nz = dz * inv
+        dvn = (v[i, 0] - v[j, 0]) * nx + (v[i, 1] - v[j, 1]) * ny + (v[i, 2] - v[j, 2]) * nz
+        k = stiffness[s]
+        mag = k * (length - rest[s]) + damping[s] * dvn
+        forces[i, 0] -= mag * nx
+        forces[i, 1] -= mag * ny
+        forces[i, 2] -= mag * nz
+        forces[j, 0] += mag * nx
+        forces[j, 1] += mag * ny
+        forces[j, 2] += mag * nz
+        # Geometric stiffness (1 - l0/|d|) only in tension: the buckling clamp.
+        c_true = 1.0 - rest[s] * inv
+        c = c_true if c_true > 0.0 else 0.0
+        # -K_s = k (c I + (1 - c) n nᵀ)
+        ex = w[i, 0] - w[j, 0]
+        ey = w[i, 1] - w[j, 1]
+        ez = w[i, 2] - w[j, 2]
+        en = ex * nx + ey * ny + ez * nz
+        tx = k * (c * ex + (1.0 - c) * en * nx)
+        ty = k * (c * ey + (1.0 - c) * en * ny)
+        tz = k * (c * ez + (1.0 - c) * en * nz)
+        kw[i, 0] -= tx
+        kw[i, 1] -= ty
+        kw[i, 2] -= tz
+        kw[j, 0] += tx
+        kw[j, 1] += ty
+        kw[j, 2] += tz
+        # Explicit second-order correction with the predicted change p.
+        px = p[i, 0] - p[j, 0]
+        py = p[i, 1] - p[j, 1]
+        pz = p[i, 2] - p[j, 2]
+        pn = px * nx + py * ny + pz * nz
+        qx = px - pn * nx  # p across the spring
+        qy = py - pn * ny
+        qz = pz - pn * nz
+        gc = k * (c_true - c)
+        kd_l = damping[s] * inv
+        gx = v[i, 0] - v[j, 0] - dvn * nx  # relative velocity across the spring
+        gy = v[i, 1] - v[j, 1] - dvn * ny
+        gz = v[i, 2] - v[j, 2] - dvn * nz
+        gq = gx * qx + gy * qy + gz * qz
+        tx = gc * qx + kd_l * (dvn * qx + nx * gq)
+        ty = gc * qy + kd_l * (dvn * qy + ny * gq)
+        tz = gc * qz + kd_l * (dvn * qz + nz * gq)
+        kw[i, 0] -= tx
+        kw[i, 1] -= ty
+        kw[i, 2] -= tz
+        kw[j, 0] += tx
+        kw[j, 1] += ty
+        kw[j, 2] += tz
+        be = b * k * c
+        al = a * damping[s] + b * k * (1.0 - c)
+        alpha[s] = al
+        beta[s] = be
+        normal[s, 0] = nx
+        normal[s, 1] = ny
+        normal[s, 2] = nz
+        for r in range(3):
+            nr = normal[s, r]
+            for col in range(3):
+                val = al * nr * normal[s, col]
+                if r == col:
+                    val += be
+                block[i, r, col] += val
+                block[j, r, col] += val
+
+
+@njit(**_OPTS)
+def invert_blocks(block, free, out):
+    """Invert each symmetric 3×3 block (block-Jacobi preconditioner); zero for fixed nodes."""
+    for i in range(block.shape[0]):
+        if not free[i]:
+            for r in range(3):
+                for c in range(3):
+                    out[i, r, c] = 0.0
+            continue
+        a00 = block[i, 0, 0]
+        a01 = block[i, 0, 1]
+        a02 = block[i, 0, 2]
+        a11 = block[i, 1, 1]
+        a12 = block[i, 1, 2]
+        a22 = block[i, 2, 2]
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+        out[i, 0, 0] = c00 * inv_det
+        out[i, 0, 1] = c01 * inv_det
+        out[i, 0, 2] = c02 * inv_det
+        out[i, 1, 0] = c01 * inv_det
+        out[i, 1, 1] = c11 * inv_det
+        out[i, 1, 2] = c12 * inv_det
+        out[i, 2, 0] = c02 * inv_det
+        out[i, 2, 1] = c12 * inv_det
+        out[i, 2, 2] = c22 * inv_det
+
+
+@njit(**_OPTS)
+def matvec(x, diag, index, alpha, beta, normal, free, y):
+    """y = A x on the free nodes (fixed rows and columns filtered out)."""
+    n = x.shape[0]
+    for i in range(n):
+        if free[i]:
+            y[i, 0] = diag[i] * x[i, 0]
+            y[i, 1] = diag[i] * x[i, 1]
+            y[i, 2] = diag[i] * x[i, 2]
+        else:
+            y[i, 0] = 0.0
+            y[i, 1] = 0.0
+            y[i, 2] = 0.0
+    for s in range(index.shape[0]):
+        i = index[s, 0]
+        j = index[s, 1]
+        ex = x[i, 0] - x[j, 0]
+        ey = x[i, 1] - x[j, 1]
+        ez = x[i, 2] - x[j, 2]
+        nx = normal[s, 0]
+        ny = normal[s, 1]
+        nz = normal[s, 2]
+        t = alpha[s] * (ex * nx + ey * ny + ez * nz)
+        be = beta[s]
+        tx = be * ex + t * nx
+        ty = be * ey + t * ny
+        tz = be * ez + t * nz
+        y[i, 0] += tx
+        y[i, 1] += ty
+        y[i, 2] += tz
+        y[j, 0] -= tx
+        y[j, 1] -= ty
+        y[j, 2] -= tz
+    for i in range(n):
+        if not free[i]:
+            y[i, 0] = 0.0
+            y[i, 1] = 0.0
+            y[i, 2] = 0.0
+
+
+@njit(**_OPTS)
+def _precondition(dinv, r, z):
+    for i in range(r.shape[0]):
+        r0 = r[i, 0]
+        r1 = r[i, 1]
+        r2 = r[i, 2]
+        z[i, 0] = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
+        z[i, 1] = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
+        z[i, 2] = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
+
+
+@njit(**_OPTS)
+def _dot(x, y):
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += x[i, 0] * y[i, 0] + x[i, 1] * y[i, 1] + x[i, 2] * y[i, 2]
+    return acc
+
+
+@njit(**_OPTS)
+def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, maxiter, work):
+    """Block-Jacobi preconditioned CG for ``A x = b`` on the free nodes.
+
+    ``x`` holds the warm start on entry and the solution on exit (its fixed
+    rows are left alone). ``work`` is scratch of shape (4, n, 3).
+    Stops when ``|r|₂ <= max(rtol |b|₂, atol)``.
+
+    Returns
+    -------
+    iterations : int
+    residual : float
+        Final ``|r|₂ / |b|₂`` (0 when b = 0).
+    """
+    n = b.shape[0]
+    r = work[0]
+    z = work[1]
+    p = work[2]
+    ap = work[3]
+    bnorm = np.sqrt(_dot(b, b))
+    if bnorm == 0.0:
+        for i in range(n):
+            if free[i]:
+                x[i, 0] = 0.0
+                x[i, 1] = 0.0
+                x[i, 2] = 0.0
+        return 0, 0.0
+    tol = max(rtol * bnorm, atol)
+    xf = work[1]  # x with fixed rows zeroed, for the first residual
+    for i in range(n):
+        for c in range(3):
+            xf[i, c] = x[i, c] if free[i] else 0.0
+    matvec(xf, diag, index, alpha, beta, normal, free, ap)
+    for i in range(n):
+        for c in range(3):
+            r[i, c] = b[i, c] - ap[i, c] if free[i] else 0.0
+    rnorm = np.sqrt(_dot(r, r))
+    if rnorm <= tol:
+        return 0, rnorm / bnorm
+    _precondition(dinv, r, z)
+    for i in range(n):
+        for c in range(3):
+            p[i, c] = z[i, c]
+    rz = _dot(r, z)
+    it = 0
+    while it < maxiter:
+        it += 1
+        matvec(p, diag, index, alpha, beta, normal, free, ap)
+        pap = _dot(p, ap)
+        if pap <= 0.0:
+            break
+        step = rz / pap
+        for i in range(n):
+            for c in range(3):
+                x[i, c] += step * p[i, c]
+                r[i, c] -= step * ap[i, c]
+        rnorm = np.sqrt(_dot(r, r))
+        if rnorm <= tol:
+            break
+        _precondition(dinv, r, z)
+        rz_new = _dot(r, z)
+        ratio = rz_new / rz
+        rz = rz_new
+        for i in range(n):
+            for c in range(3):
+                p[i, c] = z[i, c] + ratio * p[i, c]
+    return it, rnorm / bnorm
+
+
+@njit(**_OPTS)
+def max_speed(v):
+    """Largest node speed and its node; NaN-aware (a NaN wins)."""
+    best = -1.0
+    node = 0
+    for i in range(v.shape[0]):
+        s = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
+        if not (s == s):
+            return np.nan, i
+        if s > best:
+            best = s
+            node = i
+    return np.sqrt(best), node
+
+
+@njit(**_OPTS)
+def first_inverted_tet(q, tets, rest_sign):
+    """Index of the first tetrahedron whose signed volume changed sign, or -1."""
+    for t in range(tets.shape[0]):
+        a = tets[t, 0]
+        b0 = q[tets[t, 1], 0] - q[a, 0]
+        b1 = q[tets[t, 1], 1] - q[a, 1]
+        b2 = q[tets[t, 1], 2] - q[a, 2]
+        c0 = q[tets[t, 2], 0] - q[a, 0]
+        c1 = q[tets[t, 2], 1] - q[a, 1]
+        c2 = q[tets[t, 2], 2] - q[a, 2]
+        d0 = q[tets[t, 3], 0] - q[a, 0]
+        d1 = q[tets[t, 3], 1] - q[a, 1]
+        d2 = q[tets[t, 3], 2] - q[a, 2]
+        vol = b0 * (c1 * d2 - c2 * d1) - b1 * (c0 * d2 - c2 * d0) + b2 * (c0 * d1 - c1 * d0)
+        if vol * rest_sign[t] <= 0.0:
+            return t
+    return -1

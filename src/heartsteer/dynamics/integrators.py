@@ -1,0 +1,324 @@
+"""Time integrators with one interface: ``step(model, state_in, state_out, dt, control=None)``.
+
+``bdf2`` is the second-order backward differentiation formula of Choi & Ko
+(2002), linearized once per step, started by one backward-Euler step.
+With ``a``, ``b`` and ``w`` below, each step solves for Δv = v_{n+1} - v_n
+
+    (M - a ∂F/∂v - b ∂F/∂q) Δv = c₁ M (v_n - v_{n-1}) + a (F_n + ∂F/∂q · w)
+
+    BDF2:           a = 2h/3, b = 4h²/9, c₁ = 1/3, w = (q_n - q_{n-1})/3 + (2h/3) v_n
+                    q_{n+1} = (4 q_n - q_{n-1})/3 + (2h/3) v_{n+1}
+    backward Euler: a = h,    b = h²,    c₁ = 0,   w = h v_n
+                    q_{n+1} = q_n + h v_{n+1}
+
+by block-Jacobi preconditioned CG on the fixed spring pattern, warm started
+with the previous Δv. Fixed nodes are eliminated: their Δv is prescribed
+(held, or moved by the model's kinematics) and moved to the right-hand side.
+
+``symplectic_euler`` is the explicit baseline:
+``v_{n+1} = v_n + h M⁻¹ F(q_n, v_n)``, ``q_{n+1} = q_n + h v_{n+1}``.
+
+The force composer adds, in this order: springs (with the heartbeat's rest
+lengths at t_{n+1}), gravity, drag, anchors, then the control forces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from heartsteer.dynamics import _kernels as K
+from heartsteer.dynamics.model import Control, Model, State
+from heartsteer.errors import DivergenceError, InputError
+
+INTEGRATORS = ("bdf2", "backward_euler", "symplectic_euler")
+
+
+@dataclass
+class SolverOptions:
+    """Linear solver and divergence settings.
+
+    Attributes
+    ----------
+    rtol : float
+        CG stops when ``|r|₂ <= rtol |b|₂``.
+    atol : float
+        Absolute floor on ``|r|₂`` (g·mm/s).
+    max_iterations : int
+        CG iteration cap per step.
+    speed_limit : float
+        A node faster than this (mm/s) means the run has blown up.
+    check_inversion_every : int
+        Check tetrahedra for inversion every this many steps (0 = never).
+    """
+
+    rtol: float = 1e-6
+    atol: float = 0.0
+    max_iterations: int = 500
+    speed_limit: float = 1e5
+    check_inversion_every: int = 10
+
+    def __post_init__(self) -> None:
+        if not (self.rtol > 0):
+            raise InputError(f"solver rtol must be > 0, got {self.rtol}")
+        if self.max_iterations < 1:
+            raise InputError(f"solver max_iterations must be >= 1, got {self.max_iterations}")
+
+
+@dataclass(eq=False)
+class _Workspace:
+    """Per-model scratch arrays, allocated once."""
+
+    n: int
+    s: int
+    forces: NDArray[np.float64] = field(init=False)
+
+    def __post_init__(self) -> None:
+        n, s = self.n, self.s
+        self.forces = np.zeros((n, 3))
+        self.kw = np.zeros((n, 3))
+        self.w = np.zeros((n, 3))
+        self.p = np.zeros((n, 3))
+        self.rhs = np.zeros((n, 3))
+        self.dv = np.zeros((n, 3))
+        self.fixed_dv = np.zeros((n, 3))
+        self.tmp = np.zeros((n, 3))
+        self.alpha = np.zeros(s)
+        self.beta = np.zeros(s)
+        self.normal = np.zeros((s, 3))
+        self.block = np.zeros((n, 3, 3))
+        self.dinv = np.zeros((n, 3, 3))
+        self.diag = np.zeros(n)
+        self.work = np.zeros((4, n, 3))
+        self.rest = np.zeros(s)
+
+
+class Integrator:
+    """Base: the force composer and bookkeeping shared by every scheme."""
+
+    name = "base"
+
+    def __init__(self, model: Model, options: SolverOptions | None = None) -> None:
+        self.model = model
+        self.options = options or SolverOptions()
+        self.ws = _Workspace(model.n_nodes, model.n_springs)
+        self.free = ~model.fixed
+        self._has_fixed = bool(model.fixed.any())
+        self._tets = model.cells if model.cells.ndim == 2 and model.cells.shape[1] == 4 else None
+        if self._tets is not None:
+            self._tet_sign = np.sign(_signed_volumes(model.rest_points, self._tets))
+        self.last_iterations = 0
+        self.last_residual = 0.0
+
+    # -- the force composer -------------------------------------------------
+    def rest_lengths(self, t: float) -> NDArray[np.float64]:
+        m = self.model
+        a = m.activation_at(t)
+        if a == 0.0:
+            return m.rest_length
+        np.multiply(m.activation_strain, a, out=self.ws.rest)
+        self.ws.rest += 1.0
+        self.ws.rest *= m.rest_length
+        return self.ws.rest
+
+    def node_forces(self, q, v, control: Control | None, out) -> None:
+        """Gravity, drag, anchors and control forces into ``out`` (overwritten)."""
+        m = self.model
+        np.multiply(m.mass[:, None], m.gravity[None, :], out=out)
+        if m.drag:
+            out -= (m.drag * m.mass)[:, None] * v
+        if len(m.anchor_nodes):
+            idx = m.anchor_nodes
+            out[idx] -= m.anchor_stiffness * (q[idx] - m.anchor_points) + m.anchor_damping * v[idx]
+        if control is not None:
+            out += control.forces
+
+    def total_forces(self, q, v, t: float, control: Control | None = None) -> NDArray[np.float64]:
+        """F(q, v, t) on every node, (n, 3) g·mm/s²."""
+        m = self.model
+        f = np.zeros((m.n_nodes, 3))
+        self.node_forces(q, v, control, f)
+        K.spring_forces(q, v, m.spring_index, self.rest_lengths(t), m.stiffness, m.damping, f)
+        return f
+
+    def _check(self, state: State) -> None:
+        speed, node = K.max_speed(state.v)
+        if not np.isfinite(speed):
+            raise DivergenceError("NaN", step=state.step, time=state.t, node=node)
+        if speed > self.options.speed_limit:
+            raise DivergenceError(
+                f"energy blow-up: speed {speed:.3g} mm/s > {self.options.speed_limit:.3g}",
+                step=state.step, time=state.t, node=node)
+        every = self.options.check_inversion_every
+        if self._tets is not None and every and state.step % every == 0:
+            bad = K.first_inverted_tet(state.q, self._tets, self._tet_sign)
+            if bad >= 0:
+                raise DivergenceError("inverted element", step=state.step, time=state.t,
+                                      node=int(self._tets[bad, 0]))
+
+    def step(self, model: Model, state_in: State, state_out: State, dt: float,
+             control: Control | None = None) -> None:
+        raise NotImplementedError
+
+
+class BDF2(Integrator):
+    """Implicit BDF2 (backward Euler for the first step), see the module docstring."""
+
+    name = "bdf2"
+    first_order = False
+
+    def step(self, model: Model, state_in: State, state_out: State, dt: float,
+             control: Control | None = None) -> None:
+        if model is not self.model:
+            raise InputError("this integrator was built for another model")
+        if not (dt > 0 and np.isfinite(dt)):
+            raise InputError(f"dt must be > 0 s, got {dt}")
+        ws, m, h = self.ws, model, float(dt)
+        q, v = state_in.q, state_in.v
+        t1 = state_in.t + h
+        bdf2 = not self.first_order and state_in.step > 0
+        if bdf2:
+            a, b, c1 = 2.0 * h / 3.0, 4.0 * h * h / 9.0, 1.0 / 3.0
+            # w = (q_n - q_{n-1})/3 + (2h/3) v_n
+            np.subtract(q, state_in.q_prev, out=ws.w)
+            ws.w *= 1.0 / 3.0
+            ws.w += a * v
+        else:
+            a, b, c1 = h, h * h, 0.0
+            np.multiply(v, h, out=ws.w)
+
+        self.node_forces(q, v, control, ws.forces)
+        ws.kw[:] = 0.0
+        np.multiply(m.mass, 1.0 + a * m.drag, out=ws.diag)
+        if len(m.anchor_nodes):
+            ws.kw[m.anchor_nodes] -= m.anchor_stiffness * ws.w[m.anchor_nodes]
+            ws.diag[m.anchor_nodes] += a * m.anchor_damping + b * m.anchor_stiffness
+        ws.block[:] = 0.0
+        ws.block[:, 0, 0] = ws.diag
+        ws.block[:, 1, 1] = ws.diag
+        ws.block[:, 2, 2] = ws.diag
+        # Predicted position change for the Jacobian correction:
+        # Δq = w + a Δv with the previous Δv as the guess.
+        np.subtract(v, state_in.v_prev, out=ws.p)
+        ws.p *= a
+        ws.p += ws.w
+        K.linearize(q, v, ws.w, ws.p, m.spring_index, self.rest_lengths(t1), m.stiffness, m.damping,
+                    a, b, ws.forces, ws.kw, ws.alpha, ws.beta, ws.normal, ws.block)
+        K.invert_blocks(ws.block, self.free, ws.dinv)
+
+        # rhs = c1 M (v_n - v_{n-1}) + a (F_n + K w)
+        np.add(ws.forces, ws.kw, out=ws.rhs)
+        ws.rhs *= a
+        if c1:
+            np.subtract(v, state_in.v_prev, out=ws.tmp)
+            ws.tmp *= (c1 * m.mass)[:, None]
+            ws.rhs += ws.tmp
+
+        # Warm start: the previous step's Δv.
+        np.subtract(v, state_in.v_prev, out=ws.dv)
+        if self._has_fixed:
+            fixed = m.fixed
+            q_fixed, _ = m.prescribed(t1)
+            if bdf2:
+                v_fixed = (q_fixed - (4.0 * q[fixed] - state_in.q_prev[fixed]) / 3.0) * (1.5 / h)
+            else:
+                v_fixed = (q_fixed - q[fixed]) / h
+            ws.fixed_dv[:] = 0.0
+            ws.fixed_dv[fixed] = v_fixed - v[fixed]
+            K.matvec(ws.fixed_dv, ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal,
+                     self.free, ws.tmp)
+            ws.rhs -= ws.tmp
+            ws.rhs[fixed] = 0.0
+            ws.dv[fixed] = ws.fixed_dv[fixed]
+        it, res = K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free,
+                        ws.dinv, ws.rhs, ws.dv, self.options.rtol, self.options.atol,
+                        self.options.max_iterations, ws.work)
+        self.last_iterations, self.last_residual = int(it), float(res)
+
+        v1 = v + ws.dv
+        if bdf2:
+            q1 = (4.0 * q - state_in.q_prev) / 3.0 + a * v1
+        else:
+            q1 = q + h * v1
+        if self._has_fixed:
+            q1[m.fixed] = q_fixed
+        _commit(state_in, state_out, q1, v1, t1, it)
+        self._check(state_out)
+
+
+class BackwardEuler(BDF2):
+    """First-order implicit Euler every step (for convergence-order checks)."""
+
+    name = "backward_euler"
+    first_order = True
+
+
+class SymplecticEuler(Integrator):
+    """Explicit semi-implicit Euler: the baseline whose step must stay under the stability limit."""
+
+    name = "symplectic_euler"
+
+    def step(self, model: Model, state_in: State, state_out: State, dt: float,
+             control: Control | None = None) -> None:
+        if model is not self.model:
+            raise InputError("this integrator was built for another model")
+        ws, m, h = self.ws, model, float(dt)
+        q, v = state_in.q, state_in.v
+        self.node_forces(q, v, control, ws.forces)
+        K.spring_forces(q, v, m.spring_index, self.rest_lengths(state_in.t), m.stiffness,
+                        m.damping, ws.forces)
+        v1 = v + (h / m.mass)[:, None] * ws.forces
+        if self._has_fixed:
+            q_fixed, v_fixed = m.prescribed(state_in.t + h)
+            v1[m.fixed] = (q_fixed - q[m.fixed]) / h
+        q1 = q + h * v1
+        if self._has_fixed:
+            q1[m.fixed] = q_fixed
+        _commit(state_in, state_out, q1, v1, state_in.t + h, 0)
+        self._check(state_out)
+
+
+def _commit(state_in: State, state_out: State, q1, v1, t1: float, iterations: int) -> None:
+    if state_out is state_in:
+        state_out.q_prev = state_in.q
+        state_out.v_prev = state_in.v
+    else:
+        state_out.q_prev = state_in.q.copy()
+        state_out.v_prev = state_in.v.copy()
+    state_out.q = q1
+    state_out.v = v1
+    state_out.t = t1
+    state_out.step = state_in.step + 1
+    state_out.cg_iterations = int(iterations)
+
+
+def _signed_volumes(points, tets):
+    a = points[tets[:, 0]]
+    return np.einsum("ij,ij->i", points[tets[:, 1]] - a,
+                     np.cross(points[tets[:, 2]] - a, points[tets[:, 3]] - a))
+
+
+def make_integrator(name: str, model: Model, options: SolverOptions | None = None) -> Integrator:
+    """The integrator called ``name`` (one of :data:`INTEGRATORS`) for ``model``."""
+    classes = {"bdf2": BDF2, "backward_euler": BackwardEuler, "symplectic_euler": SymplecticEuler}
+    if name not in classes:
+        raise InputError(f"unknown integrator {name!r}; expected one of {', '.join(INTEGRATORS)}")
+    return classes[name](model, options)
+
+
+def energy(model: Model, q: NDArray[np.float64], v: NDArray[np.float64], t: float = 0.0) -> dict:
+    """Kinetic, spring and gravitational energy (g·mm²/s²) of a configuration."""
+    kinetic = 0.5 * float(np.sum(model.mass * np.einsum("ij,ij->i", v, v)))
+    i, j = model.spring_index[:, 0], model.spring_index[:, 1]
+    a = model.activation_at(t)
+    rest = model.rest_length * (1.0 + a * model.activation_strain)
+    stretch = np.linalg.norm(q[i] - q[j], axis=1) - rest
+    springs = 0.5 * float(np.sum(model.stiffness * stretch**2))
+    if len(model.anchor_nodes):
+        d = q[model.anchor_nodes] - model.anchor_points
+        springs += 0.5 * model.anchor_stiffness * float(np.sum(d * d))
+    gravity = -float(np.sum(model.mass * (q @ model.gravity)))
+    return {"kinetic": kinetic, "springs": springs, "gravity": gravity,
+            "total": kinetic + springs + gravity}

@@ -1,0 +1,268 @@
+"""Model (built once, then frozen), State (changes every step) and Control (what we add).
+
+Units: mm, s, g; forces in g·mm/s² (µN); stiffness in g/s²; damping in g/s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from heartsteer.errors import InputError
+from heartsteer.mesh._mesh import Kinematics, Mesh, SpringKind
+from heartsteer.dynamics.heartbeat import Activation
+
+_F = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """Topology and parameters of a mass-spring object.
+
+    Build it with :func:`build_model`; treat it as immutable afterwards.
+
+    Attributes
+    ----------
+    rest_points : ndarray of shape (n, 3), mm
+    cells : ndarray of shape (m, 3|4), int64
+    node_labels : ndarray of shape (n,), int8
+    mass : ndarray of shape (n,), g
+    fixed : ndarray of shape (n,), bool
+        Nodes with prescribed motion (``kinematics``, or held at rest).
+    spring_index : ndarray of shape (s, 2), int64
+    rest_length : ndarray of shape (s,), mm
+    stiffness : ndarray of shape (s,), g/s²
+    damping : ndarray of shape (s,), g/s
+    spring_kind : ndarray of shape (s,), int8
+    activation_strain : ndarray of shape (s,)
+        Fractional rest-length change at full activation ``a = 1``: the rest
+        length at time t is ``rest_length * (1 + a(t) * activation_strain)``.
+    anchor_nodes : ndarray of shape (a,), int64
+    anchor_points : ndarray of shape (a, 3), mm
+    anchor_stiffness, anchor_damping : float
+        Per anchor spring, g/s² and g/s.
+    gravity : ndarray of shape (3,), mm/s²
+    drag : float
+        Viscous drag on every node, 1/s: ``f = -drag * m * v``.
+    activation : Activation or None
+        Heartbeat a(t) in [0, 1]; ``None`` means no active springs.
+    kinematics : Kinematics or None
+        Prescribed motion of the fixed nodes.
+    """
+
+    rest_points: _F
+    cells: NDArray[np.int64]
+    node_labels: NDArray[np.int8]
+    mass: _F
+    fixed: NDArray[np.bool_]
+    spring_index: NDArray[np.int64]
+    rest_length: _F
+    stiffness: _F
+    damping: _F
+    spring_kind: NDArray[np.int8]
+    activation_strain: _F
+    anchor_nodes: NDArray[np.int64]
+    anchor_points: _F
+    anchor_stiffness: float = 0.0
+    anchor_damping: float = 0.0
+    gravity: _F = field(default_factory=lambda: np.zeros(3))
+    drag: float = 0.0
+    activation: Activation | None = None
+    kinematics: Kinematics | None = None
+    name: str = "model"
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.mass)
+
+    @property
+    def n_springs(self) -> int:
+        return len(self.rest_length)
+
+    @property
+    def fixed_nodes(self) -> NDArray[np.int64]:
+        return np.flatnonzero(self.fixed)
+
+    def prescribed(self, t: float) -> tuple[_F, _F]:
+        """Positions and velocities of the fixed nodes at time ``t``, each (k, 3)."""
+        idx = self.fixed_nodes
+        if self.kinematics is None:
+            return self.rest_points[idx], np.zeros((len(idx), 3))
+        return (np.asarray(self.kinematics.positions(t), float),
+                np.asarray(self.kinematics.velocities(t), float))
+
+    def activation_at(self, t: float) -> float:
+        return 0.0 if self.activation is None else float(self.activation(t))
+
+    def with_(self, **changes) -> "Model":
+        """A copy with some fields replaced (the model itself stays frozen)."""
+        return replace(self, **changes)
+
+
+@dataclass(eq=False)
+class State:
+    """Everything that changes from step to step.
+
+    ``q_prev`` and ``v_prev`` hold the previous step for BDF2; they equal
+    ``q``/``v`` at the first step, where backward Euler starts the scheme.
+    """
+
+    t: float
+    q: _F
+    v: _F
+    q_prev: _F
+    v_prev: _F
+    step: int = 0
+    cg_iterations: int = 0
+
+    @classmethod
+    def at_rest(cls, model: Model, *, t: float = 0.0, q: ArrayLike | None = None,
+                v: ArrayLike | None = None) -> "State":
+        q0 = np.array(model.rest_points if q is None else q, dtype=float)
+        v0 = np.zeros_like(q0) if v is None else np.array(v, dtype=float)
+        if q0.shape != (model.n_nodes, 3) or v0.shape != q0.shape:
+            raise InputError(f"initial state must have shape ({model.n_nodes}, 3), got {q0.shape}, {v0.shape}")
+        if model.fixed.any():
+            pq, pv = model.prescribed(t)
+            q0[model.fixed] = pq
+            v0[model.fixed] = pv
+        return cls(t=t, q=q0, v=v0, q_prev=q0.copy(), v_prev=v0.copy(), step=0)
+
+    def copy(self) -> "State":
+        return State(self.t, self.q.copy(), self.v.copy(), self.q_prev.copy(),
+                     self.v_prev.copy(), self.step, self.cg_iterations)
+
+
+@dataclass(eq=False)
+class Control:
+    """External forces applied during one step, (n, 3) in g·mm/s² (zeros where unused)."""
+
+    forces: _F
+
+
+def critical_damping(stiffness: _F, mass: _F, index: NDArray[np.int64]) -> _F:
+    """Critical damping ``2 sqrt(k μ)`` of each spring, μ the reduced mass of its two nodes."""
+    mi, mj = mass[index[:, 0]], mass[index[:, 1]]
+    mu = mi * mj / (mi + mj)
+    return 2.0 * np.sqrt(stiffness * mu)
+
+
+def build_model(
+    mesh: Mesh,
+    *,
+    density: float,
+    stiffness: dict[int, float] | None = None,
+    youngs_modulus: float | None = None,
+    kind_weights: dict[int, float] | None = None,
+    damping_ratio: float = 0.0,
+    gravity: ArrayLike = (0.0, 0.0, 0.0),
+    drag: float = 0.0,
+    anchor_stiffness: float = 0.0,
+    anchor_damping_ratio: float = 1.0,
+    activation: Activation | None = None,
+    activation_strain: ArrayLike | None = None,
+    mass: ArrayLike | None = None,
+) -> Model:
+    """Assign material to a mesh and freeze it into a :class:`Model`.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    density : float
+        g/mm³ (1.06e-3 for myocardium). Lumped masses come from cell areas
+        (times ``mesh.thickness``) or volumes unless ``mass`` is given.
+    stiffness : dict of SpringKind -> float, optional
+        Spring stiffness per kind, g/s². Kinds not named get no springs' worth
+        of stiffness (they are dropped).
+    youngs_modulus : float, optional
+        Alternative to ``stiffness``: Pa (= g/(mm·s²)). Each spring gets
+        ``k = E · l0 · w_kind``, the axial stiffness of a bar of cross-section
+        l0² (a standard lattice calibration), with ``kind_weights`` w_kind.
+    damping_ratio : float
+        Spring damping as a fraction of each spring's critical damping.
+    gravity : array_like of shape (3,), mm/s²
+    drag : float, 1/s
+    anchor_stiffness : float, g/s²
+        Stiffness of the springs tying ``mesh.anchors`` to their rest positions.
+    anchor_damping_ratio : float
+        Anchor damping as a fraction of critical (per anchored node).
+    activation, activation_strain
+        Heartbeat a(t) and each spring's fractional rest-length change at a = 1.
+    """
+    if not (np.isfinite(density) and density > 0):
+        raise InputError(f"density must be > 0, got {density}")
+    n = mesh.n_nodes
+    if mass is None:
+        from heartsteer.mesh.masses import lumped_masses
+
+        m = lumped_masses(mesh.points, mesh.cells, density=density, thickness=mesh.thickness)
+    else:
+        m = np.asarray(mass, float)
+    if m.shape != (n,) or not np.all(np.isfinite(m)) or np.any(m <= 0):
+        raise InputError("node masses must be finite and > 0")
+
+    index = np.asarray(mesh.springs, np.int64)
+    kind = np.asarray(mesh.spring_kind, np.int8)
+    rest = np.linalg.norm(mesh.points[index[:, 1]] - mesh.points[index[:, 0]], axis=1)
+    if youngs_modulus is not None:
+        if not (np.isfinite(youngs_modulus) and youngs_modulus > 0):
+            raise InputError(f"youngs_modulus must be > 0, got {youngs_modulus}")
+        weights = dict(DEFAULT_KIND_WEIGHTS if kind_weights is None else kind_weights)
+        w = np.array([weights.get(int(k), 0.0) for k in range(len(SpringKind))])[kind]
+        k_s = youngs_modulus * rest * w
+    elif stiffness is not None:
+        for key, value in stiffness.items():
+            if not (np.isfinite(value) and value >= 0):
+                raise InputError(f"stiffness of {SpringKind(key).name.lower()} springs must be >= 0, got {value}")
+        k_s = np.array([stiffness.get(int(k), 0.0) for k in range(len(SpringKind))])[kind]
+    else:
+        raise InputError("give either stiffness per spring kind or youngs_modulus")
+    keep = k_s > 0
+    if not keep.any():
+        raise InputError("every spring has zero stiffness")
+    if activation_strain is None:
+        eps = np.zeros(len(index))
+    else:
+        eps = np.asarray(activation_strain, float)
+    index, kind, rest, k_s, eps = index[keep], kind[keep], rest[keep], k_s[keep], eps[keep]
+    if damping_ratio < 0:
+        raise InputError(f"damping_ratio must be >= 0, got {damping_ratio}")
+    k_d = damping_ratio * critical_damping(k_s, m, index)
+
+    anchors = np.asarray(mesh.anchors, np.int64)
+    a_damp = 0.0
+    if len(anchors) and anchor_stiffness > 0:
+        a_damp = anchor_damping_ratio * 2.0 * np.sqrt(anchor_stiffness * float(np.median(m[anchors])))
+    return Model(
+        rest_points=np.ascontiguousarray(mesh.points, float),
+        cells=np.asarray(mesh.cells, np.int64),
+        node_labels=np.asarray(mesh.node_labels, np.int8),
+        mass=m,
+        fixed=np.asarray(mesh.fixed, bool),
+        spring_index=np.ascontiguousarray(index),
+        rest_length=rest,
+        stiffness=k_s,
+        damping=k_d,
+        spring_kind=kind,
+        activation_strain=eps,
+        anchor_nodes=anchors if anchor_stiffness > 0 else np.zeros(0, np.int64),
+        anchor_points=np.ascontiguousarray(mesh.points[anchors] if anchor_stiffness > 0 else np.zeros((0, 3))),
+        anchor_stiffness=float(anchor_stiffness),
+        anchor_damping=float(a_damp),
+        gravity=np.asarray(gravity, float).reshape(3),
+        drag=float(drag),
+        activation=activation,
+        kinematics=mesh.kinematics,
+        name=mesh.name,
+    )
+
+
+#: Relative stiffness of each spring kind under ``youngs_modulus`` calibration.
+DEFAULT_KIND_WEIGHTS = {
+    SpringKind.STRUCTURAL: 1.0,
+    SpringKind.SHEAR: 0.5,
+    SpringKind.BENDING: 0.25,
+    SpringKind.TRANSMURAL: 1.0,
+}

@@ -1,0 +1,95 @@
+"""Build a model and its initial state from a validated simulation config.
+
+This module sits between the config (a plain dict, see :mod:`heartsteer.config`)
+and the core packages, which take only arrays and keyword arguments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from heartsteer.dynamics import Activation, Model, SolverOptions, active_strain, build_model
+from heartsteer.errors import ConfigError
+from heartsteer.mesh._mesh import Mesh, SpringKind
+
+_KINDS = {"structural": SpringKind.STRUCTURAL, "shear": SpringKind.SHEAR,
+          "bending": SpringKind.BENDING, "transmural": SpringKind.TRANSMURAL}
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    mesh: Mesh
+    model: Model
+    solver: SolverOptions
+
+
+def build_mesh(config: dict) -> Mesh:
+    """The mesh a config asks for."""
+    from heartsteer import mesh as meshgen
+
+    scene, m = config["scene"], config.get("mesh", {})
+    if scene == "thin_shell":
+        return meshgen.thin_shell(nx=m["nx"], ny=m["ny"], spacing=m["spacing"], thickness=m["thickness"])
+    if scene == "skirt":
+        return meshgen.skirt(n_around=m["n_around"], n_rings=m["n_rings"], thickness=m["thickness"])
+    if scene == "heart":
+        return meshgen.generic_heart(resolution=m["resolution"], layers=m["layers"])
+    if scene == "mesh":
+        from heartsteer.io.meshfile import mesh_from_file
+
+        if not m.get("file"):
+            raise ConfigError("config key mesh.file: scene 'mesh' needs a mesh file")
+        return mesh_from_file(m["file"], scale=m.get("scale", 1.0), thickness=m.get("thickness"))
+    raise ConfigError(f"config key scene: unknown scene {scene!r}")
+
+
+def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
+    """Mesh, model and solver options for a validated config.
+
+    ``mesh`` replaces the configured geometry (e.g. a patient-adapted heart)
+    while keeping the configured material.
+    """
+    mesh = build_mesh(config) if mesh is None else mesh
+    mat, sim = config["material"], config["simulation"]
+    stiffness = {_KINDS[k]: float(v) for k, v in (mat.get("stiffness") or {}).items()}
+    weights = {_KINDS[k]: float(v) for k, v in (mat.get("kind_weights") or {}).items()} or None
+    beat = config.get("heartbeat", {})
+    activation = eps = None
+    if beat.get("enabled") and mesh.fibres is not None and mesh.transmural is not None:
+        activation = Activation(period=beat["period"], systole=beat["systole"], relaxation=beat["relaxation"])
+        eps = active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural,
+                            fibre=beat["fibre"], sheet=beat["sheet"], cross=beat["cross"])
+    anchors = config.get("anchors", {})
+    model = build_model(
+        mesh,
+        density=mat["density"],
+        stiffness=stiffness or None,
+        youngs_modulus=mat.get("youngs_modulus"),
+        kind_weights=weights,
+        damping_ratio=mat.get("damping_ratio", 0.0),
+        gravity=np.asarray(sim.get("gravity", [0.0, 0.0, 0.0]), float),
+        drag=sim.get("drag", 0.0),
+        anchor_stiffness=anchors.get("stiffness", 0.0),
+        anchor_damping_ratio=anchors.get("damping_ratio", 1.0),
+        activation=activation,
+        activation_strain=eps,
+    )
+    s = config.get("solver", {})
+    solver = SolverOptions(rtol=s.get("rtol", 1e-6), atol=s.get("atol", 0.0),
+                           max_iterations=s.get("max_iterations", 500),
+                           speed_limit=s.get("speed_limit", 1e5))
+    return Scene(mesh=mesh, model=model, solver=solver)
+
+
+def model_arrays(model: Model) -> tuple[dict, dict]:
+    """The ``/mesh`` and ``/springs`` groups of a trajectory file for a model."""
+    mesh = {"points": model.rest_points, "cells": model.cells, "node_labels": model.node_labels,
+            "mass": model.mass, "fixed": model.fixed}
+    if len(model.anchor_nodes):
+        mesh["anchors"] = model.anchor_nodes
+    springs = {"index": model.spring_index, "rest_length": model.rest_length,
+               "stiffness": model.stiffness, "damping": model.damping, "kind": model.spring_kind,
+               "activation_strain": model.activation_strain}
+    return mesh, springs

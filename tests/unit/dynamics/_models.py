@@ -1,0 +1,25 @@
+"""Tiny models built in code for the physics tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from heartsteer.dynamics import build_model
+from heartsteer.mesh._mesh import Mesh
+
+
+def two_masses(*, k=1000.0, m1=1.0, m2=1.0, zeta=0.0, length=10.0):
+    mesh = Mesh(points=np.array([[0.0, 0.0, 0.0], [length, 0.0, 0.0]]),
+                cells=np.zeros((0, 3), np.int64), springs=np.array([[0, 1]]),
+                spring_kind=np.zeros(1, np.int8), name="two_masses")
+    return build_model(mesh, density=1.0, mass=[m1, m2], stiffness={0: k}, damping_ratio=zeta)
+
+
+def tetra_cluster(*, k=800.0, zeta=0.05, gravity=(0.0, 0.0, 0.0)):
+    """Five nodes, ten springs: a small, genuinely 3-D nonlinear network."""
+    pts = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10], [8, 8, 8]], float)
+    springs = np.array([[i, j] for i in range(5) for j in range(i + 1, 5)])
+    mesh = Mesh(points=pts, cells=np.array([[0, 1, 2, 3]]), springs=springs,
+                spring_kind=np.zeros(len(springs), np.int8), name="cluster")
+    return build_model(mesh, density=1.0, mass=[1.0, 0.7, 1.3, 0.9, 1.1], stiffness={0: k},
+                       damping_ratio=zeta, gravity=gravity)
