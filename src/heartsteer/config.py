@@ -59,7 +59,7 @@ SCHEMA: dict[str, Any] = {
                 "stiffness": {
                     "type": "object", "additionalProperties": False,
                     "description": "Spring stiffness per kind, g/s^2 (used when youngs_modulus is null).",
-                    "properties": {k: {**_NONNEG, "description": f"{k} springs, g/s^2"} for k in ("structural", "shear", "bending", "transmural")},
+                    "properties": {k: {"type": ["number", "null"], "exclusiveMinimum": 0, "description": f"{k} springs, g/s^2 (null: none of them)"} for k in ("structural", "shear", "bending", "transmural")},
                 },
                 "kind_weights": {
                     "type": "object", "additionalProperties": False,

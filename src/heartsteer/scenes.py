@@ -53,7 +53,7 @@ def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
     """
     mesh = build_mesh(config) if mesh is None else mesh
     mat, sim = config["material"], config["simulation"]
-    stiffness = {_KINDS[k]: float(v) for k, v in (mat.get("stiffness") or {}).items()}
+    stiffness = {_KINDS[k]: float(v) for k, v in (mat.get("stiffness") or {}).items() if v is not None}
     weights = {_KINDS[k]: float(v) for k, v in (mat.get("kind_weights") or {}).items()} or None
     beat = config.get("heartbeat", {})
     activation = eps = None

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from time import perf_counter as _perf
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -111,6 +113,8 @@ class Integrator:
             self._tet_sign = np.sign(_signed_volumes(model.rest_points, self._tets))
         self.last_iterations = 0
         self.last_residual = 0.0
+        #: Seconds spent assembling (forces, linearization) and solving, summed over steps.
+        self.timings = {"assemble": 0.0, "solve": 0.0}
 
     # -- the force composer -------------------------------------------------
     def rest_lengths(self, t: float) -> NDArray[np.float64]:
@@ -178,6 +182,7 @@ class BDF2(Integrator):
         ws, m, h = self.ws, model, float(dt)
         q, v = state_in.q, state_in.v
         t1 = state_in.t + h
+        t_start = _perf()
         bdf2 = not self.first_order and state_in.step > 0
         if bdf2:
             a, b, c1 = 2.0 * h / 3.0, 4.0 * h * h / 9.0, 1.0 / 3.0
@@ -232,10 +237,14 @@ class BDF2(Integrator):
             ws.rhs -= ws.tmp
             ws.rhs[fixed] = 0.0
             ws.dv[fixed] = ws.fixed_dv[fixed]
+        t_solve = _perf()
         it, res = K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free,
                         ws.dinv, ws.rhs, ws.dv, self.options.rtol, self.options.atol,
                         self.options.max_iterations, ws.work)
         self.last_iterations, self.last_residual = int(it), float(res)
+        t_end = _perf()
+        self.timings["assemble"] += t_solve - t_start
+        self.timings["solve"] += t_end - t_solve
 
         v1 = v + ws.dv
         if bdf2:

@@ -174,8 +174,8 @@ def build_model(
         g/mm³ (1.06e-3 for myocardium). Lumped masses come from cell areas
         (times ``mesh.thickness``) or volumes unless ``mass`` is given.
     stiffness : dict of SpringKind -> float, optional
-        Spring stiffness per kind, g/s². Kinds not named get no springs' worth
-        of stiffness (they are dropped).
+        Spring stiffness per kind, g/s², each > 0. Springs of kinds not named
+        are dropped.
     youngs_modulus : float, optional
         Alternative to ``stiffness``: Pa (= g/(mm·s²)). Each spring gets
         ``k = E · l0 · w_kind``, the axial stiffness of a bar of cross-section
@@ -214,8 +214,8 @@ def build_model(
         k_s = youngs_modulus * rest * w
     elif stiffness is not None:
         for key, value in stiffness.items():
-            if not (np.isfinite(value) and value >= 0):
-                raise InputError(f"stiffness of {SpringKind(key).name.lower()} springs must be >= 0, got {value}")
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(f"stiffness of {SpringKind(key).name.lower()} springs must be > 0, got {value}")
         k_s = np.array([stiffness.get(int(k), 0.0) for k in range(len(SpringKind))])[kind]
     else:
         raise InputError("give either stiffness per spring kind or youngs_modulus")

@@ -1,0 +1,24 @@
+# The generic biventricular heart beating on its own (the pilot of a patient run).
+scene: heart
+mesh:
+  resolution: 1.0   # node density; 1.0 gives about 3372 nodes
+  layers: 4         # wall layers from endocardium to epicardium
+material:
+  density: 1.06e-3      # g/mm^3, myocardium
+  youngs_modulus: 2.0e4 # Pa: passive myocardium is 10-50 kPa
+  damping_ratio: 0.2
+simulation:
+  dt: 1.0e-3
+  duration: 0.8     # one beat
+  drag: 5.0         # 1/s, the surrounding tissue and blood
+  output_dt: 0.01
+anchors:
+  stiffness: 2.0e5  # g/s^2: the base ring is held near its rest position
+heartbeat:
+  enabled: true
+  period: 0.8       # s
+  systole: 0.35     # fraction of the cycle at peak contraction
+  relaxation: 0.6   # fraction of the cycle when relaxation ends
+  fibre: -0.15      # active strain along the fibres
+  sheet: 0.35       # across the wall (thickening)
+  cross: -0.10      # across the fibres in the wall plane

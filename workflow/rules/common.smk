@@ -1,0 +1,12 @@
+# Helpers shared by the rules. No science here: rules call the heartsteer CLI.
+
+HEARTSTEER = config.get("heartsteer", "heartsteer")
+DEMO_SCENES = config.get("demo_scenes", ["thin_shell", "skirt", "heart"])
+
+
+def demo_outputs():
+    return expand("results/demo/{scene}/{scene}.pvd", scene=DEMO_SCENES)
+
+
+def scene_config(wildcards):
+    return f"configs/scenes/{wildcards.scene}.yaml"
