@@ -30,7 +30,7 @@ system-deps:
 	fi
 
 demo: $(STAMP)
-	$(BIN)/snakemake --cores 2 --quiet rules
+	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/snakemake --cores 2
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
