@@ -59,7 +59,7 @@ def linearize(q, v, w, p, index, rest, stiffness, damping, a, b,
     O(h²) per step instead of O(h), which keeps BDF2 second order (a single
     linearization with an inexact Jacobian is only first order).
     Stores each spring's block of ``A`` as (``alpha``, ``beta``, ``normal``)
-    and adds it to the per-node diagonal blocks ``block`` (n, 3, 3).
+    and adds it to the per-node diagonal blocks ``block`` (n, 6: xx, xy, xz, yy, yz, zz).
     """
     for s in range(index.shape[0]):
         i = index[s, 0]
@@ -128,31 +128,42 @@ def linearize(q, v, w, p, index, rest, stiffness, damping, a, b,
         normal[s, 0] = nx
         normal[s, 1] = ny
         normal[s, 2] = nz
-        for r in range(3):
-            nr = normal[s, r]
-            for col in range(3):
-                val = al * nr * normal[s, col]
-                if r == col:
-                    val += be
-                block[i, r, col] += val
-                block[j, r, col] += val
+        b00 = be + al * nx * nx
+        b01 = al * nx * ny
+        b02 = al * nx * nz
+        b11 = be + al * ny * ny
+        b12 = al * ny * nz
+        b22 = be + al * nz * nz
+        block[i, 0] += b00
+        block[i, 1] += b01
+        block[i, 2] += b02
+        block[i, 3] += b11
+        block[i, 4] += b12
+        block[i, 5] += b22
+        block[j, 0] += b00
+        block[j, 1] += b01
+        block[j, 2] += b02
+        block[j, 3] += b11
+        block[j, 4] += b12
+        block[j, 5] += b22
 
 
 @njit(**_OPTS)
 def invert_blocks(block, free, out):
-    """Invert each symmetric 3×3 block (block-Jacobi preconditioner); zero for fixed nodes."""
+    """Invert each symmetric 3×3 block, stored as (xx, xy, xz, yy, yz, zz) in ``block`` (n, 6),
+    into ``out`` (n, 3, 3): the block-Jacobi preconditioner. Zero for fixed nodes."""
     for i in range(block.shape[0]):
         if not free[i]:
             for r in range(3):
                 for c in range(3):
                     out[i, r, c] = 0.0
             continue
-        a00 = block[i, 0, 0]
-        a01 = block[i, 0, 1]
-        a02 = block[i, 0, 2]
-        a11 = block[i, 1, 1]
-        a12 = block[i, 1, 2]
-        a22 = block[i, 2, 2]
+        a00 = block[i, 0]
+        a01 = block[i, 1]
+        a02 = block[i, 2]
+        a11 = block[i, 3]
+        a12 = block[i, 4]
+        a22 = block[i, 5]
         c00 = a11 * a22 - a12 * a12
         c01 = a02 * a12 - a01 * a22
         c02 = a01 * a12 - a02 * a11

@@ -90,7 +90,7 @@ class _Workspace:
         self.alpha = np.zeros(s)
         self.beta = np.zeros(s)
         self.normal = np.zeros((s, 3))
-        self.block = np.zeros((n, 3, 3))
+        self.block = np.zeros((n, 6))
         self.dinv = np.zeros((n, 3, 3))
         self.diag = np.zeros(n)
         self.work = np.zeros((4, n, 3))
@@ -201,9 +201,9 @@ class BDF2(Integrator):
             ws.kw[m.anchor_nodes] -= m.anchor_stiffness * ws.w[m.anchor_nodes]
             ws.diag[m.anchor_nodes] += a * m.anchor_damping + b * m.anchor_stiffness
         ws.block[:] = 0.0
-        ws.block[:, 0, 0] = ws.diag
-        ws.block[:, 1, 1] = ws.diag
-        ws.block[:, 2, 2] = ws.diag
+        ws.block[:, 0] = ws.diag
+        ws.block[:, 3] = ws.diag
+        ws.block[:, 5] = ws.diag
         # Predicted position change for the Jacobian correction:
         # Δq = w + a Δv with the previous Δv as the guess.
         np.subtract(v, state_in.v_prev, out=ws.p)

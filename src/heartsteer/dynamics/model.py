@@ -177,9 +177,14 @@ def build_model(
         Spring stiffness per kind, g/s², each > 0. Springs of kinds not named
         are dropped.
     youngs_modulus : float, optional
-        Alternative to ``stiffness``: Pa (= g/(mm·s²)). Each spring gets
-        ``k = E · l0 · w_kind``, the axial stiffness of a bar of cross-section
-        l0² (a standard lattice calibration), with ``kind_weights`` w_kind.
+        Alternative to ``stiffness``: Pa (= g/(mm·s²)). Each node's volume
+        (its lumped mass over ``density``) is shared among its springs, half
+        to each end, giving each spring a volume V_e (they sum to the object's
+        volume), and ``k = c · w_kind · E · V_e / l0²``. With c = 5 an
+        isotropic spread of springs under a uniform uniaxial strain ε stores
+        the strain energy ½ E ε² V of the continuum (⟨cos⁴θ⟩ = 1/5 over
+        directions in 3-D); c = 8/3 for triangle shells (⟨cos⁴θ⟩ = 3/8 in 2-D).
+        ``kind_weights`` w_kind scale each kind.
     damping_ratio : float
         Spring damping as a fraction of each spring's critical damping.
     gravity : array_like of shape (3,), mm/s²
@@ -211,7 +216,12 @@ def build_model(
             raise InputError(f"youngs_modulus must be > 0, got {youngs_modulus}")
         weights = dict(DEFAULT_KIND_WEIGHTS if kind_weights is None else kind_weights)
         w = np.array([weights.get(int(k), 0.0) for k in range(len(SpringKind))])[kind]
-        k_s = youngs_modulus * rest * w
+        degree = np.bincount(index.ravel(), minlength=n).astype(float)
+        node_volume = m / density
+        share = 0.5 * node_volume / np.maximum(degree, 1.0)
+        spring_volume = share[index[:, 0]] + share[index[:, 1]]
+        c = 5.0 if mesh.cells.ndim == 2 and mesh.cells.shape[1] == 4 else 8.0 / 3.0
+        k_s = c * youngs_modulus * w * spring_volume / rest**2
     elif stiffness is not None:
         for key, value in stiffness.items():
             if not (np.isfinite(value) and value > 0):

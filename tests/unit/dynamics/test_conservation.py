@@ -38,12 +38,14 @@ def test_free_fall_centre_of_mass(integrator):
     t = traj.time
     expected = z0 + vz0 * t - 0.5 * G * t**2
     drop = abs(expected[-1] - z0)
-    # Internal forces cancel exactly; uniform gravity on the centre of mass is integrated
-    # exactly by both schemes (the BDF2 start is backward Euler: q is affine in t²).
-    assert np.max(np.abs(com_z - expected)) <= 1e-4 * drop + 1e-9 or integrator == "backward_euler"
-    if integrator == "backward_euler":
-        # Backward Euler is first order for the constant acceleration: error h·g·t/2.
-        assert np.max(np.abs(com_z - expected)) <= 0.5 * 1e-3 * G * duration * 1.01
+    err = np.max(np.abs(com_z - expected))
+    if integrator == "bdf2":
+        # Internal forces cancel exactly; BDF2 integrates the constant acceleration exactly,
+        # apart from the O(h^2) error of its backward-Euler start.
+        assert err <= 1e-4 * drop
+    else:
+        # Backward Euler is first order here: its error is exactly g h t / 2.
+        assert err == pytest.approx(0.5 * G * 1e-3 * duration, rel=1e-6)
 
 
 def test_momentum_conserved_without_gravity():

@@ -1,0 +1,71 @@
+"""The generic pilot beat looks like a heart, and the heart is stable at large steps."""
+
+import numpy as np
+import pytest
+
+from heartsteer.config import load_config
+from heartsteer.dynamics import Activation, simulate
+from heartsteer.dynamics.physiology import beat_metrics
+from heartsteer.scenes import build_scene
+
+
+@pytest.fixture(scope="module")
+def heart():
+    return build_scene(load_config(scene="heart"))
+
+
+@pytest.fixture(scope="module")
+def two_beats(heart):
+    period = load_config(scene="heart")["heartbeat"]["period"]
+    traj = simulate(heart.model, dt=2e-3, duration=2 * period, solver=heart.solver, output_every=5)
+    return period, traj
+
+
+def test_activation_shape():
+    act = Activation(period=0.8, systole=0.35, relaxation=0.6)
+    t = np.linspace(0, 1.6, 3201)
+    a = np.array([act(x) for x in t])
+    assert a.min() == 0.0 and a.max() == pytest.approx(1.0)
+    assert t[np.argmax(a)] == pytest.approx(0.35 * 0.8, abs=1e-3)
+    assert np.all(a[(t % 0.8) >= 0.6 * 0.8] == 0.0)
+    # C1: no jumps in the derivative larger than the sampling allows.
+    da = np.diff(a) / np.diff(t)
+    assert np.max(np.abs(np.diff(da))) < 0.05 * np.max(np.abs(da))
+    np.testing.assert_allclose(a[:1600], a[1600:3200], atol=1e-12)  # periodic
+
+
+def test_beat_is_physiological(heart, two_beats):
+    period, traj = two_beats
+    second = traj.time >= period - 1e-9
+    m = beat_metrics(heart.mesh, traj.time[second], traj.positions[second])
+    assert 0.50 <= m.ejection_fraction <= 0.65, m.ejection_fraction
+    assert 0.10 <= m.longitudinal_shortening <= 0.20, m.longitudinal_shortening
+    assert m.wall_thickening > 0.30, m.wall_thickening
+    assert 100.0 <= m.edv_ml <= 180.0
+
+
+def test_beat_has_the_configured_period(two_beats):
+    period, traj = two_beats
+    from heartsteer.mesh.surfaces import cavity_volume, heart_surfaces
+    from heartsteer.scenes import build_mesh
+
+    mesh = build_mesh(load_config(scene="heart"))
+    tris = heart_surfaces(mesh)["lv_endo"]
+    vol = np.array([abs(cavity_volume(q, tris)) for q in traj.positions])
+    dt_out = traj.time[1] - traj.time[0]
+    x = vol - vol.mean()
+    lags = np.arange(int(0.5 * period / dt_out), int(1.5 * period / dt_out))
+    corr = [np.dot(x[:-k], x[k:]) / np.sqrt(np.dot(x[:-k], x[:-k]) * np.dot(x[k:], x[k:])) for k in lags]
+    best = lags[int(np.argmax(corr))] * dt_out
+    assert best == pytest.approx(period, abs=1.01 * dt_out)
+    # The second beat repeats the first to within 2 % of the stroke volume.
+    n = int(round(period / dt_out))
+    stroke = vol.max() - vol.min()
+    assert np.max(np.abs(vol[n:2 * n] - vol[:n])) < 0.02 * stroke
+
+
+def test_heart_stable_at_10_ms(heart):
+    traj = simulate(heart.model, dt=1e-2, duration=1.6, solver=heart.solver)
+    assert np.all(np.isfinite(traj.positions))
+    disp = np.linalg.norm(traj.positions - heart.model.rest_points, axis=2)
+    assert disp.max() < 30.0  # mm: a beat, not a blow-up
