@@ -236,7 +236,11 @@ def build_model(
         eps = np.zeros(len(index))
     else:
         eps = np.asarray(activation_strain, float)
-    index, kind, rest, k_s, eps = index[keep], kind[keep], rest[keep], k_s[keep], eps[keep]
+    # Springs sorted by their node pair: the kernels then sweep memory in order
+    # (about twice as fast as kind-by-kind order on the heart).
+    order = np.flatnonzero(keep)
+    order = order[np.lexsort((index[order, 1], index[order, 0]))]
+    index, kind, rest, k_s, eps = index[order], kind[order], rest[order], k_s[order], eps[order]
     if damping_ratio < 0:
         raise InputError(f"damping_ratio must be >= 0, got {damping_ratio}")
     k_d = damping_ratio * critical_damping(k_s, m, index)

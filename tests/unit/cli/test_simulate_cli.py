@@ -105,11 +105,10 @@ def test_missing_mesh_file(tmp_path, capsys):
 
 def test_divergence_names_step_time_node(tmp_path, capsys):
     cfg = tmp_path / "c.yaml"
-    # Explicit integration far above its stability limit.
-    cfg.write_text("material:\n  stiffness:\n    structural: 1.0e7\n"
-                   "simulation:\n  integrator: symplectic_euler\n  dt: 0.002\n  duration: 0.5\n")
+    # The beating heart integrated explicitly far above its stability limit (~0.3 ms).
+    cfg.write_text("simulation:\n  integrator: symplectic_euler\n  dt: 5.0e-3\n  duration: 0.4\n")
     out = tmp_path / "o.h5"
-    code, err = _run(capsys, "simulate", "--scene", "thin_shell", "--config", str(cfg), "--quiet",
+    code, err = _run(capsys, "simulate", "--scene", "heart", "--config", str(cfg), "--quiet",
                      "--out", str(out))
     assert code == 2, err
     assert "diverged" in err and "at step" in err and "node" in err and " s," in err
