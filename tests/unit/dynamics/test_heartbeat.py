@@ -27,7 +27,7 @@ def test_activation_shape():
     a = np.array([act(x) for x in t])
     assert a.min() == 0.0 and a.max() == pytest.approx(1.0)
     assert t[np.argmax(a)] == pytest.approx(0.35 * 0.8, abs=1e-3)
-    assert np.all(a[(t % 0.8) >= 0.6 * 0.8] == 0.0)
+    assert np.all(a[(t % 0.8) >= 0.6 * 0.8] <= 1e-12)  # diastasis (up to round-off at the edge)
     # C1: no jumps in the derivative larger than the sampling allows.
     da = np.diff(a) / np.diff(t)
     assert np.max(np.abs(np.diff(da))) < 0.05 * np.max(np.abs(da))

@@ -1,0 +1,143 @@
+"""The generic biventricular heart: topology, labels, fields and anatomy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import Delaunay, cKDTree
+
+from heartsteer.mesh import NodeLabel, SpringKind, cavity_volume, generic_heart, heart_surfaces
+
+
+@pytest.fixture(scope="module")
+def heart():
+    return generic_heart()
+
+
+@pytest.fixture(scope="module")
+def surfaces(heart):
+    return heart_surfaces(heart)
+
+
+def _volumes(points, tets):
+    p = points[tets]
+    return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) / 6
+
+
+def _section(points, triangles, z):
+    """Points where the triangle edges cross the plane at height z, mm."""
+    p = points[triangles]
+    a = p[:, [0, 1, 2]].reshape(-1, 3)
+    b = p[:, [1, 2, 0]].reshape(-1, 3)
+    cross = (a[:, 2] - z) * (b[:, 2] - z) < 0
+    a, b = a[cross], b[cross]
+    w = (z - a[:, 2]) / (b[:, 2] - a[:, 2])
+    return a + w[:, None] * (b - a)
+
+
+def test_default_size_and_types(heart):
+    assert heart.n_nodes == pytest.approx(3372, rel=0.05)
+    assert heart.cells.dtype == np.int64 and heart.cells.shape[1] == 4
+    assert heart.springs.dtype == np.int64 and heart.spring_kind.dtype == np.int8
+    assert set(np.unique(heart.spring_kind)) == set(SpringKind)
+    assert heart.name == "heart" and not heart.fixed.any()
+
+
+@pytest.mark.parametrize("resolution", [0.5, 1.0, 3.0])
+def test_no_inverted_tetrahedra_and_a_conforming_mesh(resolution):
+    mesh = generic_heart(resolution=resolution)
+    vol = _volumes(mesh.points, mesh.cells)
+    assert vol.min() > 0
+    # conforming: every face belongs to one (boundary) or two tetrahedra
+    faces = np.sort(mesh.cells[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
+    _, counts = np.unique(faces, axis=0, return_counts=True)
+    assert counts.max() == 2
+    # every node is used by a cell
+    assert np.array_equal(np.unique(mesh.cells), np.arange(mesh.n_nodes))
+
+
+def test_node_count_scales_with_resolution():
+    counts = {r: generic_heart(resolution=r).n_nodes for r in (1.0, 3.0)}
+    assert counts[3.0] / counts[1.0] == pytest.approx(3.0, rel=0.1)
+
+
+def test_labels(heart):
+    labels, z = heart.node_labels, heart.points[:, 2]
+    assert set(np.unique(labels)) == set(NodeLabel)
+    base = labels == NodeLabel.BASE
+    assert np.all(z[base] == z.max()) and np.all(z[~base] < z.max())
+    assert np.array_equal(np.sort(heart.anchors), np.flatnonzero(base))
+    # LV endocardium inside the epicardium
+    hull = Delaunay(heart.points[np.isin(labels, [NodeLabel.EPI, NodeLabel.BASE])])
+    assert (hull.find_simplex(heart.points[labels == NodeLabel.LV_ENDO]) >= 0).all()
+    # RV endocardium on the +x side
+    rv = heart.points[labels == NodeLabel.RV_ENDO]
+    assert (rv[:, 0] > 0).mean() > 0.95
+    # layers: 0 at the endocardia, 3 at the epicardium
+    assert heart.layer.min() == 0 and heart.layer.max() == 3
+    assert np.all(heart.layer[np.isin(labels, [NodeLabel.LV_ENDO])] == 0)
+    assert np.all(heart.layer[labels == NodeLabel.EPI] == 3)
+
+
+def test_fibres_and_wall_normals(heart):
+    f, n = heart.fibres, heart.transmural
+    assert np.allclose(np.linalg.norm(f, axis=1), 1.0) and np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.abs(np.einsum("ij,ij->i", f, n)).max() < 1e-9  # fibres lie in the wall
+    # helix angle on the LV free wall (x < 0, mid-height): +60 at endo, -60 at epi
+    p = heart.points
+    free = (p[:, 0] < -10) & (np.abs(p[:, 2] - 45) < 10)
+    circ = np.stack([-p[:, 1], p[:, 0], np.zeros(len(p))], axis=1)
+    circ /= np.linalg.norm(circ, axis=1, keepdims=True) + 1e-300
+    longitudinal = np.cross(n, circ)
+    helix = np.degrees(np.arctan2(np.einsum("ij,ij->i", f, longitudinal), np.einsum("ij,ij->i", f, circ)))
+    for k, expected in enumerate([60.0, 20.0, -20.0, -60.0]):
+        assert helix[free & (heart.layer == k)] == pytest.approx(expected, abs=1e-6)
+    # wall normals point from the endocardium outwards: LV endo nodes away from the axis
+    lv = heart.node_labels == NodeLabel.LV_ENDO
+    radial = np.einsum("ij,ij->i", n[lv, :2], p[lv, :2])
+    assert (radial >= 0).all()
+
+
+def test_transmural_springs_follow_the_wall_normal(heart):
+    s = heart.springs[heart.spring_kind == SpringKind.TRANSMURAL]
+    d = heart.points[s[:, 1]] - heart.points[s[:, 0]]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    cos = np.abs(np.einsum("ij,ij->i", d, heart.transmural[s[:, 0]]))
+    assert np.median(cos) > 0.95 and cos.min() > 0.7
+    assert (heart.layer[s[:, 0]] != heart.layer[s[:, 1]]).all()
+
+
+def test_realistic_adult_dimensions(heart, surfaces):
+    p = heart.points
+    assert np.ptp(p[:, 2]) == pytest.approx(90.0, abs=1e-9)  # apex to base, 85-95 mm
+    assert np.linalg.norm(p[np.argmin(p[:, 2])]) < 1e-9  # epicardial apex at the origin
+    lv_ml = cavity_volume(p, surfaces["lv_endo"]) / 1000
+    rv_ml = cavity_volume(p, surfaces["rv_endo"]) / 1000
+    assert 120 <= lv_ml <= 150
+    assert 110 <= rv_ml <= 180
+    # mid-ventricle (z = 45): LV cavity radius and free-wall thickness in short axis
+    endo = _section(p, surfaces["lv_endo"], 45.0)
+    epi = _section(p, surfaces["epi"], 45.0)
+    r_endo = np.hypot(endo[:, 0], endo[:, 1])
+    assert 23.0 <= r_endo.mean() <= 25.0
+    free = epi[epi[:, 0] < -20]
+    wall = np.hypot(free[:, 0], free[:, 1]).mean() - r_endo.mean()
+    assert 9.0 <= wall <= 11.0
+    # RV free wall (its middle, away from the insertion lines and the RV apex): from each
+    # RV endocardial node to the nearest epicardial node
+    labels = heart.node_labels
+    rv_endo = p[labels == NodeLabel.RV_ENDO]
+    free_wall = rv_endo[(rv_endo[:, 0] > 45) & (np.abs(rv_endo[:, 1]) < 25) & (rv_endo[:, 2] > 40)]
+    thickness, _ = cKDTree(p[labels == NodeLabel.EPI]).query(free_wall)
+    assert len(free_wall) > 10
+    assert 4.0 <= np.median(thickness) <= 5.0
+    # the RV cavity lies on +x, outside the LV epicardium
+    assert (p[np.unique(surfaces["rv_endo"]), 0] > 0).mean() > 0.95
+
+
+@pytest.mark.parametrize("bad", [{"resolution": 0.0}, {"layers": 1}, {"length": 200.0}, {"lv_wall": -1.0}])
+def test_bad_parameters(bad):
+    from heartsteer.errors import InputError
+
+    with pytest.raises(InputError, match="generic_heart"):
+        generic_heart(**bad)
