@@ -19,6 +19,6 @@ heartbeat:
   period: 0.8       # s
   systole: 0.35     # fraction of the cycle at peak contraction
   relaxation: 0.6   # fraction of the cycle when relaxation ends
-  fibre: -0.15      # active strain along the fibres
-  sheet: 0.35       # across the wall (thickening)
-  cross: -0.10      # across the fibres in the wall plane
+  fibre: -0.18      # active strain along the fibres
+  sheet: 0.50       # across the wall (thickening)
+  cross: -0.15      # across the fibres in the wall plane

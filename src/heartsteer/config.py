@@ -146,7 +146,7 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
         "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
         "anchors": {"stiffness": 2.0e5, "damping_ratio": 1.0},
         "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
-                      "fibre": -0.15, "sheet": 0.35, "cross": -0.10},
+                      "fibre": -0.18, "sheet": 0.50, "cross": -0.15},
     },
     "mesh": {
         "mesh": {"file": None, "scale": 1.0, "thickness": 2.0},

@@ -67,9 +67,9 @@ def active_strain(
     fibres: NDArray[np.float64],
     transmural: NDArray[np.float64],
     *,
-    fibre: float = -0.15,
-    sheet: float = 0.35,
-    cross: float = -0.10,
+    fibre: float = -0.18,
+    sheet: float = 0.50,
+    cross: float = -0.15,
 ) -> NDArray[np.float64]:
     """Fractional rest-length change of each spring at full activation.
 
@@ -86,7 +86,9 @@ def active_strain(
     fibre, sheet, cross : float
         Strains along the fibres, across the wall and across the fibres in
         the wall plane (negative = shortening). The defaults keep the
-        active volume change small: (1 + fibre)(1 + sheet)(1 + cross) ≈ 1.03.
+        active volume change small: (1 + fibre)(1 + sheet)(1 + cross) ≈ 1.05;
+        on the generic heart they give EF 57 %, longitudinal shortening 15 %
+        and wall thickening 46 % (tests/unit/dynamics/test_heartbeat.py).
 
     Returns
     -------
