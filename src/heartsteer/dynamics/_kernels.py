@@ -48,18 +48,22 @@ def spring_forces(q, v, index, rest, stiffness, damping, forces):
 
 @njit(**_OPTS)
 def linearize(q, v, w, p, index, rest, stiffness, damping, a, b,
-              forces, kw, alpha, beta, normal, block):
+              g, alpha, beta, normal, block):
     """One pass over the springs for an implicit step.
 
-    Adds the spring forces to ``forces`` and ``K̃ w`` to ``kw``, where K̃ is
-    ∂F/∂q with the compressive geometric part clamped (so -K̃ stays positive
-    semi-definite and CG applies) and without the non-symmetric derivative
-    of the damping force. The parts K̃ leaves out, ``(∂F/∂q - K̃) p``, are
-    added to ``kw`` for a predicted position change ``p``: their error is then
+    Adds ``F + K̃ w + (∂F/∂q - K̃) p`` of the springs to ``g`` (n, 3). Here F
+    is the spring force at (q, v); K̃ is ∂F/∂q with the compressive geometric
+    part clamped (so -K̃ stays positive semi-definite and CG applies) and
+    without the non-symmetric derivative of the damping force. The parts K̃
+    leaves out act on a predicted position change ``p``: their error is then
     O(h²) per step instead of O(h), which keeps BDF2 second order (a single
     linearization with an inexact Jacobian is only first order).
+
     Stores each spring's block of ``A`` as (``alpha``, ``beta``, ``normal``)
-    and adds it to the per-node diagonal blocks ``block`` (n, 6: xx, xy, xz, yy, yz, zz).
+    and adds it to the per-node diagonal blocks ``block`` (n, 6: xx, xy, xz,
+    yy, yz, zz). One output array for the three vector terms keeps the number
+    of scattered read-modify-writes per spring low, which is what this loop's
+    time is made of.
     """
     for s in range(index.shape[0]):
         i = index[s, 0]
@@ -72,57 +76,44 @@ def linearize(q, v, w, p, index, rest, stiffness, damping, a, b,
         nx = dx * inv
         ny = dy * inv
         nz = dz * inv
-        dvn = (v[i, 0] - v[j, 0]) * nx + (v[i, 1] - v[j, 1]) * ny + (v[i, 2] - v[j, 2]) * nz
+        ux = v[i, 0] - v[j, 0]
+        uy = v[i, 1] - v[j, 1]
+        uz = v[i, 2] - v[j, 2]
+        dvn = ux * nx + uy * ny + uz * nz
         k = stiffness[s]
-        mag = k * (length - rest[s]) + damping[s] * dvn
-        forces[i, 0] -= mag * nx
-        forces[i, 1] -= mag * ny
-        forces[i, 2] -= mag * nz
-        forces[j, 0] += mag * nx
-        forces[j, 1] += mag * ny
-        forces[j, 2] += mag * nz
+        kd = damping[s]
+        mag = k * (length - rest[s]) + kd * dvn
         # Geometric stiffness (1 - l0/|d|) only in tension: the buckling clamp.
         c_true = 1.0 - rest[s] * inv
         c = c_true if c_true > 0.0 else 0.0
-        # -K_s = k (c I + (1 - c) n nᵀ)
+        # -K̃_s w = k (c e + (1 - c)(e·n) n), e = w_i - w_j
         ex = w[i, 0] - w[j, 0]
         ey = w[i, 1] - w[j, 1]
         ez = w[i, 2] - w[j, 2]
-        en = ex * nx + ey * ny + ez * nz
-        tx = k * (c * ex + (1.0 - c) * en * nx)
-        ty = k * (c * ey + (1.0 - c) * en * ny)
-        tz = k * (c * ez + (1.0 - c) * en * nz)
-        kw[i, 0] -= tx
-        kw[i, 1] -= ty
-        kw[i, 2] -= tz
-        kw[j, 0] += tx
-        kw[j, 1] += ty
-        kw[j, 2] += tz
-        # Explicit second-order correction with the predicted change p.
+        en = (1.0 - c) * (ex * nx + ey * ny + ez * nz)
+        # The explicit second-order correction with p, across the spring.
         px = p[i, 0] - p[j, 0]
         py = p[i, 1] - p[j, 1]
         pz = p[i, 2] - p[j, 2]
         pn = px * nx + py * ny + pz * nz
-        qx = px - pn * nx  # p across the spring
+        qx = px - pn * nx
         qy = py - pn * ny
         qz = pz - pn * nz
         gc = k * (c_true - c)
-        kd_l = damping[s] * inv
-        gx = v[i, 0] - v[j, 0] - dvn * nx  # relative velocity across the spring
-        gy = v[i, 1] - v[j, 1] - dvn * ny
-        gz = v[i, 2] - v[j, 2] - dvn * nz
-        gq = gx * qx + gy * qy + gz * qz
-        tx = gc * qx + kd_l * (dvn * qx + nx * gq)
-        ty = gc * qy + kd_l * (dvn * qy + ny * gq)
-        tz = gc * qz + kd_l * (dvn * qz + nz * gq)
-        kw[i, 0] -= tx
-        kw[i, 1] -= ty
-        kw[i, 2] -= tz
-        kw[j, 0] += tx
-        kw[j, 1] += ty
-        kw[j, 2] += tz
+        kd_l = kd * inv
+        gq = ux * qx + uy * qy + uz * qz  # relative velocity across the spring, dotted with q
+        cq = gc + kd_l * dvn
+        tx = mag * nx + k * (c * ex + en * nx) + cq * qx + kd_l * gq * nx
+        ty = mag * ny + k * (c * ey + en * ny) + cq * qy + kd_l * gq * ny
+        tz = mag * nz + k * (c * ez + en * nz) + cq * qz + kd_l * gq * nz
+        g[i, 0] -= tx
+        g[i, 1] -= ty
+        g[i, 2] -= tz
+        g[j, 0] += tx
+        g[j, 1] += ty
+        g[j, 2] += tz
         be = b * k * c
-        al = a * damping[s] + b * k * (1.0 - c)
+        al = a * kd + b * k * (1.0 - c)
         alpha[s] = al
         beta[s] = be
         normal[s, 0] = nx

@@ -80,7 +80,6 @@ class _Workspace:
     def __post_init__(self) -> None:
         n, s = self.n, self.s
         self.forces = np.zeros((n, 3))
-        self.kw = np.zeros((n, 3))
         self.w = np.zeros((n, 3))
         self.p = np.zeros((n, 3))
         self.rhs = np.zeros((n, 3))
@@ -194,11 +193,11 @@ class BDF2(Integrator):
             a, b, c1 = h, h * h, 0.0
             np.multiply(v, h, out=ws.w)
 
+        # g = F + K̃ w + (∂F/∂q - K̃) p: node forces and anchors here, springs in the kernel.
         self.node_forces(q, v, control, ws.forces)
-        ws.kw[:] = 0.0
         np.multiply(m.mass, 1.0 + a * m.drag, out=ws.diag)
         if len(m.anchor_nodes):
-            ws.kw[m.anchor_nodes] -= m.anchor_stiffness * ws.w[m.anchor_nodes]
+            ws.forces[m.anchor_nodes] -= m.anchor_stiffness * ws.w[m.anchor_nodes]
             ws.diag[m.anchor_nodes] += a * m.anchor_damping + b * m.anchor_stiffness
         ws.block[:] = 0.0
         ws.block[:, 0] = ws.diag
@@ -209,13 +208,12 @@ class BDF2(Integrator):
         np.subtract(v, state_in.v_prev, out=ws.p)
         ws.p *= a
         ws.p += ws.w
-        K.linearize(q, v, ws.w, ws.p, m.spring_index, self.rest_lengths(t1), m.stiffness, m.damping,
-                    a, b, ws.forces, ws.kw, ws.alpha, ws.beta, ws.normal, ws.block)
+        K.linearize(q, v, ws.w, ws.p, m.spring_index, self.rest_lengths(t1), m.stiffness,
+                    m.damping, a, b, ws.forces, ws.alpha, ws.beta, ws.normal, ws.block)
         K.invert_blocks(ws.block, self.free, ws.dinv)
 
-        # rhs = c1 M (v_n - v_{n-1}) + a (F_n + K w)
-        np.add(ws.forces, ws.kw, out=ws.rhs)
-        ws.rhs *= a
+        # rhs = c1 M (v_n - v_{n-1}) + a g
+        np.multiply(ws.forces, a, out=ws.rhs)
         if c1:
             np.subtract(v, state_in.v_prev, out=ws.tmp)
             ws.tmp *= (c1 * m.mass)[:, None]
