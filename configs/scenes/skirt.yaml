@@ -7,10 +7,10 @@ mesh:
   thickness: 1.0    # mm
 material:
   density: 3.0e-4   # g/mm^3 (light fabric)
-  stiffness:
-    structural: 2.0e4
-    shear: 4.0e3
-    bending: 5.0e2
+  stiffness:        # g/s^2: stiff enough that the skirt stretches ~1 % under its weight
+    structural: 2.0e5
+    shear: 2.0e4
+    bending: 1.0e3
   damping_ratio: 0.05
 simulation:
   dt: 2.0e-3

@@ -134,7 +134,7 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
     "skirt": {
         "mesh": {"n_around": 36, "n_rings": 55, "thickness": 1.0},
         "material": {"density": 3.0e-4, "youngs_modulus": None,
-                     "stiffness": {"structural": 2.0e4, "shear": 4.0e3, "bending": 5.0e2},
+                     "stiffness": {"structural": 2.0e5, "shear": 2.0e4, "bending": 1.0e3},
                      "damping_ratio": 0.05},
         "simulation": {"dt": 2e-3, "duration": 2.0, "gravity": [0.0, 0.0, -9810.0],
                        "drag": 0.5, "output_dt": 0.02},
