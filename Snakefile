@@ -1,10 +1,13 @@
 # heartsteer workflow: index only (see workflow/rules/).
-from snakemake.utils import min_version
+from snakemake.utils import min_version, validate
 
 min_version("9.0")
 
 
 configfile: "configs/config.yaml"
+
+
+validate(config, "workflow/schemas/config.schema.yaml")
 
 
 include: "workflow/rules/common.smk"

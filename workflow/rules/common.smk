@@ -1,7 +1,7 @@
 # Helpers shared by the rules. No science here: rules call the heartsteer CLI.
 
-HEARTSTEER = config.get("heartsteer", "heartsteer")
-DEMO_SCENES = config.get("demo_scenes", ["thin_shell", "skirt", "heart"])
+HEARTSTEER = config["heartsteer"]
+DEMO_SCENES = config["demo_scenes"]
 
 
 def demo_outputs():

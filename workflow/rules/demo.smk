@@ -8,10 +8,14 @@ rule simulate_scene:
         "results/demo/{scene}/{scene}.h5",
     log:
         "logs/simulate/{scene}.log",
+    params:
+        exe=HEARTSTEER,
     wildcard_constraints:
         scene="thin_shell|skirt|heart",
+    conda:
+        "../envs/heartsteer.yaml"
     shell:
-        "{HEARTSTEER} simulate --scene {wildcards.scene} --config {input.config} "
+        "{params.exe} simulate --scene {wildcards.scene} --config {input.config} "
         "--out {output} 2> {log}"
 
 
@@ -22,5 +26,10 @@ rule export_scene:
         "results/demo/{scene}/{scene}.pvd",
     log:
         "logs/export/{scene}.log",
+    params:
+        exe=HEARTSTEER,
+        outdir=subpath(output[0], parent=True),
+    conda:
+        "../envs/heartsteer.yaml"
     shell:
-        "{HEARTSTEER} export {input} --out results/demo/{wildcards.scene} 2> {log}"
+        "{params.exe} export {input} --out {params.outdir} 2> {log}"
