@@ -37,6 +37,15 @@ class Slice:
         Time of each frame after the R wave.
     source : str
         Where the slice came from (file or series), for messages. Never a patient name.
+    thickness : float or None
+        Slice thickness, mm, when the source gives it.
+    meta : dict
+        Non-identifying facts about the source, for writers and messages. Keys
+        used by the readers: ``image_file`` (the file name written to the first
+        column of SliceInfoFile.txt), ``series_number`` (DICOM SeriesNumber),
+        ``view`` (``"SAX"`` or ``"LAX"``), ``frame_files`` (source file of each
+        frame, relative to the folder read). Never header fields that identify
+        a person (names, birth dates, patient ids, UIDs, descriptions).
     """
 
     slice_id: int
@@ -46,6 +55,8 @@ class Slice:
     pixel_spacing: NDArray[np.float64]
     frame_times: NDArray[np.float64]
     source: str = ""
+    thickness: float | None = None
+    meta: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         images = np.asarray(self.images)
@@ -73,6 +84,11 @@ class Slice:
         object.__setattr__(self, "orientation", ori)
         object.__setattr__(self, "pixel_spacing", sp)
         object.__setattr__(self, "frame_times", ft)
+        if self.thickness is not None:
+            th = float(self.thickness)
+            if not np.isfinite(th) or th <= 0:
+                raise InputError(f"{self._where()}: slice thickness must be a positive number, got {self.thickness}")
+            object.__setattr__(self, "thickness", th)
 
     def _where(self) -> str:
         return f"slice {self.slice_id}" + (f" ({self.source})" if self.source else "")
@@ -180,3 +196,131 @@ class SliceStack:
             if s.slice_id == slice_id:
                 return s
         raise KeyError(slice_id)
+
+
+#: Patient direction (LPS) from the base of a normally placed heart toward its
+#: apex: to the patient's left, anterior and inferior. Only its sign against a
+#: stack normal is used, so any short-axis prescription decides it clearly
+#: (|cos| ≈ 0.99 for the real study in ``../shared/data``).
+APEX_HINT_LPS = np.array([1.0, -1.0, -1.0]) / np.sqrt(3.0)
+
+
+def mean_normal(slices: list[Slice]) -> NDArray[np.float64]:
+    """Mean unit normal of nearly parallel slices, signs aligned to the first.
+
+    Parameters
+    ----------
+    slices : list of Slice
+
+    Returns
+    -------
+    ndarray of shape (3,)
+    """
+    normals = np.array([s.normal for s in slices], float)
+    signs = np.where(normals @ normals[0] < 0, -1.0, 1.0)
+    n = (normals * signs[:, None]).sum(axis=0)
+    return n / np.linalg.norm(n)
+
+
+def apex_direction(slices: list[Slice]) -> NDArray[np.float64] | None:
+    """Unit stack axis pointing from base toward apex, or None if undecidable.
+
+    The sign comes from :data:`APEX_HINT_LPS`; a stack whose normal is almost
+    perpendicular to it (|cos| < 0.1, e.g. a sagittal stack) gives None.
+    """
+    n = mean_normal(slices)
+    c = float(n @ APEX_HINT_LPS)
+    if abs(c) < 0.1:
+        return None
+    return n if c > 0 else -n
+
+
+def order_base_to_apex(slices: list[Slice]) -> list[Slice]:
+    """Return parallel slices sorted from base to apex.
+
+    Slices are sorted by their position along :func:`apex_direction`. When the
+    direction cannot be decided the given order is kept.
+    """
+    slices = list(slices)
+    if len(slices) < 2:
+        return slices
+    a = apex_direction(slices)
+    if a is None:
+        return slices
+    depth = [float(s.position @ a) for s in slices]
+    order = sorted(range(len(slices)), key=lambda i: (depth[i], i))
+    return [slices[i] for i in order]
+
+
+#: Contour types of the short-axis guide points (ARCHITECTURE §5).
+SAX_CONTOUR_TYPES = (
+    "SAX_LV_ENDOCARDIAL",
+    "SAX_LV_EPICARDIAL",
+    "SAX_RV_FREEWALL",
+    "SAX_RV_SEPTUM",
+    "SAX_RV_EPICARDIAL",
+)
+#: Their long-axis equivalents.
+LAX_CONTOUR_TYPES = tuple(t.replace("SAX_", "LAX_") for t in SAX_CONTOUR_TYPES)
+
+
+@dataclass(frozen=True, eq=False)
+class SliceContour:
+    """Ordered points of one contour type on one slice at one frame.
+
+    This is one record of a biv-me guide-point file (ARCHITECTURE §5); the
+    readers and writers of :mod:`heartsteer.io.gpfile` use it, and so do the
+    segmentation and the phantom.
+
+    Attributes
+    ----------
+    frame : int
+        0-based frame index (the NNN of ``GPFile_NNN.txt``).
+    slice_id : int
+        Slice id of SliceInfoFile.txt (the ``frameID`` column).
+    kind : str
+        Contour type, e.g. ``"SAX_LV_ENDOCARDIAL"`` or a landmark such as
+        ``"RV_INSERT"``; no whitespace.
+    points : ndarray of shape (k, 3), float64, mm
+        Patient coordinates (LPS), ordered along the contour. A closed contour
+        does not repeat its first point.
+    weights : ndarray of shape (k,), float64
+        Fitting weight of each point (1.0 unless the source says otherwise).
+    """
+
+    frame: int
+    slice_id: int
+    kind: str
+    points: NDArray[np.float64]
+    weights: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, float)
+        if pts.ndim == 1 and pts.size == 3:
+            pts = pts.reshape(1, 3)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(
+                f"contour {self.kind} of slice {self.slice_id}, frame {self.frame}: "
+                f"points must have shape (k, 3), got {pts.shape}"
+            )
+        if not np.all(np.isfinite(pts)):
+            raise InputError(
+                f"contour {self.kind} of slice {self.slice_id}, frame {self.frame}: non-finite points"
+            )
+        w = np.ones(len(pts)) if self.weights is None else np.asarray(self.weights, float).reshape(-1)
+        if w.shape != (len(pts),):
+            raise InputError(
+                f"contour {self.kind} of slice {self.slice_id}, frame {self.frame}: "
+                f"{w.size} weights for {len(pts)} points"
+            )
+        kind = str(self.kind)
+        if not kind or any(ch.isspace() for ch in kind):
+            raise InputError(f"contour type {kind!r} must be a non-empty word without whitespace")
+        object.__setattr__(self, "frame", int(self.frame))
+        object.__setattr__(self, "slice_id", int(self.slice_id))
+        object.__setattr__(self, "kind", kind)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "weights", w)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])

@@ -1,0 +1,129 @@
+"""``heartsteer phantom``: write a synthetic cine patient with its ground truth.
+
+Usage::
+
+    heartsteer phantom --out DIR [--preset default|variant] [--format nifti|dicom|png|all]
+                       [--id ID] [--seed N] [--slices N] [--frames N]
+
+Layout written (``DIR/<id>/`` is replaced as a whole, atomically)::
+
+    DIR/<id>/
+      nifti/                      ACDC layout (ARCHITECTURE §4)
+        <id>_4d.nii.gz            image (x = row, y = column, slice, frame), integers (uint8 here)
+        Info.cfg                  ED, ES, NbFrame (1-based)
+        <id>_frameNN.nii.gz       3-D image of ED and of ES
+        <id>_frameNN_gt.nii.gz    label map of every frame NN = 01 ... (0 bg, 1 RV, 2 LV myo, 3 LV cavity)
+      dicom/
+        slice_SSS/frame_TTT.dcm   one MR series per slice (SeriesNumber = slice id), one file per frame
+      png/                        only with --format png or all
+        geometry.json, slices/<slice id>/<frame>.png
+      truth/
+        guidepoints/GPFile_NNN.txt   true contours per frame (biv-me format, ARCHITECTURE §5; 0.1 mm)
+        guidepoints/SliceInfoFile.txt
+        labels.nii.gz             all label maps, (x, y, slice, frame) uint8, same affine as the image
+        truth.json                anatomy, frame times, phase, exact LV/RV volumes (mL), EF, ED/ES frames
+
+Slice ids are 1 ... n from base to apex in every format, so contours from any
+of them compare with ``truth/guidepoints`` by slice id. ``--format`` takes one
+name, a comma-separated list or ``all``; the default writes NIfTI and DICOM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from heartsteer import __version__
+from heartsteer.errors import InputError
+from heartsteer.imaging.phantom import PRESETS, make_phantom
+
+FORMATS = ("nifti", "dicom", "png")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "phantom",
+        help="write a synthetic cine MRI patient with known ground truth",
+        description="Write a synthetic cine MRI patient (analytic beating heart, bSSFP-like images) "
+                    "with its ground truth: labels, true contours and volumes.",
+        epilog="Layout written" + __doc__.split("Layout written", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="parent folder; writes DIR/<id>/")
+    p.add_argument("--preset", default="default", choices=sorted(PRESETS), help="anatomy (default: default)")
+    p.add_argument("--format", default="nifti,dicom", metavar="FMT",
+                   help="nifti, dicom, png, a comma-separated list, or all (default: nifti,dicom)")
+    p.add_argument("--id", default="phantom", dest="patient_id", metavar="ID",
+                   help="patient id: folder and file names, DICOM PatientName/PatientID (default: phantom)")
+    p.add_argument("--seed", default=0, type=int, metavar="N", help="noise seed (default: 0)")
+    p.add_argument("--slices", default=8, type=int, metavar="N", help="short-axis slices (default: 8)")
+    p.add_argument("--frames", default=20, type=int, metavar="N", help="frames per cycle (default: 20)")
+    p.set_defaults(func=run)
+
+
+def _formats(text: str) -> list[str]:
+    names = [w.strip().lower() for w in text.split(",") if w.strip()]
+    if names == ["all"]:
+        return list(FORMATS)
+    bad = [n for n in names if n not in FORMATS]
+    if bad or not names:
+        raise InputError(f"--format {text!r}: expected nifti, dicom, png, a comma-separated list of them, or all")
+    return [f for f in FORMATS if f in names]
+
+
+def run(args: argparse.Namespace) -> int:
+    from heartsteer.io import dicom, gpfile, nifti, png
+    from heartsteer.io._atomic import atomic_dir
+
+    formats = _formats(args.format)
+    pid = args.patient_id
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}", pid):
+        raise InputError(f"--id {pid!r}: use 1-64 letters, digits, '.', '_' or '-' (it names files)")
+    if not 1 <= args.slices <= 64:
+        raise InputError(f"--slices {args.slices}: expected 1 ... 64")
+    if not 2 <= args.frames <= 200:
+        raise InputError(f"--frames {args.frames}: expected 2 ... 200")
+
+    stack, labels, contours = make_phantom(
+        args.preset, n_slices=args.slices, n_frames=args.frames, seed=args.seed, patient_id=pid
+    )
+    per_frame = {f: labels[:, f] for f in range(stack.n_frames)}
+    target = args.out / pid
+    with atomic_dir(target) as tmp:
+        if "nifti" in formats:
+            nifti.write(stack, tmp / "nifti", patient_id=pid, labels=per_frame)
+        if "dicom" in formats:
+            dicom.write(stack, tmp / "dicom", patient_id=pid)
+        if "png" in formats:
+            png.write(stack, tmp / "png", patient_id=pid)
+        truth = tmp / "truth"
+        gp = truth / "guidepoints"
+        gpfile.write_gpfiles(gp, contours, n_frames=stack.n_frames, decimals=1)
+        gpfile.write_slice_info(gp / "SliceInfoFile.txt", stack.slices)
+        nifti.write_label_volume(stack, truth / "labels.nii.gz", labels)
+        record = {
+            "patient": pid,
+            "preset": args.preset,
+            "heartsteer_version": __version__,
+            "formats": formats,
+            "n_slices": len(stack),
+            "n_frames": stack.n_frames,
+            "slice_ids_base_to_apex": [s.slice_id for s in stack],
+            "units": {"length": "mm", "time": "s", "volume": "mL"},
+            **stack.extra["truth"],
+        }
+        (truth / "truth.json").write_text(json.dumps(record, indent=1, default=_json_default) + "\n", encoding="utf-8")
+    print(f"wrote {target} ({', '.join(formats)} + truth)")
+    return 0
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
