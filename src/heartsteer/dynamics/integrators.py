@@ -54,6 +54,8 @@ class SolverOptions:
         A node faster than this (mm/s) means the run has blown up.
     check_inversion_every : int
         Check tetrahedra for inversion every this many steps (0 = never).
+    extrapolate : bool
+        Warm-start CG with Δv extrapolated from the last two steps (else the last Δv).
     """
 
     rtol: float = 1e-6
@@ -61,6 +63,7 @@ class SolverOptions:
     max_iterations: int = 500
     speed_limit: float = 1e5
     check_inversion_every: int = 10
+    extrapolate: bool = True
 
     def __post_init__(self) -> None:
         if not (self.rtol > 0):
@@ -219,8 +222,12 @@ class BDF2(Integrator):
             ws.tmp *= (c1 * m.mass)[:, None]
             ws.rhs += ws.tmp
 
-        # Warm start: the previous step's Δv.
+        # Warm start: Δv extrapolated linearly from the last two steps.
         np.subtract(v, state_in.v_prev, out=ws.dv)
+        if self.options.extrapolate and state_in.v_prev2 is not None and state_in.step > 1:
+            ws.dv *= 2.0
+            ws.dv -= state_in.v_prev
+            ws.dv += state_in.v_prev2
         if self._has_fixed:
             fixed = m.fixed
             q_fixed, _ = m.prescribed(t1)
@@ -289,9 +296,11 @@ class SymplecticEuler(Integrator):
 
 def _commit(state_in: State, state_out: State, q1, v1, t1: float, iterations: int) -> None:
     if state_out is state_in:
+        state_out.v_prev2 = state_in.v_prev
         state_out.q_prev = state_in.q
         state_out.v_prev = state_in.v
     else:
+        state_out.v_prev2 = state_in.v_prev.copy()
         state_out.q_prev = state_in.q.copy()
         state_out.v_prev = state_in.v.copy()
     state_out.q = q1

@@ -116,6 +116,8 @@ class State:
     v_prev: _F
     step: int = 0
     cg_iterations: int = 0
+    #: Velocity two steps back, for the extrapolated CG warm start (None at the start).
+    v_prev2: _F | None = None
 
     @classmethod
     def at_rest(cls, model: Model, *, t: float = 0.0, q: ArrayLike | None = None,
@@ -132,7 +134,8 @@ class State:
 
     def copy(self) -> "State":
         return State(self.t, self.q.copy(), self.v.copy(), self.q_prev.copy(),
-                     self.v_prev.copy(), self.step, self.cg_iterations)
+                     self.v_prev.copy(), self.step, self.cg_iterations,
+                     None if self.v_prev2 is None else self.v_prev2.copy())
 
 
 @dataclass(eq=False)
