@@ -10,7 +10,7 @@ export VTK_DEFAULT_OPENGL_WINDOW ?= vtkOSOpenGLRenderWindow
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 export MPLBACKEND ?= Agg
 
-.PHONY: demo test setup system-deps clean
+.PHONY: demo test setup system-deps sample-data clean
 
 setup: $(STAMP)
 
@@ -34,6 +34,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# sample_data/ holds only what `heartsteer phantom` makes (see README.md).
+sample-data: $(STAMP)
+	rm -rf sample_data/phantom01 sample_data/phantom02
+	$(BIN)/heartsteer phantom --out sample_data --id phantom01 --preset default --seed 1 --format nifti
+	$(BIN)/heartsteer phantom --out sample_data --id phantom02 --preset variant --seed 2 --format dicom
 
 clean:
 	rm -rf results logs .snakemake .numba_cache
