@@ -214,17 +214,6 @@ def matvec(x, diag, index, alpha, beta, normal, free, y):
 
 
 @njit(**_OPTS)
-def _precondition(dinv, r, z):
-    for i in range(r.shape[0]):
-        r0 = r[i, 0]
-        r1 = r[i, 1]
-        r2 = r[i, 2]
-        z[i, 0] = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
-        z[i, 1] = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
-        z[i, 2] = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
-
-
-@njit(**_OPTS)
 def _dot(x, y):
     acc = 0.0
     for i in range(x.shape[0]):
@@ -233,12 +222,44 @@ def _dot(x, y):
 
 
 @njit(**_OPTS)
-def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, maxiter, work):
+def _update(x, r, p, ap, z, dinv, step):
+    """x += step p; r -= step Ap; z = P r. Returns (r·r, r·z, max |z_i|) in one pass."""
+    rr = 0.0
+    rz = 0.0
+    zmax = 0.0
+    for i in range(x.shape[0]):
+        x[i, 0] += step * p[i, 0]
+        x[i, 1] += step * p[i, 1]
+        x[i, 2] += step * p[i, 2]
+        r0 = r[i, 0] - step * ap[i, 0]
+        r1 = r[i, 1] - step * ap[i, 1]
+        r2 = r[i, 2] - step * ap[i, 2]
+        r[i, 0] = r0
+        r[i, 1] = r1
+        r[i, 2] = r2
+        z0 = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
+        z1 = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
+        z2 = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
+        rr += r0 * r0 + r1 * r1 + r2 * r2
+        rz += r0 * z0 + r1 * z1 + r2 * z2
+        zz = z0 * z0 + z1 * z1 + z2 * z2
+        if zz > zmax:
+            zmax = zz
+    return rr, rz, np.sqrt(zmax)
+
+
+@njit(**_OPTS)
+def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work):
     """Block-Jacobi preconditioned CG for ``A x = b`` on the free nodes.
 
     ``x`` holds the warm start on entry and the solution on exit (its fixed
     rows are left alone). ``work`` is scratch of shape (4, n, 3).
-    Stops when ``|r|₂ <= max(rtol |b|₂, atol)``.
+    Stops when ``|r|₂ <= max(rtol |b|₂, atol)``, or when the preconditioned
+    residual, an estimate of the error of x, is below ``ztol`` at every node
+    (``max_i |(P r)_i| <= ztol``; 0 disables this test).
 
     Returns
     -------
@@ -268,14 +289,15 @@ def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, maxiter,
     for i in range(n):
         for c in range(3):
             r[i, c] = b[i, c] - ap[i, c] if free[i] else 0.0
-    rnorm = np.sqrt(_dot(r, r))
-    if rnorm <= tol:
+            ap[i, c] = 0.0
+    # A zero step computes z = P r with the norms.
+    rr, rz, zmax = _update(x, r, p, ap, z, dinv, 0.0)
+    rnorm = np.sqrt(rr)
+    if rnorm <= tol or zmax <= ztol:
         return 0, rnorm / bnorm
-    _precondition(dinv, r, z)
     for i in range(n):
         for c in range(3):
             p[i, c] = z[i, c]
-    rz = _dot(r, z)
     it = 0
     while it < maxiter:
         it += 1
@@ -283,22 +305,67 @@ def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, maxiter,
         pap = _dot(p, ap)
         if pap <= 0.0:
             break
-        step = rz / pap
-        for i in range(n):
-            for c in range(3):
-                x[i, c] += step * p[i, c]
-                r[i, c] -= step * ap[i, c]
-        rnorm = np.sqrt(_dot(r, r))
-        if rnorm <= tol:
+        rr, rz_new, zmax = _update(x, r, p, ap, z, dinv, rz / pap)
+        rnorm = np.sqrt(rr)
+        if rnorm <= tol or zmax <= ztol:
             break
-        _precondition(dinv, r, z)
-        rz_new = _dot(r, z)
         ratio = rz_new / rz
         rz = rz_new
         for i in range(n):
-            for c in range(3):
-                p[i, c] = z[i, c] + ratio * p[i, c]
+            p[i, 0] = z[i, 0] + ratio * p[i, 0]
+            p[i, 1] = z[i, 1] + ratio * p[i, 1]
+            p[i, 2] = z[i, 2] + ratio * p[i, 2]
     return it, rnorm / bnorm
+
+
+@njit(**_OPTS)
+def predict(q, q_prev, v, v_prev, v_prev2, mass, a, c1, bdf2, extrapolate, w, p, dv, rhs):
+    """Per-node set-up of an implicit step (see :mod:`heartsteer.dynamics.integrators`).
+
+    w = (q_n - q_{n-1})/3 + a v_n (BDF2) or a v_n (backward Euler);
+    p = w + a Δv_{n-1}, the predicted position change;
+    dv = the CG warm start, Δv_{n-1} or 2 Δv_{n-1} - Δv_{n-2};
+    rhs = c1 M Δv_{n-1} (the force part is added after the spring pass).
+    """
+    third = 1.0 / 3.0
+    for i in range(q.shape[0]):
+        m = c1 * mass[i]
+        for c in range(3):
+            dvp = v[i, c] - v_prev[i, c]
+            if bdf2:
+                wi = third * (q[i, c] - q_prev[i, c]) + a * v[i, c]
+            else:
+                wi = a * v[i, c]
+            w[i, c] = wi
+            p[i, c] = wi + a * dvp
+            if extrapolate:
+                dv[i, c] = 2.0 * dvp - (v_prev[i, c] - v_prev2[i, c])
+            else:
+                dv[i, c] = dvp
+            rhs[i, c] = m * dvp
+
+
+@njit(**_OPTS)
+def add_scaled(y, x, a):
+    """y += a x."""
+    for i in range(y.shape[0]):
+        y[i, 0] += a * x[i, 0]
+        y[i, 1] += a * x[i, 1]
+        y[i, 2] += a * x[i, 2]
+
+
+@njit(**_OPTS)
+def advance(q, q_prev, v, dv, a, bdf2, q1, v1):
+    """v1 = v + dv; q1 = (4 q - q_prev)/3 + a v1 (BDF2) or q + a v1 (backward Euler)."""
+    third = 1.0 / 3.0
+    for i in range(q.shape[0]):
+        for c in range(3):
+            vn = v[i, c] + dv[i, c]
+            v1[i, c] = vn
+            if bdf2:
+                q1[i, c] = third * (4.0 * q[i, c] - q_prev[i, c]) + a * vn
+            else:
+                q1[i, c] = q[i, c] + a * vn
 
 
 @njit(**_OPTS)

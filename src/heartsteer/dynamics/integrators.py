@@ -48,6 +48,10 @@ class SolverOptions:
         CG stops when ``|r|₂ <= rtol |b|₂``.
     atol : float
         Absolute floor on ``|r|₂`` (g·mm/s).
+    position_tol : float
+        Also stop once the estimated error of every node's next position is
+        below this, mm (``a · max_i |(P r)_i|``, P the block-Jacobi
+        preconditioner); 0 disables it.
     max_iterations : int
         CG iteration cap per step.
     speed_limit : float
@@ -60,6 +64,7 @@ class SolverOptions:
 
     rtol: float = 1e-6
     atol: float = 0.0
+    position_tol: float = 0.0
     max_iterations: int = 500
     speed_limit: float = 1e5
     check_inversion_every: int = 10
@@ -188,13 +193,15 @@ class BDF2(Integrator):
         bdf2 = not self.first_order and state_in.step > 0
         if bdf2:
             a, b, c1 = 2.0 * h / 3.0, 4.0 * h * h / 9.0, 1.0 / 3.0
-            # w = (q_n - q_{n-1})/3 + (2h/3) v_n
-            np.subtract(q, state_in.q_prev, out=ws.w)
-            ws.w *= 1.0 / 3.0
-            ws.w += a * v
         else:
             a, b, c1 = h, h * h, 0.0
-            np.multiply(v, h, out=ws.w)
+        extrapolate = (self.options.extrapolate and state_in.v_prev2 is not None
+                       and state_in.step > 1)
+        # w, the predicted Δq = w + a Δv_{n-1} (for the Jacobian correction), the
+        # warm start (Δv extrapolated from the last two steps) and c1 M Δv_{n-1}.
+        K.predict(q, state_in.q_prev, v, state_in.v_prev,
+                  state_in.v_prev2 if extrapolate else state_in.v_prev, m.mass, a, c1, bdf2,
+                  extrapolate, ws.w, ws.p, ws.dv, ws.rhs)
 
         # g = F + K̃ w + (∂F/∂q - K̃) p: node forces and anchors here, springs in the kernel.
         self.node_forces(q, v, control, ws.forces)
@@ -206,28 +213,12 @@ class BDF2(Integrator):
         ws.block[:, 0] = ws.diag
         ws.block[:, 3] = ws.diag
         ws.block[:, 5] = ws.diag
-        # Predicted position change for the Jacobian correction:
-        # Δq = w + a Δv with the previous Δv as the guess.
-        np.subtract(v, state_in.v_prev, out=ws.p)
-        ws.p *= a
-        ws.p += ws.w
         K.linearize(q, v, ws.w, ws.p, m.spring_index, self.rest_lengths(t1), m.stiffness,
                     m.damping, a, b, ws.forces, ws.alpha, ws.beta, ws.normal, ws.block)
         K.invert_blocks(ws.block, self.free, ws.dinv)
+        # rhs = c1 M Δv_{n-1} + a g
+        K.add_scaled(ws.rhs, ws.forces, a)
 
-        # rhs = c1 M (v_n - v_{n-1}) + a g
-        np.multiply(ws.forces, a, out=ws.rhs)
-        if c1:
-            np.subtract(v, state_in.v_prev, out=ws.tmp)
-            ws.tmp *= (c1 * m.mass)[:, None]
-            ws.rhs += ws.tmp
-
-        # Warm start: Δv extrapolated linearly from the last two steps.
-        np.subtract(v, state_in.v_prev, out=ws.dv)
-        if self.options.extrapolate and state_in.v_prev2 is not None and state_in.step > 1:
-            ws.dv *= 2.0
-            ws.dv -= state_in.v_prev
-            ws.dv += state_in.v_prev2
         if self._has_fixed:
             fixed = m.fixed
             q_fixed, _ = m.prescribed(t1)
@@ -245,17 +236,15 @@ class BDF2(Integrator):
         t_solve = _perf()
         it, res = K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free,
                         ws.dinv, ws.rhs, ws.dv, self.options.rtol, self.options.atol,
-                        self.options.max_iterations, ws.work)
+                        self.options.position_tol / a, self.options.max_iterations, ws.work)
         self.last_iterations, self.last_residual = int(it), float(res)
         t_end = _perf()
         self.timings["assemble"] += t_solve - t_start
         self.timings["solve"] += t_end - t_solve
 
-        v1 = v + ws.dv
-        if bdf2:
-            q1 = (4.0 * q - state_in.q_prev) / 3.0 + a * v1
-        else:
-            q1 = q + h * v1
+        v1 = np.empty_like(v)
+        q1 = np.empty_like(q)
+        K.advance(q, state_in.q_prev, v, ws.dv, a, bdf2, q1, v1)
         if self._has_fixed:
             q1[m.fixed] = q_fixed
         _commit(state_in, state_out, q1, v1, t1, it)
