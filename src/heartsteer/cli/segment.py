@@ -1,0 +1,246 @@
+"""``heartsteer segment``: contours and label maps of a patient's short-axis cine.
+
+Writes, under ``--out DIR`` (all or nothing: a temporary folder renamed when complete)::
+
+    DIR/guidepoints/GPFile_NNN.txt      biv-me guide points, one file per frame
+    DIR/guidepoints/SliceInfoFile.txt   slice geometry
+    DIR/labels.nii.gz                   ACDC labels (row, col, slice, frame)
+    DIR/overlays/slice_NNN.png          contours drawn on every frame of each slice
+    DIR/segment.json                    per-slice status and reasons, method, options
+
+Methods: ``opencv`` segments the images; ``labels`` takes given label maps
+(ACDC ``{id}_frameNN_gt.nii.gz``, NIfTI input only); ``guidepoints`` takes
+biv-me GP files (``--guidepoints DIR``, default ``PATH/guidepoints``) and
+passes them through after checking them against the images.
+
+Privacy: only the configured patient id (``--patient-id``, default the input
+folder's name) is written or printed; no DICOM header field is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict
+import sys
+from pathlib import Path
+
+from heartsteer.errors import InputError
+
+FORMATS = ("dicom", "nifti", "png")
+METHODS = ("opencv", "labels", "guidepoints")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "segment", help="segment a short-axis cine: biv-me guide points, labels.nii.gz, overlays",
+        description="Find the LV endo- and epicardium and the RV endocardium in every slice and frame.")
+    p.add_argument("--input", type=Path, required=True, metavar="PATH", help="patient folder")
+    p.add_argument("--format", choices=FORMATS, required=True, help="input format")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (replaced as a whole)")
+    p.add_argument("--config", type=Path, help="YAML config; its 'segment' mapping sets method and options")
+    p.add_argument("--patient-id", help="patient id written to the outputs (default: the input folder's name)")
+    p.add_argument("--method", choices=METHODS, help="segmentation method (default: config, else opencv)")
+    p.add_argument("--guidepoints", type=Path, metavar="DIR",
+                   help="folder of GPFile_NNN.txt for --method guidepoints (default PATH/guidepoints)")
+    p.add_argument("--no-overlays", action="store_true", help="skip the overlay pictures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _load_config(path: Path | None) -> dict:
+    if path is None:
+        return {}
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read config ({exc.strerror or exc})") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: a config must be a mapping")
+    seg = data.get("segment", {}) or {}
+    if not isinstance(seg, dict):
+        raise InputError(f"{path}: config key segment must be a mapping")
+    return dict(seg)
+
+
+def _read_stack(args: argparse.Namespace, patient_id: str):
+    if not args.input.exists():
+        raise InputError(f"{args.input}: input not found")
+    if args.format == "dicom":
+        from heartsteer.io import dicom
+
+        return dicom.read(args.input, patient_id=patient_id)
+    if args.format == "nifti":
+        from heartsteer.io import nifti
+
+        return nifti.read(args.input, patient_id=patient_id)
+    from heartsteer.io import png
+
+    return png.read(args.input, patient_id=patient_id)
+
+
+def _segment(args, stack, method: str, options, progress):
+    import numpy as np
+
+    from heartsteer.imaging import segment as seg
+
+    if method == "opencv":
+        return seg.segment_stack(stack, options=options, progress=progress), None
+    if method == "labels":
+        given = stack.extra.get("labels") or {}
+        if not given:
+            raise InputError(
+                f"{args.input}: --method labels needs label maps ({{id}}_frameNN_gt.nii.gz beside a NIfTI input)"
+            )
+        per_slice = []
+        for k, sl in enumerate(stack.slices):
+            vol = np.zeros((sl.n_frames,) + sl.shape, np.uint8)
+            for f, lab in given.items():
+                vol[f] = lab[k]
+            per_slice.append(vol)
+        return seg.segmentation_from_labels(stack, per_slice, options=options), None
+    from heartsteer.io import gpfile
+
+    folder = args.guidepoints or (args.input / "guidepoints" if (args.input / "guidepoints").is_dir() else args.input)
+    records = gpfile.read_gpfiles(folder)
+    info_path = folder / "SliceInfoFile.txt"
+    infos = gpfile.read_slice_info(info_path) if info_path.is_file() else None
+    _check_guidepoints(stack, records, infos, folder)
+    return seg.segmentation_from_guidepoints(stack, records, min_slices=1), (records, infos)
+
+
+def _check_guidepoints(stack, records, infos, folder: Path) -> None:
+    """The GP files must fit the images: frames in range, and slice geometry matching where both know it."""
+    import numpy as np
+
+    bad = sorted({r.frame for r in records if not 0 <= r.frame < stack.n_frames})
+    if bad:
+        raise InputError(f"{folder}: guide points for frame(s) {bad[:5]} but the images have {stack.n_frames} frames")
+    sax_ids = {s.slice_id for s in stack.slices}
+    if not any(r.slice_id in sax_ids for r in records):
+        raise InputError(f"{folder}: no guide point belongs to the short-axis slices {sorted(sax_ids)}")
+    for info in infos or []:
+        if info.slice_id in sax_ids:
+            sl = stack.by_id(info.slice_id)
+            if np.abs(info.position - sl.position).max() > 0.5 or np.abs(info.orientation - sl.orientation).max() > 1e-3:
+                raise InputError(
+                    f"{folder}/SliceInfoFile.txt: slice {info.slice_id} does not match the images' geometry"
+                )
+
+
+def _write_labels(stack, path: Path, labels) -> None:
+    """labels.nii.gz through the NIfTI writer; slices a little off its regular grid (DICOM
+    positions rounded to 1e-3 mm) get the first slice's frame and the mean slice step."""
+    from heartsteer.io import nifti
+
+    try:
+        nifti.write_label_volume(stack, path, labels)
+        return
+    except ValueError as exc:
+        reason = str(exc)
+    import nibabel as nib
+    import numpy as np
+
+    from heartsteer.io._atomic import atomic_path
+
+    s0 = stack.slices[0]
+    n = len(stack)
+    step = (stack.slices[-1].position - s0.position) / (n - 1) if n > 1 else s0.normal * (s0.thickness or 1.0)
+    off = max(float(np.abs(s.position - (s0.position + k * step)).max()) for k, s in enumerate(stack.slices))
+    a = np.eye(4)
+    a[:3, 0] = s0.col_direction * s0.pixel_spacing[0]
+    a[:3, 1] = s0.row_direction * s0.pixel_spacing[1]
+    a[:3, 2] = step
+    a[:3, 3] = s0.position
+    a[:2, :] *= -1  # LPS -> RAS
+    img = nib.Nifti1Image(np.transpose(labels, (2, 3, 0, 1)).astype(np.uint8), a)
+    img.set_sform(a, code=1)
+    img.set_qform(a, code=1)
+    img.header.set_xyzt_units("mm", "msec")
+    ft = s0.frame_times
+    img.header.set_zooms((*img.header.get_zooms()[:3], float(np.diff(ft).mean() * 1000.0) if len(ft) > 1 else 0.0))
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(_gz(img))
+    if off > 0.1:
+        print(f"heartsteer segment: slices are up to {off:.2f} mm off a regular grid; "
+              "labels.nii.gz uses their mean step", file=sys.stderr)
+
+
+def _gz(img) -> bytes:
+    import gzip
+
+    return gzip.compress(img.to_bytes(), compresslevel=6, mtime=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from heartsteer.cli._common import Progress
+    from heartsteer.imaging.segment import SegmentOptions, guide_point_records
+    from heartsteer.io import gpfile
+    from heartsteer.io._atomic import atomic_dir
+
+    config = _load_config(args.config)
+    method = args.method or config.pop("method", None) or "opencv"
+    config.pop("method", None)
+    if method not in METHODS:
+        raise InputError(f"segment method must be one of {', '.join(METHODS)}, got {method!r}")
+    options = SegmentOptions.from_mapping(config)
+    patient_id = args.patient_id or args.input.resolve().name or "patient"
+
+    t0 = time.perf_counter()
+    stack = _read_stack(args, patient_id)
+    progress = Progress(f"segment {patient_id}", enabled=not args.quiet, unit="slice")
+    try:
+        segmentation, passthrough = _segment(args, stack, method, options, progress)
+    finally:
+        progress.close()
+    seconds = time.perf_counter() - t0
+
+    with atomic_dir(args.out) as tmp:
+        gp_dir = tmp / "guidepoints"
+        if passthrough is not None:
+            records, infos = passthrough
+            gpfile.write_gpfiles(gp_dir, records, n_frames=max(stack.n_frames, 1 + max(r.frame for r in records)))
+            gpfile.write_slice_info(gp_dir / "SliceInfoFile.txt", infos if infos else stack.slices)
+        else:
+            gpfile.write_gpfiles(gp_dir, guide_point_records(segmentation), n_frames=stack.n_frames)
+            gpfile.write_slice_info(gp_dir / "SliceInfoFile.txt", stack.slices)
+        shapes = {s.labels.shape[1:] for s in segmentation.slices}
+        if len(shapes) > 1:  # series of different matrix sizes: pad to the largest
+            rows = max(r for r, _ in shapes)
+            cols = max(c for _, c in shapes)
+            labels = np.zeros((len(segmentation.slices), stack.n_frames, rows, cols), np.uint8)
+            for k, s in enumerate(segmentation.slices):
+                labels[k, :, : s.labels.shape[1], : s.labels.shape[2]] = s.labels
+        else:
+            labels = np.stack([s.labels for s in segmentation.slices])
+        _write_labels(stack, tmp / "labels.nii.gz", labels)
+        if not args.no_overlays:
+            from heartsteer.report.overlays import write_segmentation_overlays
+
+            write_segmentation_overlays(tmp / "overlays", segmentation)
+        summary = {
+            "patient": patient_id,
+            "method": method,
+            "seconds": round(seconds, 3),
+            "slices": [
+                {"slice_id": s.slice_id, "status": s.status, "reason": s.reason,
+                 "frames_with_contours": int(sum(1 for c in s.contours if c)),
+                 "frame_notes": {str(f): n for f, n in enumerate(s.frame_notes) if n}}
+                for s in segmentation.slices
+            ],
+            "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()},
+        }
+        (tmp / "segment.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    skipped = segmentation.skipped
+    if skipped and not args.quiet:
+        for sid, reason in skipped.items():
+            print(f"heartsteer segment: slice {sid} skipped: {reason}", file=sys.stderr)
+    return 0

@@ -1,0 +1,407 @@
+"""LV blood pool, endocardium and epicardium in one frame (polar, about the LV centre).
+
+Radii are functions ``r(θ)`` sampled at fixed angles ``θ_a = 2πa/A`` about the
+LV centre; a ray ``θ`` points along ``(sin θ, cos θ)`` in (row, col).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from heartsteer.imaging._segment_polar import (
+    circular_dp,
+    points_to_polar,
+    polar_sample,
+    polar_to_points,
+    smooth_periodic,
+)
+
+
+@dataclass
+class LvFrame:
+    """The LV in one frame (pixel units)."""
+
+    centre: NDArray[np.float64]  # (2,) row, col
+    endo: NDArray[np.float64]  # (A,) radii, px
+    epi: NDArray[np.float64]  # (A,) radii, px
+    blood: float  # blood-pool intensity level (normalized units)
+    myo: float  # myocardium intensity level
+    wall_found: NDArray[np.bool_]  # (A,) rays where a dark wall separates the pool from outside
+    pool_area: float  # px², area of the thresholded, hole-filled blood pool
+    edge_width: float = 0.0  # px, blur width of the blood-to-myocardium edge (from end-diastole)
+
+
+def _disc_mask(shape, centre, pts):
+    from heartsteer.imaging._segment_rv import fill_polygon
+
+    return fill_polygon(shape, pts)
+
+
+def blood_pool(
+    image: NDArray[np.float32],
+    centre: NDArray[np.float64],
+    threshold: float,
+    *,
+    limit: NDArray[np.uint8] | None,
+    open_px: int,
+) -> NDArray[np.uint8] | None:
+    """The bright connected region at ``centre`` (holes filled), or None.
+
+    ``limit`` (a mask) bounds the region so that it cannot leak through a
+    thin septum or the outflow tract into another chamber.
+    """
+    mask = (image > threshold).astype(np.uint8)
+    if limit is not None:
+        mask &= limit
+    if open_px > 0:
+        se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_px + 1, 2 * open_px + 1))
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, se)
+    n, lab = cv2.connectedComponents(mask, connectivity=4)
+    if n <= 1:
+        return None
+    r, c = int(round(centre[0])), int(round(centre[1]))
+    r = min(max(r, 0), image.shape[0] - 1)
+    c = min(max(c, 0), image.shape[1] - 1)
+    k = lab[r, c]
+    if k == 0:
+        # nearest labelled pixel within a few pixels of the centre
+        win = 6
+        sub = lab[max(0, r - win) : r + win + 1, max(0, c - win) : c + win + 1]
+        ys, xs = np.nonzero(sub)
+        if ys.size == 0:
+            return None
+        d = (ys - min(r, win)) ** 2 + (xs - min(c, win)) ** 2
+        j = int(np.argmin(d))
+        k = sub[ys[j], xs[j]]
+    pool = (lab == k).astype(np.uint8)
+    return ndimage.binary_fill_holes(pool).astype(np.uint8)
+
+
+def hull_radii(pool: NDArray[np.uint8], centre, angles) -> NDArray[np.float64] | None:
+    """Radii of the convex hull of a region about ``centre`` (pixel-centre coordinates)."""
+    cnts, _ = cv2.findContours(pool, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cnts:
+        return None
+    pts = np.concatenate([c.reshape(-1, 2) for c in cnts]).astype(float)
+    hull = cv2.convexHull(pts.astype(np.float32)).reshape(-1, 2)[:, ::-1].astype(float)  # (row, col)
+    # the boundary pixels' centres lie half a pixel inside the region's edge
+    d = hull - centre
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    hull = hull + 0.5 * d / np.maximum(n, 1e-9)
+    if len(hull) < 3 or not _contains(hull, centre):
+        return None
+    return points_to_polar(hull, centre, angles)
+
+
+def _contains(poly, pt) -> bool:
+    return cv2.pointPolygonTest(poly[:, ::-1].astype(np.float32).reshape(-1, 1, 2), (float(pt[1]), float(pt[0])), False) > 0
+
+
+def epicardium_dp(
+    profile: NDArray[np.float32],
+    radii: NDArray[np.float64],
+    inner: NDArray[np.float64],
+    expected: NDArray[np.float64],
+    *,
+    blood: float,
+    myo: float,
+    threshold: float,
+    min_thickness: float,
+    max_thickness: float,
+    prior_weight: float,
+    prior_scale: float,
+    smooth_weight: float,
+    falling_edge_weight: float,
+    passed_edge_weight: float = 0.0,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Outer edge of the dark myocardial ring by circular dynamic programming.
+
+    Parameters
+    ----------
+    profile : ndarray (A, R)
+        Polar image.
+    radii : ndarray (R,)
+        Radius of each polar sample, px.
+    inner : ndarray (A,)
+        Inner edge of the ring (the blood pool), px.
+    expected : ndarray (A,)
+        Prior epicardial radius, px (from the wall thickness or the
+        myocardial area of a neighbouring frame).
+
+    Node cost = -(edge strength) + a quadratic pull toward ``expected``
+    (scale ``prior_scale`` px) + a penalty for bright samples inside the
+    ring. Returns the radii (A,) and, per ray, whether a real edge (not only
+    the prior) was found there.
+    """
+    n_a, n_r = profile.shape
+    dr = radii[1] - radii[0]
+    contrast = max(blood - myo, 1e-6)
+    g = np.gradient(ndimage.gaussian_filter1d(profile, 1.0, axis=1), dr, axis=1) / contrast
+    edge = np.clip(g, 0, None) + falling_edge_weight * np.clip(-g, 0, None)
+    t = radii[None, :] - inner[:, None]
+    prior = prior_weight * ((radii[None, :] - expected[:, None]) / prior_scale) ** 2
+    bright = np.clip((profile - threshold) / contrast, 0, None) * (t > 1.0)
+    inwall = np.cumsum(bright, axis=1) * dr
+    # the epicardium is the first clear edge outside the ring: passing one costs its strength
+    lag = max(1, int(round(1.0 / dr)))
+    e_in = np.where(t >= min_thickness, edge, 0.0)
+    passed = np.maximum.accumulate(e_in, axis=1)
+    passed = np.concatenate([np.zeros((n_a, lag)), passed[:, :-lag]], axis=1)
+    cost = -edge + prior + 2.0 * inwall + passed_edge_weight * passed
+    cost[(t < min_thickness) | (t > max_thickness)] = np.inf
+    bad = ~np.isfinite(cost).any(axis=1)
+    if bad.any():
+        k = np.clip(np.searchsorted(radii, inner[bad] + min_thickness), 0, n_r - 1)
+        cost[np.nonzero(bad)[0], k] = 0.0
+    step = max(1, int(round(1.0 / dr)))
+    path = circular_dp(cost, max_step=step, step_penalty=smooth_weight)
+    epi = radii[path]
+    found = edge[np.arange(n_a), path] > 0.15
+    return epi, found
+
+
+def outermost_bright(
+    profile: NDArray[np.float32],
+    radii: NDArray[np.float64],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    level: float,
+) -> NDArray[np.float64]:
+    """Outermost falling crossing of ``level`` in ``[lower, upper]`` per ray (``lower`` if none).
+
+    Between papillary muscles and trabeculae the blood reaches out to the
+    compact myocardium; the outermost bright sample of a ray marks how far.
+    """
+    dr = radii[1] - radii[0]
+    above = profile > level
+    fall = above[:, :-1] & ~above[:, 1:]
+    out = np.asarray(lower, float).copy()
+    for a in range(profile.shape[0]):
+        ks = np.nonzero(fall[a] & (radii[:-1] >= lower[a] - dr) & (radii[:-1] <= upper[a]))[0]
+        if ks.size == 0:
+            continue
+        k = int(ks[-1])
+        p0, p1 = profile[a, k], profile[a, k + 1]
+        out[a] = max(radii[k] + dr * float(np.clip((p0 - level) / max(p0 - p1, 1e-9), 0, 1)), lower[a])
+    return out
+
+
+def envelope_dp(
+    target: NDArray[np.float64], radii: NDArray[np.float64], *, quantile: float, smoothness: float,
+    max_step_px: float, lower: NDArray[np.float64] | None = None, upper: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """A smooth closed ``r(θ)`` that follows ``target`` from above (quantile loss), by circular DP.
+
+    Being inside the target costs ``quantile``, outside ``1 - quantile`` per px,
+    so rays pulled in by papillary muscles count less than the envelope.
+    """
+    dr = radii[1] - radii[0]
+    diff = target[:, None] - radii[None, :]
+    cost = np.where(diff > 0, quantile * diff, (quantile - 1.0) * diff)
+    if lower is not None:
+        cost[radii[None, :] < lower[:, None] - dr] = np.inf
+    if upper is not None:
+        cost[radii[None, :] > upper[:, None] + dr] = np.inf
+    bad = ~np.isfinite(cost).any(axis=1)
+    cost[bad] = np.abs(diff[bad])
+    path = circular_dp(cost, max_step=max(1, int(round(max_step_px / dr))), step_penalty=smoothness * dr * dr)
+    return radii[path]
+
+
+def refine_rising_edge(
+    profile: NDArray[np.float32],
+    radii: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    *,
+    level: float,
+    min_rise: float,
+    window: float,
+) -> NDArray[np.float64]:
+    """Move each ``r0`` to where a dark-to-bright edge near it crosses ``level`` of its rise.
+
+    For each ray the dark floor (minimum in ``[r0 - window, r0]``) and the
+    bright top (maximum in ``[r0, r0 + window]``) are found; when the rise is
+    at least ``min_rise`` the radius becomes the first crossing of
+    ``floor + level * (top - floor)`` after the floor. Rays without such an
+    edge (lung, where the outside is darker) keep ``r0``.
+    """
+    dr = radii[1] - radii[0]
+    w = max(1, int(round(window / dr)))
+    out = np.asarray(r0, float).copy()
+    n_r = len(radii)
+    for a in range(profile.shape[0]):
+        k0 = int(np.clip(np.searchsorted(radii, r0[a]), 0, n_r - 1))
+        lo, hi = max(0, k0 - w), min(n_r, k0 + w + 1)
+        seg = profile[a, lo:hi]
+        kmin = int(np.argmin(seg[: k0 - lo + 1]))
+        top = float(seg[kmin:].max())
+        floor = float(seg[kmin])
+        if top - floor < min_rise:
+            continue
+        lev = floor + level * (top - floor)
+        ks = np.nonzero(seg[kmin:] >= lev)[0]
+        if ks.size == 0:
+            continue
+        k = kmin + int(ks[0])
+        if k == 0:
+            continue
+        p0, p1 = seg[k - 1], seg[k]
+        out[a] = radii[lo + k - 1] + dr * float(np.clip((lev - p0) / max(p1 - p0, 1e-9), 0, 1))
+    return out
+
+
+def segment_lv_frame(
+    image: NDArray[np.float32],
+    centre: NDArray[np.float64],
+    angles: NDArray[np.float64],
+    *,
+    px_mm: float,
+    prior: "LvFrame | None",
+    wall_area: NDArray[np.float64] | None,
+    init_radius: float,
+    opts,
+) -> LvFrame | None:
+    """Segment the LV in one frame; None when no blood pool is found at ``centre``.
+
+    Parameters
+    ----------
+    image : ndarray (rows, cols), normalized intensities
+    centre : (row, col) of the LV, px
+    angles : ndarray (A,)
+    px_mm : float
+        Pixel size.
+    prior : LvFrame or None
+        The neighbouring frame's result (tracking), or None to initialize.
+    wall_area : ndarray (A,) or None
+        ``r_epi² - r_endo²`` per ray from the reference frame: the myocardium
+        keeps its area over the cycle, which predicts the epicardium from the
+        endocardium.
+    init_radius : float
+        Blood-pool radius guess when there is no prior, px.
+    """
+    radii = np.arange(0.0, opts.max_lv_radius_mm / px_mm + opts.max_wall_mm / px_mm, 0.5)
+    sm = cv2.GaussianBlur(image, (0, 0), opts.smoothing_px) if opts.smoothing_px > 0 else image
+    if prior is None:
+        prof = polar_sample(sm, centre, angles, radii)
+        r0 = max(init_radius, 3.0)
+        blood = float(np.median(prof[:, radii < 0.6 * r0]))
+        myo = float(np.percentile(prof[:, (radii > r0 + 1.5) & (radii < r0 + 4.0 / px_mm + 1.5)], 25))
+        limit_pts = polar_to_points(centre, angles, np.full(len(angles), r0 * 1.6 + 3))
+    else:
+        blood, myo = prior.blood, prior.myo
+        limit_pts = polar_to_points(prior.centre, angles, prior.epi + opts.track_px)
+    if blood <= myo:
+        return None
+    thr = myo + opts.blood_level * (blood - myo)
+    limit = _disc_mask(image.shape, centre, limit_pts)
+    pool = blood_pool(sm, centre, thr, limit=limit, open_px=1)
+    if pool is None or pool.sum() < 9:
+        # a small (apical, end-systolic) cavity: no opening, and a threshold from its own peak
+        r, c = (int(np.clip(round(v), 0, n - 1)) for v, n in zip(centre, image.shape))
+        w = max(2, int(round(4.0 / px_mm)))
+        peak = float(sm[max(0, r - w) : r + w + 1, max(0, c - w) : c + w + 1].max())
+        if peak <= myo:
+            return None
+        thr_small = myo + opts.blood_level * (min(peak, blood) - myo)
+        pool = blood_pool(sm, centre, thr_small, limit=limit, open_px=0)
+        if pool is None or pool.sum() < 2:
+            return None
+    ys, xs = np.nonzero(pool)
+    pool_centre = np.array([ys.mean(), xs.mean()])
+    rh = hull_radii(pool, centre, angles)
+    if rh is None or rh.min() < 0.5:
+        centre = pool_centre
+        rh = hull_radii(pool, centre, angles)
+        if rh is None:
+            return None
+    prof = polar_sample(sm, centre, angles, radii)
+    rh = smooth_periodic(rh, 1.0)
+    inner = prof[radii[None, :] < 0.7 * rh[:, None]]
+    if inner.size > 10:
+        b_new = float(np.median(inner))
+        blood = 0.5 * (blood + b_new) if prior is not None else b_new
+    thr = myo + opts.blood_level * (blood - myo)
+    # epicardium, then the compact wall's inner edge, twice: the second
+    # epicardium uses the myocardial area kept from the reference frame
+    mn, mx = opts.min_wall_mm / px_mm, opts.max_wall_mm / px_mm
+    kw = dict(
+        blood=blood, myo=myo, threshold=thr, min_thickness=mn, max_thickness=mx,
+        prior_weight=opts.epi_prior_weight, smooth_weight=opts.epi_smoothness,
+        falling_edge_weight=opts.falling_edge_weight, passed_edge_weight=opts.passed_edge_weight,
+    )
+    if prior is not None:
+        expected = points_to_polar(polar_to_points(prior.centre, angles, prior.epi), centre, angles)
+    else:
+        expected = rh + opts.wall_mm / px_mm
+    epi, found = epicardium_dp(prof, radii, rh, expected, prior_scale=2 * opts.epi_prior_px, **kw)
+    width = prior.edge_width if prior is not None else None
+    endo, myo, width = _endo_from_epi(prof, radii, epi, rh, blood, myo, prior is not None, mn, opts, width)
+    if prior is not None and wall_area is not None:
+        # the epicardium moves little, and the myocardium keeps its area: use both
+        prior_epi = points_to_polar(polar_to_points(prior.centre, angles, prior.epi), centre, angles)
+        expected = 0.5 * (prior_epi + np.sqrt(endo**2 + wall_area))
+    else:
+        expected = endo + smooth_periodic(epi - endo, 6.0)
+    kw["myo"] = myo
+    epi, found = epicardium_dp(prof, radii, endo, expected, prior_scale=opts.epi_prior_px, **kw)
+    epi = refine_rising_edge(prof, radii, epi, level=opts.epi_level, min_rise=0.25 * (blood - myo),
+                             window=opts.epi_refine_px)
+    epi = np.maximum(epi, endo + mn)
+    epi = smooth_periodic(epi, opts.angular_smoothing)
+    endo, myo, width = _endo_from_epi(prof, radii, epi, rh, blood, myo, prior is not None, mn, opts, width)
+    return LvFrame(centre, endo, epi, blood, myo, found, float(pool.sum()), width)
+
+
+def _endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width):
+    # compact myocardium level: the outer part of the wall is compact for sure
+    t = epi - rh
+    band = (radii[None, :] > (epi - 0.45 * t)[:, None]) & (radii[None, :] < (epi - 1.0)[:, None])
+    vals = prof[band]
+    if vals.size > 10:
+        m_new = float(np.median(vals))
+        myo = 0.5 * (myo + m_new) if tracking else m_new
+    level = myo + opts.endo_level * (blood - myo)
+    cand = outermost_bright(prof, radii, rh - 1.0, epi - mn, level)
+    endo = envelope_dp(cand, radii, quantile=opts.endo_quantile, smoothness=opts.endo_smoothness,
+                       max_step_px=1.0, lower=rh - 1.0, upper=epi - mn)
+    if width is None:
+        # the image's blur, measured where the edges are clean (end-diastole)
+        high = myo + (1.0 - opts.endo_level) * (blood - myo)
+        width = edge_width(prof, radii, cand, high)
+    if opts.endo_blur_correction > 0:
+        # the low level sits on the edge's dark foot; a blurred step reaches its
+        # half height half an edge width further in (width: low- to high-level crossing)
+        endo = endo - opts.endo_blur_correction * 0.5 * width
+    endo = smooth_periodic(endo, opts.angular_smoothing)
+    return np.clip(endo, 1.0, epi - 1.0), myo, width
+
+
+def edge_width(profile, radii, foot, high, max_width: float = 4.0) -> float:
+    """Median distance (px) from the last sample above ``high`` inside ``foot`` to ``foot``.
+
+    Only rays with a clean step (width below ``max_width``) count, so the
+    estimate is the image's blur, not the trabecular zone's depth.
+    """
+    dr = radii[1] - radii[0]
+    widths = []
+    for a in range(profile.shape[0]):
+        k = int(np.clip(np.searchsorted(radii, foot[a]), 1, len(radii) - 1))
+        above = np.nonzero(profile[a, :k] >= high)[0]
+        if above.size == 0:
+            continue
+        j = int(above[-1])
+        if j + 1 >= len(radii):
+            continue
+        p0, p1 = profile[a, j], profile[a, j + 1]
+        r_hi = radii[j] + dr * float(np.clip((p0 - high) / max(p0 - p1, 1e-9), 0, 1))
+        w = foot[a] - r_hi
+        if 0 <= w < max_width:
+            widths.append(w)
+    if len(widths) < max(3, profile.shape[0] // 8):
+        return 0.0
+    return float(np.median(widths))

@@ -1,0 +1,940 @@
+"""Segment the ventricles of a short-axis cine stack with OpenCV (ARCHITECTURE §1, §5).
+
+Pure arrays in and out: :func:`segment_stack` takes a
+:class:`~heartsteer.imaging.stack.SliceStack` and returns a
+:class:`Segmentation` with, per slice and frame, an ACDC label map
+(0 background, 1 RV cavity, 2 LV myocardium, 3 LV cavity) and the contours
+biv-me works with, in pixel and patient coordinates.
+
+Method
+------
+1. *Heart and long axis.* The first temporal harmonic of each cine marks what
+   beats; bright round blobs near it are LV candidates, and a RANSAC line
+   through one candidate per slice is the LV long axis (slices with no blob
+   on it, such as the valve plane, get no LV).
+2. *End-diastolic LV*, in polar coordinates about the LV centre. The
+   thresholded blood pool (holes filled, convex hull: papillary muscles
+   count as cavity) bounds the cavity from inside. The epicardium is the
+   outer edge of the dark myocardial ring: circular dynamic programming over
+   the rays (edge strength, a cost for passing an earlier edge, smoothness,
+   a pull toward the expected wall), refined to the ``epi_level`` crossing of
+   the dark-to-bright rise. The endocardium is the smooth upper envelope
+   (quantile DP) of how far each ray stays brighter than the compact
+   myocardium (``endo_level``): trabeculae count as cavity. In the ``edge``
+   convention it is then moved in by half the measured edge width, to the
+   half-height of the blood-to-myocardium step.
+3. *Every frame* is segmented against the end-diastolic result (intensity
+   levels, the cavity's outer bound, the myocardial area that predicts the
+   epicardium from the endocardium, the edge width), so that no error is
+   carried from frame to frame; radii are then smoothed over the cycle.
+4. *RV.* The bright region just outside the LV epicardium, in the
+   anatomical RV direction at end-diastole and inside the end-diastolic
+   cavity afterwards, re-thresholded halfway to its own blood level; grey
+   bands between it and the septum (trabeculae, septal band) join it. Its
+   outline, moved onto the blood-to-wall edge, splits where it faces the LV
+   into the septum (the septum's RV side, which the LV epicardium follows
+   where the two are close) and the free wall; the junctions are the
+   insertion points. Masks are smoothed over time through signed distances.
+5. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
+   tract) or whose cavity wandered off gets no contours; a slice with no
+   usable end-diastolic LV is skipped with the reason. Too few usable slices
+   raise :class:`~heartsteer.errors.InputError` naming them.
+
+Contours are ordered closed curves (or open arcs) with about one point per
+pixel of arc length; :data:`CONTOUR_KINDS` lists them and
+:data:`GP_CONTOUR_TYPES` their biv-me names.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, fields
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+
+from heartsteer.errors import InputError
+from heartsteer.imaging._segment_locate import locate_long_axis, robust_scale
+from heartsteer.imaging._segment_lv import LvFrame, segment_lv_frame
+from heartsteer.imaging._segment_polar import (
+    points_to_polar,
+    polar_sample,
+    polar_to_points,
+)
+from heartsteer.imaging._segment_rv import fill_polygon, segment_rv_frame, split_outline
+from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
+
+#: Contour kinds of a frame. Closed: lv_endocardium, lv_epicardium, rv_endocardium.
+#: Open: lv_epicardium_free (the epicardium without the septal arc, biv-me's
+#: SAX_LV_EPICARDIAL), rv_freewall (insertion A to B), rv_septum (B back to A).
+#: rv_inserts holds the two insertion points.
+CONTOUR_KINDS = (
+    "lv_endocardium",
+    "lv_epicardium",
+    "lv_epicardium_free",
+    "rv_endocardium",
+    "rv_freewall",
+    "rv_septum",
+    "rv_inserts",
+)
+CLOSED_KINDS = frozenset({"lv_endocardium", "lv_epicardium", "rv_endocardium"})
+
+#: biv-me contour type of each kind written to GP files (ARCHITECTURE §5).
+GP_CONTOUR_TYPES = {
+    "lv_endocardium": "SAX_LV_ENDOCARDIAL",
+    "lv_epicardium_free": "SAX_LV_EPICARDIAL",
+    "rv_freewall": "SAX_RV_FREEWALL",
+    "rv_septum": "SAX_RV_SEPTUM",
+    "rv_inserts": "RV_INSERT",
+}
+
+LABEL_RV, LABEL_MYO, LABEL_LV = 1, 2, 3
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Parameters of :func:`segment_stack`; every one has a default that suits cine bSSFP.
+
+    Lengths are in mm unless the name says px; levels are fractions of the
+    blood-to-myocardium intensity contrast (0 = myocardium, 1 = blood).
+
+    Attributes
+    ----------
+    ed_frame : int or None
+        End-diastolic frame; None uses ``stack.ed_frame`` (else 0).
+    n_angles : int
+        Rays of the polar analysis (96: 3.75° steps).
+    smoothing_px : float
+        Gaussian σ applied to each frame before analysis.
+    roi_mm : float
+        Radius around the beating region searched for the LV.
+    min_lv_radius_mm, max_lv_radius_mm : float
+        Plausible end-diastolic LV blood-pool radii.
+    line_tolerance_mm : float
+        Largest distance of a slice's LV centre from the fitted long axis.
+    blood_level : float
+        Threshold that separates blood from myocardium.
+    endo_level : float
+        Level below which a sample counts as compact myocardium (endocardium).
+    endo_quantile : float
+        Envelope quantile of the endocardium: how strongly it follows the
+        outermost reach of the blood rather than papillary indentations.
+    endo_smoothness : float
+        Smoothness weight of the endocardium along the angles.
+    contour_convention : {"edge", "bivme"}
+        Where the myocardial contours lie. ``"edge"``: on the tissue
+        boundaries (half height of the blurred intensity step), as label maps
+        and the phantom's exact contours do. ``"bivme"``: on the outermost
+        pixels of the myocardium, as biv-me's guide points lie (about half to
+        one pixel toward the myocardium: the LV endocardium at the dark foot
+        of the blood-to-myocardium edge, the epicardium at 20 % of the outer
+        rise).
+    min_wall_mm, max_wall_mm, wall_mm : float
+        Bounds and initial guess of the LV wall thickness.
+    epi_prior_weight, epi_prior_px : float
+        Weight and scale (px) of the pull toward the expected epicardium.
+    epi_smoothness : float
+        Smoothness weight of the epicardium along the angles.
+    falling_edge_weight : float
+        Weight of bright-to-dark epicardial edges (lung) relative to dark-to-bright ones (fat, RV).
+    passed_edge_weight : float
+        Cost of placing the epicardium beyond an edge, per unit of that edge's
+        strength: the epicardium is the first clear edge outside the wall.
+    epi_refine_px : float
+        Search half-width (px) of the epicardium's refinement onto the rise.
+    angular_smoothing : float
+        Gaussian σ (in rays) of the final radii.
+    track_px : float
+        How far beyond the end-diastolic cavities any frame's cavities may reach.
+    temporal_sigma : float
+        Gaussian σ in frames of the smoothing over the cycle (0 to disable).
+    periodic : bool
+        Whether the frames cover the whole cycle (the smoothing wraps around).
+    min_ring_fraction : float
+        Fraction of rays that must find a dark myocardial wall beyond the
+        cavity; below it the frame is at the valves or outflow tract.
+    max_centre_shift : float
+        Largest in-plane move of the LV cavity centre from end-diastole, as a
+        fraction of the end-diastolic cavity radius.
+    min_blood_contrast : float
+        A cavity at least half its end-diastolic area must be this bright
+        (fraction of the end-diastolic blood-to-myocardium contrast); greyer,
+        it is a chamber cut across the valve plane.
+    rv_level : float
+        Threshold that separates RV blood from the walls.
+    rv_min_peak : float
+        Level that the brightest tenth of an RV candidate must reach (blood,
+        not partial-volumed wall or fat).
+    max_rv_extent_mm : float
+        Largest distance of RV blood from the LV epicardium.
+    septum_contact_mm : float
+        Gap between the RV septum and the LV epicardium below which the LV
+        epicardium is moved onto the septum's RV side (one curve for both).
+    min_septum_contact_px : int
+        Least contact (pixels, within ``rv_gap_mm`` of the LV) of an
+        end-diastolic RV candidate with the septum.
+    min_rv_area_mm2 : float
+        Smallest RV cavity.
+    rv_closing_mm : float
+        Closing radius that merges RV trabeculae into the cavity.
+    rv_gap_mm, rv_gap_level : float
+        RV blood within ``rv_gap_mm`` of the LV epicardium meets the septum;
+        a band between them brighter than ``rv_gap_level`` (not compact
+        myocardium: trabeculae, septal band) is RV cavity.
+    rv_contour_smoothing_px : float
+        Gaussian σ along the RV outline, px.
+    rv_direction_lps : tuple of 3 floats or None
+        Expected direction from the LV to the RV in patient coordinates
+        (anatomy: right-anterior, ``(-1, -1, 0)`` in LPS); only a soft prior
+        at end-diastole. None disables it.
+    min_slices : int
+        Fewest usable slices before :func:`segment_stack` raises InputError.
+    """
+
+    ed_frame: int | None = None
+    n_angles: int = 96
+    smoothing_px: float = 0.7
+    roi_mm: float = 70.0
+    min_lv_radius_mm: float = 4.0
+    max_lv_radius_mm: float = 45.0
+    line_tolerance_mm: float = 12.0
+    blood_level: float = 0.5
+    endo_level: float = 0.2
+    endo_quantile: float = 0.9
+    endo_smoothness: float = 1.0
+    contour_convention: str = "edge"
+    min_wall_mm: float = 3.0
+    max_wall_mm: float = 20.0
+    wall_mm: float = 8.0
+    epi_prior_weight: float = 0.3
+    epi_prior_px: float = 3.0
+    epi_smoothness: float = 0.3
+    falling_edge_weight: float = 0.5
+    passed_edge_weight: float = 0.5
+    epi_refine_px: float = 2.0
+    angular_smoothing: float = 1.5
+    track_px: float = 3.0
+    temporal_sigma: float = 0.7
+    periodic: bool = True
+    min_ring_fraction: float = 0.95
+    max_centre_shift: float = 0.5
+    min_blood_contrast: float = 0.7
+    rv_level: float = 0.3
+    rv_min_peak: float = 0.55
+    max_rv_extent_mm: float = 70.0
+    septum_contact_mm: float = 3.0
+    min_septum_contact_px: int = 4
+    min_rv_area_mm2: float = 20.0
+    rv_closing_mm: float = 3.0
+    rv_gap_mm: float = 6.0
+    rv_gap_level: float = 0.2
+    rv_contour_smoothing_px: float = 1.5
+    rv_direction_lps: tuple[float, float, float] | None = (-1.0, -1.0, 0.0)
+    min_slices: int = 3
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("ed_frame", "rv_direction_lps", "periodic", "contour_convention"):
+                continue
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+                raise InputError(f"segment option {f.name} must be a number, got {v!r}")
+        positive = ("n_angles", "roi_mm", "max_lv_radius_mm", "line_tolerance_mm", "max_wall_mm",
+                    "wall_mm", "epi_prior_px", "max_rv_extent_mm", "septum_contact_mm")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise InputError(f"segment option {name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("blood_level", "endo_level", "endo_quantile", "rv_level", "rv_min_peak", "rv_gap_level",
+                     "min_ring_fraction", "min_blood_contrast"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise InputError(f"segment option {name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.min_wall_mm <= 0 or self.min_wall_mm >= self.max_wall_mm:
+            raise InputError(
+                f"segment options need 0 < min_wall_mm < max_wall_mm, got {self.min_wall_mm}, {self.max_wall_mm}"
+            )
+        if self.n_angles < 16 or int(self.n_angles) != self.n_angles:
+            raise InputError(f"segment option n_angles must be an integer >= 16, got {self.n_angles!r}")
+        if self.min_slices < 1 or int(self.min_slices) != self.min_slices:
+            raise InputError(f"segment option min_slices must be an integer >= 1, got {self.min_slices!r}")
+        if self.ed_frame is not None and (not isinstance(self.ed_frame, int) or self.ed_frame < 0):
+            raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
+        if self.contour_convention not in ("edge", "bivme"):
+            raise InputError(f"segment option contour_convention must be 'edge' or 'bivme', got {self.contour_convention!r}")
+        if self.rv_direction_lps is not None:
+            d = np.asarray(self.rv_direction_lps, float)
+            if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
+                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got {self.rv_direction_lps!r}")
+
+    @property
+    def endo_blur_correction(self) -> float:
+        """Fraction of half the edge width by which the endocardium moves from the edge's foot to its middle."""
+        return 1.0 if self.contour_convention == "edge" else 0.0
+
+    @property
+    def epi_level(self) -> float:
+        """Fraction of the outer dark-to-bright rise at which the epicardium is placed."""
+        return 0.5 if self.contour_convention == "edge" else 0.2
+
+    @classmethod
+    def from_mapping(cls, values: dict | None) -> "SegmentOptions":
+        """Options from a config mapping (unknown keys are an error naming them)."""
+        values = dict(values or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise InputError(f"unknown segment option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        if "rv_direction_lps" in values and values["rv_direction_lps"] is not None:
+            values["rv_direction_lps"] = tuple(float(x) for x in values["rv_direction_lps"])
+        return cls(**values)
+
+
+@dataclass(frozen=True, eq=False)
+class SliceSegmentation:
+    """The segmentation of one slice over the cycle.
+
+    Attributes
+    ----------
+    slice_id : int
+    status : str
+        ``"ok"`` or ``"skipped"``.
+    reason : str
+        Why the slice was skipped (empty when ok).
+    labels : ndarray of shape (F, rows, cols), uint8
+        ACDC label maps (all zero for a skipped slice or frame).
+    contours : list of dict
+        Per frame, contour kind (:data:`CONTOUR_KINDS`) to ``(n, 2)`` pixel
+        ``(row, col)`` points; a frame without ventricles has an empty dict.
+    frame_notes : list of str
+        Per frame, why contours are missing ('' when complete).
+    """
+
+    slice_id: int
+    status: str
+    reason: str
+    labels: NDArray[np.uint8]
+    contours: list[dict[str, NDArray[np.float64]]]
+    frame_notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    """Label maps and contours of a whole stack (see :func:`segment_stack`)."""
+
+    stack: SliceStack
+    slices: list[SliceSegmentation]
+    method: str = "opencv"
+
+    def by_id(self, slice_id: int) -> SliceSegmentation:
+        for s in self.slices:
+            if s.slice_id == slice_id:
+                return s
+        raise KeyError(slice_id)
+
+    @property
+    def ok_slice_ids(self) -> list[int]:
+        return [s.slice_id for s in self.slices if s.ok]
+
+    @property
+    def skipped(self) -> dict[int, str]:
+        """Skipped slice ids and their reasons."""
+        return {s.slice_id: s.reason for s in self.slices if not s.ok}
+
+    def contour(
+        self, slice_id: int, frame: int, kind: str, *, space: str = "pixel"
+    ) -> NDArray[np.float64] | None:
+        """One contour: ``(n, 2)`` pixel (row, col) or ``(n, 3)`` patient mm; None when absent."""
+        if kind not in CONTOUR_KINDS:
+            raise ValueError(f"unknown contour kind {kind!r}; expected one of {CONTOUR_KINDS}")
+        if space not in ("pixel", "patient"):
+            raise ValueError(f"space must be 'pixel' or 'patient', got {space!r}")
+        pts = self.by_id(slice_id).contours[frame].get(kind)
+        if pts is None:
+            return None
+        return self.stack.by_id(slice_id).pixel_to_patient(pts) if space == "patient" else pts
+
+    def iter_contours(self, *, space: str = "pixel"):
+        """Yield ``(slice_id, frame, kind, points)`` for every contour present."""
+        for s in self.slices:
+            sl = self.stack.by_id(s.slice_id)
+            for f, d in enumerate(s.contours):
+                for kind in CONTOUR_KINDS:
+                    if kind in d:
+                        p = d[kind]
+                        yield s.slice_id, f, kind, (sl.pixel_to_patient(p) if space == "patient" else p)
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def resample_closed(points: ArrayLike, spacing: float = 1.0) -> NDArray[np.float64]:
+    """Resample a closed polyline to points ``spacing`` apart along its arc (at least 3)."""
+    p = np.asarray(points, float)
+    if len(p) < 2:
+        return p
+    q = np.vstack([p, p[:1]])
+    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if total <= 0:
+        return p[:1]
+    n = max(3, int(round(total / spacing)))
+    t = np.arange(n) * (total / n)
+    return np.stack([np.interp(t, s, q[:, k]) for k in range(p.shape[1])], axis=1)
+
+
+def resample_open(points: ArrayLike, spacing: float = 1.0) -> NDArray[np.float64]:
+    """Resample an open polyline to points about ``spacing`` apart, endpoints kept."""
+    p = np.asarray(points, float)
+    if len(p) < 2:
+        return p
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if total <= 0:
+        return p[:1]
+    n = max(2, int(round(total / spacing)) + 1)
+    t = np.linspace(0.0, total, n)
+    return np.stack([np.interp(t, s, p[:, k]) for k in range(p.shape[1])], axis=1)
+
+
+def mask_outline(mask: NDArray, *, upsample: int = 4) -> NDArray[np.float64] | None:
+    """Subpixel closed outline (row, col) of the largest region of a binary mask.
+
+    The mask is bilinearly upsampled and cut at 0.5, so the outline runs along
+    the region's edge (half a pixel outside its boundary pixels' centres).
+    """
+    m = (np.asarray(mask) > 0).astype(np.float32)
+    if m.sum() == 0:
+        return None
+    big = cv2.resize(m, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_LINEAR)
+    # INTER_LINEAR maps destination pixel u to source (u + 0.5) / k - 0.5; the edge of
+    # the unit-valued pixels is at 0.5 of the interpolated ramp, so threshold there.
+    binary = (big >= 0.5).astype(np.uint8)
+    cnts, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cnts:
+        return None
+    c = max(cnts, key=cv2.contourArea).reshape(-1, 2)[:, ::-1].astype(float)
+    pts = (c + 0.5) / upsample - 0.5
+    return pts
+
+
+# --------------------------------------------------------------------------- per-slice pipeline
+
+
+@dataclass
+class _SliceWork:
+    lv: list[LvFrame | None]
+    rv_masks: list[NDArray[np.uint8] | None]
+    notes: list[str]
+    smoothed: list[NDArray[np.float32]]
+
+
+def _ring_fraction(
+    sm: NDArray[np.float32], lv: LvFrame, angles, px_mm: float, opts: SegmentOptions, levels: tuple[float, float]
+) -> float:
+    """Fraction of rays with a dark myocardial wall just beyond the endocardium.
+
+    ``levels`` are the (blood, myocardium) intensities of end-diastole, so
+    that a grey ring of other tissue (atria, vessels above the base) does
+    not pass for myocardium.
+    """
+    radii = np.arange(0.0, float(lv.endo.max()) + opts.min_wall_mm / px_mm + 3.0, 0.5)
+    prof = polar_sample(sm, lv.centre, angles, radii)
+    blood, myo = levels
+    level = myo + 0.4 * (blood - myo)
+    # skip the blurred edge itself (about a pixel), then look one minimal wall thickness out
+    start = lv.endo + 1.0
+    band = (radii[None, :] >= start[:, None]) & (radii[None, :] <= start[:, None] + opts.min_wall_mm / px_mm)
+    n = np.maximum(band.sum(axis=1), 1)
+    dark = ((prof < level) & band).sum(axis=1) / n
+    return float((dark >= 0.6).mean())
+
+
+def _cavity_level(sm: NDArray[np.float32], lv: LvFrame, angles) -> float:
+    """Median intensity of the inner part of the LV cavity."""
+    radii = np.arange(0.0, float(lv.endo.max()), 0.5)
+    prof = polar_sample(sm, lv.centre, angles, radii)
+    inner = prof[radii[None, :] < 0.7 * lv.endo[:, None]]
+    return float(np.median(inner)) if inner.size else float(lv.blood)
+
+
+def _rv_direction(sl: Slice, opts: SegmentOptions) -> NDArray[np.float64] | None:
+    if opts.rv_direction_lps is None:
+        return None
+    d = np.asarray(opts.rv_direction_lps, float)
+    d = d / np.linalg.norm(d)
+    v = np.array([d @ sl.col_direction, d @ sl.row_direction])
+    n = np.linalg.norm(v)
+    return v / n if n > 0.2 else None
+
+
+def _smooth_over_time(values: list[NDArray | None], sigma: float, periodic: bool) -> list[NDArray | None]:
+    """Gaussian smoothing over frames of per-frame arrays, skipping missing frames."""
+    if sigma <= 0:
+        return values
+    ok = [v is not None for v in values]
+    if sum(ok) < 2:
+        return values
+    shape = next(v for v in values if v is not None).shape
+    stackv = np.stack([v if v is not None else np.zeros(shape) for v in values]).astype(float)
+    w = np.array(ok, float).reshape((-1,) + (1,) * len(shape))
+    mode = "wrap" if periodic else "nearest"
+    num = ndimage.gaussian_filter1d(stackv * w, sigma, axis=0, mode=mode)
+    den = ndimage.gaussian_filter1d(np.broadcast_to(w, stackv.shape).astype(float), sigma, axis=0, mode=mode)
+    out = num / np.maximum(den, 1e-9)
+    return [out[i] if ok[i] else None for i in range(len(values))]
+
+
+def _signed_distance(mask: NDArray[np.uint8]) -> NDArray[np.float32]:
+    inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 3)
+    outside = cv2.distanceTransform((mask == 0).astype(np.uint8), cv2.DIST_L2, 3)
+    return (inside - outside).astype(np.float32)
+
+
+def _segment_slice(
+    sl: Slice,
+    images: NDArray[np.float32],
+    centre: NDArray[np.float64],
+    radius: float,
+    ed: int,
+    opts: SegmentOptions,
+) -> tuple[_SliceWork | None, str]:
+    px = float(np.mean(sl.pixel_spacing))
+    angles = np.arange(opts.n_angles) * (2 * np.pi / opts.n_angles)
+    n_f = images.shape[0]
+    sm_all = [cv2.GaussianBlur(im, (0, 0), opts.smoothing_px) if opts.smoothing_px > 0 else im for im in images]
+    lv_ed = segment_lv_frame(images[ed], centre, angles, px_mm=px, prior=None, wall_area=None,
+                             init_radius=radius, opts=opts)
+    if lv_ed is None:
+        return None, "no LV blood pool at the long axis in end-diastole"
+    # re-centre on the cavity and redo, so that rays meet the walls squarely
+    c2 = polar_to_points(lv_ed.centre, angles, lv_ed.endo).mean(axis=0)
+    lv2 = segment_lv_frame(images[ed], c2, angles, px_mm=px, prior=None, wall_area=None,
+                           init_radius=float(lv_ed.endo.mean()), opts=opts)
+    if lv2 is not None:
+        lv_ed = lv2
+    ed_levels = (lv_ed.blood, lv_ed.myo)
+    ring = _ring_fraction(sm_all[ed], lv_ed, angles, px, opts, ed_levels)
+    if ring < opts.min_ring_fraction:
+        return None, f"no closed myocardial ring in end-diastole ({ring:.0%} of rays; valve plane or outflow tract)"
+    wall_area = ndimage.gaussian_filter1d(lv_ed.epi**2 - lv_ed.endo**2, 4.0, mode="wrap")
+    lvs: list[LvFrame | None] = [None] * n_f
+    notes = [""] * n_f
+    for f in range(n_f):
+        lv = lv_ed if f == ed else segment_lv_frame(
+            images[f], lv_ed.centre, angles, px_mm=px, prior=lv_ed, wall_area=wall_area, init_radius=0.0, opts=opts
+        )
+        if lv is None:
+            notes[f] = "no LV cavity found"
+            continue
+        if f != ed:
+            shift = float(np.linalg.norm(lv.centre - lv_ed.centre))
+            if shift > opts.max_centre_shift * float(np.mean(lv_ed.endo)):
+                notes[f] = f"LV cavity {shift * px:.0f} mm away from its end-diastolic place: not the ventricle"
+                continue
+            ring = _ring_fraction(sm_all[f], lv, angles, px, opts, ed_levels)
+            if ring < opts.min_ring_fraction:
+                notes[f] = f"myocardial ring broken ({ring:.0%} of rays): valve plane or outflow tract"
+                continue
+            # a large cavity of grey blood is a chamber cut across the valve plane, not the LV
+            # (a small apical cavity in systole is grey from partial volume and is kept)
+            level = _cavity_level(sm_all[f], lv, angles)
+            big = np.mean(lv.endo**2) >= 0.5 * np.mean(lv_ed.endo**2)
+            if big and level - lv_ed.myo < opts.min_blood_contrast * (lv_ed.blood - lv_ed.myo):
+                notes[f] = "cavity not bright like the end-diastolic blood: valve plane"
+                continue
+        lvs[f] = lv
+    _smooth_lv(lvs, angles, opts)
+    # RV: end-diastole with the direction prior, then every frame inside its envelope
+    direction = _rv_direction(sl, opts)
+    rv_masks: list[NDArray[np.uint8] | None] = [None] * n_f
+    lv_e = lvs[ed]
+    rv_ed = None
+    if lv_e is not None:
+        rv_ed = segment_rv_frame(sm_all[ed], lv_e.centre, lv_e.epi, angles, blood=lv_e.blood, myo=lv_e.myo,
+                                 px_mm=px, prior=None, direction=direction, opts=opts)
+    for f in range(n_f):
+        lv = lvs[f]
+        if lv is None or rv_ed is None:
+            if lv is not None:
+                notes[f] = "no RV found"
+            continue
+        rv = rv_ed if f == ed else segment_rv_frame(
+            sm_all[f], lv.centre, lv.epi, angles, blood=lv.blood, myo=lv.myo, px_mm=px, prior=rv_ed,
+            direction=direction, opts=opts,
+        )
+        if rv is None:
+            notes[f] = "no RV found"
+            continue
+        rv_masks[f] = rv
+    if opts.temporal_sigma > 0:
+        sd = _smooth_over_time([None if m is None else _signed_distance(m) for m in rv_masks],
+                               opts.temporal_sigma, opts.periodic)
+        rv_masks = [None if d is None else (d > 0).astype(np.uint8) for d in sd]
+    return _SliceWork(lvs, rv_masks, notes, sm_all), ""
+
+
+def _smooth_lv(lvs: list[LvFrame | None], angles, opts: SegmentOptions) -> None:
+    """Smooth centres and radii over the cycle, in place."""
+    if opts.temporal_sigma <= 0:
+        return
+    cs = _smooth_over_time([None if lv is None else lv.centre for lv in lvs], opts.temporal_sigma, opts.periodic)
+    en = _smooth_over_time([None if lv is None else lv.endo for lv in lvs], opts.temporal_sigma, opts.periodic)
+    ep = _smooth_over_time([None if lv is None else lv.epi for lv in lvs], opts.temporal_sigma, opts.periodic)
+    for i, lv in enumerate(lvs):
+        if lv is None:
+            continue
+        lv.centre, lv.endo, lv.epi = cs[i], en[i], ep[i]
+        lv.epi = np.maximum(lv.epi, lv.endo + 1.0)
+
+
+def frame_contours(
+    lv: LvFrame | None,
+    rv_mask: NDArray[np.uint8] | None,
+    angles: NDArray[np.float64],
+    shape: tuple[int, int],
+    *,
+    px_mm: float,
+    opts: SegmentOptions,
+    image: NDArray[np.float32] | None = None,
+) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.uint8], str]:
+    """Contours and the label map of one frame from its LV radii and RV mask.
+
+    With ``image`` (the smoothed, normalized frame) the RV free wall is placed
+    on the blood-to-wall edge of the contour convention.
+    """
+    labels = np.zeros(shape, np.uint8)
+    out: dict[str, NDArray[np.float64]] = {}
+    if lv is None:
+        return out, labels, ""
+    endo_pts = polar_to_points(lv.centre, angles, lv.endo)
+    epi = lv.epi.copy()
+    epi_pts = polar_to_points(lv.centre, angles, epi)
+    note = ""
+    rv = None
+    if rv_mask is not None and rv_mask.sum() > 0:
+        reach = max(2.0, opts.rv_gap_mm / px_mm)
+        level = None
+        if image is not None:
+            # the RV's own blood level (its coil sensitivity and inflow differ from the LV's)
+            core = cv2.erode(rv_mask, np.ones((3, 3), np.uint8))
+            vals = image[(core if core.any() else rv_mask) > 0]
+            blood = min(float(np.median(vals)), lv.blood) if vals.size else lv.blood
+            kappa = 0.5 if opts.contour_convention == "edge" else opts.endo_level
+            level = lv.myo + kappa * max(blood - lv.myo, 0.0)
+        rv = split_outline(rv_mask, lv.centre, epi, angles, epi_pts, reach, opts, image=image, level=level)
+        if rv is None:
+            note = "RV outline does not meet the septum"
+        else:
+            # the septum's RV side is the LV epicardium there: one curve for both
+            r_sept = points_to_polar(np.vstack([rv.septum, polar_to_points(lv.centre, angles[~rv.septal_rays],
+                                                                             epi[~rv.septal_rays])]),
+                                     lv.centre, angles)
+            # (only where they are already close: across a wider gap the septum's RV side and
+            # the LV epicardium are different edges, and the gap is septal tissue of neither)
+            min_r = lv.endo + opts.min_wall_mm / px_mm
+            close = rv.septal_rays & (np.abs(r_sept - epi) <= opts.septum_contact_mm / px_mm)
+            epi = np.where(close, np.maximum(r_sept, min_r), epi)
+            epi_pts = polar_to_points(lv.centre, angles, epi)
+    else:
+        note = "no RV found"
+    epi_mask = fill_polygon(shape, epi_pts)
+    out["lv_endocardium"] = resample_closed(endo_pts)
+    out["lv_epicardium"] = resample_closed(epi_pts)
+    out["lv_epicardium_free"] = resample_open(np.vstack([epi_pts, epi_pts[:1]]))
+    if rv is not None:
+        out["rv_freewall"] = resample_open(rv.freewall)
+        out["rv_septum"] = resample_open(rv.septum)
+        out["rv_endocardium"] = resample_closed(np.vstack([rv.freewall, rv.septum[1:-1]]))
+        out["rv_inserts"] = rv.inserts.copy()
+        labels[fill_polygon(shape, out["rv_endocardium"]) > 0] = LABEL_RV
+        free = polar_to_points(lv.centre, angles[rv.free_arc], epi[rv.free_arc])
+        free[0], free[-1] = rv.inserts[0], rv.inserts[1]
+        out["lv_epicardium_free"] = resample_open(free)
+    labels[epi_mask > 0] = LABEL_MYO
+    labels[fill_polygon(shape, endo_pts) > 0] = LABEL_LV
+    return out, labels, note
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def segment_stack(
+    stack: SliceStack,
+    *,
+    options: SegmentOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Segmentation:
+    """Segment LV cavity, LV myocardium and RV cavity in every slice and frame.
+
+    Parameters
+    ----------
+    stack : SliceStack
+        Short-axis cine slices (base to apex).
+    options : SegmentOptions, optional
+        Method parameters (defaults suit cine bSSFP).
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each slice.
+
+    Returns
+    -------
+    Segmentation
+        Per slice: status, ACDC label maps (F, rows, cols), contours per frame.
+
+    Raises
+    ------
+    InputError
+        When fewer than ``options.min_slices`` slices could be segmented; the
+        message names the skipped slices and why.
+    """
+    opts = options or SegmentOptions()
+    if not isinstance(stack, SliceStack):
+        raise TypeError(f"stack must be a SliceStack, got {type(stack).__name__}")
+    ed = opts.ed_frame if opts.ed_frame is not None else (stack.ed_frame or 0)
+    if not 0 <= ed < stack.n_frames:
+        raise InputError(f"end-diastolic frame {ed} is outside 0..{stack.n_frames - 1}")
+    normalized = [np.asarray(s.images, np.float32) / np.float32(robust_scale(s.images)) for s in stack.slices]
+    axis = locate_long_axis(
+        stack, normalized, ed_frame=ed, roi_mm=opts.roi_mm, min_radius_mm=opts.min_lv_radius_mm,
+        max_radius_mm=opts.max_lv_radius_mm, line_tolerance_mm=opts.line_tolerance_mm,
+    )
+    angles = np.arange(opts.n_angles) * (2 * np.pi / opts.n_angles)
+    results: list[SliceSegmentation] = []
+    for i in range(len(stack)):
+        if progress is not None and i > 0:
+            progress(i, len(stack))
+        sl = stack.slices[i]
+        shape = sl.shape
+        empty = np.zeros((sl.n_frames,) + shape, np.uint8)
+        if not axis.found[i]:
+            results.append(SliceSegmentation(sl.slice_id, "skipped", "no LV blood pool on the long axis",
+                                             empty, [{} for _ in range(sl.n_frames)], [""] * sl.n_frames))
+            continue
+        work, reason = _segment_slice(sl, normalized[i], axis.centres[i], axis.radii[i], ed, opts)
+        if work is None:
+            results.append(SliceSegmentation(sl.slice_id, "skipped", reason, empty,
+                                             [{} for _ in range(sl.n_frames)], [""] * sl.n_frames))
+            continue
+        px = float(np.mean(sl.pixel_spacing))
+        contours, labels, notes = [], empty, list(work.notes)
+        for f in range(sl.n_frames):
+            c, lab, note = frame_contours(work.lv[f], work.rv_masks[f], angles, shape, px_mm=px, opts=opts,
+                                          image=work.smoothed[f])
+            contours.append(c)
+            labels[f] = lab
+            if note and not notes[f]:
+                notes[f] = note
+        results.append(SliceSegmentation(sl.slice_id, "ok", "", labels, contours, notes))
+    if progress is not None:
+        progress(len(stack), len(stack))
+    _check_enough(stack, results, opts.min_slices)
+    return Segmentation(stack, results, "opencv")
+
+
+def _check_enough(stack: SliceStack, results: Sequence[SliceSegmentation], min_slices: int) -> None:
+    ok = [r for r in results if r.ok]
+    if len(ok) < min_slices:
+        bad = "; ".join(f"slice {r.slice_id}: {r.reason}" for r in results if not r.ok) or "none skipped"
+        raise InputError(
+            f"patient {stack.patient_id}: only {len(ok)} of {len(results)} slices could be segmented "
+            f"(at least {min_slices} needed); skipped {bad}"
+        )
+
+
+def segmentation_from_labels(
+    stack: SliceStack,
+    labels: Sequence[ArrayLike],
+    *,
+    options: SegmentOptions | None = None,
+) -> Segmentation:
+    """Contours from given ACDC label maps (``--method labels``).
+
+    Parameters
+    ----------
+    stack : SliceStack
+    labels : sequence of array_like, one per slice, shape (F, rows, cols)
+        0 background, 1 RV cavity, 2 LV myocardium, 3 LV cavity; a frame
+        without labels (all zero) gets no contours.
+    options : SegmentOptions, optional
+        Only the RV/septum split parameters and ``min_slices`` are used.
+    """
+    opts = options or SegmentOptions()
+    if len(labels) != len(stack):
+        raise InputError(f"{len(labels)} label volumes for {len(stack)} slices")
+    angles = np.arange(opts.n_angles) * (2 * np.pi / opts.n_angles)
+    results = []
+    for sl, lab in zip(stack.slices, labels):
+        lab = np.asarray(lab)
+        if lab.shape != (sl.n_frames,) + sl.shape:
+            raise InputError(f"slice {sl.slice_id}: labels have shape {lab.shape}, expected {(sl.n_frames,) + sl.shape}")
+        if not np.isin(lab, [0, 1, 2, 3]).all():
+            raise InputError(f"slice {sl.slice_id}: labels must be 0, 1, 2 or 3 (ACDC codes)")
+        px = float(np.mean(sl.pixel_spacing))
+        contours, notes = [], []
+        for f in range(sl.n_frames):
+            lv = _lv_from_labels(lab[f], angles)
+            rv = (lab[f] == LABEL_RV).astype(np.uint8) if lv is not None and (lab[f] == LABEL_RV).any() else None
+            c, _, note = frame_contours(lv, rv, angles, sl.shape, px_mm=px, opts=opts)
+            contours.append(c)
+            notes.append(note if lv is not None else "no LV labels")
+        status = "ok" if any(contours) else "skipped"
+        results.append(SliceSegmentation(sl.slice_id, status, "" if status == "ok" else "no LV labels in any frame",
+                                         lab.astype(np.uint8), contours, notes))
+    _check_enough(stack, results, opts.min_slices)
+    return Segmentation(stack, results, "labels")
+
+
+def _lv_from_labels(lab: NDArray, angles) -> LvFrame | None:
+    cav = lab == LABEL_LV
+    epi = (lab == LABEL_LV) | (lab == LABEL_MYO)
+    if cav.sum() == 0 or epi.sum() == 0:
+        return None
+    epi = ndimage.binary_fill_holes(epi)
+    o_endo = mask_outline(cav)
+    o_epi = mask_outline(epi)
+    if o_endo is None or o_epi is None:
+        return None
+    centre = o_endo.mean(axis=0)
+    endo = points_to_polar(o_endo, centre, angles)
+    epi_r = np.maximum(points_to_polar(o_epi, centre, angles), endo + 0.5)
+    return LvFrame(centre, endo, epi_r, 1.0, 0.0, np.ones(len(angles), bool), float(cav.sum()))
+
+
+# --------------------------------------------------------------------------- guide points
+
+
+def guide_point_records(segmentation: Segmentation) -> list[SliceContour]:
+    """The contours of a segmentation as biv-me guide-point records (patient mm).
+
+    Kinds map to biv-me types by :data:`GP_CONTOUR_TYPES`; the LV epicardium
+    written is the part off the septum (``lv_epicardium_free``), the septum
+    being given by ``SAX_RV_SEPTUM``, as biv-me does.
+
+    Returns
+    -------
+    list of SliceContour
+        Ordered by frame, then slice, then contour type.
+    """
+    out: list[SliceContour] = []
+    order = list(GP_CONTOUR_TYPES)
+    n_f = segmentation.stack.n_frames
+    for f in range(n_f):
+        for s in segmentation.slices:
+            sl = segmentation.stack.by_id(s.slice_id)
+            d = s.contours[f]
+            for kind in order:
+                pts = d.get(kind)
+                if pts is None or len(pts) == 0:
+                    continue
+                out.append(SliceContour(f, s.slice_id, GP_CONTOUR_TYPES[kind], sl.pixel_to_patient(pts)))
+    return out
+
+
+#: biv-me contour types read back by :func:`segmentation_from_guidepoints`.
+_GP_TO_KIND = {v: k for k, v in GP_CONTOUR_TYPES.items()}
+
+
+def segmentation_from_guidepoints(
+    stack: SliceStack, records: Iterable[SliceContour], *, min_slices: int = 1
+) -> Segmentation:
+    """A segmentation made of given biv-me contours (``--method guidepoints``).
+
+    The contours of the stack's slices are projected to pixel coordinates;
+    label maps are drawn from them: LV cavity inside SAX_LV_ENDOCARDIAL,
+    myocardium inside the epicardium (SAX_LV_EPICARDIAL closed by
+    SAX_RV_SEPTUM where biv-me leaves the septum out), RV cavity inside
+    SAX_RV_FREEWALL + SAX_RV_SEPTUM. Records of other slices (long axis) are
+    ignored here.
+    """
+    ids = {s.slice_id for s in stack.slices}
+    per: dict[tuple[int, int], dict[str, list[NDArray[np.float64]]]] = {}
+    for r in records:
+        if r.slice_id not in ids or r.kind not in _GP_TO_KIND or not 0 <= r.frame < stack.n_frames:
+            continue
+        sl = stack.by_id(r.slice_id)
+        per.setdefault((r.slice_id, r.frame), {}).setdefault(_GP_TO_KIND[r.kind], []).append(sl.patient_to_pixel(r.points))
+    results = []
+    for sl in stack.slices:
+        labels = np.zeros((sl.n_frames,) + sl.shape, np.uint8)
+        contours: list[dict[str, NDArray[np.float64]]] = []
+        notes = []
+        for f in range(sl.n_frames):
+            d = {k: np.vstack(v) for k, v in per.get((sl.slice_id, f), {}).items()}
+            c = dict(d)
+            if "lv_endocardium" in d:
+                c["lv_endocardium"] = d["lv_endocardium"]
+            if "rv_freewall" in d:
+                rv = np.vstack([d["rv_freewall"], d.get("rv_septum", np.zeros((0, 2)))])
+                c["rv_endocardium"] = rv
+                labels[f][fill_polygon(sl.shape, rv) > 0] = LABEL_RV
+            if "lv_epicardium_free" in d:
+                epi = d["lv_epicardium_free"]
+                if "rv_septum" in d:
+                    epi = _close_with(epi, d["rv_septum"])
+                c["lv_epicardium"] = epi
+                labels[f][fill_polygon(sl.shape, epi) > 0] = LABEL_MYO
+            if "lv_endocardium" in d:
+                labels[f][fill_polygon(sl.shape, d["lv_endocardium"]) > 0] = LABEL_LV
+            contours.append(c)
+            notes.append("" if c else "no contours")
+        status = "ok" if any(contours) else "skipped"
+        results.append(SliceSegmentation(sl.slice_id, status, "" if status == "ok" else "no guide points on this slice",
+                                         labels, contours, notes))
+    _check_enough(stack, results, min_slices)
+    return Segmentation(stack, results, "guidepoints")
+
+
+def _close_with(arc: NDArray[np.float64], other: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Join an open arc with another open arc into one closed polygon (the order that jumps least)."""
+    fwd = np.linalg.norm(arc[-1] - other[0]) + np.linalg.norm(other[-1] - arc[0])
+    rev = np.linalg.norm(arc[-1] - other[-1]) + np.linalg.norm(other[0] - arc[0])
+    return np.vstack([arc, other if fwd <= rev else other[::-1]])
+
+
+def reference_from_guidepoints(stack: SliceStack, records: Iterable[SliceContour]) -> dict:
+    """biv-me short-axis guide points as reference contours for :mod:`heartsteer.imaging.metrics`.
+
+    Returns ``{(slice_id, frame, kind): (n, 2) pixel points}`` with kinds
+    ``lv_endocardium`` (SAX_LV_ENDOCARDIAL), ``lv_epicardium``
+    (SAX_LV_EPICARDIAL, often open: biv-me leaves the septum to the RV
+    septum contour) and ``rv_endocardium`` (SAX_RV_FREEWALL joined with
+    SAX_RV_SEPTUM when both exist), for the slices of ``stack``.
+    """
+    from heartsteer.imaging.metrics import join_open_arcs
+
+    ids = {s.slice_id for s in stack.slices}
+    parts: dict[tuple[int, int], dict[str, list[NDArray[np.float64]]]] = {}
+    for r in records:
+        if r.slice_id in ids:
+            parts.setdefault((r.slice_id, r.frame), {}).setdefault(r.kind, []).append(
+                stack.by_id(r.slice_id).patient_to_pixel(r.points)
+            )
+    out = {}
+    for (sid, f), d in parts.items():
+        if "SAX_LV_ENDOCARDIAL" in d:
+            out[(sid, f, "lv_endocardium")] = np.vstack(d["SAX_LV_ENDOCARDIAL"])
+        if "SAX_LV_EPICARDIAL" in d:
+            out[(sid, f, "lv_epicardium")] = np.vstack(d["SAX_LV_EPICARDIAL"])
+        if "SAX_RV_FREEWALL" in d:
+            fw = np.vstack(d["SAX_RV_FREEWALL"])
+            out[(sid, f, "rv_endocardium")] = (
+                join_open_arcs(fw, np.vstack(d["SAX_RV_SEPTUM"])) if "SAX_RV_SEPTUM" in d else fw
+            )
+    return out
+
+
+def produced_contours(segmentation: Segmentation) -> tuple[dict, dict]:
+    """Our closed contours and LV centres keyed like :func:`reference_from_guidepoints`."""
+    produced, centres = {}, {}
+    for sid, f, kind, pts in segmentation.iter_contours():
+        if kind in ("lv_endocardium", "lv_epicardium", "rv_endocardium"):
+            produced[(sid, f, kind)] = pts
+        if kind == "lv_endocardium":
+            centres[(sid, f)] = pts.mean(axis=0)
+    return produced, centres

@@ -1,0 +1,77 @@
+"""Segmentation of the real cine study against biv-me's reference contours.
+
+``bivme-patient1`` (see ``../shared/data/README.md``): six short-axis slices
+(ids 1 … 6, base → apex), 25 frames. Every slice and frame where the reference
+has a contour is compared (:func:`heartsteer.imaging.metrics.compare_with_reference`):
+the symmetric mean distance averages the distance from the reference points
+to our contour and from our points (within an open reference's angular
+extent: biv-me's LV epicardium leaves out the septum) to the reference.
+
+Targets (acceptance criteria): LV endocardium ≤ 2.0 mm, LV epicardium
+≤ 2.5 mm, RV endocardium ≤ 3.0 mm, each with ≥ 90 % of the reference
+contours covered, for both contour conventions: ``edge`` (the default,
+contours on the tissue boundaries) and ``bivme`` (on the myocardium's
+outermost pixels, as the reference is drawn).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heartsteer.imaging import metrics
+from heartsteer.imaging.segment import SegmentOptions, produced_contours, reference_from_guidepoints, segment_stack
+
+pytestmark = pytest.mark.realdata
+
+TARGET_MM = {"lv_endocardium": 2.0, "lv_epicardium": 2.5, "rv_endocardium": 3.0}
+MIN_COVERAGE = 0.90
+
+
+@pytest.fixture(scope="module")
+def study(data_dir):
+    folder = data_dir / "bivme-patient1"
+    if not (folder / "dicom").is_dir() or not (folder / "guidepoints").is_dir():
+        pytest.skip(f"{folder} lacks dicom/ or guidepoints/")
+    from heartsteer.io import dicom, gpfile
+
+    stack = dicom.read(folder / "dicom", patient_id="bivme-patient1")
+    records = gpfile.read_gpfiles(folder / "guidepoints")
+    return stack, reference_from_guidepoints(stack, records)
+
+
+@pytest.fixture(scope="module", params=["edge", "bivme"])
+def result(request, study):
+    stack, ref = study
+    seg = segment_stack(stack, options=SegmentOptions(contour_convention=request.param))
+    produced, centres = produced_contours(seg)
+    spacing = {s.slice_id: tuple(s.pixel_spacing) for s in stack.slices}
+    res = metrics.compare_with_reference(ref, produced, spacing=spacing, centres=centres)
+    return request.param, seg, ref, produced, metrics.summarize_comparison(ref, produced, res)
+
+
+@pytest.mark.parametrize("kind", list(TARGET_MM))
+def test_contour_distance_and_coverage(result, kind):
+    convention, seg, ref, produced, summary = result
+    s = summary[kind]
+    per_slice = {k: round(v["symmetric_mm"], 2) for k, v in s["per_slice"].items() if v["symmetric_mm"] is not None}
+    assert s["coverage"] >= MIN_COVERAGE, f"{convention} {kind}: coverage {s['coverage']:.3f}"
+    assert s["symmetric_mm"] <= TARGET_MM[kind], f"{convention} {kind}: {s['symmetric_mm']:.2f} mm; per slice {per_slice}"
+
+
+def test_no_ventricles_invented_at_the_valves(result):
+    convention, seg, ref, produced, summary = result
+    # Se11 (id 1) lies at the valves: no ventricle contours in any frame
+    assert not any(seg.by_id(1).contours), convention
+    # Se1 (id 2) has none in the reference around end-systole (frames 7 … 12): neither may we
+    ref_frames = {k[1] for k in ref if k[0] == 2}
+    empty = [f for f in range(seg.stack.n_frames) if f not in ref_frames]
+    assert empty, "the reference has contours in every frame of slice 2"
+    assert all(not seg.by_id(2).contours[f] for f in empty), [f for f in empty if seg.by_id(2).contours[f]]
+
+
+def test_every_contour_is_closed_and_sampled_per_pixel(result):
+    convention, seg, ref, produced, summary = result
+    for (sid, f, kind), pts in produced.items():
+        steps = np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)
+        assert 0.8 < np.median(steps) < 1.2, (sid, f, kind)
