@@ -133,47 +133,14 @@ def _check_guidepoints(stack, records, infos, folder: Path) -> None:
 
 
 def _write_labels(stack, path: Path, labels) -> None:
-    """labels.nii.gz through the NIfTI writer; slices a little off its regular grid (DICOM
-    positions rounded to 1e-3 mm) get the first slice's frame and the mean slice step."""
+    """labels.nii.gz on the stack's least-squares slice grid; real stacks are a little
+    uneven (up to a few tenths of a mm), which a label volume can bear."""
     from heartsteer.io import nifti
 
     try:
-        nifti.write_label_volume(stack, path, labels)
-        return
+        nifti.write_label_volume(stack, path, labels, grid_tolerance=0.5)
     except ValueError as exc:
-        reason = str(exc)
-    import nibabel as nib
-    import numpy as np
-
-    from heartsteer.io._atomic import atomic_path
-
-    s0 = stack.slices[0]
-    n = len(stack)
-    step = (stack.slices[-1].position - s0.position) / (n - 1) if n > 1 else s0.normal * (s0.thickness or 1.0)
-    off = max(float(np.abs(s.position - (s0.position + k * step)).max()) for k, s in enumerate(stack.slices))
-    a = np.eye(4)
-    a[:3, 0] = s0.col_direction * s0.pixel_spacing[0]
-    a[:3, 1] = s0.row_direction * s0.pixel_spacing[1]
-    a[:3, 2] = step
-    a[:3, 3] = s0.position
-    a[:2, :] *= -1  # LPS -> RAS
-    img = nib.Nifti1Image(np.transpose(labels, (2, 3, 0, 1)).astype(np.uint8), a)
-    img.set_sform(a, code=1)
-    img.set_qform(a, code=1)
-    img.header.set_xyzt_units("mm", "msec")
-    ft = s0.frame_times
-    img.header.set_zooms((*img.header.get_zooms()[:3], float(np.diff(ft).mean() * 1000.0) if len(ft) > 1 else 0.0))
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(_gz(img))
-    if off > 0.1:
-        print(f"heartsteer segment: slices are up to {off:.2f} mm off a regular grid; "
-              "labels.nii.gz uses their mean step", file=sys.stderr)
-
-
-def _gz(img) -> bytes:
-    import gzip
-
-    return gzip.compress(img.to_bytes(), compresslevel=6, mtime=0)
+        print(f"heartsteer segment: labels.nii.gz not written: {exc}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -277,7 +277,7 @@ def read_labels(
 # ---------------------------------------------------------------- writer
 
 
-def _stack_affine_lps(slices: list[Slice]) -> NDArray[np.float64]:
+def _stack_affine_lps(slices: list[Slice], grid_tolerance: float = 0.01) -> NDArray[np.float64]:
     s0 = slices[0]
     for s in slices[1:]:
         if s.shape != s0.shape:
@@ -292,7 +292,7 @@ def _stack_affine_lps(slices: list[Slice]) -> NDArray[np.float64]:
         step, origin = np.polyfit(k, pos, 1)
         for kk, s in enumerate(slices):
             off = np.abs(s.position - (origin + kk * step)).max()
-            if off > 0.01:
+            if off > grid_tolerance:
                 raise ValueError(f"NIfTI needs evenly spaced slices: slice {s.slice_id} is {off:.3g} mm off the grid")
     else:
         step = s0.normal * (s0.thickness or 1.0)
@@ -413,7 +413,8 @@ def write(
 
 
 def write_label_volume(
-    stack: SliceStack, path: str | os.PathLike[str], labels: NDArray[np.integer]
+    stack: SliceStack, path: str | os.PathLike[str], labels: NDArray[np.integer], *,
+    grid_tolerance: float = 0.01,
 ) -> Path:
     """Write all label maps of a stack as one 4-D NIfTI (atomically).
 
@@ -425,6 +426,10 @@ def write_label_volume(
         ``.nii.gz`` file.
     labels : ndarray of shape (slices, frames, rows, cols)
         ACDC codes 0 ... 3.
+    grid_tolerance : float, mm
+        How far a slice may sit from the least-squares regular slice grid that
+        the NIfTI affine describes (scanner positions are rounded; a segmented
+        real stack may be a little uneven).
 
     Returns
     -------
@@ -444,7 +449,7 @@ def write_label_volume(
         raise ValueError(f"labels have shape {lab.shape}, expected (slices, frames, rows, cols) = {expected}")
     if lab.size and (lab.min() < 0 or lab.max() > 3):
         raise ValueError("labels must be ACDC codes 0 ... 3")
-    a_ras = _to_ras(_stack_affine_lps(list(stack.slices)))
+    a_ras = _to_ras(_stack_affine_lps(list(stack.slices), grid_tolerance))
     img = nib.Nifti1Image(np.transpose(lab, (2, 3, 0, 1)).astype(np.uint8), a_ras)
     img.set_sform(a_ras, code=1)
     img.set_qform(a_ras, code=1)
