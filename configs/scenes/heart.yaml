@@ -13,7 +13,8 @@ simulation:
   drag: 5.0         # 1/s, the surrounding tissue and blood
   output_dt: 0.01
 anchors:
-  stiffness: 2.0e5  # g/s^2: the base ring is held near its rest position
+  stiffness: 2.0e4  # g/s^2 per base node: the base ring is held near its rest position
+  damping_ratio: 0.5  # of the critical damping of the lightest base node
 heartbeat:
   enabled: true
   period: 0.8       # s

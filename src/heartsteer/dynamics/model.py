@@ -195,7 +195,8 @@ def build_model(
     anchor_stiffness : float, g/s²
         Stiffness of the springs tying ``mesh.anchors`` to their rest positions.
     anchor_damping_ratio : float
-        Anchor damping as a fraction of critical (per anchored node).
+        Anchor damping as a fraction of the critical damping of the lightest
+        anchored node.
     activation, activation_strain
         Heartbeat a(t) and each spring's fractional rest-length change at a = 1.
     """
@@ -251,7 +252,9 @@ def build_model(
     anchors = np.asarray(mesh.anchors, np.int64)
     a_damp = 0.0
     if len(anchors) and anchor_stiffness > 0:
-        a_damp = anchor_damping_ratio * 2.0 * np.sqrt(anchor_stiffness * float(np.median(m[anchors])))
+        # Critical damping of the lightest anchored node: heavier ones are a little
+        # under-damped, but no node is over-damped (which would cap an explicit step).
+        a_damp = anchor_damping_ratio * 2.0 * np.sqrt(anchor_stiffness * float(np.min(m[anchors])))
     return Model(
         rest_points=np.ascontiguousarray(mesh.points, float),
         cells=np.asarray(mesh.cells, np.int64),
