@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay, cKDTree
 
-from heartsteer.mesh import NodeLabel, SpringKind, cavity_volume, generic_heart, heart_surfaces
+from heartsteer.mesh import (
+    MYOCARDIUM_DENSITY,
+    NodeLabel,
+    SpringKind,
+    boundary_faces,
+    cavity_volume,
+    generic_heart,
+    heart_surfaces,
+    lumped_masses,
+)
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +52,7 @@ def test_default_size_and_types(heart):
     assert heart.name == "heart" and not heart.fixed.any()
 
 
-@pytest.mark.parametrize("resolution", [0.5, 1.0, 3.0])
+@pytest.mark.parametrize("resolution", [0.5, 1.0, 3.0, 10.0])
 def test_no_inverted_tetrahedra_and_a_conforming_mesh(resolution):
     mesh = generic_heart(resolution=resolution)
     vol = _volumes(mesh.points, mesh.cells)
@@ -52,8 +61,120 @@ def test_no_inverted_tetrahedra_and_a_conforming_mesh(resolution):
     faces = np.sort(mesh.cells[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
     _, counts = np.unique(faces, axis=0, return_counts=True)
     assert counts.max() == 2
+    # no overlaps: the boundary encloses exactly the sum of the tetrahedra
+    bfaces, _ = boundary_faces(mesh.points, mesh.cells)
+    q = mesh.points[bfaces] - mesh.points.mean(axis=0)
+    enclosed = np.einsum("ij,ij->i", q[:, 0], np.cross(q[:, 1], q[:, 2])).sum() / 6
+    assert enclosed == pytest.approx(vol.sum(), rel=1e-9)
     # every node is used by a cell
     assert np.array_equal(np.unique(mesh.cells), np.arange(mesh.n_nodes))
+
+
+def _quality(points, tets):
+    """6 sqrt(2) V / l_rms³: 1 for a regular tetrahedron, 0.66 for the Kuhn tetrahedra of a
+    cube, about 0.25 for those of a 4 x 4 x 1 box."""
+    p = points[tets]
+    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    l2 = np.mean([np.sum((p[:, i] - p[:, j]) ** 2, axis=1) for i, j in pairs], axis=0)
+    return 6 * np.sqrt(2) * _volumes(points, tets) / l2**1.5
+
+
+def _outside_lv(points):
+    """Nodes outside the default LV epicardial spheroid (the RV free wall and its junction)."""
+    focal = np.sqrt(58.0**2 - 26.0**2)
+    a, c = 36.0, np.hypot(focal, 36.0)
+    return (points[:, 0] ** 2 + points[:, 1] ** 2) / a**2 + (points[:, 2] - c) ** 2 / c**2 > 1 + 1e-9
+
+
+@pytest.mark.parametrize("resolution", [0.5, 1.0, 3.0])
+def test_tetrahedra_are_well_shaped(resolution):
+    # no slivers at the apex, at the RV insertion lines or anywhere (the old structured
+    # grid had 0.04 at the apex and RV quality 0.15 median)
+    mesh = generic_heart(resolution=resolution)
+    q = _quality(mesh.points, mesh.cells)
+    assert q.min() >= 0.25
+    assert np.median(q) >= 0.45
+
+
+def test_rv_tetrahedra_are_no_flatter_than_lv_tetrahedra(heart):
+    q = _quality(heart.points, heart.cells)
+    rv = _outside_lv(heart.points)[heart.cells].any(axis=1)
+    assert 0.1 < rv.mean() < 0.5
+    assert np.median(q[rv]) >= 0.9 * np.median(q[~rv])
+    assert np.percentile(q[rv], 5) >= 0.9 * np.percentile(q[~rv], 5)
+
+
+def test_apex_is_a_regular_vertex(heart):
+    # every LV endocardial node, the apex included, has 5-7 neighbours in its layer:
+    # no pole with a fan of slivers, no ring where the columns halve
+    s = heart.springs[heart.spring_kind == SpringKind.STRUCTURAL]
+    degree = np.bincount(s.ravel(), minlength=heart.n_nodes)
+    endo = heart.node_labels == NodeLabel.LV_ENDO
+    assert degree[endo].min() >= 5 and degree[endo].max() <= 7
+    axis = np.flatnonzero(np.hypot(heart.points[:, 0], heart.points[:, 1]) < 1e-9)
+    assert sorted(heart.layer[axis]) == [0, 1, 2, 3]  # one apex node per layer
+    assert set(degree[axis]) <= {5, 6, 7}
+
+
+def test_spring_lengths_are_near_uniform(heart):
+    p = heart.points
+    length = np.linalg.norm(p[heart.springs[:, 1]] - p[heart.springs[:, 0]], axis=1)
+    # the shortest springs cross the 5 mm apical wall (3 intervals); nothing shorter
+    assert length.min() >= 1.5
+    # the LV wall's 4 layers are 3.3 mm apart, the RV's 2 are 4.5 mm apart
+    transmural = heart.spring_kind == SpringKind.TRANSMURAL
+    assert np.median(length[transmural]) == pytest.approx(3.3, abs=0.2)
+    # edges (all but the two-ring bending springs) spread less than 4x from the 1st to
+    # the 99th percentile; all springs less than 13x end to end (the old grid: 11x, 41x)
+    edges = length[heart.spring_kind != SpringKind.BENDING]
+    assert np.percentile(edges, 99) / np.percentile(edges, 1) < 4.0
+    assert length.max() / length.min() < 13.0
+    # in-wall edges of the RV are as long as the LV's
+    rv = _outside_lv(p)[heart.springs].all(axis=1) & (heart.spring_kind == SpringKind.STRUCTURAL)
+    lv = ~_outside_lv(p)[heart.springs].any(axis=1) & (heart.spring_kind == SpringKind.STRUCTURAL)
+    assert np.median(length[rv]) == pytest.approx(np.median(length[lv]), rel=0.2)
+
+
+@pytest.mark.parametrize("resolution", [0.5, 1.0, 3.0])
+def test_node_masses_spread_little(resolution):
+    # A surface node of any tetrahedral mesh has half the lumped volume of an interior one
+    # and a rim node a quarter; the rest of the spread is the thin apex, the small
+    # endocardium and the RV junction (three walls meet there). The old grid:
+    # 21-41x end to end, 9-9.3x from the 1st to the 99th percentile off the base.
+    mesh = generic_heart(resolution=resolution)
+    mass = lumped_masses(mesh.points, mesh.cells, density=MYOCARDIUM_DENSITY)
+    assert mass.max() / mass.min() < 15.0
+    free = mass[mesh.node_labels != NodeLabel.BASE]  # the base is anchored
+    assert np.percentile(free, 99) / np.percentile(free, 1) < 5.0
+
+
+def test_rv_layers_can_be_chosen():
+    mesh = generic_heart(rv_layers=3)
+    assert mesh.n_nodes > generic_heart().n_nodes
+    assert _volumes(mesh.points, mesh.cells).min() > 0
+    rv = _outside_lv(mesh.points)
+    assert set(np.unique(mesh.layer[rv])) == {0, 2, 3}  # RV layers take the nearest LV layer index
+    assert np.all(mesh.layer[mesh.node_labels == NodeLabel.EPI] == 3)
+
+
+@pytest.mark.parametrize("dt", [2e-3, 1e-2])
+def test_no_tetrahedron_inverts_in_a_beat(dt):
+    """Two beats of the default pilot: every tetrahedron keeps more than 20 % of its rest
+    volume at every step (about 45 % here; the old structured grid inverted tetrahedra
+    next to the apex at every step size, and at the RV insertions at 10 ms)."""
+    from dataclasses import replace
+
+    from heartsteer.config import load_config
+    from heartsteer.dynamics import simulate
+    from heartsteer.scenes import build_scene
+
+    config = load_config(scene="heart")
+    scene = build_scene(config)
+    solver = replace(scene.solver, check_inversion_every=0)
+    traj = simulate(scene.model, dt=dt, duration=2 * config["heartbeat"]["period"], solver=solver)
+    rest = _volumes(scene.mesh.points, scene.mesh.cells)
+    ratio = min(float((_volumes(q, scene.mesh.cells) / rest).min()) for q in traj.positions)
+    assert ratio > 0.2, ratio
 
 
 def test_node_count_scales_with_resolution():
@@ -135,7 +256,10 @@ def test_realistic_adult_dimensions(heart, surfaces):
     assert (p[np.unique(surfaces["rv_endo"]), 0] > 0).mean() > 0.95
 
 
-@pytest.mark.parametrize("bad", [{"resolution": 0.0}, {"layers": 1}, {"length": 200.0}, {"lv_wall": -1.0}])
+@pytest.mark.parametrize(
+    "bad",
+    [{"resolution": 0.0}, {"layers": 1}, {"rv_layers": 1}, {"rv_layers": 2.5}, {"length": 200.0}, {"lv_wall": -1.0}],
+)
 def test_bad_parameters(bad):
     from heartsteer.errors import InputError
 
