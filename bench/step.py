@@ -71,8 +71,10 @@ def main() -> None:
     scaling = []
     for size in args.sizes:
         _, sc = heart_scene(size / BASE_NODES)
-        steps = max(30, int(args.steps * min(1.0, BASE_NODES / size)))
-        scaling.append(time_steps(sc, dt=args.dt, steps=steps, warmup=10))
+        steps = max(40, int(args.steps * min(1.0, BASE_NODES / size)))
+        # Early systole (activation rising from 0.04 to 0.5): the finest meshes
+        # invert elements later in systole (see the issue notes), not here.
+        scaling.append(time_steps(sc, dt=args.dt, steps=steps, warmup=10, t0=0.05))
     n = np.log([r["nodes"] for r in scaling])
     t = np.log([r["ms_per_step"] for r in scaling])
     slope = float(np.polyfit(n, t, 1)[0])
