@@ -1,0 +1,160 @@
+"""The control nodes' response to their forces within one step: Γ = ∂q_C/∂f.
+
+Within a step the engine's scheme is linear in the control force
+(:mod:`heartsteer.control._stepper`): forces f (P, 3) on the control nodes, spread
+by W, move the nodes by ``a² A⁻¹ W f``; restricted to the control nodes that is
+``Γ f`` with the (3P × 3P) matrix Γ = a² Pᵀ A⁻¹ W. The step's response is local
+(A ≈ M + b K decays within a few springs), so nodes couple only through nearby
+patches: Γ is sparse. It is probed with graph colouring: nodes closer than twice
+the coupling radius get different colours, and one CG solve per colour and axis
+(all nodes of a colour pushed at once) gives every block Γ_{c'c} with c' within
+the coupling radius of its source c; blocks farther apart are taken as zero.
+
+Solving ``Γ_AA f_A = d_A`` for the active nodes (a sparse LU, kept while the
+active set is unchanged) gives the forces that move every active node by ``d``
+at once, neighbours' pushes included; a block-diagonal model instead makes
+neighbouring control nodes fight each other (their corrections add up and the
+feedback loop can go unstable).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.linalg import splu
+
+from heartsteer.control.spread import geodesic_distances
+
+_F = NDArray[np.float64]
+
+
+def greedy_colouring(conflict: sp.csr_matrix) -> NDArray[np.int64]:
+    """Colours of the vertices of a graph so that no edge joins two of one colour."""
+    n = conflict.shape[0]
+    order = np.argsort(-np.diff(conflict.indptr), kind="stable")
+    colour = np.full(n, -1, np.int64)
+    for v in order:
+        nb = conflict.indices[conflict.indptr[v]:conflict.indptr[v + 1]]
+        used = set(colour[nb][colour[nb] >= 0].tolist())
+        c = 0
+        while c in used:
+            c += 1
+        colour[v] = c
+    return colour
+
+
+class CoupledResponse:
+    """Γ among the control nodes of a window group, probed and factorized.
+
+    Parameters
+    ----------
+    model : Model
+    nodes : ndarray of shape (P,)
+        Control node of each path (a node may repeat across paths that are never
+        active together).
+    spread : sparse (n, P)
+        Force spread of each path.
+    radius : float or ndarray of shape (P,)
+        Reach of each node's response, mm (geodesic; its spread patch plus the few
+        springs over which a step's response decays): the block between two nodes is
+        zero unless they are closer than the sum of their reaches.
+    mode : ``"calibrated"`` or ``"mass"``
+        ``mass`` is eq. 16 of the paper: Γ = a²/m_c on the diagonal, no coupling.
+    """
+
+    def __init__(self, model, nodes: NDArray[np.int64], spread, radius: float, mode: str = "calibrated") -> None:
+        self.model, self.nodes, self.spread, self.mode = model, np.asarray(nodes, np.int64), spread, mode
+        P = len(self.nodes)
+        self.P = P
+        self.blocks: _F | None = None      # (P, 3, 3) diagonal blocks
+        self.diag_inverse: _F | None = None
+        self.matrix: sp.csr_matrix | None = None
+        self.a = None
+        self._lu = {}
+        if mode == "mass" or P == 0:
+            self.pairs = (np.arange(P), np.arange(P))
+            self.colour = np.zeros(P, np.int64)
+            return
+        reach = np.broadcast_to(np.asarray(radius, float), (P,))
+        uniq, first, inv = np.unique(self.nodes, return_index=True, return_inverse=True)
+        limit = 2.0 * float(reach.max())
+        d = geodesic_distances(model, uniq, limit).tocsc()[:, uniq].tocsr()   # (U, U)
+        d = d[inv][:, inv].tocoo()                                            # (P, P)
+        same = self.nodes[d.row] == self.nodes[d.col]
+        pair_reach = reach[d.row] + reach[d.col]
+        near = (d.data <= pair_reach) & ~(same & (d.row != d.col))
+        self.pairs = (d.row[near], d.col[near])            # (receiver, source)
+        # Two sources may share a probe if no node is within reach of both.
+        clash = d.data <= pair_reach + 2.0 * float(reach.max())
+        conflict = sp.csr_matrix((np.ones(int(clash.sum())), (d.row[clash], d.col[clash])), shape=(P, P))
+        conflict = conflict - sp.diags(conflict.diagonal())
+        # Paths on one node are never active together; they may share a colour only if
+        # nothing else conflicts, so give them distinct colours like any conflict.
+        self.colour = greedy_colouring(conflict.tocsr())
+
+    @property
+    def n_probes(self) -> int:
+        return 0 if self.mode == "mass" else 3 * (int(self.colour.max()) + 1 if self.P else 0)
+
+    def probe(self, stepper, *, rtol: float = 1e-3) -> None:
+        """Measure Γ on the stepper's last predicted step (3 solves per colour)."""
+        P, a = self.P, stepper.a
+        self.a = a
+        self._lu = {}
+        if self.mode == "mass":
+            g = a * a / self.model.mass[self.nodes]
+            self.blocks = g[:, None, None] * np.eye(3)[None]
+            self.diag_inverse = (1.0 / g)[:, None, None] * np.eye(3)[None]
+            rows = np.repeat(np.arange(3 * P), 1)
+            self.matrix = sp.csr_matrix((np.repeat(g, 3), (rows, rows)), shape=(3 * P, 3 * P))
+            return
+        recv, src = self.pairs
+        vals = np.zeros((len(recv), 3, 3))
+        x = np.zeros((self.model.n_nodes, 3))
+        for colour in range(int(self.colour.max()) + 1):
+            members = self.colour == colour
+            sel = members[src]
+            for axis in range(3):
+                f = np.zeros((P, 3))
+                f[members, axis] = 1.0
+                x[:] = 0.0
+                stepper.respond(np.asarray(self.spread @ f), x, rtol=rtol, atol=0.0, position_tol=0.0)
+                vals[sel, :, axis] = a * x[self.nodes[recv[sel]]]
+        r = (3 * recv[:, None, None] + np.arange(3)[None, :, None]) * np.ones((1, 1, 3), np.int64)
+        c = (3 * src[:, None, None] + np.arange(3)[None, None, :]) * np.ones((1, 3, 1), np.int64)
+        self.matrix = sp.csr_matrix((vals.ravel(), (r.ravel(), c.ravel())), shape=(3 * P, 3 * P))
+        diag = recv == src
+        self.blocks = np.zeros((P, 3, 3))
+        self.blocks[recv[diag]] = vals[diag]
+        self.diag_inverse = np.linalg.inv(self.blocks)
+
+    def rescale(self, a: float) -> None:
+        """Scale Γ by (a / a_probe)² when the step's ``a`` changes (first step to BDF2)."""
+        if self.a is not None and a != self.a:
+            s = (a / self.a) ** 2
+            self.matrix = self.matrix * s
+            self.blocks = self.blocks * s
+            self.diag_inverse = self.diag_inverse / s
+            self.a = a
+            self._lu = {}
+
+    def solve(self, active: NDArray[np.int64], d: _F) -> _F:
+        """Forces (A, 3) on the active paths that move them by ``d`` (A, 3) together."""
+        if self.mode == "mass" or len(active) == 1:
+            return np.einsum("pij,pj->pi", self.diag_inverse[active], d)
+        key = active.tobytes()
+        lu = self._lu.get(key)
+        if lu is None:
+            idx = (3 * active[:, None] + np.arange(3)[None]).ravel()
+            sub = self.matrix[idx][:, idx].tocsc()
+            lu = splu(sub)
+            if len(self._lu) > 8:
+                self._lu.clear()
+            self._lu[key] = lu
+        return lu.solve(np.ascontiguousarray(d, float).ravel()).reshape(-1, 3)
+
+    def apply(self, active: NDArray[np.int64], f: _F) -> _F:
+        """Γ_AA f: the predicted displacements of the active nodes for forces ``f``."""
+        idx = (3 * active[:, None] + np.arange(3)[None]).ravel()
+        return (self.matrix[idx][:, idx] @ f.ravel()).reshape(-1, 3)

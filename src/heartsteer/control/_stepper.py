@@ -1,0 +1,162 @@
+"""One integrator step split into the uncontrolled prediction and the exact response
+to a control force.
+
+Within a step the engine's implicit schemes are linear in the control force:
+BDF2 (and its backward-Euler first step) linearizes once, so the step solves
+
+    A Δv = rhs₀ + a u,        q_{n+1} = (4 q_n - q_{n-1})/3 + a v_{n+1}
+
+with A = M - a ∂F/∂v - b ∂F/∂q independent of u (a = 2h/3, b = 4h²/9; backward
+Euler a = h, b = h²). Hence, exactly,
+
+    v_{n+1} = v̂_{n+1} + δ,   q_{n+1} = q̂_{n+1} + a δ,   A δ = a u,
+
+where (q̂, v̂) is the uncontrolled step: u moves q_{n+1} by a² A⁻¹ u (eq. 16's
+c h² M⁻¹ with c = 4/9, and the true A in place of M). :meth:`ResponseStepper.predict`
+runs the engine's own step with no control (so q̂ is bit-for-bit the engine's), which
+leaves A (its spring blocks, diagonal and block-Jacobi preconditioner) in the
+integrator's workspace; :meth:`ResponseStepper.respond` then solves A δ = a u by the
+engine's preconditioned CG on that same matrix, warm started. Its stopping
+tolerance is the engine's ``rtol`` times |rhs₀| (absolute), so the combined
+solution Δv̂ + δ has a residual within the engine's own tolerance of the system
+``A Δv = rhs₀ + a u`` that the engine solves when it is given u directly: replaying
+the stored forces reproduces the controlled run to solver tolerance. Because u is
+small against the step's other forces and changes little from step to step, the
+warm-started solve usually takes a few CG iterations.
+
+The explicit baseline (symplectic Euler) is handled too: there δ = h M⁻¹ u and a = h.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from heartsteer.dynamics import _kernels as K
+from heartsteer.dynamics.integrators import BDF2, Integrator, SolverOptions, make_integrator
+from heartsteer.dynamics.model import Control, Model, State
+
+_F = NDArray[np.float64]
+
+_PCG_ARGS = K.pcg.py_func.__code__.co_argcount
+
+
+def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work) -> int:
+    """The engine's CG (:func:`heartsteer.dynamics._kernels.pcg`) on a stored matrix.
+
+    ``ztol`` is the engine's per-node preconditioned-residual test (0 disables it);
+    it is dropped for an engine whose kernel has no such test."""
+    if _PCG_ARGS == 14:
+        it, _ = K.pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work)
+    else:
+        it, _ = K.pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, maxiter, work)
+    return int(it)
+
+
+class ResponseStepper:
+    """The engine's integrator, with the control force's effect added exactly after the fact.
+
+    Parameters
+    ----------
+    model : Model
+    integrator : str or Integrator
+        ``"bdf2"`` (default), ``"backward_euler"``, ``"symplectic_euler"`` or a ready one.
+    solver : SolverOptions, optional
+    """
+
+    def __init__(self, model: Model, integrator: str | Integrator = "bdf2",
+                 solver: SolverOptions | None = None) -> None:
+        self.model = model
+        self.integ = integrator if isinstance(integrator, Integrator) else make_integrator(integrator, model, solver)
+        self.implicit = isinstance(self.integ, BDF2)
+        self.options = self.integ.options
+        n = model.n_nodes
+        self.free = ~model.fixed
+        self._has_fixed = bool(model.fixed.any())
+        self._work = np.zeros((4, n, 3))
+        self._b = np.zeros((n, 3))
+        self._inv_mass = 1.0 / model.mass
+        #: ``a`` of the last predicted step: q moves by ``a δ``.
+        self.a = 0.0
+        self.dt = 0.0
+        self.rhs_norm = 0.0
+        #: CG iterations of the engine's solves and of the response solves, summed.
+        self.engine_iterations = 0
+        self.response_iterations = 0
+        self.response_solves = 0
+
+    @property
+    def name(self) -> str:
+        return self.integ.name
+
+    def a_for(self, state: State, dt: float) -> float:
+        """``a`` of the step from ``state``: 2h/3 for BDF2, h for its first step and the others."""
+        if self.implicit and not self.integ.first_order and state.step > 0:
+            return 2.0 * dt / 3.0
+        return float(dt)
+
+    def predict(self, state: State, dt: float) -> State:
+        """The uncontrolled step from ``state`` (left unchanged) as a new State."""
+        return self.step(state, dt, None)
+
+    def step(self, state: State, dt: float, forces: _F | None = None) -> State:
+        """The engine's step from ``state`` (left unchanged) with control ``forces``, as a new State.
+
+        Afterwards the workspace holds the step's matrix A (for :meth:`respond`)."""
+        out = State(state.t, state.q, state.v, state.q, state.v, state.step)
+        self.integ.step(self.model, state, out, dt, None if forces is None else Control(forces))
+        self.engine_iterations += self.integ.last_iterations
+        h = float(dt)
+        self.dt = h
+        if self.implicit:
+            bdf2 = not self.integ.first_order and state.step > 0
+            self.a = 2.0 * h / 3.0 if bdf2 else h
+            self.rhs_norm = float(np.sqrt(np.einsum("ij,ij->", self.integ.ws.rhs, self.integ.ws.rhs)))
+        else:
+            self.a = h
+        return out
+
+    def respond(self, forces: _F, x: _F, *, rtol: float | None = None, atol: float | None = None,
+                position_tol: float | None = None) -> int:
+        """Solve ``A δ = a u`` for the last predicted step into ``x`` (warm start on entry).
+
+        ``forces`` is u, (n, 3) µN; rows of fixed nodes are ignored. The default
+        tolerance is the engine's: ``|r| <= max(rtol |a u|, rtol |rhs₀|, atol)``, or
+        its position test (``a max_i |(P r)_i| <= position_tol``). Returns the CG iterations.
+        """
+        if not self.implicit:
+            np.multiply(forces, (self.dt * self._inv_mass)[:, None], out=x)
+            if self._has_fixed:
+                x[self.model.fixed] = 0.0
+            return 0
+        opts = self.options
+        rtol = opts.rtol if rtol is None else rtol
+        atol = max(opts.atol, opts.rtol * self.rhs_norm) if atol is None else atol
+        ptol = getattr(opts, "position_tol", 0.0) if position_tol is None else position_tol
+        b = self._b
+        np.multiply(forces, self.a, out=b)
+        if self._has_fixed:
+            b[self.model.fixed] = 0.0
+            x[self.model.fixed] = 0.0
+        ws, m = self.integ.ws, self.model
+        it = pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free, ws.dinv,
+                 b, x, float(rtol), float(atol), float(ptol) / self.a, opts.max_iterations, self._work)
+        self.response_iterations += int(it)
+        self.response_solves += 1
+        return int(it)
+
+    def apply(self, predicted: State, x: _F) -> State:
+        """Add the response ``x`` (δ of :meth:`respond`) to the predicted state, in place."""
+        predicted.v += x
+        predicted.q += self.a * x
+        return predicted
+
+    def check(self, state: State) -> None:
+        """The engine's divergence check (NaN, speed, inverted elements) on a state."""
+        self.integ._check(state)
+
+    def system(self) -> dict[str, _F]:
+        """Copies of the last step's matrix A (spring blocks, diagonal, preconditioner)."""
+        ws = self.integ.ws
+        return {"diag": ws.diag.copy(), "alpha": ws.alpha.copy(), "beta": ws.beta.copy(),
+                "normal": ws.normal.copy(), "dinv": ws.dinv.copy()}

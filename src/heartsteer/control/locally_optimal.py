@@ -1,0 +1,809 @@
+"""The locally optimal controller of Jeon & Choi (ARCHITECTURE §8), and the driver
+that runs a controlled simulation with it (or with the adjoint or naive baselines).
+
+For a path (control node c, target q_d due at step T + N):
+
+1. **Window.** From the edit (α rule or explicit) or the image frame time; windows
+   that start inside an earlier one are merged (:func:`~heartsteer.control.targets.plan_windows`).
+2. **Radius vectors** ``R_i = L (q^pilot_{i+1} - q^pilot_i)`` with the pilot's step of
+   node c (in-plane part for slice targets). ``length_ratio.mode: window`` fixes the
+   paper's ``L = δ |q_0 - q_d| / |q_0 - q^pilot_N|`` at the window start; ``step``
+   (default) re-evaluates the same ratio every step, remaining distance over the
+   pilot's remaining displacement, so the node arrives at the window end (feedback)
+   and keeps the pilot's pattern when the pilot meanders; ``path`` uses the
+   remaining path length instead. Guards: the displacement is at least
+   ``loop_guard`` × the remaining path; L grows at most ``max_growth``-fold over the
+   window; a pilot that barely moves (path < ``static_guard`` × distance) gets a
+   uniform step profile.
+3. **Candidates** ``q_θ = q_i + Rot(θ) R_i``, θ in ``[-Θ_i, Θ_i]`` (K samples plus
+   the exact angle toward the target, clamped), rotating in the plane of R_i and
+   ``q_d - q_i``. Θ_i grows linearly from ``start_deg`` over ``ramp`` of the window
+   to Θ_max = min(``max_deg``, ``max_factor`` × the turn the drag needs), the turn
+   being the angle between the pilot's remaining displacement and the direction to
+   the target (at the start, or now if larger): the node turns at a steady rate,
+   which keeps the sideways force even (close to the minimum effort).
+4. **Force of a candidate** ``u_θ = G⁻¹ (q_θ - q̂_{i+1})`` with q̂ the uncontrolled
+   step and G the response ``∂q_{i+1}/∂u``. Eq. 16 is ``G = c h² / m`` (``response:
+   mass``; c = 4/9 for BDF2, 1 for its first, backward-Euler step). ``calibrated``
+   (default) uses the step's own matrix: Γ = a² Pᵀ A⁻¹ W among all control nodes
+   (:mod:`heartsteer.control._response`), probed at each window start (and again when
+   the response drifts); θ minimizes ``J = β w |q_θ - q_d|² + γ |u_θ|²`` node by node
+   with the node's own block of Γ, then the forces that move *all* active nodes onto
+   their chosen candidates together are solved from Γ (neighbouring control nodes
+   would otherwise fight each other); ``|u|`` is clamped to F_max.
+5. **The step** (``step: exact``, default): the engine takes the uncontrolled step
+   (q̂ exactly), the force's effect is added by a second solve on the same matrix
+   (:mod:`heartsteer.control._stepper`), and a node that misses its candidate by more
+   than ``correction_tolerance`` gets up to ``step_corrections`` re-solves (and
+   ``landing_corrections`` at its last step). ``step: predict`` estimates q̂ from the
+   last step and lets the engine take one step with the force (cheaper, no in-step
+   correction).
+6. **Target set D** (ball, or in-plane cylinder: slice targets only count and only
+   steer the in-plane error; the through-plane motion is left to the dynamics). If a
+   path misses D, its Θ_max, max_factor and δ are widened and the group is re-run, at
+   most ``retries.max`` times; the attempt with the fewest misses (then the smallest
+   total error) is kept, and misses are reported with ``reached = false`` and their
+   error (a window that diverges on a retry is dropped; on the first try the
+   DivergenceError is raised).
+7. **Spread**: the force of node c is applied as ``W[:, c] f`` (§8.7), the radius
+   limited to half the distance to the nearest other control node.
+8. **Exactness**: the force stored is the force applied; in exact mode the step is
+   the engine's step plus the exact linear response to the force (to the engine's
+   solver tolerance), in predict mode it is the engine's step with the force.
+
+Everything is vectorized over the paths of a group (numpy arrays over paths ×
+candidates; one sparse product spreads all forces; one sparse LU solve gives all
+forces; one CG solve gives the response of the whole mesh to all of them).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from heartsteer.control._response import CoupledResponse
+from heartsteer.control._stepper import ResponseStepper
+from heartsteer.control.options import ControlOptions
+from heartsteer.control.spread import median_edge_length, neighbour_limited_radii, spread_matrix
+from heartsteer.control.targets import PilotMotion, TargetSet, WindowGroup, plan_windows
+from heartsteer.dynamics.integrators import Integrator, SolverOptions
+from heartsteer.dynamics.model import Model, State
+from heartsteer.errors import DivergenceError, InputError
+
+_F = NDArray[np.float64]
+
+#: dtype of ``/control/targets`` (same as :data:`heartsteer.io.hdf5.TARGET_DTYPE`).
+TARGET_DTYPE = np.dtype([
+    ("node", np.int64), ("time", np.float64), ("target", np.float64, (3,)),
+    ("frame", np.int64), ("slice", np.int64), ("weight", np.float64),
+    ("reached", np.bool_), ("error_mm", np.float64),
+])
+
+
+@dataclass(eq=False)
+class ControlledRun:
+    """A controlled simulation.
+
+    Attributes
+    ----------
+    time : ndarray of shape (T,), s
+    steps : ndarray of shape (T,), int64
+        Step index of each sample (every controlled step is stored).
+    positions, velocities : ndarray of shape (T, n, 3), mm, mm/s
+    forces : ndarray of shape (T, n, 3), µN
+        The control force applied over the step that ends at each sample; steps
+        that are not stored had no control force.
+    targets : TargetSet
+        The paths, with their (possibly merged) window starts.
+    reached : ndarray of shape (P,), bool
+    error_mm : ndarray of shape (P,), mm
+        Distance to the target at its due step (in-plane for slice targets).
+    final_positions : ndarray of shape (P, 3), mm
+        Position of each control node at its due step.
+    effort : dict
+        ``sum_u2_h`` (Σ over steps and nodes of |u|² h, µN² s) and ``max_u`` (µN),
+        over every step.
+    dt : float
+    integrator, method : str
+    wall_time_s : float
+        Seconds spent in the run (set-up of the controller included, I/O excluded).
+    attempts : list of int
+        Attempts (1 + retries) used by each window group.
+    cg_iterations : ndarray of shape (steps,), int32
+        Engine CG iterations of every step.
+    response_iterations : int
+        CG iterations of the response solves (probes, responses, corrections), summed.
+    info : dict
+        Method-specific figures (e.g. the adjoint's iterations).
+    """
+
+    time: _F
+    steps: NDArray[np.int64]
+    positions: _F
+    velocities: _F
+    forces: _F
+    targets: TargetSet
+    reached: NDArray[np.bool_]
+    error_mm: _F
+    final_positions: _F
+    effort: dict
+    dt: float
+    integrator: str
+    method: str
+    wall_time_s: float
+    attempts: list = field(default_factory=list)
+    cg_iterations: NDArray[np.int32] = field(default_factory=lambda: np.zeros(0, np.int32))
+    response_iterations: int = 0
+    info: dict = field(default_factory=dict)
+
+    def target_table(self, t0: float = 0.0) -> NDArray:
+        """The ``/control/targets`` table (:data:`TARGET_DTYPE`), one row per path."""
+        ts = self.targets
+        table = np.zeros(len(ts), TARGET_DTYPE)
+        table["node"] = ts.node
+        table["time"] = t0 + ts.end * self.dt
+        table["target"] = ts.target
+        table["frame"] = ts.frame
+        table["slice"] = ts.slice
+        table["weight"] = ts.weight
+        table["reached"] = self.reached
+        table["error_mm"] = self.error_mm
+        return table
+
+    def step_forces(self, n_steps: int) -> _F:
+        """Force applied in every step 0..n_steps-1, (n_steps, n, 3), from the stored samples."""
+        out = np.zeros((n_steps,) + self.forces.shape[1:])
+        k = self.steps[1:] - 1
+        ok = (k >= 0) & (k < n_steps)
+        out[k[ok]] = self.forces[1:][ok]
+        return out
+
+
+# -- recording --------------------------------------------------------------------
+
+class _Recorder:
+    def __init__(self, keep: NDArray[np.bool_], store_controlled: bool) -> None:
+        self.keep = keep
+        self.store_controlled = store_controlled
+        self.steps: list[int] = []
+        self.t: list[float] = []
+        self.q: list[_F] = []
+        self.v: list[_F] = []
+        self.f: list[_F | None] = []
+
+    def add(self, step: int, state: State, forces: _F | None) -> None:
+        if self.keep[step] or (forces is not None and self.store_controlled):
+            self.steps.append(step)
+            self.t.append(state.t)
+            self.q.append(state.q)
+            self.v.append(state.v)
+            self.f.append(forces)
+
+    def extend(self, other: "_Recorder") -> None:
+        for name in ("steps", "t", "q", "v", "f"):
+            getattr(self, name).extend(getattr(other, name))
+
+    def child(self) -> "_Recorder":
+        return _Recorder(self.keep, self.store_controlled)
+
+
+@dataclass
+class _Effort:
+    sum_u2_h: float = 0.0
+    max_u: float = 0.0
+
+    def add(self, forces: _F, h: float) -> None:
+        sq = np.einsum("ij,ij->i", forces, forces)
+        self.sum_u2_h += float(sq.sum()) * h
+        self.max_u = max(self.max_u, float(np.sqrt(sq.max())) if len(sq) else 0.0)
+
+
+# -- group context ----------------------------------------------------------------
+
+@dataclass(eq=False)
+class _Group:
+    """Everything about one window group that does not depend on the attempt."""
+
+    window: WindowGroup
+    paths: NDArray[np.int64]
+    node: NDArray[np.int64]
+    start: NDArray[np.int64]      # local step of each path's start (0 = group start)
+    end: NDArray[np.int64]        # local step at which each path is due
+    target: _F
+    proj: _F                      # (P, 3, 3)
+    normal: _F                    # (P, 3), zeros for ball targets
+    plane: NDArray[np.bool_]
+    radius: _F
+    weight: _F
+    spread: object                # sparse (n, P)
+    pilot: _F                     # (S + 1, P, 3) pilot positions of the control nodes
+    edge: _F                      # (P,) spring length scale at each control node, mm
+    spread_radius: float          # mm (0: no spread)
+    response: object = None       # CoupledResponse (probed lazily, kept for later groups on the same nodes)
+
+    @property
+    def n_steps(self) -> int:
+        return self.window.end - self.window.start
+
+    @property
+    def n_paths(self) -> int:
+        return len(self.paths)
+
+
+def _node_edge_lengths(model: Model) -> _F:
+    """Mean rest length of the springs at each node, mm."""
+    n = model.n_nodes
+    idx = model.spring_index
+    total = np.bincount(idx.ravel(), weights=np.repeat(model.rest_length, 2), minlength=n)
+    count = np.bincount(idx.ravel(), minlength=n)
+    return np.where(count > 0, total / np.maximum(count, 1), median_edge_length(model))
+
+
+def _make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGroup,
+                options: ControlOptions, edge_lengths: _F, spread_radius: float | None,
+                cache: dict | None = None) -> _Group:
+    p = window.paths
+    ts = targets.select(p)
+    steps = np.arange(window.start, window.end + 1)
+    key = ts.node.tobytes()
+    if cache is not None and key in cache:
+        group = cache[key]
+        return _Group(
+            window=window, paths=p, node=ts.node, start=ts.start - window.start,
+            end=ts.end - window.start, target=ts.target, proj=ts.projectors(), normal=ts.normal,
+            plane=ts.is_plane, radius=ts.radius, weight=ts.weight, spread=group.spread,
+            pilot=pilot.at_steps(ts.node, steps), edge=group.edge, spread_radius=group.spread_radius,
+            response=group.response)
+    radii = None
+    if options.spread and spread_radius:
+        radii = neighbour_limited_radii(model, ts.node, spread_radius, options.spread_neighbour_fraction)
+    group = _Group(
+        window=window, paths=p, node=ts.node, start=ts.start - window.start,
+        end=ts.end - window.start, target=ts.target, proj=ts.projectors(), normal=ts.normal,
+        plane=ts.is_plane,
+        radius=ts.radius, weight=ts.weight,
+        spread=spread_matrix(model, ts.node, radius=radii, falloff=options.spread_falloff,
+                             enabled=options.spread),
+        pilot=pilot.at_steps(ts.node, steps), edge=edge_lengths[ts.node],
+        spread_radius=float(radii.max()) if radii is not None else 0.0)
+    group.response = coupled_response(model, group, options)
+    if cache is not None:
+        if len(cache) > 4:
+            cache.clear()
+        cache[key] = group
+    return group
+
+
+def _mv(mats: _F, vecs: _F) -> _F:
+    """Batched 3×3 matrix-vector products, (P, 3, 3) @ (P, 3)."""
+    return np.einsum("pij,pj->pi", mats, vecs)
+
+
+def coupled_response(model: Model, group: _Group, options: ControlOptions) -> CoupledResponse:
+    """The group's Γ (not yet probed). Each node's reach is its spread patch plus two of its
+    spring lengths (a step's response decays within a few springs)."""
+    if not group.n_paths:
+        return CoupledResponse(model, group.node, group.spread, 0.0, mode=options.response)
+    W = group.spread.tocsc()
+    patch = np.zeros(group.n_paths)
+    for p in range(group.n_paths):
+        members = W.indices[W.indptr[p]:W.indptr[p + 1]]
+        patch[p] = np.max(np.linalg.norm(model.rest_points[members] - model.rest_points[group.node[p]], axis=1)) \
+            if len(members) else 0.0
+    reach = patch + 2.0 * group.edge
+    return CoupledResponse(model, group.node, group.spread, reach, mode=options.response)
+
+
+def probe_response(stepper: ResponseStepper, model: Model, group: _Group,
+                   options: ControlOptions) -> CoupledResponse:
+    """Γ of the group probed on the stepper's last predicted step."""
+    response = coupled_response(model, group, options)
+    response.probe(stepper)
+    return response
+
+
+def _unit_perpendicular(r_hat: _F, normal: _F, plane: NDArray[np.bool_]) -> _F:
+    """A unit vector ⟂ ``r_hat`` (and ⟂ ``normal`` for plane targets, i.e. in the slice plane).
+
+    For a plane target whose ``r_hat`` is the normal itself (or zero), any in-plane unit vector."""
+    out = np.zeros_like(r_hat)
+    for axis in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])):
+        need = np.linalg.norm(out, axis=1) < 0.5
+        if not need.any():
+            break
+        other = np.where(plane[:, None], normal, axis[None])
+        cand = np.cross(other, r_hat)
+        bad = np.linalg.norm(cand, axis=1) < 1e-6
+        cand = np.where((plane & bad)[:, None], np.cross(normal, axis[None]), cand)
+        norm = np.linalg.norm(cand, axis=1)
+        ok = need & (norm > 1e-6)
+        out[ok] = cand[ok] / norm[ok, None]
+    return out
+
+
+def clamp_forces(f: _F, G: _F, *, max_force: float | None, max_shift: _F | None) -> _F:
+    """Scale each force so that ``|f| <= max_force`` and ``|G f| <= max_shift``."""
+    scale = np.ones(len(f))
+    if max_force is not None:
+        norm = np.linalg.norm(f, axis=1)
+        scale = np.minimum(scale, np.where(norm > max_force, max_force / np.maximum(norm, 1e-300), 1.0))
+    if max_shift is not None:
+        shift = np.linalg.norm(_mv(G, f), axis=1)
+        scale = np.minimum(scale, np.where(shift > max_shift, max_shift / np.maximum(shift, 1e-300), 1.0))
+    return f * scale[:, None]
+
+
+# -- the locally optimal controller over one group --------------------------------
+
+@dataclass(eq=False)
+class _Attempt:
+    records: _Recorder
+    state: State
+    end_q: _F
+    effort: _Effort
+    iterations: list
+    error: _F | None = None
+    reached: NDArray[np.bool_] | None = None
+
+    def score(self):
+        return (int(np.sum(~self.reached)), float(np.sum(self.error)))
+
+
+class LocallyOptimal:
+    """The §8 controller for the paths of one window group, vectorized over paths.
+
+    Built per attempt with that attempt's ``theta_max`` (rad), ``delta`` and seek-angle
+    ``factor`` per path. Call :meth:`start_paths` when paths open and :meth:`choose`
+    once per step: it returns each active node's wanted displacement off its free motion.
+    """
+
+    def __init__(self, model: Model, group: _Group, options: ControlOptions,
+                 theta_max: _F, delta: _F, factor: _F | None = None) -> None:
+        self.model, self.g, self.o = model, group, options
+        self.theta_max = theta_max.copy()
+        self.delta = delta
+        self.factor = factor
+        P, S = group.n_paths, group.n_steps
+        self.dp = np.diff(group.pilot, axis=0)                        # (S, P, 3)
+        self.rpar = np.einsum("pij,spj->spi", group.proj, self.dp)    # in-plane pilot steps
+        self.ell = np.linalg.norm(self.rpar, axis=2)                  # (S, P)
+        k = np.arange(S)[:, None]
+        self.mask = (k >= group.start[None]) & (k < group.end[None])
+        self.N = np.maximum(group.end - group.start, 1)
+        self.S_total = np.where(self.mask, self.ell, 0.0).sum(axis=0)
+        self.pilot_end = group.pilot[group.end, np.arange(P)]
+        # Per-path quantities fixed when the path starts (they need q_0).
+        self.D0 = np.zeros(P)
+        self.static = np.zeros(P, bool)
+        self.L_window = np.ones(P)
+        self.ell_eff = np.zeros((S, P))
+        self.s_rem = np.zeros((S + 1, P))   # remaining pilot path Σ ℓ
+        self.L_cap = np.full(P, np.inf)
+        self.turn0 = np.full(P, np.pi)
+        self.chosen = np.zeros((P, 3))
+
+    def start_paths(self, new: NDArray[np.int64], q: _F) -> None:
+        """Fix D0, the step profile and L for paths starting now (``q`` current positions)."""
+        g, o = self.g, self.o
+        q0 = q[g.node[new]]
+        proj = g.proj[new]
+        D0 = np.linalg.norm(_mv(proj, g.target[new] - q0), axis=1)
+        S_tot = self.S_total[new]
+        N = self.N[new]
+        static = S_tot < o.static_guard * D0
+        floor = o.static_guard * np.maximum(S_tot, D0) / N
+        ell = self.ell[:, new]
+        eff = np.where(static[None], (D0 / N)[None], np.maximum(ell, floor[None]))
+        eff = np.where(self.mask[:, new], eff, 0.0)
+        self.ell_eff[:, new] = eff
+        self.s_rem[:-1, new] = np.cumsum(eff[::-1], axis=0)[::-1]
+        disp = np.linalg.norm(_mv(proj, q0 - self.pilot_end[new]), axis=1)
+        denom = np.where(static, eff.sum(axis=0), np.maximum(disp, o.loop_guard * S_tot))
+        self.L_window[new] = np.where(denom > 0, self.delta[new] * D0 / np.where(denom > 0, denom, 1.0), 1.0)
+        self.D0[new] = D0
+        self.static[new] = static
+        L0 = self.delta[new] * D0 / self._denominator(g.start[new], new)
+        self.L_cap[new] = o.max_growth * np.maximum(L0, 1e-12)
+        if self.factor is not None:
+            self.turn0[new] = self._turn(g.start[new], new, q0)
+
+    def _turn(self, k, sel, q_nodes) -> _F:
+        """Angle between the pilot's remaining displacement and the direction to the target."""
+        g = self.g
+        proj = g.proj[sel]
+        pilot_disp = _mv(proj, self.pilot_end[sel] - g.pilot[k, sel])
+        to_target = _mv(proj, g.target[sel] - q_nodes)
+        norm = np.linalg.norm(pilot_disp, axis=1) * np.linalg.norm(to_target, axis=1)
+        cosang = np.einsum("pi,pi->p", pilot_disp, to_target) / np.maximum(norm, 1e-300)
+        turn = np.arccos(np.clip(cosang, -1.0, 1.0))
+        return np.where(self.static[sel] | (norm <= 0), np.pi, turn)
+
+    def _denominator(self, k, sel) -> _F:
+        """The pilot's remaining motion that L maps onto the remaining distance."""
+        rem_path = self.s_rem[k, sel]
+        if self.o.length_mode == "path":
+            den = rem_path
+        else:
+            g = self.g
+            disp = np.linalg.norm(_mv(g.proj[sel], self.pilot_end[sel] - g.pilot[k, sel]), axis=1)
+            den = np.where(self.static[sel], rem_path, np.maximum(disp, self.o.loop_guard * rem_path))
+        return np.where(den > 0, den, np.inf)
+
+    def choose(self, k: int, active: NDArray[np.int64], q: _F, qh: _F, Ginv: _F) -> _F:
+        """Chosen candidates of the active paths at local step ``k``; returns the wanted
+        displacements ``q_θ - q̂`` (len(active), 3).
+
+        ``q`` holds every node's current position, ``qh`` (A, 3) the active nodes'
+        uncontrolled next positions, ``Ginv`` (A, 3, 3) the inverse of each node's own
+        response block (for u_θ in J)."""
+        g, o = self.g, self.o
+        c = g.node[active]
+        qi, qd = q[c], g.target[active]
+        proj, plane = g.proj[active], g.plane[active]
+        e = _mv(proj, qd - qi)
+        dist = np.linalg.norm(e, axis=1)
+        # Radius vector length and direction.
+        rpar = self.rpar[k, active]
+        ell = self.ell[k, active]
+        eff = self.ell_eff[k, active]
+        static = self.static[active]
+        if o.length_mode == "window":
+            L = self.L_window[active]
+        else:
+            L = np.clip(self.delta[active] * dist / self._denominator(k, active), 0.0, self.L_cap[active])
+        R_len = L * eff
+        e_hat = e / np.where(dist > 0, dist, 1.0)[:, None]
+        normal = g.normal[active]
+        use_pilot = (ell > 1e-12 * np.maximum(eff, 1e-300)) & ~static
+        r_hat = np.where(use_pilot[:, None], rpar / np.where(ell > 0, ell, 1.0)[:, None], e_hat)
+        zero_dir = np.linalg.norm(r_hat, axis=1) == 0
+        if zero_dir.any():
+            fallback = _unit_perpendicular(normal[zero_dir], normal[zero_dir], plane[zero_dir])
+            fallback[~plane[zero_dir]] = (1.0, 0.0, 0.0)
+            r_hat[zero_dir] = fallback
+        ecomp = np.einsum("pi,pi->p", e, r_hat)
+        perp = e - ecomp[:, None] * r_hat
+        pn = np.linalg.norm(perp, axis=1)
+        tiny = pn <= 1e-9 * np.maximum(dist, 1e-300)
+        perp_hat = perp / np.where(tiny, 1.0, pn)[:, None]
+        if tiny.any():
+            perp_hat[tiny] = _unit_perpendicular(r_hat[tiny], normal[tiny], plane[tiny])
+        phi = np.arctan2(np.where(tiny, 0.0, pn), ecomp)
+        # Seek-angle range growing over the window.
+        i = k - g.start[active]
+        frac = np.minimum(1.0, (i + 1) / (o.seek_ramp * self.N[active]))
+        t0 = np.deg2rad(o.seek_start_deg)
+        theta_max = self.theta_max[active]
+        if self.factor is not None:
+            # At most `factor` times the turn the drag needs (at the start or now, whichever
+            # is larger: a pilot that curves away from the target widens it).
+            turn = np.maximum(self.turn0[active], self._turn(k, active, qi))
+            theta_max = np.minimum(theta_max, np.maximum(self.factor[active] * turn, max(t0, 1e-5)))
+        theta_i = t0 + (np.maximum(theta_max, t0) - t0) * frac
+        K = o.candidates
+        base = np.linspace(-1.0, 1.0, K) if K > 1 else np.zeros(1)
+        theta = np.concatenate([base[None] * theta_i[:, None],
+                                np.clip(phi, -theta_i, theta_i)[:, None]], axis=1)   # (A, K+1)
+        dirs = (np.cos(theta)[:, :, None] * r_hat[:, None, :]
+                + np.sin(theta)[:, :, None] * perp_hat[:, None, :])
+        # Out of the slice plane the node follows its free motion.
+        free_part = (qh - qi) - _mv(proj, qh - qi)
+        cand = qi[:, None] + R_len[:, None, None] * dirs + free_part[:, None]
+        du = cand - qh[:, None]
+        u = np.einsum("pij,pkj->pki", Ginv, du)
+        miss = np.einsum("pij,pkj->pki", proj, cand - qd[:, None])
+        if o.gamma is not None:
+            gamma = np.full(len(active), o.gamma)
+        else:
+            scale = np.trace(Ginv, axis1=1, axis2=2) / 3.0
+            gamma = o.gamma_relative / np.maximum(scale, 1e-300) ** 2
+        J = (o.beta * g.weight[active])[:, None] * np.einsum("pki,pki->pk", miss, miss) \
+            + gamma[:, None] * np.einsum("pki,pki->pk", u, u)
+        best = np.argmin(J, axis=1)
+        rows = np.arange(len(active))
+        self.chosen[active] = cand[rows, best]
+        return du[rows, best]
+
+    def clamp(self, active: NDArray[np.int64], f: _F, G: _F) -> _F:
+        o = self.o
+        shift = None if o.max_deviation is None else o.max_deviation * self.g.edge[active]
+        return clamp_forces(f, G, max_force=o.max_force, max_shift=shift)
+
+
+def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
+                    state0: State, records: _Recorder, theta_max: _F, delta: _F, factor: _F | None,
+                    h: float) -> _Attempt:
+    ctl = LocallyOptimal(model, group, options, theta_max, delta, factor)
+    response = group.response
+    response.a = None          # probe at the window start (the structure is reused, not the values)
+    state = state0.copy()
+    P, n = group.n_paths, model.n_nodes
+    end_q = np.zeros((P, 3))
+    steering = group.weight > 0
+    x = np.zeros((n, 3))
+    effort = _Effort()
+    k0 = group.window.start
+    due_now = np.flatnonzero(group.end == 0)
+    end_q[due_now] = state.q[group.node[due_now]]
+    iterations = []
+    probes = 0
+    exact = options.step_mode == "exact"
+    dv_control = np.zeros((P, 3))     # velocity the last step's control gave each path's node
+    fresh = False                     # does the workspace hold the previous step's matrix?
+    x_prev = np.zeros((n, 3))
+    extrapolate = False
+    last_probe = 0
+    for k in range(group.n_steps):
+        new = np.flatnonzero(group.start == k)
+        if len(new):
+            ctl.start_paths(new, state.q)
+        active = np.flatnonzero((group.start <= k) & (k < group.end) & steering)
+        a = stepper.a_for(state, h)
+        if exact or (len(active) and response.a is None and not fresh):
+            pred = stepper.predict(state, h)        # q̂ and this step's matrix A
+        else:
+            pred = None
+        if len(active) and response.a is None:
+            response.probe(stepper)
+            probes += 1
+        if response.a is not None:
+            response.rescale(a)
+        forces = None
+        if not len(active):
+            new_state = pred if pred is not None else stepper.step(state, h, None)
+            dv_control[:] = 0.0
+        else:
+            nodes = group.node[active]
+            blocks = response.blocks[active]
+            if pred is not None:
+                qh = pred.q[nodes]
+            else:
+                qh = _free_step(state, nodes, dv_control[active], a, stepper)
+            d = ctl.choose(k, active, state.q, qh, response.diag_inverse[active])
+            f_all = np.zeros((P, 3))
+            f_all[active] = ctl.clamp(active, response.solve(active, d), blocks)
+            forces = np.asarray(group.spread @ f_all)
+            d_norm = np.linalg.norm(d, axis=1)
+            tol = options.correction_tolerance * d_norm + 1e-2 * group.radius[active]
+            if exact:
+                # Warm start: δ extrapolated from the last two steps (forces change smoothly).
+                x_last = x.copy()
+                if extrapolate:
+                    x *= 2.0
+                    x -= x_prev
+                x_prev = x_last
+                extrapolate = True
+                stepper.respond(forces, x)
+                landing = group.end[active] == k + 1
+                rounds = options.step_corrections + (options.landing_corrections if landing.any() else 0)
+                for r in range(rounds):
+                    miss = _mv(group.proj[active], d - a * x[nodes])
+                    need = np.linalg.norm(miss, axis=1) > tol
+                    if r >= options.step_corrections:
+                        need |= landing
+                    if not need.any():
+                        break
+                    miss[~need] = 0.0
+                    f_all[active] = ctl.clamp(active, f_all[active] + response.solve(active, miss), blocks)
+                    forces = np.asarray(group.spread @ f_all)
+                    stepper.respond(forces, x)
+                miss = np.linalg.norm(_mv(group.proj[active], d - a * x[nodes]), axis=1)
+                new_state = stepper.apply(pred, x)
+                stepper.check(new_state)
+            else:
+                new_state = stepper.step(state, h, forces)
+                miss = np.linalg.norm(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]), axis=1)
+            moved = response.apply(active, f_all[active])
+            dv_control[:] = 0.0
+            dv_control[active] = moved / a
+            if np.any(miss > options.reprobe_tolerance * d_norm + 1e-2 * group.radius[active]) and \
+                    (exact or k - last_probe >= _PREDICT_REPROBE_STEPS):
+                response.a = None
+                last_probe = k + 1
+            effort.add(forces, h)
+        iterations.append(stepper.integ.last_iterations)
+        fresh = True
+        state = new_state
+        records.add(k0 + k + 1, state, forces if forces is not None else np.zeros((n, 3)))
+        due = np.flatnonzero(group.end == k + 1)
+        end_q[due] = state.q[group.node[due]]
+    attempt = _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
+    attempt.probes = probes
+    return attempt
+
+
+#: In predict mode a step's miss includes the error of the free-step estimate, so a
+#: drifting response is re-probed at most this often.
+_PREDICT_REPROBE_STEPS = 20
+
+
+def _free_step(state: State, nodes: NDArray[np.int64], dv_control: _F, a: float,
+               stepper: ResponseStepper) -> _F:
+    """Estimate of the uncontrolled next position of ``nodes`` without solving the step.
+
+    The velocity change of the last step, less the part the last control force
+    gave, is taken to repeat (an error of O(h² × jerk)); then the scheme's own
+    position update: BDF2 ``(4 q_n - q_{n-1})/3 + a v_{n+1}``, otherwise ``q_n + h v_{n+1}``.
+    """
+    q, v = state.q[nodes], state.v[nodes]
+    if state.step == 0:
+        return q + a * v
+    dv = v - state.v_prev[nodes] - dv_control
+    v1 = v + dv
+    if stepper.implicit and not stepper.integ.first_order:
+        return (4.0 * q - state.q_prev[nodes]) / 3.0 + a * v1
+    return q + a * v1
+
+
+# -- the driver -------------------------------------------------------------------
+
+def run_control(
+    model: Model,
+    pilot: PilotMotion,
+    targets: TargetSet,
+    options: ControlOptions | None = None,
+    *,
+    integrator: str | Integrator = "bdf2",
+    solver: SolverOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ControlledRun:
+    """Run the controlled simulation over the pilot's time span and step.
+
+    Parameters
+    ----------
+    model : Model
+        The pilot's model (rebuilt from its config).
+    pilot : PilotMotion
+        The pilot trajectory; its first sample is the initial state.
+    targets : TargetSet
+        From :func:`~heartsteer.control.targets.resolve_edits` or
+        :func:`~heartsteer.control.targets.image_targets`.
+    options : ControlOptions, optional
+        ``options.method`` picks the controller: ``locally_optimal``, ``adjoint``
+        (:mod:`heartsteer.control.adjoint`) or ``naive``
+        (:func:`heartsteer.control.metrics.naive_forces`).
+    integrator, solver
+        As for :func:`heartsteer.dynamics.simulate`; the pilot's integrator.
+    progress : callable, optional
+        ``progress(done_steps, total_steps)``.
+
+    Returns
+    -------
+    ControlledRun
+
+    Raises
+    ------
+    InputError
+        If the pilot and the model disagree, or a path is out of range.
+    DivergenceError
+        If the controlled run blows up (first attempt of a window).
+    """
+    from heartsteer.control.options import control_options
+
+    options = control_options() if options is None else options
+    wall0 = _time.perf_counter()
+    if pilot.n_nodes != model.n_nodes:
+        raise InputError(f"the pilot has {pilot.n_nodes} nodes but the model {model.n_nodes}")
+    n_steps = pilot.n_steps
+    if len(targets) and (targets.end.max() > n_steps or targets.start.min() < 0):
+        raise InputError("a target window lies outside the pilot's time span")
+    planned, groups = plan_windows(targets)
+    stepper = ResponseStepper(model, integrator, solver)
+    h = pilot.dt
+    keep = np.zeros(n_steps + 1, bool)
+    if options.output_dt is None:
+        ks = pilot.sample_steps()
+        keep[ks[(ks >= 0) & (ks <= n_steps)]] = True
+    else:
+        stride = max(1, int(np.floor(options.output_dt / h + 1e-9)))
+        keep[::stride] = True
+    keep[0] = keep[n_steps] = True
+    records = _Recorder(keep, store_controlled=options.output_dt is None)
+    state = State.at_rest(model, t=pilot.t0, q=pilot.positions[0], v=pilot.velocities[0])
+    records.add(0, state, np.zeros((model.n_nodes, 3)))
+    edges = _node_edge_lengths(model)
+    spread_radius = options.spread_radius
+    if options.spread and spread_radius is None:
+        spread_radius = options.spread_radius_edges * median_edge_length(model)
+    P = len(planned)
+    error = np.zeros(P)
+    final = np.zeros((P, 3))
+    effort = _Effort()
+    attempts: list[int] = []
+    iters = np.zeros(n_steps, np.int32)
+    info: dict = {"groups": len(groups), "adjoint_iterations": 0, "adjoint_evaluations": 0}
+    cache: dict = {}
+    k = 0
+
+    def advance(to: int) -> None:
+        nonlocal k
+        while k < to:
+            stepper.integ.step(model, state, state, h)
+            iters[k] = stepper.integ.last_iterations
+            k += 1
+            records.add(k, state, None)
+            if progress is not None:
+                progress(k, n_steps)
+
+    info["group_s"] = []
+    for window in groups:
+        advance(window.start)
+        g0 = _time.perf_counter()
+        group = _make_group(model, pilot, planned, window, options, edges, spread_radius, cache)
+        if options.method == "adjoint":
+            from heartsteer.control.adjoint import run_adjoint_group
+
+            best, extra = run_adjoint_group(stepper, model, group, options, state, records.child(), h)
+            info["adjoint_iterations"] += extra["iterations"]
+            info["adjoint_evaluations"] += extra["evaluations"]
+            info.setdefault("adjoint_groups", []).append(extra)
+            n_attempts = 1
+        elif options.method == "naive":
+            from heartsteer.control.metrics import run_naive_group
+
+            best = run_naive_group(stepper, model, group, options, state, records.child(), h)
+            n_attempts = 1
+        else:
+            best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h)
+        records.extend(best.records)
+        state = best.state
+        error[window.paths] = best.error
+        final[window.paths] = best.end_q
+        effort.sum_u2_h += best.effort.sum_u2_h
+        effort.max_u = max(effort.max_u, best.effort.max_u)
+        iters[window.start:window.end] = best.iterations[:window.end - window.start]
+        attempts.append(n_attempts)
+        info["group_s"].append(_time.perf_counter() - g0)
+        k = window.end
+        if progress is not None:
+            progress(k, n_steps)
+    advance(n_steps)
+    wall = _time.perf_counter() - wall0
+    reached = error <= planned.radius
+    f = [np.zeros((model.n_nodes, 3)) if x is None else x for x in records.f]
+    return ControlledRun(
+        time=np.asarray(records.t), steps=np.asarray(records.steps, np.int64),
+        positions=np.asarray(records.q), velocities=np.asarray(records.v), forces=np.asarray(f),
+        targets=planned, reached=reached, error_mm=error, final_positions=final,
+        effort={"sum_u2_h": effort.sum_u2_h, "max_u": effort.max_u}, dt=h,
+        integrator=stepper.name, method=options.method, wall_time_s=wall, attempts=attempts,
+        cg_iterations=iters, response_iterations=stepper.response_iterations, info=info)
+
+
+def finish_attempt(attempt: _Attempt, group: _Group) -> _Attempt:
+    attempt.error = np.linalg.norm(_mv(group.proj, attempt.end_q - group.target), axis=1)
+    attempt.reached = attempt.error <= group.radius
+    return attempt
+
+
+def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state: State,
+                  records: _Recorder, h: float) -> tuple[_Attempt, int]:
+    theta_max = np.full(group.n_paths, np.deg2rad(options.seek_max_deg))
+    delta = np.full(group.n_paths, options.delta)
+    factor = None if options.seek_max_factor is None else np.full(group.n_paths, options.seek_max_factor)
+    best = None
+    n = 0
+    for attempt in range(options.max_retries + 1):
+        try:
+            result = _run_lo_attempt(stepper, model, group, options, state, records.child(), theta_max, delta,
+                                     factor, h)
+        except DivergenceError:
+            if best is None:
+                raise
+            break
+        n += 1
+        finish_attempt(result, group)
+        if best is None or result.score() < best.score():
+            best = result
+        miss = ~result.reached & (group.weight > 0)
+        if not miss.any():
+            break
+        theta_max = np.where(miss, np.minimum(np.pi, theta_max + np.deg2rad(options.retry_angle_deg)), theta_max)
+        delta = np.where(miss, delta * options.retry_length_factor, delta)
+        if factor is not None:
+            factor = np.where(miss, factor * options.retry_factor_increase, factor)
+    return best, n

@@ -1,0 +1,353 @@
+"""Options of the control stage: the ``control:`` section of a scene or patient config.
+
+:data:`CONTROL_SCHEMA` (JSON-Schema 2020-12) gives every key a ``description`` and
+a ``default``; :func:`control_options` validates a section (a plain dict, as read
+from YAML by the CLI), fills the defaults and returns a frozen
+:class:`ControlOptions`. Errors name the key: ``config key control.seek_angle.max_deg: ...``.
+
+Symbols are those of ARCHITECTURE §8: window ``N = ceil(alpha |q_c - q_d| / h)``,
+radius vectors ``R_i = L (q^pilot_{i+1} - q^pilot_i)``, ``K`` seek-angle candidates in
+``[-Θ_i, Θ_i]``, cost ``J = β |q_θ - q_d|² + γ |u_θ|²``, force clamp ``F_max``, target
+set radius ``r_D``.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from heartsteer.errors import ConfigError
+
+
+def _num(default, description, *, minimum=None, exclusive_minimum=None, maximum=None,
+         nullable=False, integer=False):
+    s: dict[str, Any] = {"type": (["integer", "null"] if integer else ["number", "null"]) if nullable
+                         else ("integer" if integer else "number"),
+                         "default": default, "description": description}
+    if minimum is not None:
+        s["minimum"] = minimum
+    if exclusive_minimum is not None:
+        s["exclusiveMinimum"] = exclusive_minimum
+    if maximum is not None:
+        s["maximum"] = maximum
+    return s
+
+
+def _group(description: str, properties: dict) -> dict:
+    return {"type": "object", "additionalProperties": False, "description": description,
+            "default": {k: v["default"] for k, v in properties.items()}, "properties": properties}
+
+
+_WINDOW = {
+    "alpha": _num(0.01, "alpha of the window rule N = ceil(alpha |q_c - q_d| / h), s per mm of "
+                  "drag: a dragged target without an explicit `window` gets alpha times its "
+                  "distance (the offset length for `offset` targets).", exclusive_minimum=0),
+    "min_steps": _num(10, "Shortest window, steps: a drag never gets fewer steps than this.",
+                      minimum=1, integer=True),
+    "image_window": _num(None, "Image (slice) targets: window length, s, ending at the frame "
+                         "time. null: from the node's previous target (or the run start).",
+                         exclusive_minimum=0, nullable=True),
+}
+
+_LENGTH = {
+    "delta": _num(1.0, "delta of L = delta |q_0 - q_d| / |q_0 - q^pilot_N|: >1 makes the node "
+                  "cover its distance sooner than the pilot's timing says.", exclusive_minimum=0),
+    "mode": {"enum": ["step", "window", "path"], "default": "step",
+             "description": "window: L fixed at the window start (the paper's formula). step: the "
+                            "same formula re-evaluated every step, remaining distance over the "
+                            "pilot's remaining displacement (feedback: the node arrives on time "
+                            "and keeps the pilot's pattern). path: remaining distance over the "
+                            "pilot's remaining path length (arrives on time going straight; "
+                            "rectifies a meandering pilot)."},
+    "max_growth": _num(4.0, "In step mode, L never exceeds this many times its value at the "
+                       "window start (a node that falls behind is not asked to sprint).",
+                       minimum=1),
+    "loop_guard": _num(0.5, "The pilot displacement in L's denominator is at least this "
+                       "fraction of the pilot's (remaining) path length (a pilot that loops "
+                       "back would otherwise give a huge L).", exclusive_minimum=0, maximum=1),
+    "static_guard": _num(0.05, "If the pilot's path over the window is shorter than this fraction "
+                         "of the drag distance (it barely moves), its step profile is replaced "
+                         "by a uniform one; each step is also at least this fraction of the "
+                         "mean step.", minimum=0, maximum=1),
+}
+
+_SEEK = {
+    "candidates": _num(16, "K: seek-angle samples in [-Θ_i, Θ_i] (the exact angle toward the "
+                       "target, clamped to the range, is always added).", minimum=1, integer=True),
+    "start_deg": _num(0.0, "Θ at the first step of a window, degrees: early steps keep the "
+                      "pilot's direction.", minimum=0, maximum=180),
+    "max_deg": _num(180.0, "Θ_max, degrees: the widest seek angle (reached after `ramp` of the "
+                    "window, unless max_factor gives a smaller one).", exclusive_minimum=0, maximum=180),
+    "ramp": _num(1.0, "Fraction of the window over which Θ grows linearly from start_deg to "
+                 "its maximum.", exclusive_minimum=0, maximum=1),
+    "max_factor": _num(2.0, "A path's Θ_max is at most this many times the turn the drag needs: "
+                       "the angle, at the window start, between the pilot's displacement over "
+                       "the window and the direction to the target. With ramp 1 the node then "
+                       "turns at a steady rate (a near-constant sideways acceleration, whose "
+                       "effort is close to the minimum). null: max_deg for every path.",
+                       exclusive_minimum=0, nullable=True),
+}
+
+_RETRIES = {
+    "max": _num(3, "Retries of a window whose targets were not all reached (0: none).",
+                minimum=0, integer=True),
+    "angle_increase_deg": _num(30.0, "Θ_max grows by this much per retry (capped at 180).",
+                               minimum=0),
+    "factor_increase": _num(1.5, "seek_angle.max_factor is multiplied by this per retry.",
+                            minimum=1),
+    "length_factor": _num(1.25, "delta (hence L) is multiplied by this per retry.", minimum=1),
+}
+
+_SPREAD = {
+    "enabled": {"type": "boolean", "default": True,
+                "description": "Spread each control node's force over its neighbours (§8.7)."},
+    "radius": _num(None, "Spread radius, mm (geodesic along the springs, rest lengths). "
+                   "null: radius_edges times the median structural spring length.",
+                   exclusive_minimum=0, nullable=True),
+    "radius_edges": _num(3.0, "Spread radius in structural spring lengths when radius is null.",
+                         exclusive_minimum=0),
+    "neighbour_fraction": _num(0.5, "A node's spread radius is at most this fraction of the "
+                               "(geodesic) distance to the nearest other control node of its "
+                               "window group, so that patches do not overlap (overlapping "
+                               "patches make the nodes' forces nearly interchangeable and the "
+                               "coupled solve for them ill-conditioned).", exclusive_minimum=0),
+    "falloff": {"enum": ["cosine", "linear", "gaussian", "uniform"], "default": "cosine",
+                "description": "Weight w(x), x = distance / radius in [0, 1]: cosine "
+                               "(1 + cos pi x)/2, linear 1 - x, gaussian exp(-4.5 x^2), uniform 1. "
+                               "Weights are normalized so the total force is kept."},
+}
+
+_ADJOINT = {
+    "objective": {"enum": ["terminal", "running"], "default": "terminal",
+                  "description": "terminal: sum over paths of target_weight |e_N|²/r_D² plus "
+                                 "effort_weight times the effort Σ h|u|² over its point-mass "
+                                 "minimum 3 m² D² / W³ (the minimum-effort way into D). running: "
+                                 "the locally optimal J summed over every step of the window."},
+    "target_weight": _num(1.0, "Weight of the squared terminal error in units of r_D².",
+                          exclusive_minimum=0),
+    "effort_weight": _num(0.1, "Weight of the effort relative to its point-mass minimum.",
+                          minimum=0),
+    "max_iterations": _num(200, "L-BFGS-B iteration cap.", minimum=1, integer=True),
+    "ftol": _num(2.220446049250313e-09, "L-BFGS-B relative reduction of J at which it stops "
+                 "(scipy's default).", exclusive_minimum=0),
+    "gtol": _num(1e-05, "L-BFGS-B projected-gradient tolerance (scipy's default), scaled forces.",
+                 exclusive_minimum=0),
+    "memory": _num(10, "L-BFGS-B corrections kept (scipy's default).", minimum=1, integer=True),
+}
+
+_NAIVE = {
+    "stiffness": _num(None, "Naive baseline spring, g/s^2. null: m_eff (2 pi / W)^2 per target.",
+                      exclusive_minimum=0, nullable=True),
+    "damping_ratio": _num(1.0, "Naive baseline damping as a fraction of critical (m_eff).",
+                          minimum=0),
+}
+
+_PROPERTIES = {
+    "method": {"enum": ["locally_optimal", "adjoint", "naive"], "default": "locally_optimal",
+               "description": "locally_optimal: the gradient-free controller of §8. adjoint: the "
+                              "L-BFGS-B baseline over all forces of each window. naive: a spring "
+                              "pulling each node straight at its target."},
+    "radius": _num(0.5, "r_D, mm: a target is reached when the node ends within this distance "
+                   "(in-plane distance for slice targets). Per-target `radius` overrides it.",
+                   exclusive_minimum=0),
+    "window": _group("Window of each target.", _WINDOW),
+    "length_ratio": _group("The L ratio that scales the pilot's steps into radius vectors.",
+                           _LENGTH),
+    "seek_angle": _group("Seek-angle candidates rotating R_i toward the target.", _SEEK),
+    "beta": _num(1.0, "β, 1/mm²: weight of the squared distance to the target in J.", minimum=0),
+    "gamma": _num(None, "γ, (mm/µN)²: weight of |u|² in J. null: gamma_relative (a²/m_eff)², "
+                  "i.e. gamma_relative times the squared deviation from the free motion.",
+                  minimum=0, nullable=True),
+    "gamma_relative": _num(0.05, "γ relative to (a²/m_eff)² when gamma is null.", minimum=0),
+    "max_force": _num(None, "F_max, µN: clamp on each control node's total force. null: no "
+                      "absolute clamp.", exclusive_minimum=0, nullable=True),
+    "max_deviation": _num(0.5, "Clamp on each control node's force so that it moves the node at "
+                          "most this many of its spring lengths off its free motion per step "
+                          "(a guard against unreachable targets blowing up the run; null: none).",
+                          exclusive_minimum=0, nullable=True),
+    "response": {"enum": ["calibrated", "mass"], "default": "calibrated",
+                 "description": "Response model in u = G⁻¹ (q_θ - q̂) (eq. 16 is G = c h² / m). "
+                                "mass: the node mass, as in the paper. calibrated: G from the "
+                                "step's own matrix (a² A⁻¹, probed at each window start and "
+                                "updated from every step's measured response)."},
+    "step": {"enum": ["predict", "exact"], "default": "exact",
+             "description": "How a controlled step is taken. predict: the force is chosen from an "
+                            "estimate of the uncontrolled step (the last step's velocity change, "
+                            "less the part the last control gave, repeated; error O(h² jerk)) and "
+                            "the engine takes the step with it: one solve per step, as cheap as "
+                            "the pilot. exact: the engine first takes the uncontrolled step, then "
+                            "the force's effect is added exactly by a second solve on the same "
+                            "matrix, with corrections (below) that land every node on its chosen "
+                            "candidate."},
+    "landing_corrections": _num(2, "At a target's last step, re-solve the step's (linear) "
+                                "response this many times so the node lands on its chosen "
+                                "candidate despite the response-model error.", minimum=0,
+                                integer=True),
+    "step_corrections": _num(2, "At most this many such corrections at every controlled step, "
+                             "made only while a node misses its chosen displacement by more "
+                             "than correction_tolerance (neighbouring control nodes and a "
+                             "changing mesh make the probed response drift).", minimum=0,
+                             integer=True),
+    "correction_tolerance": _num(0.1, "Relative miss of a step's chosen displacement that "
+                                 "triggers a correction (misses below 1 % of r_D never do).",
+                                 exclusive_minimum=0),
+    "reprobe_tolerance": _num(0.25, "If a step still misses by more than this (relative) after "
+                              "its corrections, the response is probed again at the next step.",
+                              exclusive_minimum=0),
+    "retries": _group("Bounded retries of windows that missed a target.", _RETRIES),
+    "spread": _group("Spatial spread of each control force (§8.7).", _SPREAD),
+    "adjoint": _group("The adjoint (L-BFGS-B) baseline, method: adjoint.", _ADJOINT),
+    "naive": _group("The naive spring baseline, method: naive.", _NAIVE),
+    "output_dt": _num(None, "Controlled runs store every step with a nonzero control force (so "
+                      "/control/forces replays exactly) plus the pilot's samples; a number "
+                      "stores only every output_dt s instead (the replay is then not exact).",
+                      exclusive_minimum=0, nullable=True),
+}
+
+#: JSON-Schema of the ``control:`` section. Every key has a description and a default.
+CONTROL_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "type": "object",
+    "additionalProperties": False,
+    "description": "Localized optimal control (ARCHITECTURE §8).",
+    "properties": _PROPERTIES,
+}
+
+
+def schema_defaults(schema: dict = CONTROL_SCHEMA) -> dict:
+    """The defaults of every key of ``schema``, as a nested dict."""
+    out = {}
+    for key, sub in schema["properties"].items():
+        out[key] = schema_defaults(sub) if sub.get("type") == "object" else copy.deepcopy(sub["default"])
+    return out
+
+
+@dataclass(frozen=True)
+class ControlOptions:
+    """Every control parameter, flattened; see :data:`CONTROL_SCHEMA` for each meaning."""
+
+    method: str = "locally_optimal"
+    radius: float = 0.5
+    alpha: float = 0.01
+    min_window_steps: int = 10
+    image_window: float | None = None
+    delta: float = 1.0
+    length_mode: str = "step"
+    loop_guard: float = 0.5
+    max_growth: float = 4.0
+    static_guard: float = 0.05
+    candidates: int = 16
+    seek_start_deg: float = 0.0
+    seek_max_deg: float = 180.0
+    seek_ramp: float = 1.0
+    seek_max_factor: float | None = 2.0
+    beta: float = 1.0
+    gamma: float | None = None
+    gamma_relative: float = 0.05
+    max_force: float | None = None
+    max_deviation: float | None = 0.5
+    response: str = "calibrated"
+    step_mode: str = "exact"
+    landing_corrections: int = 2
+    step_corrections: int = 2
+    correction_tolerance: float = 0.1
+    reprobe_tolerance: float = 0.25
+    max_retries: int = 3
+    retry_angle_deg: float = 30.0
+    retry_factor_increase: float = 1.5
+    retry_length_factor: float = 1.25
+    spread: bool = True
+    spread_radius: float | None = None
+    spread_radius_edges: float = 3.0
+    spread_falloff: str = "cosine"
+    spread_neighbour_fraction: float = 0.5
+    adjoint_objective: str = "terminal"
+    adjoint_target_weight: float = 1.0
+    adjoint_effort_weight: float = 0.1
+    adjoint_max_iterations: int = 200
+    adjoint_ftol: float = 2.220446049250313e-09
+    adjoint_gtol: float = 1e-05
+    adjoint_memory: int = 10
+    naive_stiffness: float | None = None
+    naive_damping_ratio: float = 1.0
+    output_dt: float | None = None
+    #: The validated section these options came from (for the output file's config).
+    section: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def replace(self, **changes) -> "ControlOptions":
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+
+#: ControlOptions field -> path in the config section.
+_PATHS = {
+    "method": ("method",), "radius": ("radius",),
+    "alpha": ("window", "alpha"), "min_window_steps": ("window", "min_steps"),
+    "image_window": ("window", "image_window"),
+    "delta": ("length_ratio", "delta"), "length_mode": ("length_ratio", "mode"),
+    "loop_guard": ("length_ratio", "loop_guard"), "max_growth": ("length_ratio", "max_growth"), "static_guard": ("length_ratio", "static_guard"),
+    "candidates": ("seek_angle", "candidates"), "seek_start_deg": ("seek_angle", "start_deg"),
+    "seek_max_deg": ("seek_angle", "max_deg"), "seek_ramp": ("seek_angle", "ramp"),
+    "seek_max_factor": ("seek_angle", "max_factor"),
+    "beta": ("beta",), "gamma": ("gamma",), "gamma_relative": ("gamma_relative",),
+    "max_force": ("max_force",), "max_deviation": ("max_deviation",), "response": ("response",), "step_mode": ("step",),
+    "landing_corrections": ("landing_corrections",), "step_corrections": ("step_corrections",),
+    "correction_tolerance": ("correction_tolerance",), "reprobe_tolerance": ("reprobe_tolerance",),
+    "max_retries": ("retries", "max"), "retry_angle_deg": ("retries", "angle_increase_deg"),
+    "retry_factor_increase": ("retries", "factor_increase"),
+    "retry_length_factor": ("retries", "length_factor"),
+    "spread": ("spread", "enabled"), "spread_radius": ("spread", "radius"),
+    "spread_radius_edges": ("spread", "radius_edges"), "spread_falloff": ("spread", "falloff"),
+    "spread_neighbour_fraction": ("spread", "neighbour_fraction"),
+    "adjoint_objective": ("adjoint", "objective"),
+    "adjoint_target_weight": ("adjoint", "target_weight"),
+    "adjoint_effort_weight": ("adjoint", "effort_weight"),
+    "adjoint_max_iterations": ("adjoint", "max_iterations"), "adjoint_ftol": ("adjoint", "ftol"),
+    "adjoint_gtol": ("adjoint", "gtol"), "adjoint_memory": ("adjoint", "memory"),
+    "naive_stiffness": ("naive", "stiffness"), "naive_damping_ratio": ("naive", "damping_ratio"),
+    "output_dt": ("output_dt",),
+}
+assert set(_PATHS) == {f.name for f in fields(ControlOptions)} - {"section"}
+
+
+def control_options(section: dict | None = None, **overrides: Any) -> ControlOptions:
+    """Validate a ``control:`` section, fill its defaults, and flatten it.
+
+    Parameters
+    ----------
+    section : dict, optional
+        The ``control:`` mapping of a config (nested as in :data:`CONTROL_SCHEMA`).
+    **overrides
+        :class:`ControlOptions` fields to set after the section (e.g. ``spread=False``).
+
+    Raises
+    ------
+    ConfigError
+        Naming the first bad key, e.g. ``config key control.beta: -1 is less than the minimum of 0``.
+    """
+    from heartsteer.config import deep_merge, validate
+
+    section = {} if section is None else section
+    if not isinstance(section, dict):
+        raise ConfigError(f"config key control: a mapping is expected, got {type(section).__name__}")
+    wrapper = {"type": "object", "properties": {"control": CONTROL_SCHEMA}}
+    validate({"control": section}, wrapper)
+    full = deep_merge(schema_defaults(), section)
+    values = {}
+    for name, path in _PATHS.items():
+        node = full
+        for p in path:
+            node = node[p]
+        values[name] = node
+    unknown = set(overrides) - set(values)
+    if unknown:
+        raise TypeError(f"unknown control options: {', '.join(sorted(unknown))}")
+    values.update(overrides)
+    for name, path in _PATHS.items():
+        node = full
+        for p in path[:-1]:
+            node = node[p]
+        node[path[-1]] = values[name]
+    return ControlOptions(**values, section=full)

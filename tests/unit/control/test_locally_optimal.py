@@ -1,0 +1,144 @@
+"""The locally optimal controller on the paper's scenes (ARCHITECTURE §8, issue 4 §3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heartsteer.control import run_control
+from heartsteer.control.metrics import pattern_metrics
+from heartsteer.control.spread import k_ring, laplacian_magnitude, structural_neighbours
+from heartsteer.dynamics import Control, SolverOptions, State, make_integrator, simulate
+
+
+@pytest.fixture(scope="module")
+def fig3_run(fig3):
+    ts = fig3.targets()
+    return ts, run_control(fig3.model, fig3.pilot, ts, fig3.options(), solver=fig3.solver)
+
+
+def test_fig3_two_overlapping_drags_end_inside_their_target_sets(fig3, fig3_run):
+    ts, run = fig3_run
+    # B (edit #1) starts inside A's window: its start moves to A's start, one group.
+    assert run.targets.start[1] == run.targets.start[0] == ts.start[0]
+    assert run.info["groups"] == 1
+    assert run.targets.end[1] > run.targets.end[0]
+    assert np.all(run.targets.radius == 0.5)
+    # Both nodes are inside D (r_D = 0.5 mm) at the end of their own windows.
+    for p in range(2):
+        k = int(np.searchsorted(run.steps, run.targets.end[p]))
+        assert run.steps[k] == run.targets.end[p]
+        err = np.linalg.norm(run.positions[k, run.targets.node[p]] - run.targets.target[p])
+        assert err == pytest.approx(run.error_mm[p], abs=1e-12)
+        assert err <= 0.5
+    assert run.reached.all()
+    table = run.target_table(fig3.pilot.t0)
+    np.testing.assert_allclose(table["time"], [0.25, 0.33], atol=1e-12)
+    assert table["reached"].all()
+
+
+def test_fig3_pattern_is_preserved(fig3, fig3_run):
+    _, run = fig3_run
+    steps = run.steps
+    assert np.all(np.diff(steps) == 1)       # every step stored: the controlled run is dense
+    pilot_q = fig3.pilot.at_steps(np.arange(fig3.model.n_nodes), steps)
+    ts = run.targets
+    m = pattern_metrics(run.positions, pilot_q, run.dt, ts.node, np.stack([ts.start, ts.end], 1))
+    assert m["step_length_correlation"] >= 0.9, m
+    # Reported, not asserted: RMS jerk over the minimum-jerk path with the same end states.
+    print("Fig. 3 pattern:", {k: m[k] for k in ("step_length_correlation", "jerk_ratio",
+                                               "jerk_ratio_min_jerk")})
+
+
+@pytest.mark.xfail(strict=True, reason="the Fig. 3 pilot is a rigid free fall whose jerk is zero "
+                   "(1e-4 mm/s^3 of round-off), so any drag has an unbounded jerk ratio to it; "
+                   "see jerk_ratio_min_jerk for the smoothness figure that exists")
+def test_fig3_rms_jerk_ratio_to_the_pilot_is_at_most_two(fig3, fig3_run):
+    _, run = fig3_run
+    pilot_q = fig3.pilot.at_steps(np.arange(fig3.model.n_nodes), run.steps)
+    ts = run.targets
+    m = pattern_metrics(run.positions, pilot_q, run.dt, ts.node, np.stack([ts.start, ts.end], 1))
+    assert m["jerk_ratio"] <= 2.0, m
+
+
+def test_replay_reproduces_the_controlled_run(fig3, fig3_run):
+    """Pilot dynamics + the stored forces as external forces give the controlled positions back."""
+    _, run = fig3_run
+    m, h = fig3.model, run.dt
+    n_steps = fig3.pilot.n_steps
+    forces = run.step_forces(n_steps)
+    # Step by step from the controlled states, the engine given the stored force lands on the
+    # controlled state to solver tolerance (rtol 1e-6 of the step's right-hand side).
+    integ = make_integrator("bdf2", m, fig3.solver)
+    worst, scale = 0.0, 0.0
+    for k in range(95, 335, 3):
+        st = State(run.time[k], run.positions[k].copy(), run.velocities[k].copy(),
+                   run.positions[k - 1].copy(), run.velocities[k - 1].copy(), k,
+                   v_prev2=run.velocities[k - 2].copy())
+        out = st.copy()
+        integ.step(m, st, out, h, Control(forces[k]) if forces[k].any() else None)
+        worst = max(worst, float(np.abs(out.q - run.positions[k + 1]).max()))
+        scale = max(scale, float(np.abs(run.positions[k + 1] - run.positions[k]).max()))
+    assert worst <= 1e-4 * scale          # step displacements are ~3 mm: errors < 0.3 µm
+    # With a tight solver, replaying the whole run from its start matches it to 1e-6 mm:
+    # the difference is the solver's, and vanishes with its tolerance.
+    tight = SolverOptions(rtol=1e-12, max_iterations=5000)
+    ts = run.targets
+    exact = run_control(m, fig3.pilot, ts, fig3.options(), solver=tight)
+    f = exact.step_forces(n_steps)
+    replay = simulate(m, dt=h, duration=n_steps * h, solver=tight,
+                      control=lambda k, st: Control(f[k]) if f[k].any() else None)
+    assert np.abs(replay.positions[exact.steps] - exact.positions).max() <= 1e-5
+    assert exact.reached.all()
+
+
+def test_fig4_spread_removes_the_spike(fig4):
+    ts = fig4.targets()
+    nb = structural_neighbours(fig4.model)
+    node, end = int(ts.node[0]), int(ts.end[0])
+    ring = k_ring(nb, node, 2)
+    figures = {}
+    for spread in (True, False):
+        run = run_control(fig4.model, fig4.pilot, ts, fig4.options(spread={"enabled": spread}),
+                          solver=fig4.solver)
+        assert run.reached.all()
+        q = run.positions[int(np.searchsorted(run.steps, end))]
+        lap = laplacian_magnitude(q, nb, [node])[0]
+        figures[spread] = lap / float(np.median(laplacian_magnitude(q, nb, ring)))
+    print(f"Laplacian at the control node / median over its 2-ring: with spread {figures[True]:.2f}, "
+          f"without {figures[False]:.2f}")
+    assert figures[True] <= 2.0
+    assert figures[False] > 2.0 * figures[True]     # without spread the pose has a spike
+
+
+def test_unreachable_target_is_reported_not_raised(fig3):
+    edits = [{"node": 210, "time": 0.1, "offset": [0.0, 0.0, 400.0], "window": 0.02}]
+    ts = fig3.targets(edits)
+    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(), solver=fig3.solver)
+    assert not run.reached[0]
+    assert np.isfinite(run.error_mm[0]) and run.error_mm[0] > 0.5
+    assert run.attempts == [4]                      # 1 + retries.max (3)
+    assert np.all(np.isfinite(run.positions))
+
+
+def test_hundreds_of_control_nodes_in_one_window(fig3):
+    rng = np.random.default_rng(4)
+    nodes = rng.choice(400, 200, replace=False)
+    offsets = rng.normal(size=(200, 3)) * 0.5
+    edits = [{"nodes": nodes.tolist(), "time": 0.1, "window": 0.1, "offsets": offsets.tolist()}]
+    ts = fig3.targets(edits)
+    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(spread={"enabled": False}),
+                      solver=fig3.solver)
+    assert len(run.reached) == 200
+    assert run.reached.mean() >= 0.95, np.sort(run.error_mm)[-10:]
+
+
+@pytest.mark.parametrize("section", [{"step": "predict"}, {"response": "mass"},
+                                     {"length_ratio": {"mode": "window"}}, {"method": "naive"},
+                                     {"length_ratio": {"mode": "path"}}])
+def test_variants_run_and_report(fig3, section):
+    ts = fig3.targets([fig3.edits[0]])
+    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(**section), solver=fig3.solver)
+    assert np.all(np.isfinite(run.positions)) and np.isfinite(run.error_mm).all()
+    if section.get("method") != "naive":
+        assert run.error_mm[0] < 5.0

@@ -1,0 +1,59 @@
+"""Metrics of controlled runs, on analytic cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heartsteer.control.metrics import (
+    effort_metrics,
+    locality_metrics,
+    minimum_jerk_rms,
+    pattern_metrics,
+    target_metrics,
+)
+
+from ._models import small_sheet
+
+
+def test_target_and_effort_metrics():
+    m = target_metrics([0.1, 0.7, 0.3], [True, False, True])
+    assert m == {"count": 3, "reached_fraction": pytest.approx(2 / 3), "error_mm_median": 0.3,
+                 "error_mm_max": 0.7}
+    f = np.zeros((4, 2, 3))
+    f[1, 0] = [3.0, 4.0, 0.0]
+    f[2, 1] = [0.0, 0.0, 2.0]
+    assert effort_metrics(f, 0.5) == {"sum_u2_h": pytest.approx((25 + 4) * 0.5), "max_u": 5.0}
+
+
+def test_pattern_of_a_scaled_copy_of_the_pilot():
+    h = 1e-3
+    t = np.arange(201) * h
+    pilot = np.zeros((201, 1, 3))
+    pilot[:, 0, 0] = np.sin(7 * t)            # jerk -343 cos(7t)
+    pilot[:, 0, 1] = t ** 3                   # jerk 6
+    ctrl = 1.5 * pilot
+    m = pattern_metrics(ctrl, pilot, h, [0], [[0, 200]])
+    assert m["step_length_correlation"] == pytest.approx(1.0, abs=1e-12)
+    assert m["jerk_ratio"] == pytest.approx(1.5, rel=1e-6)
+
+
+def test_minimum_jerk_of_a_rest_to_rest_move():
+    # q = d (10 s^3 - 15 s^4 + 6 s^5): RMS jerk sqrt(720) d / T^3.
+    d, T = np.array([2.0, 0.0, 0.0]), 0.5
+    z = np.zeros(3)
+    assert minimum_jerk_rms(z, d, z, z, z, z, T) == pytest.approx(np.sqrt(720) * 2.0 / T ** 3, rel=1e-3)
+
+
+def test_locality_bins_by_geodesic_distance():
+    model = small_sheet(beat=False)
+    q0 = model.rest_points
+    q = q0.copy()
+    q[12] += [0.0, 0.0, 1.0]
+    q[24] += [0.0, 0.0, 0.1]
+    loc = locality_metrics(model, q, q0, [12], 5.0, bins=(0, 1, 2, np.inf),
+                           before_q=q0[None], before_pilot_q=q0[None])
+    assert loc["distance_radii"][12] == 0.0
+    assert loc["distance_radii"][24] == pytest.approx(2 * np.sqrt(2))
+    assert [b["max_deviation_mm"] for b in loc["bins"]] == pytest.approx([1.0, 0.0, 0.1])
+    assert loc["outside_windows_max_mm"] == 0.0

@@ -1,0 +1,65 @@
+"""Force spread (§8.7) and the exact split of a step into prediction plus response."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from heartsteer.control._response import CoupledResponse
+from heartsteer.control._stepper import ResponseStepper
+from heartsteer.control.spread import neighbour_limited_radii, spread_matrix
+from heartsteer.dynamics import Control, SolverOptions, State, make_integrator
+
+from ._models import small_sheet
+
+
+def test_spread_keeps_the_total_and_skips_fixed_nodes():
+    model = small_sheet()
+    W = spread_matrix(model, [1, 12, 12], radius=7.5, falloff="cosine").toarray()
+    np.testing.assert_allclose(W.sum(axis=0), 1.0)
+    assert W[0].sum() == 0.0                       # node 0 is fixed
+    assert W[12, 1] > W[13, 1] > 0 and W[24, 1] == 0.0   # falls off with distance, zero beyond
+    np.testing.assert_array_equal(W[:, 1], W[:, 2])
+    np.testing.assert_array_equal(spread_matrix(model, [3], radius=None).toarray()[:, 0],
+                                  np.eye(25)[3])
+    radii = neighbour_limited_radii(model, [6, 8, 24], 20.0, 0.5)
+    # 6 and 8 are 10 mm apart; 24 is 5 sqrt 2 + 10 mm from 8 along the springs.
+    np.testing.assert_allclose(radii, [5.0, 5.0, 0.5 * (5 * np.sqrt(2) + 10)])
+
+
+def test_prediction_plus_response_is_the_engine_step_with_the_force():
+    model = small_sheet()
+    tight = SolverOptions(rtol=1e-13, max_iterations=5000)
+    stepper = ResponseStepper(model, "bdf2", tight)
+    integ = make_integrator("bdf2", model, tight)
+    rng = np.random.default_rng(2)
+    state = State.at_rest(model)
+    for k in range(6):
+        forces = rng.normal(size=(model.n_nodes, 3)) * 50.0
+        pred = stepper.predict(state, 1e-3)
+        x = np.zeros_like(forces)
+        stepper.respond(forces, x)
+        combined = stepper.apply(pred, x)
+        ref = state.copy()
+        integ.step(model, state, ref, 1e-3, Control(forces))
+        assert np.abs(combined.q - ref.q).max() <= 1e-10
+        assert np.abs(combined.v - ref.v).max() <= 1e-7
+        state = ref
+    # q moves by a² A⁻¹ u: a = 2h/3 for BDF2 (c = 4/9), h at the first step.
+    assert stepper.a == 2e-3 / 3
+
+
+def test_probed_response_predicts_the_displacement():
+    model = small_sheet()
+    stepper = ResponseStepper(model, "bdf2", SolverOptions(rtol=1e-12, max_iterations=5000))
+    state = State.at_rest(model)
+    state = stepper.predict(state, 1e-3)
+    stepper.predict(state, 1e-3)
+    nodes = np.array([12, 14])
+    W = spread_matrix(model, nodes, radius=None)
+    resp = CoupledResponse(model, nodes, W, radius=12.0)
+    resp.probe(stepper, rtol=1e-12)
+    f = np.array([[100.0, -50.0, 30.0], [0.0, 80.0, -20.0]])
+    x = np.zeros((model.n_nodes, 3))
+    stepper.respond(np.asarray(W @ f), x, rtol=1e-12, atol=0.0)
+    np.testing.assert_allclose(resp.apply(np.arange(2), f), stepper.a * x[nodes], rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(resp.solve(np.arange(2), stepper.a * x[nodes]), f, rtol=1e-6, atol=1e-6)
