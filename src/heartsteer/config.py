@@ -110,6 +110,7 @@ SCHEMA: dict[str, Any] = {
             "properties": {
                 "rtol": {**_POS, "description": "CG relative residual."},
                 "atol": {**_NONNEG, "description": "CG absolute residual floor."},
+                "position_tol": {**_NONNEG, "description": "Also stop CG once the estimated error of every node's next position is below this, mm (0: off)."},
                 "max_iterations": {"type": "integer", "minimum": 1, "description": "CG iteration cap per step."},
                 "speed_limit": {**_POS, "description": "A node faster than this (mm/s) means divergence."},
             },
@@ -119,7 +120,8 @@ SCHEMA: dict[str, Any] = {
 
 _COMMON = {
     "simulation": {"integrator": "bdf2", "drag": 0.0, "gravity": [0.0, 0.0, 0.0], "output_dt": None},
-    "solver": {"rtol": 1e-6, "atol": 0.0, "max_iterations": 500, "speed_limit": 1e5},
+    "solver": {"rtol": 1e-6, "atol": 0.0, "position_tol": 0.0, "max_iterations": 500,
+               "speed_limit": 1e5},
 }
 
 #: Defaults of each built-in scene.

@@ -78,6 +78,7 @@ def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
     )
     s = config.get("solver", {})
     solver = SolverOptions(rtol=s.get("rtol", 1e-6), atol=s.get("atol", 0.0),
+                           position_tol=s.get("position_tol", 0.0),
                            max_iterations=s.get("max_iterations", 500),
                            speed_limit=s.get("speed_limit", 1e5))
     return Scene(mesh=mesh, model=model, solver=solver)
