@@ -218,18 +218,10 @@ def read_targets(path: str | os.PathLike[str]) -> dict[str, NDArray]:
     InputError
         Missing or incomplete file, a missing column, or columns of different lengths.
     """
-    import h5py
+    from heartsteer.io.hdf5 import open_complete
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such targets file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise InputError(f"{path}: not a readable HDF5 file ({exc})") from None
-    with f:
-        if not f.attrs.get("complete", False):
-            raise InputError(f"{path}: incomplete targets file (the writer did not finish)")
+    with open_complete(path, "targets") as f:
         if "targets" not in f:
             raise InputError(f"{path}: no /targets group")
         g = f["targets"]

@@ -147,6 +147,28 @@ def write(
     return Path(path)
 
 
+def open_complete(path: str | os.PathLike[str], what: str = "trajectory") -> h5py.File:
+    """Open a heartsteer HDF5 file for reading.
+
+    Raises
+    ------
+    InputError
+        If the file is missing, not HDF5, or was not completely written (its
+        ``complete`` attribute, set last by every writer, is absent).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such {what} file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise InputError(f"{path}: not a readable HDF5 file ({exc})") from None
+    if not f.attrs.get("complete", False):
+        f.close()
+        raise InputError(f"{path}: incomplete {what} file (the writer did not finish)")
+    return f
+
+
 def read(path: str | os.PathLike[str], *, load_motion: bool = True) -> TrajectoryFile:
     """Read a trajectory file written by :func:`write`.
 
@@ -156,15 +178,7 @@ def read(path: str | os.PathLike[str], *, load_motion: bool = True) -> Trajector
         If the file is missing, unreadable, or was not completely written.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such trajectory file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise InputError(f"{path}: not a readable HDF5 file ({exc})") from None
-    with f:
-        if not f.attrs.get("complete", False):
-            raise InputError(f"{path}: incomplete trajectory file (the writer did not finish)")
+    with open_complete(path) as f:
         try:
             mesh = {k: f["mesh"][k][()] for k in f["mesh"]}
             springs = {k: f["springs"][k][()] for k in f["springs"]}

@@ -71,12 +71,9 @@ def write_targets(path: str | os.PathLike[str], table: dict[str, ArrayLike], *, 
 
 def read_frame_times(path: str | os.PathLike[str]) -> NDArray[np.float64] | None:
     """``/frames/time`` of a targets file, or None when it has none."""
-    import h5py
+    from heartsteer.io.hdf5 import open_complete
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such targets file")
-    with h5py.File(path, "r") as f:
+    with open_complete(path, "targets") as f:
         if "frames/time" in f:
             return np.asarray(f["frames/time"][()], float)
     return None
