@@ -697,7 +697,7 @@ def write(
     0 ... 65535, else mapped linearly to 0 ... 4095 with RescaleSlope and
     RescaleIntercept (which :func:`read` applies).
     """
-    pydicom = _pydicom()
+    _pydicom()  # a clear error when pydicom is missing
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.uid import DeflatedExplicitVRLittleEndian, ExplicitVRLittleEndian
 

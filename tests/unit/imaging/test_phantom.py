@@ -117,7 +117,6 @@ def test_ejection_fraction_and_motion(name, default, variant):
     an = PRESETS[name]
     truth = stack.extra["truth"]
     lv = np.array(truth["lv_cavity_ml"])
-    rv = np.array(truth["rv_cavity_ml"])
     es = stack.es_frame
     assert es == int(np.argmin(lv)) and stack.ed_frame == 0
     # the analytic heart ejects exactly the configured fraction
