@@ -17,7 +17,7 @@ from heartsteer import __version__
 from heartsteer.errors import HeartsteerError
 
 #: Subcommand modules, in the order ``heartsteer --help`` lists them.
-SUBCOMMANDS = ("simulate", "export", "phantom", "segment", "control", "edit")
+SUBCOMMANDS = ("simulate", "export", "phantom", "segment", "register", "control", "edit")
 
 
 def build_parser() -> argparse.ArgumentParser:

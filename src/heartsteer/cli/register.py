@@ -1,0 +1,189 @@
+"""``heartsteer register``: fit the generic heart to a patient's contours and derive image targets.
+
+    heartsteer register --contours DIR [--pilot PILOT.h5] [--config FILE] --out DIR
+
+``--contours`` is a biv-me guide-point folder (``GPFile_NNN.txt`` and
+``SliceInfoFile.txt``, e.g. ``segment/guidepoints``). Writes, under ``--out DIR``
+(all or nothing: a temporary folder renamed when complete)::
+
+    DIR/mesh_ed.vtu         the patient-adapted end-diastolic rest mesh (heartsteer.io.meshvtu)
+    DIR/targets.h5          image targets and /frames/time (heartsteer.io.targets)
+    DIR/registration.json   frame, similarity (rotation, scales), fit residuals per surface,
+                            mesh quality, the warp fraction written and its ED contour
+                            distances, target counts, the pilot's contour distances,
+                            options, seconds per stage
+
+Without ``--pilot`` the pilot is simulated here: the heart scene's config (with the
+file's overrides) on the adapted mesh, for one heartbeat period. Should it diverge (a
+fitted shape can buckle in the generic beat), the mesh is made again with 0.9, 0.8, …,
+0.25 and finally none of the nonrigid warp (the similarity-aligned heart) until the
+pilot runs (:func:`heartsteer.registration.first_stable`); ``registration.json`` says which (``warp_fraction``, ``pilot_attempts``) and
+``ed_contour_distance_mm`` measures the mesh written. With ``--pilot``, the pilot must
+have been simulated on this adapted mesh (same nodes and rest positions: ``mesh_ed.vtu``
+of a run without ``--pilot``, whichever warp fraction that run settled on).
+The config file's ``register:`` section sets the options of
+:data:`heartsteer.registration.REGISTER_SCHEMA`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from heartsteer.cli._common import Progress
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "register", help="fit the generic heart to a patient's contours; write mesh_ed.vtu and targets.h5",
+        description="Patient frame, similarity and smooth nonrigid fit of the generic heart to the "
+                    "end-diastolic contours, then in-plane targets for every frame and slice.")
+    p.add_argument("--contours", type=Path, required=True, metavar="DIR",
+                   help="guide-point folder (GPFile_NNN.txt and SliceInfoFile.txt)")
+    p.add_argument("--pilot", type=Path, metavar="PILOT.h5",
+                   help="pilot trajectory simulated on the adapted mesh (default: simulate it here)")
+    p.add_argument("--config", type=Path, help="YAML config: its register: section, and the heart scene keys")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (replaced as a whole)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _register_section(path: Path | None) -> dict:
+    from heartsteer.config import read_yaml
+    from heartsteer.errors import ConfigError
+
+    if path is None:
+        return {}
+    section = read_yaml(path).get("register") or {}
+    if not isinstance(section, dict):
+        raise ConfigError(f"{path}: config key register must be a mapping")
+    return section
+
+
+def _pilot_from_file(path: Path, fit, config: dict):
+    """(adapted mesh, warp fraction, pilot sampler, period) of a pilot simulated on one of the
+    meshes this fit makes (the full warp, or one :func:`first_stable` backed off to)."""
+    import numpy as np
+
+    from heartsteer.errors import InputError
+    from heartsteer.io import hdf5
+    from heartsteer.registration import WARP_FRACTIONS, PilotSampler
+
+    traj = hdf5.read(path)
+    rest = np.asarray(traj.mesh["points"], float)
+    if rest.shape != fit.mesh.points.shape:
+        raise InputError(f"{path}: the pilot has {len(rest)} nodes but the adapted mesh has {fit.mesh.n_nodes}")
+    best = None
+    for fraction in WARP_FRACTIONS:
+        candidate = fit.with_warp_fraction(fraction)
+        off = float(np.abs(rest - candidate.points).max())
+        if best is None or off < best[0]:
+            best = (off, fraction, candidate)
+    off, fraction, candidate = best
+    if off > 1e-3:
+        raise InputError(f"{path}: the pilot was not simulated on this adapted mesh (rest positions differ by "
+                         f"up to {off:.3g} mm); simulate it on mesh_ed.vtu or leave --pilot out")
+    period = (traj.config.get("heartbeat") or {}).get("period") or config["heartbeat"]["period"]
+    return candidate, fraction, PilotSampler(traj.time, traj.positions, traj.velocities), float(period)
+
+
+def _simulate_pilot(mesh, config: dict, quiet: bool):
+    from heartsteer.dynamics import simulate
+    from heartsteer.dynamics.simulate import output_stride
+    from heartsteer.registration import PilotSampler
+    from heartsteer.scenes import build_scene
+
+    scene = build_scene(config, mesh=mesh)
+    sim = config["simulation"]
+    period = float(config["heartbeat"]["period"])
+    duration = max(float(sim["duration"]), period)
+    progress = Progress("register: pilot", enabled=not quiet)
+    try:
+        traj = simulate(scene.model, dt=sim["dt"], duration=duration, integrator=sim["integrator"],
+                        solver=scene.solver, output_every=output_stride(sim["dt"], sim.get("output_dt")),
+                        progress=progress)
+    finally:
+        progress.close()
+    return PilotSampler(traj.time, traj.positions, traj.velocities), period
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    from heartsteer.config import load_config
+    from heartsteer.errors import InputError
+    from heartsteer.io import gpfile, meshvtu
+    from heartsteer.io._atomic import atomic_dir
+    from heartsteer.io.targets import write_targets
+    from heartsteer.registration import (compare_frame, contour_set, contour_surfaces, first_stable,
+                                         image_targets, register_mesh, register_options, summarize_distances,
+                                         tet_quality)
+    from heartsteer.scenes import build_mesh
+
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    options = register_options(_register_section(args.config))
+    config = load_config(args.config, scene="heart")
+    folder = args.contours
+    if not folder.is_dir():
+        raise InputError(f"{folder}: contour folder not found")
+    info = folder / "SliceInfoFile.txt"
+    if not info.is_file():
+        raise InputError(f"{folder}: no SliceInfoFile.txt (the slice geometry)")
+    contours = contour_set(gpfile.read_gpfiles(folder), gpfile.read_slice_info(info))
+    seconds["read"] = time.perf_counter() - t0
+
+    generic = build_mesh(config)
+    fit = register_mesh(generic, contours, options)
+    seconds.update({f"fit_{k}": v for k, v in fit.seconds.items()})
+
+    with atomic_dir(args.out) as tmp:
+        t1 = time.perf_counter()
+
+        def written(candidate):  # the mesh as every later stage will read it
+            return meshvtu.read(meshvtu.write(tmp / "mesh_ed.vtu", candidate), name="heart")
+
+        if args.pilot is not None:
+            candidate, fraction, pilot, period = _pilot_from_file(args.pilot, fit, config)
+            mesh, attempts = written(candidate), []
+        else:
+            def run_pilot(candidate):
+                mesh = written(candidate)
+                return mesh, _simulate_pilot(mesh, config, args.quiet)
+
+            def warn(failed, exc, following):
+                print(f"heartsteer register: the pilot diverged on the adapted mesh with {failed:g} of the "
+                      f"nonrigid warp ({exc}); trying {following:g}", file=sys.stderr)
+
+            mesh, (pilot, period), fraction, attempts = first_stable(fit, run_pilot, on_retry=warn)
+        seconds["pilot"] = time.perf_counter() - t1
+        final = summarize_distances(compare_frame(mesh.points, contour_surfaces(mesh), contours, options.ed_frame))
+        written_quality = tet_quality(generic.points, mesh.points, mesh.cells)
+        t2 = time.perf_counter()
+        targets = image_targets(pilot, contour_surfaces(mesh), contours, period=period, options=options,
+                                fixed=mesh.fixed)
+        if len(targets) == 0:
+            raise InputError(f"{folder}: no image target could be derived (the pilot meets no contour)")
+        write_targets(tmp / "targets.h5", targets.table(), frame_times=targets.frame_times, period=period,
+                      ed_frame=options.ed_frame)
+        seconds["targets"] = time.perf_counter() - t2
+        summary = {
+            "contours": str(folder),
+            "pilot": str(args.pilot) if args.pilot is not None else "simulated (heart scene config)",
+            "period_s": period,
+            "n_frames": contours.n_frames,
+            "mesh": {"nodes": mesh.n_nodes, "tetrahedra": int(len(mesh.cells))},
+            "warp_fraction": fraction,
+            "pilot_attempts": attempts,
+            "ed_contour_distance_mm": final,
+            "mesh_quality": written_quality,
+            **fit.summary(),
+            "targets": targets.summary(),
+            "options": options.to_dict(),
+        }
+        summary["seconds"] = {k: round(v, 3) for k, v in seconds.items()}
+        (tmp / "registration.json").write_text(json.dumps(summary, indent=2, default=float) + "\n",
+                                               encoding="utf-8")
+    return 0

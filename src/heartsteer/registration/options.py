@@ -1,0 +1,170 @@
+"""Options of the register stage: the ``register:`` section of a config, its schema and defaults.
+
+:data:`REGISTER_SCHEMA` (JSON-Schema 2020-12) gives every key a description and a
+default; :func:`register_options` validates a mapping against it (unknown keys are
+an error naming the key) and returns a :class:`RegisterOptions` with the defaults
+filled in. Core functions take the dataclass, never the mapping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import jsonschema
+
+from heartsteer.errors import ConfigError
+
+__all__ = ["REGISTER_SCHEMA", "RegisterOptions", "register_options"]
+
+_TYPES = ["lv_endo", "lv_epi", "rv_endo", "rv_epi"]
+
+#: JSON-Schema of the ``register:`` section. Every key has a description and a default.
+REGISTER_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "register",
+    "description": "Registration of the generic heart to a patient's contours, and image targets.",
+    "type": "object",
+    "additionalProperties": False,
+    "properties": {
+        "ed_frame": {"type": "integer", "minimum": 0, "default": 0,
+                     "description": "Image frame of end-diastole (0-based); the mesh is fitted to it and it maps to "
+                                    "simulation time 0."},
+        "min_slices": {"type": "integer", "minimum": 2, "default": 3,
+                       "description": "Fewest short-axis slices with a closed LV endocardium at end-diastole."},
+        "base_margin": {"type": "number", "minimum": 0, "maximum": 2, "default": 0.5,
+                        "description": "Base plane above the most basal complete LV ring, in slice spacings (used "
+                                       "when there are no mitral valve points)."},
+        "use_valves": {"type": "boolean", "default": True,
+                       "description": "Take the base level from MITRAL_VALVE landmarks when the contours have them."},
+        "use_long_axis": {"type": "boolean", "default": True,
+                          "description": "Fit the long-axis (LAX_) contours too, image to model only."},
+        "long_axis_weight": {"type": "number", "minimum": 0, "default": 1.0,
+                             "description": "Weight of a long-axis contour point relative to a short-axis one."},
+        "rv_epi_weight": {"type": "number", "minimum": 0, "default": 0.5,
+                          "description": "Weight of the RV epicardium (free wall outside) relative to the other types."},
+        "symmetric_weight": {"type": "number", "minimum": 0, "default": 1.0,
+                             "description": "Weight of the model-to-image direction (per mm of model contour) relative "
+                                            "to the image-to-model one (per mm of image contour)."},
+        "huber_mm": {"type": "number", "exclusiveMinimum": 0, "default": 3.0,
+                     "description": "In-plane distance (mm) beyond which a correspondence counts linearly (Huber "
+                                    "loss), so stray contour points do not dominate."},
+        "base_sigma_mm": {"type": "number", "exclusiveMinimum": 0, "default": 4.0,
+                          "description": "Uncertainty of the base level (mm): how strongly the similarity keeps the "
+                                         "model's base plane at the frame's base level."},
+        "anisotropy_sigma": {"type": "number", "exclusiveMinimum": 0, "default": 0.15,
+                             "description": "Uncertainty of log(axial scale / radial scale) in the similarity fit."},
+        "similarity_iterations": {"type": "integer", "minimum": 1, "default": 20,
+                                  "description": "Gauss-Newton (ICP) iterations of the similarity fit."},
+        "nonrigid_iterations": {"type": "integer", "minimum": 0, "default": 12,
+                                "description": "Gauss-Newton (ICP) iterations of the smooth nonrigid fit (0: similarity only)."},
+        "smoothness": {"type": "number", "exclusiveMinimum": 0, "default": 1.0,
+                       "description": "Weight of the bending energy (squared Laplacian of the node displacements) in "
+                                      "the nonrigid fit; larger is smoother and less exact."},
+        "membrane": {"type": "number", "minimum": 0, "default": 0.005,
+                     "description": "Weight of the membrane energy (squared gradient of the node displacements) in "
+                                    "the nonrigid fit, relative to the bending energy's scale: it resists local stretch."},
+        "smoothing_length_mm": {"type": "number", "exclusiveMinimum": 0, "default": 12.0,
+                                "description": "Length (mm) over which the nonrigid displacement may bend freely: the "
+                                               "bending energy is scaled by its fourth power."},
+        "min_volume_ratio": {"type": "number", "exclusiveMinimum": 0, "maximum": 1, "default": 0.25,
+                             "description": "Smallest tetrahedron volume after / before the nonrigid fit; a step that "
+                                            "goes below is shortened."},
+        "max_stretch": {"type": "number", "minimum": 1, "default": 2.5,
+                        "description": "Largest principal stretch (and 1/smallest) of any tetrahedron in the nonrigid "
+                                       "fit, relative to the similarity-aligned mesh; a step that exceeds it is shortened."},
+        "band": {"type": "number", "exclusiveMinimum": 0, "default": 0.5,
+                 "description": "Targets: surface nodes within this many slice spacings of a slice plane get an "
+                                "in-plane target from it."},
+        "band_mm": {"type": ["number", "null"], "exclusiveMinimum": 0, "default": None,
+                    "description": "Targets: the band half-width in mm (overrides band)."},
+        "target_types": {"type": "array", "items": {"enum": _TYPES}, "uniqueItems": True, "minItems": 1,
+                         "default": ["lv_endo", "lv_epi", "rv_endo"],
+                         "description": "Contour types that give targets."},
+        "correspondence": {"enum": ["arc_length", "closest"], "default": "arc_length",
+                           "description": "Targets: how a model contour point finds its image point on a closed "
+                                          "contour: by relative arc length after aligning start and orientation, or "
+                                          "the closest point. Open image contours always use the closest point."},
+        "max_shift_mm": {"type": "number", "exclusiveMinimum": 0, "default": 25.0,
+                         "description": "Targets: drop correspondences that would move a point farther than this (mm)."},
+        "min_weight": {"type": "number", "minimum": 0, "maximum": 1, "default": 0.1,
+                       "description": "Targets: weight of a node at the band's edge (1 on the plane)."},
+        "include_ed_frame": {"type": "boolean", "default": False,
+                             "description": "Targets: also give targets at end-diastole (simulation time 0, where the "
+                                            "pilot starts on the fitted mesh)."},
+    },
+}
+
+
+@dataclass(frozen=True)
+class RegisterOptions:
+    """Validated register options; see :data:`REGISTER_SCHEMA` for each field."""
+
+    ed_frame: int = 0
+    min_slices: int = 3
+    base_margin: float = 0.5
+    use_valves: bool = True
+    use_long_axis: bool = True
+    long_axis_weight: float = 1.0
+    rv_epi_weight: float = 0.5
+    symmetric_weight: float = 1.0
+    huber_mm: float = 3.0
+    base_sigma_mm: float = 4.0
+    anisotropy_sigma: float = 0.15
+    similarity_iterations: int = 20
+    nonrigid_iterations: int = 12
+    smoothness: float = 1.0
+    membrane: float = 0.005
+    smoothing_length_mm: float = 12.0
+    min_volume_ratio: float = 0.25
+    max_stretch: float = 2.5
+    band: float = 0.5
+    band_mm: float | None = None
+    target_types: tuple[str, ...] = ("lv_endo", "lv_epi", "rv_endo")
+    correspondence: str = "arc_length"
+    max_shift_mm: float = 25.0
+    min_weight: float = 0.1
+    include_ed_frame: bool = False
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["target_types"] = list(self.target_types)
+        return d
+
+
+def _check_defaults() -> None:
+    props = REGISTER_SCHEMA["properties"]
+    names = {f.name for f in fields(RegisterOptions)}
+    assert names == set(props), names ^ set(props)
+
+
+_check_defaults()
+
+
+def register_options(config: dict | None = None, **overrides) -> RegisterOptions:
+    """Validate a ``register:`` mapping (and keyword overrides) and fill in the defaults.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first bad key, e.g. ``config key register.band: -1 is less than or
+        equal to the minimum of 0`` or ``config key register.bnad: unknown key``.
+    """
+    if config is None:
+        config = {}
+    if not isinstance(config, dict):
+        raise ConfigError(f"config key register: expected a mapping, got {type(config).__name__}")
+    merged = {**config, **overrides}
+    for key in merged:
+        if key not in REGISTER_SCHEMA["properties"]:
+            raise ConfigError(f"config key register.{key}: unknown key")
+    validator = jsonschema.Draft202012Validator(REGISTER_SCHEMA)
+    errors = sorted(validator.iter_errors(merged), key=lambda e: list(e.absolute_path))
+    if errors:
+        err = errors[0]
+        key = ".".join(str(p) for p in err.absolute_path)
+        raise ConfigError(f"config key register{'.' + key if key else ''}: {err.message}")
+    values = {k: v["default"] for k, v in REGISTER_SCHEMA["properties"].items()}
+    values.update(merged)
+    values["target_types"] = tuple(values["target_types"])
+    return RegisterOptions(**values)

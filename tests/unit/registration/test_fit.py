@@ -1,0 +1,127 @@
+"""The generic heart fitted to the phantoms' true end-diastolic contours.
+
+Tolerances: the phantoms' contours are exact intersections of analytic surfaces with
+the slice planes (1.8 mm pixels), so the fit can be judged against them directly.
+Mean in-plane contour distance (symmetric, ``compare_frame``) ≤ 1 mm for the LV
+endo- and epicardium and ≤ 1.5 mm for the RV endocardium: below a pixel, and what a
+manual contour of cine MRI is good for. Measured: ``phantom01`` (preset default)
+0.07 / 0.17 / 0.47 mm, ``phantom02`` (variant) 0.17 / 0.27 / 0.93 mm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heartsteer.registration import tet_quality, warp_directions
+
+from ._phantoms import fitted, generic_mesh, load_phantom
+
+AIM_MM = {"lv_endo": 1.0, "lv_epi": 1.0, "rv_endo": 1.5}
+
+
+def _angle(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def _shape_quality(points, tets) -> np.ndarray:
+    """6√2 V / l_rms³: 1 for a regular tetrahedron."""
+    p = points[tets]
+    e = [p[:, i] - p[:, j] for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))]
+    l_rms = np.sqrt(np.mean([np.sum(x**2, axis=1) for x in e], axis=0))
+    vol = np.abs(np.einsum("ij,ij->i", e[0], np.cross(e[1], e[2]))) / 6
+    return 6 * np.sqrt(2) * vol / l_rms**3
+
+
+def test_fitted_contours_match_the_truth(phantom_name):
+    fit = fitted(phantom_name)
+    after, before = fit.residuals["nonrigid"], fit.residuals["similarity"]
+    print(phantom_name, {k: round(v["symmetric_mm"], 3) for k, v in after.items()})
+    for typ, aim in AIM_MM.items():
+        assert after[typ]["missed"] == 0, typ
+        assert after[typ]["symmetric_mm"] <= aim, (typ, after[typ])
+        assert after[typ]["symmetric_mm"] < before[typ]["symmetric_mm"], typ  # the warp helps
+    for typ in ("lv_endo", "lv_epi"):  # every slice, not only on average
+        assert max(after[typ]["per_slice_mm"].values()) <= 1.0, typ
+
+
+def test_similarity_finds_the_phantom_orientation(phantom_name):
+    fit = fitted(phantom_name)
+    _, truth = load_phantom(phantom_name)
+    axes = np.array(truth["heart_axes"])
+    R = fit.similarity.rotation
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
+    # the frame itself is found within 1° (test_contours_frame); the similarity may lean the
+    # generic heart a few degrees more to fit its differently shaped RV
+    assert _angle(R[:, 2], axes[:, 2]) < 4.0  # long axis
+    assert _angle(R[:, 0], axes[:, 0]) < 6.0  # toward the RV
+    assert 0.8 < fit.similarity.radial_scale < 1.4 and 0.8 < fit.similarity.axial_scale < 1.4
+
+
+def test_adapted_mesh_is_healthy(phantom_name):
+    fit = fitted(phantom_name)
+    generic, mesh = generic_mesh(), fit.mesh
+    assert fit.quality["inverted"] == 0
+    assert fit.quality["nonrigid_min_volume_ratio"] >= 0.25 and fit.quality["nonrigid_max_stretch"] <= 2.5
+    q0, q1 = _shape_quality(generic.points, generic.cells), _shape_quality(mesh.points, mesh.cells)
+    assert q1.min() >= 0.5 * q0.min() and np.median(q1) >= 0.8 * np.median(q0)
+    # same topology and labels, only the points moved
+    assert np.array_equal(mesh.cells, generic.cells) and np.array_equal(mesh.node_labels, generic.node_labels)
+    assert np.array_equal(mesh.layer, generic.layer) and np.array_equal(mesh.anchors, generic.anchors)
+    assert np.all(np.isfinite(mesh.points))
+    f, n = mesh.fibres, mesh.transmural
+    assert np.allclose(np.linalg.norm(f, axis=1), 1) and np.allclose(np.linalg.norm(n, axis=1), 1)
+    assert np.abs(np.einsum("ij,ij->i", f, n)).max() < 1e-9
+    # directions follow the heart: they turn with the similarity's rotation, about
+    rotated = generic.transmural @ fit.similarity.rotation.T
+    assert np.median(np.einsum("ij,ij->i", rotated, n)) > 0.95
+
+
+def test_warp_directions_of_a_rotation_is_the_rotation():
+    mesh = generic_mesh()
+    a = np.radians(30.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]) @ \
+        np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    moved = mesh.points @ R.T + [5.0, -3.0, 7.0]
+    f, n = warp_directions(mesh, moved)
+    f0 = mesh.fibres - np.einsum("ij,ij->i", mesh.fibres, mesh.transmural)[:, None] * mesh.transmural
+    f0 /= np.linalg.norm(f0, axis=1, keepdims=True)
+    assert np.allclose(n, mesh.transmural @ R.T, atol=1e-9)
+    assert np.allclose(f, f0 @ R.T, atol=1e-9)
+
+
+def test_tet_quality_of_simple_maps():
+    mesh = generic_mesh()
+    q = tet_quality(mesh.points, mesh.points, mesh.cells)
+    assert q["inverted"] == 0 and q["min_volume_ratio"] == pytest.approx(1) and q["max_stretch"] == pytest.approx(1)
+    q = tet_quality(mesh.points, 2.0 * mesh.points, mesh.cells)
+    assert q["min_volume_ratio"] == pytest.approx(8) and q["max_stretch"] == pytest.approx(2)
+    mirrored = mesh.points * [-1.0, 1.0, 1.0]
+    assert tet_quality(mesh.points, mirrored, mesh.cells)["inverted"] == len(mesh.cells)
+
+
+def test_backing_off_the_warp():
+    from heartsteer.errors import DivergenceError, InputError
+    from heartsteer.registration import first_stable
+
+    fit = fitted("phantom01")
+    X_sim = fit.similarity.apply(generic_mesh().points)
+    assert np.allclose(fit.with_warp_fraction(0.0).points, X_sim)
+    half = fit.with_warp_fraction(0.5)
+    assert np.allclose(half.points, 0.5 * (X_sim + fit.mesh.points))
+    assert np.allclose(np.linalg.norm(half.fibres, axis=1), 1)
+    assert fit.with_warp_fraction(1.0) is fit.mesh
+    tried = []
+
+    def run_pilot(mesh):  # a beat that only survives a mild warp
+        f = float(np.abs(mesh.points - X_sim).max() / np.abs(fit.mesh.points - X_sim).max())
+        tried.append(round(f, 6))
+        if f > 0.65:
+            raise DivergenceError("inverted element", step=3, time=0.2, node=16)
+        return mesh, "pilot"
+
+    mesh, pilot, fraction, attempts = first_stable(fit, run_pilot)
+    assert fraction == 0.6 and pilot == "pilot" and tried == [1.0, 0.9, 0.8, 0.7, 0.6]
+    assert [a["warp_fraction"] for a in attempts] == [1.0, 0.9, 0.8, 0.7]
+    with pytest.raises(InputError, match="diverged on every adapted mesh"):
+        first_stable(fit, run_pilot, fractions=(1.0, 0.9))

@@ -1,0 +1,178 @@
+"""``mesh_ed.vtu`` and ``targets.h5`` round trips, and ``heartsteer register`` end to end and on bad input."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from heartsteer.cli.main import main
+from heartsteer.io import edits, gpfile, meshvtu
+from heartsteer.io.targets import read_frame_times, write_targets
+from heartsteer.mesh.springs import springs_from_cells
+
+from ._phantoms import fitted, truth_folder
+
+
+def test_mesh_vtu_round_trip(tmp_path):
+    mesh = fitted("phantom01").mesh
+    path = meshvtu.write(tmp_path / "mesh_ed.vtu", mesh)
+    back = meshvtu.read(path)
+    assert np.array_equal(back.points, mesh.points) and np.array_equal(back.cells, mesh.cells)
+    for key in ("node_labels", "layer", "anchors", "fixed"):
+        assert np.array_equal(getattr(back, key), getattr(mesh, key)), key
+    assert np.array_equal(back.fibres, mesh.fibres) and np.array_equal(back.transmural, mesh.transmural)
+    springs, kind = springs_from_cells(mesh.points, mesh.cells, layer=mesh.layer, normals=mesh.transmural)
+    assert np.array_equal(back.springs, springs) and np.array_equal(back.spring_kind, kind)
+
+
+def test_targets_h5_round_trip(tmp_path):
+    rng = np.random.default_rng(3)
+    P = 7
+    n = rng.normal(size=(P, 3))
+    table = {"node": np.arange(P), "time": np.linspace(0.1, 0.7, P), "target": rng.normal(size=(P, 3)),
+             "frame": np.arange(P) + 1, "slice": np.full(P, 3), "weight": np.linspace(0.1, 1, P),
+             "normal": n / np.linalg.norm(n, axis=1, keepdims=True)}
+    ft = np.arange(8) * 0.1
+    path = write_targets(tmp_path / "targets.h5", table, frame_times=ft, period=0.8, ed_frame=0)
+    back = edits.read_targets(path)
+    for key, value in table.items():
+        assert np.allclose(back[key], value), key
+    assert np.allclose(read_frame_times(path), ft)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["complete"] and f.attrs["period_s"] == 0.8 and np.allclose(f.attrs["frames_time"], ft)
+
+
+QUICK = "simulation:\n  dt: 2.0e-3\n  output_dt: 0.02\n"
+
+
+@pytest.fixture(scope="module")
+def registered(tmp_path_factory):
+    folder = truth_folder("phantom01")
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    tmp = tmp_path_factory.mktemp("register")
+    config = tmp / "config.yaml"
+    config.write_text(QUICK + "register:\n  band: 0.4\n")
+    out = tmp / "out"
+    rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(out), "--quiet"])
+    return rc, out
+
+
+def test_register_writes_the_mesh_targets_and_summary(registered):
+    rc, out = registered
+    assert rc == 0
+    mesh = meshvtu.read(out / "mesh_ed.vtu")
+    table = edits.read_targets(out / "targets.h5")
+    frame_times = read_frame_times(out / "targets.h5")
+    summary = json.loads((out / "registration.json").read_text())
+    assert len(frame_times) == summary["n_frames"] == 20
+    assert np.allclose(frame_times, np.arange(20) * 0.04)  # GP files alone: evenly spaced frames
+    assert table["node"].max() < mesh.n_nodes and np.all(np.isin(table["time"], frame_times))
+    assert summary["options"]["band"] == 0.4 and summary["targets"]["band_mm"] == pytest.approx(4.0, abs=0.01)
+    res = summary["residuals"]["nonrigid"]
+    assert res["lv_endo"]["symmetric_mm"] < 1.0 and res["rv_endo"]["symmetric_mm"] < 1.5
+    assert summary["quality"]["inverted"] == 0
+    assert set(summary["seconds"]) >= {"read", "fit_similarity", "fit_nonrigid", "pilot", "targets"}
+    assert summary["targets"]["rows"] == len(table["node"])
+    pilot = summary["targets"]["pilot_contour_distance_mm"]
+    assert set(pilot) == {"lv_endo", "lv_epi", "rv_endo"}
+
+
+def test_register_with_a_pilot_of_its_mesh(registered, tmp_path):
+    from heartsteer.config import load_config
+    from heartsteer.dynamics import simulate
+    from heartsteer.io import hdf5
+    from heartsteer.scenes import build_scene, model_arrays
+
+    _, out = registered
+    config = load_config(None, scene="heart", overrides={"simulation": {"dt": 2e-3, "output_dt": 0.02}})
+    scene = build_scene(config, mesh=meshvtu.read(out / "mesh_ed.vtu"))
+    traj = simulate(scene.model, dt=2e-3, duration=0.8, solver=scene.solver, output_every=10)
+    mesh, springs = model_arrays(scene.model)
+    pilot = hdf5.write(tmp_path / "pilot.h5", mesh=mesh, springs=springs, time=traj.time, positions=traj.positions,
+                       velocities=traj.velocities, dt=traj.dt, integrator=traj.integrator,
+                       wall_time_s=traj.wall_time_s, config=config)
+    again = tmp_path / "again"
+    rc = main(["register", "--contours", str(truth_folder("phantom01")), "--pilot", str(pilot), "--out", str(again),
+               "--quiet"])
+    assert rc == 0
+    assert np.array_equal(meshvtu.read(again / "mesh_ed.vtu").points, meshvtu.read(out / "mesh_ed.vtu").points)
+    summary = json.loads((again / "registration.json").read_text())
+    assert summary["pilot"] == str(pilot) and summary["pilot_attempts"] == []
+    table = edits.read_targets(again / "targets.h5")
+    assert len(table["node"]) > 1000
+
+
+def test_register_with_a_pilot_of_another_mesh_fails(registered, tmp_path, capsys):
+    from heartsteer.config import load_config
+    from heartsteer.dynamics import simulate
+    from heartsteer.io import hdf5
+    from heartsteer.scenes import build_scene, model_arrays
+
+    config = load_config(None, scene="heart", overrides={"simulation": {"dt": 2e-3, "duration": 0.02}})
+    scene = build_scene(config)  # the generic heart, not the adapted one
+    traj = simulate(scene.model, dt=2e-3, duration=0.02, solver=scene.solver)
+    mesh, springs = model_arrays(scene.model)
+    pilot = hdf5.write(tmp_path / "pilot.h5", mesh=mesh, springs=springs, time=traj.time, positions=traj.positions,
+                       velocities=traj.velocities, dt=traj.dt, integrator=traj.integrator,
+                       wall_time_s=traj.wall_time_s, config=config)
+    rc = main(["register", "--contours", str(truth_folder("phantom01")), "--pilot", str(pilot),
+               "--out", str(tmp_path / "o"), "--quiet"])
+    assert rc == 2
+    assert "not simulated on this adapted mesh" in capsys.readouterr().err
+
+
+def _write_case(tmp_path, case: str):
+    """A guide-point folder made unusable in one way."""
+    src = truth_folder("phantom01")
+    if not src.is_dir():
+        pytest.skip(f"{src} is absent")
+    records = gpfile.read_gpfiles(src)
+    infos = gpfile.read_slice_info(src / "SliceInfoFile.txt")
+    folder = tmp_path / case
+    if case == "few_slices":
+        records = [r for r in records if r.slice_id <= 2]
+    elif case == "no_lv":
+        records = [r for r in records if "_LV_" not in r.kind]
+    elif case == "inconsistent":
+        infos = [gpfile.SliceInfo(i.image_file, i.slice_id, i.position + (8.0 * np.cross(i.orientation[:3],
+                 i.orientation[3:]) if i.slice_id == 3 else 0.0), i.orientation, i.pixel_spacing) for i in infos]
+    gpfile.write_gpfiles(folder, records)
+    gpfile.write_slice_info(folder / "SliceInfoFile.txt", infos)
+    if case == "nan":
+        p = folder / "GPFile_000.txt"
+        lines = p.read_text().splitlines()
+        cols = lines[5].split("\t")
+        cols[1] = "nan"
+        lines[5] = "\t".join(cols)
+        p.write_text("\n".join(lines) + "\n")
+    if case == "no_slice_info":
+        (folder / "SliceInfoFile.txt").unlink()
+    return folder
+
+
+@pytest.mark.parametrize("case, message", [
+    ("few_slices", "too few short-axis slices with LV contours"),
+    ("no_lv", "no LV"),
+    ("nan", "non-finite"),
+    ("inconsistent", "inconsistent geometry"),
+    ("no_slice_info", "SliceInfoFile"),
+])
+def test_register_bad_input_exits_2(tmp_path, capsys, case, message):
+    folder = _write_case(tmp_path, case)
+    rc = main(["register", "--contours", str(folder), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_register_unknown_config_key_exits_2(tmp_path, capsys):
+    config = tmp_path / "c.yaml"
+    config.write_text("register:\n  bnad: 0.3\n")
+    rc = main(["register", "--contours", str(truth_folder("phantom01")), "--config", str(config),
+               "--out", str(tmp_path / "out")])
+    assert rc == 2 and "register.bnad: unknown key" in capsys.readouterr().err
