@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -30,11 +31,11 @@ from heartsteer.scenes import build_scene
 SAMPLE = 0.01  # s between compared samples
 
 
-def run(scene, integrator, dt, duration):
+def run(scene, integrator, dt, duration, solver=None):
     stride = max(1, int(round(SAMPLE / dt)))
     t0 = time.perf_counter()
     traj = simulate(scene.model, dt=dt, duration=duration, integrator=integrator,
-                    solver=scene.solver, output_every=stride)
+                    solver=solver or scene.solver, output_every=stride)
     wall = time.perf_counter() - t0
     return traj, wall
 
@@ -70,7 +71,8 @@ def largest_stable_dt(scene, integrator, lo, hi, period, iters=6):
             lo = mid
         else:
             hi = mid
-    return lo
+    # Samples every SAMPLE s must land on steps: round down to SAMPLE / k.
+    return SAMPLE / int(np.ceil(SAMPLE / lo - 1e-9))
 
 
 def error_vs(ref, traj):
@@ -80,10 +82,11 @@ def error_vs(ref, traj):
     return float(np.max(np.linalg.norm(traj.positions[ok] - ref.positions[idx[ok]], axis=2)))
 
 
-def measure(scene, ref, integrator, dt, period):
-    traj, wall = run(scene, integrator, dt, period)
+def measure(scene, ref, integrator, dt, period, solver=None):
+    traj, wall = run(scene, integrator, dt, period, solver)
     steps = len(traj.cg_iterations)
-    return {"dt_s": dt, "ms_per_step": 1e3 * traj.wall_time_s / steps,
+    return {"dt_s": dt, "position_tol_mm": (solver or scene.solver).position_tol,
+            "ms_per_step": 1e3 * traj.wall_time_s / steps,
             "wall_s_per_sim_s": traj.wall_time_s / period,
             "error_mm": error_vs(ref, traj),
             "cg_iterations_median": float(np.median(traj.cg_iterations)),
@@ -109,8 +112,12 @@ def main() -> None:
     for dt in (1e-3, 2e-3, 5e-3, 1e-2, 2e-2):
         if dt <= bdf2_dt:
             bdf2_rows.append(measure(scene, ref, "bdf2", dt, period))
-    accurate = [r for r in bdf2_rows if r["error_mm"] <= 0.5]
-    best = max(accurate, key=lambda r: r["dt_s"]) if accurate else None
+    # The same with CG stopped on the estimated position error (solver.position_tol).
+    loose = replace(scene.solver, position_tol=1e-4)
+    loose_rows = [measure(scene, ref, "bdf2", dt, period, loose) for dt in (5e-3, 1e-2, 2e-2)
+                  if dt <= bdf2_dt]
+    accurate = [r for r in bdf2_rows + loose_rows if r["error_mm"] <= 0.5]
+    best = min(accurate, key=lambda r: r["wall_s_per_sim_s"]) if accurate else None
     out = {
         "benchmark": "integrators",
         "nodes": scene.model.n_nodes,
@@ -119,7 +126,7 @@ def main() -> None:
         "reference_dt_s": h_ref,
         "symplectic_euler": explicit,
         "bdf2": {"largest_stable_dt_s": bdf2_dt, "runs": bdf2_rows,
-                 "best_accurate": best},
+                 "runs_position_tol_1e-4_mm": loose_rows, "best_accurate": best},
         "ratio_bdf2_to_explicit_wall_per_sim_s":
             (best["wall_s_per_sim_s"] / explicit["wall_s_per_sim_s"]) if best else None,
         "goal": {"ratio_max": 0.5, "error_mm_max": 0.5},
