@@ -16,6 +16,29 @@ from numpy.typing import ArrayLike, NDArray
 from heartsteer.errors import InputError
 
 
+def check_slice_geometry(
+    where: str, position: ArrayLike, orientation: ArrayLike, pixel_spacing: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Validate DICOM-style slice geometry; return (position (3,), orientation (6,), spacing (2,)).
+
+    Raises InputError naming ``where`` unless the position is 3 finite numbers, the
+    orientation two orthonormal directions and the spacing two positive numbers.
+    """
+    pos = np.asarray(position, float).reshape(-1)
+    ori = np.asarray(orientation, float).reshape(-1)
+    sp = np.asarray(pixel_spacing, float).reshape(-1)
+    if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+        raise InputError(f"{where}: position must be 3 finite numbers, got {pos.tolist()}")
+    if ori.shape != (6,) or not np.all(np.isfinite(ori)):
+        raise InputError(f"{where}: orientation must be 6 finite numbers, got {ori.tolist()}")
+    x, y = ori[:3], ori[3:]
+    if abs(np.linalg.norm(x) - 1) > 1e-3 or abs(np.linalg.norm(y) - 1) > 1e-3 or abs(x @ y) > 1e-3:
+        raise InputError(f"{where}: orientation {ori.tolist()} is not two orthonormal directions")
+    if sp.shape != (2,) or not np.all(np.isfinite(sp)) or np.any(sp <= 0):
+        raise InputError(f"{where}: pixel spacing must be two positive numbers, got {sp.tolist()}")
+    return pos, ori, sp
+
+
 @dataclass(frozen=True, eq=False)
 class Slice:
     """One slice position of a cine series.
@@ -62,19 +85,9 @@ class Slice:
         images = np.asarray(self.images)
         if images.ndim != 3 or min(images.shape) < 1:
             raise InputError(f"{self._where()}: images must have shape (frames, rows, cols), got {images.shape}")
-        pos = np.asarray(self.position, float).reshape(-1)
-        ori = np.asarray(self.orientation, float).reshape(-1)
-        sp = np.asarray(self.pixel_spacing, float).reshape(-1)
+        pos, ori, sp = check_slice_geometry(self._where(), self.position, self.orientation,
+                                            self.pixel_spacing)
         ft = np.asarray(self.frame_times, float).reshape(-1)
-        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
-            raise InputError(f"{self._where()}: position must be 3 finite numbers, got {pos.tolist()}")
-        if ori.shape != (6,) or not np.all(np.isfinite(ori)):
-            raise InputError(f"{self._where()}: orientation must be 6 finite numbers, got {ori.tolist()}")
-        x, y = ori[:3], ori[3:]
-        if abs(np.linalg.norm(x) - 1) > 1e-3 or abs(np.linalg.norm(y) - 1) > 1e-3 or abs(x @ y) > 1e-3:
-            raise InputError(f"{self._where()}: orientation {ori.tolist()} is not two orthonormal directions")
-        if sp.shape != (2,) or not np.all(np.isfinite(sp)) or np.any(sp <= 0):
-            raise InputError(f"{self._where()}: pixel spacing must be two positive numbers, got {sp.tolist()}")
         if ft.shape != (images.shape[0],):
             raise InputError(
                 f"{self._where()}: {ft.size} frame times for {images.shape[0]} frames"

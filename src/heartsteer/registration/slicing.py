@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.imaging.metrics import angular_extent_mask
+from heartsteer.imaging.stack import check_slice_geometry
 from heartsteer.registration._kernels import chain_segments
 
 __all__ = [
@@ -73,19 +74,9 @@ class SlicePlane:
     pixel_spacing: _F
 
     def __post_init__(self) -> None:
-        pos = np.asarray(self.position, float).reshape(-1)
-        ori = np.asarray(self.orientation, float).reshape(-1)
-        sp = np.asarray(self.pixel_spacing, float).reshape(-1)
-        where = f"slice {self.slice_id}"
-        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
-            raise InputError(f"{where}: position must be 3 finite numbers, got {pos.tolist()}")
-        if ori.shape != (6,) or not np.all(np.isfinite(ori)):
-            raise InputError(f"{where}: orientation must be 6 finite numbers, got {ori.tolist()}")
+        pos, ori, sp = check_slice_geometry(f"slice {self.slice_id}", self.position,
+                                            self.orientation, self.pixel_spacing)
         x, y = ori[:3], ori[3:]
-        if abs(np.linalg.norm(x) - 1) > 1e-3 or abs(np.linalg.norm(y) - 1) > 1e-3 or abs(x @ y) > 1e-3:
-            raise InputError(f"{where}: orientation {ori.tolist()} is not two orthonormal directions")
-        if sp.shape != (2,) or not np.all(np.isfinite(sp)) or np.any(sp <= 0):
-            raise InputError(f"{where}: pixel spacing must be two positive numbers, got {sp.tolist()}")
         object.__setattr__(self, "slice_id", int(self.slice_id))
         object.__setattr__(self, "position", pos)
         object.__setattr__(self, "orientation", ori)
