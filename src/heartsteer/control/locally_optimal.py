@@ -73,15 +73,10 @@ from heartsteer.control.targets import PilotMotion, TargetSet, WindowGroup, plan
 from heartsteer.dynamics.integrators import Integrator, SolverOptions
 from heartsteer.dynamics.model import Model, State
 from heartsteer.errors import DivergenceError, InputError
+from heartsteer.io._tables import TARGET_DTYPE
 
 _F = NDArray[np.float64]
 
-#: dtype of ``/control/targets`` (same as :data:`heartsteer.io.hdf5.TARGET_DTYPE`).
-TARGET_DTYPE = np.dtype([
-    ("node", np.int64), ("time", np.float64), ("target", np.float64, (3,)),
-    ("frame", np.int64), ("slice", np.int64), ("weight", np.float64),
-    ("reached", np.bool_), ("error_mm", np.float64),
-])
 
 
 @dataclass(eq=False)

@@ -21,15 +21,10 @@ from numpy.typing import NDArray
 from heartsteer import __version__
 from heartsteer.errors import InputError
 from heartsteer.io._atomic import atomic_path
+from heartsteer.io._tables import TARGET_DTYPE
 
 UNITS = {"length": "mm", "time": "s", "mass": "g", "force": "g*mm/s^2"}
 
-#: dtype of the ``/control/targets`` table.
-TARGET_DTYPE = np.dtype([
-    ("node", np.int64), ("time", np.float64), ("target", np.float64, (3,)),
-    ("frame", np.int64), ("slice", np.int64), ("weight", np.float64),
-    ("reached", np.bool_), ("error_mm", np.float64),
-])
 
 
 @dataclass(eq=False)
