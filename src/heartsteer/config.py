@@ -10,15 +10,12 @@ from __future__ import annotations
 
 import copy
 import os
-from pathlib import Path
 from typing import Any
 
-import re
-
 import jsonschema
-import yaml
 
 from heartsteer.errors import ConfigError
+from heartsteer.io import yamlfile
 
 SCENES = ("thin_shell", "skirt", "heart", "mesh")
 
@@ -177,36 +174,9 @@ def defaults(scene: str) -> dict:
     return deep_merge(deep_merge(_COMMON, SCENE_DEFAULTS[scene]), {"scene": scene})
 
 
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads ``1e-3`` and ``2.0e4`` as floats.
-
-    YAML 1.1 (PyYAML) wants a dot and a signed exponent (``1.0e+4``); people
-    write ``2.0e4``, and a silently string-typed stiffness helps nobody.
-    """
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
-    |[-+]?\.(?:inf|Inf|INF)
-    |\.(?:nan|NaN|NAN))$""", re.X),
-    list("-+0123456789."),
-)
-
-
 def read_yaml(path: str | os.PathLike[str]) -> dict:
     """A YAML mapping from a file, or ConfigError naming the file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
-    try:
-        data = yaml.load(text, Loader=_Loader)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    data = yamlfile.load(path, what="config", error=ConfigError)
     if data is None:
         return {}
     if not isinstance(data, dict):

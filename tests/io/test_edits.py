@@ -70,3 +70,13 @@ def test_incomplete_targets_file_is_refused(tmp_path):
         f.create_group("targets").create_dataset("node", data=[1])
     with pytest.raises(InputError, match="incomplete"):
         edits_io.read_targets(tmp_path / "t.h5")
+
+
+def test_edits_read_exponent_floats_like_configs(tmp_path):
+    """``2.0e1``-style numbers are floats in edits, as in configs (PyYAML alone reads strings)."""
+    from heartsteer.io import edits as edits_io
+
+    path = tmp_path / "e.yaml"
+    path.write_text("- node: 3\n  time: 1e-1\n  offset: [0, 0, 2.0e1]\n")
+    (edit,) = edits_io.read(path)
+    assert edit["time"] == 0.1 and edit["offset"] == [0, 0, 20.0]

@@ -49,6 +49,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
+from heartsteer.io import yamlfile
 from heartsteer.io._atomic import atomic_path
 
 _KEYS = {"node", "nodes", "nearest_to", "nearest_in", "time", "target", "targets", "offset",
@@ -145,14 +146,7 @@ def read(path: str | os.PathLike[str]) -> list[dict]:
         :func:`validate_edits`); the message names the file.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read edits ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    data = yamlfile.load(path, what="edits")
     if data is None:
         raise InputError(f"{path}: no edits")
     return validate_edits(data, where=str(path))
