@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 
 from heartsteer import __version__
+from heartsteer.config import check_patient_id
 from heartsteer.errors import InputError
 from heartsteer.imaging.phantom import PRESETS, make_phantom
 
@@ -80,9 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from heartsteer.io._atomic import atomic_dir
 
     formats = _formats(args.format)
-    pid = args.patient_id
-    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}", pid):
-        raise InputError(f"--id {pid!r}: use 1-64 letters, digits, '.', '_' or '-' (it names files)")
+    pid = check_patient_id(args.patient_id, source="--id")
     if not 1 <= args.slices <= 64:
         raise InputError(f"--slices {args.slices}: expected 1 ... 64")
     if not 2 <= args.frames <= 200:

@@ -14,7 +14,10 @@ biv-me GP files (``--guidepoints DIR``, default ``PATH/guidepoints``) and
 passes them through after checking them against the images.
 
 Privacy: only the configured patient id (``--patient-id``, default the input
-folder's name) is written or printed; no DICOM header field is.
+folder's name) is written or printed; no DICOM header field is. The id must be
+1-64 letters, digits, '.', '_' or '-', starting with a letter or digit
+(:func:`heartsteer.config.check_patient_id`): path separators, ``..`` and
+HTML-special characters are refused (exit 2), never escaped or rewritten.
 """
 
 from __future__ import annotations
@@ -51,14 +54,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _load_config(path: Path | None) -> dict:
     if path is None:
         return {}
-    import yaml
+    from heartsteer.io import yamlfile
 
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read config ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML ({type(exc).__name__})") from None
+    # the loader of every other stage: `2e1` is a number, errors name the file
+    data = yamlfile.load(path, what="config") or {}
     if not isinstance(data, dict):
         raise InputError(f"{path}: a config must be a mapping")
     seg = data.get("segment", {}) or {}
@@ -123,6 +122,12 @@ def _check_guidepoints(stack, records, infos, folder: Path) -> None:
     sax_ids = {s.slice_id for s in stack.slices}
     if not any(r.slice_id in sax_ids for r in records):
         raise InputError(f"{folder}: no guide point belongs to the short-axis slices {sorted(sax_ids)}")
+    if infos:
+        known = {i.slice_id for i in infos}
+        unknown = sorted({r.slice_id for r in records} - known)
+        if unknown:
+            raise InputError(f"{folder}: guide points on slice(s) {unknown[:5]} that SliceInfoFile.txt "
+                             f"does not list (it has {sorted(known)})")
     for info in infos or []:
         if info.slice_id in sax_ids:
             sl = stack.by_id(info.slice_id)
@@ -149,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from heartsteer.cli._common import Progress
+    from heartsteer.config import check_patient_id
     from heartsteer.imaging.segment import SegmentOptions, guide_point_records
     from heartsteer.io import gpfile
     from heartsteer.io._atomic import atomic_dir
@@ -159,7 +165,11 @@ def run(args: argparse.Namespace) -> int:
     if method not in METHODS:
         raise InputError(f"segment method must be one of {', '.join(METHODS)}, got {method!r}")
     options = SegmentOptions.from_mapping(config)
-    patient_id = args.patient_id or args.input.resolve().name or "patient"
+    if args.patient_id is not None:
+        patient_id = check_patient_id(args.patient_id)
+    else:
+        patient_id = args.input.resolve().name or "patient"
+        check_patient_id(patient_id, source="patient id (the input folder's name; give --patient-id)")
 
     t0 = time.perf_counter()
     stack = _read_stack(args, patient_id)

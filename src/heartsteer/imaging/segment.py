@@ -260,6 +260,10 @@ class SegmentOptions:
             raise InputError(f"segment option min_slices must be an integer >= 1, got {self.min_slices!r}")
         if self.ed_frame is not None and (not isinstance(self.ed_frame, int) or self.ed_frame < 0):
             raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
+        if not isinstance(self.periodic, bool):
+            raise InputError(f"segment option periodic must be true or false, got {self.periodic!r}")
+        if isinstance(self.ed_frame, bool):
+            raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
         if self.contour_convention not in ("edge", "bivme"):
             raise InputError(f"segment option contour_convention must be 'edge' or 'bivme', got {self.contour_convention!r}")
         if self.rv_direction_lps is not None:
@@ -285,8 +289,12 @@ class SegmentOptions:
         unknown = sorted(set(values) - known)
         if unknown:
             raise InputError(f"unknown segment option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        if "rv_direction_lps" in values and values["rv_direction_lps"] is not None:
-            values["rv_direction_lps"] = tuple(float(x) for x in values["rv_direction_lps"])
+        rv = values.get("rv_direction_lps")
+        if rv is not None:
+            try:
+                values["rv_direction_lps"] = tuple(float(x) for x in rv)
+            except (TypeError, ValueError):
+                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got {rv!r}") from None
         return cls(**values)
 
 

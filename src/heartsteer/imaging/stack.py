@@ -16,13 +16,19 @@ from numpy.typing import ArrayLike, NDArray
 from heartsteer.errors import InputError
 
 
+#: Pixel spacings (mm) outside this range are refused: no cardiac image has 10 µm or 10 cm pixels,
+#: and every mm-based option (ROI, radii, wall widths) would be meaningless on such a grid.
+PIXEL_SPACING_RANGE_MM = (0.01, 100.0)
+
+
 def check_slice_geometry(
     where: str, position: ArrayLike, orientation: ArrayLike, pixel_spacing: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Validate DICOM-style slice geometry; return (position (3,), orientation (6,), spacing (2,)).
 
     Raises InputError naming ``where`` unless the position is 3 finite numbers, the
-    orientation two orthonormal directions and the spacing two positive numbers.
+    orientation two orthonormal directions and the spacing two numbers in
+    :data:`PIXEL_SPACING_RANGE_MM`.
     """
     pos = np.asarray(position, float).reshape(-1)
     ori = np.asarray(orientation, float).reshape(-1)
@@ -36,6 +42,10 @@ def check_slice_geometry(
         raise InputError(f"{where}: orientation {ori.tolist()} is not two orthonormal directions")
     if sp.shape != (2,) or not np.all(np.isfinite(sp)) or np.any(sp <= 0):
         raise InputError(f"{where}: pixel spacing must be two positive numbers, got {sp.tolist()}")
+    lo, hi = PIXEL_SPACING_RANGE_MM
+    if np.any(sp < lo) or np.any(sp > hi):
+        raise InputError(f"{where}: pixel spacing {sp.tolist()} mm is outside the plausible {lo:g} ... {hi:g} mm "
+                         f"(wrong units or a corrupt header?)")
     return pos, ori, sp
 
 

@@ -85,6 +85,8 @@ _NON_CINE_WORDS = (
     "mapping", "perf", "psir", "lge", "flow", "haste",
 )
 _MR_IMAGE_STORAGE = "1.2.840.10008.5.1.4.1.1.4"
+#: MR Image, Enhanced MR Image, Enhanced MR Color Image, Legacy Converted Enhanced MR Image Storage.
+_MR_IMAGE_CLASSES = {_MR_IMAGE_STORAGE, f"{_MR_IMAGE_STORAGE}.1", f"{_MR_IMAGE_STORAGE}.3", f"{_MR_IMAGE_STORAGE}.4"}
 
 
 @dataclass
@@ -270,7 +272,14 @@ def _check_geometry(where: str, pos, ori, sp) -> None:
 
 def _classify(path: Path, rel: str, ds) -> list[_Image] | str:
     """The images of a dataset, or why it holds none."""
+    if len(ds) == 0:
+        raise InputError(f"{rel}: corrupt DICOM file (no data elements after the preamble)")
     if ds.get("Rows") is None or ds.get("Columns") is None:
+        meta = getattr(ds, "file_meta", None)
+        sop = str(ds.get("SOPClassUID", "") or (meta.get("MediaStorageSOPClassUID", "") if meta else "") or "")
+        if sop in _MR_IMAGE_CLASSES:
+            # an MR image object whose header stops before Rows/Columns: cut short, not a report
+            raise InputError(f"{rel}: MR image header without Rows/Columns (file truncated?)")
         return "no image"
     if str(ds.get("SOPClassUID", "")).startswith(_SECONDARY_CAPTURE):
         return "secondary capture"

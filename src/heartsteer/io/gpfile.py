@@ -106,6 +106,11 @@ class SliceInfo:
 # ---------------------------------------------------------------- GP files
 
 
+def _shown(line: str, limit: int = 160) -> str:
+    """A line as quoted in a message: at most ``limit`` characters (garbage can be long)."""
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
 def _frame_of_name(path: Path) -> int | None:
     m = _GP_NAME.match(path.name)
     return int(m.group(1)) if m else None
@@ -177,10 +182,10 @@ def read_gpfile(path: str | os.PathLike[str], *, frame: int | None = None) -> li
                 row_frame = int(float(cols[6]))
             else:
                 raise InputError(f"{path} line {lineno}: no frame in the file name or the time frame column")
-        except ValueError:
-            raise InputError(f"{path} line {lineno}: cannot parse {line!r}") from None
+        except (ValueError, OverflowError):  # OverflowError: int(float("inf"))
+            raise InputError(f"{path} line {lineno}: cannot parse {_shown(line)!r}") from None
         if not all(math.isfinite(v) for v in (x, y, z, weight)) or not kind:
-            raise InputError(f"{path} line {lineno}: non-finite value or empty contour type in {line!r}")
+            raise InputError(f"{path} line {lineno}: non-finite value or empty contour type in {_shown(line)!r}")
         key = (row_frame, slice_id, kind)
         if key != run_key:
             flush()
@@ -383,10 +388,10 @@ def _parse_slice_info_line(path: Path, lineno: int, raw: str) -> SliceInfo:
             pos = [float(v) for v in tokens[i_pos + 1 : i_pos + 4]]
             ori = [float(v) for v in tokens[i_ori + 1 : i_ori + 7]]
             sp = [float(v) for v in tokens[i_sp + 1 : i_sp + 3]]
-        except (ValueError, IndexError):
-            raise InputError(f"{path} line {lineno}: cannot parse numbers in {raw.strip()!r}") from None
+        except (ValueError, IndexError, OverflowError):  # OverflowError: int(float("inf"))
+            raise InputError(f"{path} line {lineno}: cannot parse numbers in {_shown(raw.strip())!r}") from None
         if len(pos) != 3 or len(ori) != 6 or len(sp) != 2:
-            raise InputError(f"{path} line {lineno}: missing numbers in {raw.strip()!r}")
+            raise InputError(f"{path} line {lineno}: missing numbers in {_shown(raw.strip())!r}")
         image_file = " ".join(tokens[:i_id]) if i_id > 0 else ""
         return SliceInfo(image_file, slice_id, np.array(pos), np.array(ori), np.array(sp))
     raise InputError(

@@ -195,6 +195,11 @@ def read(path: str | os.PathLike[str], *, load_motion: bool = True) -> Trajector
                          not in ("mesh", "springs", "control", "time", "positions", "velocities")
                          else None)
             attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
+            if "config_json" in attrs:
+                try:
+                    json.loads(attrs["config_json"])
+                except (TypeError, ValueError):
+                    raise InputError(f"{path}: the config_json attribute is not valid JSON") from None
         except KeyError as exc:
             raise InputError(f"{path}: not a heartsteer trajectory (missing {exc})") from None
     return TrajectoryFile(mesh=mesh, springs=springs, time=time, positions=positions,

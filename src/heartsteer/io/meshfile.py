@@ -166,8 +166,11 @@ def _read_meshio(file: Path) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
             with np.errstate(over="ignore"):  # its STL sniffing overflows on ASCII files
                 data = meshio.read(file)
     except (Exception, SystemExit) as exc:  # meshio raises many kinds of errors for bad files
-        reason = " ".join(str(exc).split())[:200] or type(exc).__name__
-        raise InputError(f"mesh file {file}: cannot read it as a mesh ({reason})") from exc
+        if isinstance(exc, SystemExit):  # meshio's own message went to the muted console
+            reason = f"meshio cannot parse it as {file.suffix or 'a mesh'}; is the file complete, with cells?"
+        else:
+            reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise InputError(f"mesh file {file}: cannot read it as a mesh ({reason})") from None
     points = np.asarray(data.points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] not in (2, 3):
         raise InputError(f"mesh file {file}: points have shape {points.shape}")

@@ -195,6 +195,8 @@ def read(
                     meta={"image_file": f"slices/{sid}/{pngs[0][1].name}", "view": "SAX"},
                 )
             )
+        except InputError as exc:  # already names the slice
+            raise InputError(f"{geo_path}: {exc}") from None
         except (TypeError, ValueError) as exc:
             raise InputError(f"{geo_path}: {where}: {exc}") from None
     n = {s.n_frames for s in slices}
