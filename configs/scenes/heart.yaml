@@ -13,8 +13,10 @@ simulation:
   drag: 5.0         # 1/s, the surrounding tissue and blood
   output_dt: 0.01
 anchors:
-  stiffness: 2.0e4  # g/s^2 per base node: the base ring is held near its rest position
-  damping_ratio: 0.5  # of the critical damping of the lightest base node
+  region: apex      # the epicardial apex is held and the base descends, as cine images show (or: base)
+  apex_radius: 20.0 # mm: the apical patch held
+  stiffness: 2.0e4  # g/s^2 per anchored node: held near its rest position
+  damping_ratio: 0.5  # of the critical damping of the lightest anchored node
 heartbeat:
   enabled: true
   period: 0.8       # s

@@ -9,12 +9,14 @@ key, e.g. ``config key simulation.dt: -1 is less than or equal to the minimum of
 from __future__ import annotations
 
 import copy
+import math
 import os
+import re
 from typing import Any
 
 import jsonschema
 
-from heartsteer.errors import ConfigError
+from heartsteer.errors import ConfigError, InputError
 from heartsteer.io import yamlfile
 
 SCENES = ("thin_shell", "skirt", "heart", "mesh")
@@ -37,7 +39,7 @@ SCHEMA: dict[str, Any] = {
             "type": "object", "additionalProperties": False,
             "description": "Geometry of the object.",
             "properties": {
-                "file": {"type": ["string", "null"], "description": "Mesh file (VTU, VTK, OBJ, STL, ...) for scene 'mesh'."},
+                "file": {"type": ["string", "null"], "description": "Mesh file (VTU, VTK, OBJ, STL, ...) for scene 'mesh'; for scene 'heart', a heartsteer heart VTU (register/mesh_ed.vtu) to beat instead of the generic heart."},
                 "scale": {**_POS, "description": "Factor from file units to mm."},
                 "thickness": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Shell thickness (mm) for lumped masses of triangle meshes."},
                 "resolution": {**_POS, "description": "Heart: node density relative to the default 3372-node mesh."},
@@ -82,10 +84,14 @@ SCHEMA: dict[str, Any] = {
         },
         "anchors": {
             "type": "object", "additionalProperties": False,
-            "description": "Springs tying the heart's base ring to its rest position.",
+            "description": "Springs tying the heart's base ring (or apex) to its rest position.",
             "properties": {
                 "stiffness": {**_NONNEG, "description": "g/s^2 per anchored node."},
                 "damping_ratio": {**_NONNEG, "description": "Fraction of critical damping."},
+                "region": {"enum": ["base", "apex"], "description": "Which nodes are anchored: the base ring, "
+                           "or the epicardium within apex_radius of the apex (the apex stays still and "
+                           "the base descends, as in cine images)."},
+                "apex_radius": {**_POS, "description": "mm: the apical patch anchored when region is apex."},
             },
         },
         "heartbeat": {
@@ -143,7 +149,7 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
         "material": {"density": 1.06e-3, "youngs_modulus": 2.0e4, "damping_ratio": 0.2,
                      "kind_weights": {"structural": 1.0, "shear": 0.5, "bending": 0.25, "transmural": 1.0}},
         "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
-        "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5},
+        "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 20.0},
         "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
                       "fibre": -0.18, "sheet": 0.50, "cross": -0.15},
     },
@@ -155,6 +161,20 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
         "simulation": {"dt": 1e-3, "duration": 0.5, "gravity": [0.0, 0.0, -9810.0], "output_dt": 0.01},
     },
 }
+
+
+#: A patient id: 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit. It names
+#: folders and files and appears in HTML reports, so path separators, '..' and HTML-special
+#: characters (< > & " ') are refused rather than escaped.
+PATIENT_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
+
+def check_patient_id(value: str, *, source: str = "--patient-id") -> str:
+    """``value`` if it is a safe patient id (:data:`PATIENT_ID_PATTERN`), else InputError naming ``source``."""
+    if not isinstance(value, str) or not PATIENT_ID_PATTERN.fullmatch(value):
+        raise InputError(f"{source} {value!r}: use 1-64 letters, digits, '.', '_' or '-', starting with a "
+                         f"letter or digit (it names files)")
+    return value
 
 
 def deep_merge(base: dict, over: dict) -> dict:
@@ -184,24 +204,63 @@ def read_yaml(path: str | os.PathLike[str]) -> dict:
     return data
 
 
+def _shown_key(key: Any) -> str:
+    """A key as messages show it: plain words as they are, anything odder quoted (one line)."""
+    text = str(key)
+    return text if re.fullmatch(r"[\w-]+", text) else repr(text)
+
+
+def _first_non_finite(value: Any, path: tuple = ()) -> tuple | None:
+    """Path of the first NaN or infinite number in nested dicts and lists (None: there is none)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path
+    if isinstance(value, dict):
+        items = value.items()
+    elif isinstance(value, (list, tuple)):
+        items = enumerate(value)
+    else:
+        return None
+    for key, item in items:
+        found = _first_non_finite(item, (*path, key))
+        if found is not None:
+            return found
+    return None
+
+
 def validate(config: dict, schema: dict | None = None) -> None:
-    """Raise ConfigError naming the first offending key."""
+    """Raise ConfigError naming the first offending key.
+
+    NaN and infinity are refused everywhere (JSON-Schema bounds let NaN through;
+    an option that can be switched off takes null)."""
     validator = jsonschema.Draft202012Validator(schema or SCHEMA)
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
         err = errors[0]
-        key = ".".join(str(p) for p in err.absolute_path) or "(top level)"
+        key = ".".join(_shown_key(p) for p in err.absolute_path) or "(top level)"
         raise ConfigError(f"config key {key}: {err.message}")
+    _refuse_non_finite(config)
+
+
+def _refuse_non_finite(config: dict) -> None:
+    bad = _first_non_finite(config)
+    if bad is not None:
+        key = ".".join(_shown_key(p) for p in bad)
+        value = config
+        for p in bad:
+            value = value[p]
+        raise ConfigError(f"config key {key}: {value} is not a finite number")
 
 
 def load_config(path: str | os.PathLike[str] | None = None, *, scene: str | None = None,
                 overrides: dict | None = None) -> dict:
     """Scene defaults, then the file at ``path``, then ``overrides``; validated."""
     user = read_yaml(path) if path is not None else {}
+    # the other stages' sections too: their own validators may let NaN through
+    _refuse_non_finite(user)
     # Keys of the other stages may share the file; anything else is a typo.
     for key in user:
         if key not in SCHEMA["properties"] and key not in OTHER_STAGE_KEYS:
-            raise ConfigError(f"config key {key}: unknown key")
+            raise ConfigError(f"config key {_shown_key(key)}: unknown key")
     user = {k: v for k, v in user.items() if k in SCHEMA["properties"]}
     scene = scene or user.get("scene") or "heart"
     if user.get("scene") not in (None, scene):

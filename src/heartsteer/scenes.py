@@ -35,6 +35,10 @@ def build_mesh(config: dict) -> Mesh:
     if scene == "skirt":
         return meshgen.skirt(n_around=m["n_around"], n_rings=m["n_rings"], thickness=m["thickness"])
     if scene == "heart":
+        if m.get("file"):  # a patient-adapted heart (register/mesh_ed.vtu), labels and fibres kept
+            from heartsteer.io import meshvtu
+
+            return meshvtu.read(m["file"], name="heart")
         return meshgen.generic_heart(resolution=m["resolution"], layers=m["layers"])
     if scene == "mesh":
         from heartsteer.io.meshfile import mesh_from_file
@@ -62,6 +66,12 @@ def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
         eps = active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural,
                             fibre=beat["fibre"], sheet=beat["sheet"], cross=beat["cross"])
     anchors = config.get("anchors", {})
+    if anchors.get("region", "base") == "apex":
+        from dataclasses import replace
+
+        from heartsteer.mesh.surfaces import apex_anchor_nodes
+
+        mesh = replace(mesh, anchors=apex_anchor_nodes(mesh, radius=anchors.get("apex_radius", 10.0)))
     model = build_model(
         mesh,
         density=mat["density"],

@@ -119,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.pilot}: the pilot has {traj.positions.shape[1]} nodes but its config "
                          f"rebuilds a model of {model.n_nodes}")
     pilot = PilotMotion.from_trajectory(traj)
+    if args.targets is not None:
+        options = options.for_image_targets()
     targets = load_targets(args.edits, args.targets, inline, pilot, model, options)
     progress = Progress(f"control {model.name}", enabled=not args.quiet)
     try:
@@ -137,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     if args.vtk is not None:
         from heartsteer.cli.export import export_trajectory
 
-        export_trajectory(args.out, args.vtk, pilot=args.pilot)
+        export_trajectory(args.out, args.vtk, pilot=args.pilot, at_pilot_samples=True)
     reached = int(result.reached.sum())
     print(f"{args.out}: {reached}/{len(result.reached)} targets reached")
     return 0

@@ -33,16 +33,20 @@ def run(args: argparse.Namespace) -> int:
     from heartsteer.io import hdf5
     from heartsteer.scenes import build_scene, model_arrays
 
+    from heartsteer.io.meshvtu import is_heart_mesh
+
     overrides: dict = {"simulation": {}}
+    scene_name = args.scene
     if args.mesh is not None:
         overrides["mesh"] = {"file": str(args.mesh)}
+        # A heart from `heartsteer register` beats as the heart scene, on its own shape.
+        scene_name = "heart" if is_heart_mesh(args.mesh) else "mesh"
     for key, value in (("dt", args.dt), ("duration", args.duration), ("output_dt", args.output_dt)):
         if value is not None:
             overrides["simulation"][key] = positive(f"--{key.replace('_', '-')}", value)
     if args.integrator:
         overrides["simulation"]["integrator"] = args.integrator
-    config = load_config(args.config, scene="mesh" if args.mesh is not None else args.scene,
-                         overrides=overrides)
+    config = load_config(args.config, scene=scene_name, overrides=overrides)
     scene = build_scene(config)
     sim = config["simulation"]
     progress = Progress(f"simulate {scene.model.name}", enabled=not args.quiet)

@@ -46,7 +46,7 @@ _WINDOW = {
     "min_steps": _num(10, "Shortest window, steps: a drag never gets fewer steps than this.",
                       minimum=1, integer=True),
     "image_window": _num(None, "Image (slice) targets: window length, s, ending at the frame "
-                         "time. null: from the node's previous target (or the run start).",
+                         "time. null: from the previous frame's time (or the run start).",
                          exclusive_minimum=0, nullable=True),
 }
 
@@ -116,6 +116,20 @@ _SPREAD = {
                 "description": "Weight w(x), x = distance / radius in [0, 1]: cosine "
                                "(1 + cos pi x)/2, linear 1 - x, gaussian exp(-4.5 x^2), uniform 1. "
                                "Weights are normalized so the total force is kept."},
+}
+
+_IMAGE = {
+    "max_deviation": _num(0.02, "max_deviation for image targets, spring lengths per step (the "
+                          "wall between control nodes follows through the spread; larger pushes "
+                          "tear thin walls).", exclusive_minimum=0, nullable=True),
+    "step": {"enum": ["predict", "exact"], "default": "predict",
+             "description": "step for image targets: predict is one solve per step."},
+    "reprobe_tolerance": _num(0.25, "reprobe_tolerance for image targets (in predict mode a "
+                              "drifting response is probed again at most every 20 steps).",
+                              exclusive_minimum=0),
+    "retries": _num(0, "retries.max for image targets: a frame's window is not re-run (the "
+                    "next frame's window starts from wherever this one ended).", minimum=0,
+                    integer=True),
 }
 
 _ADJOINT = {
@@ -197,6 +211,10 @@ _PROPERTIES = {
                               exclusive_minimum=0),
     "retries": _group("Bounded retries of windows that missed a target.", _RETRIES),
     "spread": _group("Spatial spread of each control force (§8.7).", _SPREAD),
+    "image": _group("Settings that replace the general ones above for image (slice) targets from "
+                    "registration: hundreds of control nodes on a beating heart, each a few mm from its "
+                    "target at every frame, where a gentle, cheap step is what keeps the wall intact.",
+                    _IMAGE),
     "adjoint": _group("The adjoint (L-BFGS-B) baseline, method: adjoint.", _ADJOINT),
     "naive": _group("The naive spring baseline, method: naive.", _NAIVE),
     "output_dt": _num(None, "Controlled runs store every step with a nonzero control force (so "
@@ -269,6 +287,10 @@ class ControlOptions:
     adjoint_ftol: float = 2.220446049250313e-09
     adjoint_gtol: float = 1e-05
     adjoint_memory: int = 10
+    image_max_deviation: float | None = 0.02
+    image_step_mode: str = "predict"
+    image_reprobe_tolerance: float = 0.25
+    image_max_retries: int = 0
     naive_stiffness: float | None = None
     naive_damping_ratio: float = 1.0
     output_dt: float | None = None
@@ -279,6 +301,11 @@ class ControlOptions:
         from dataclasses import replace
 
         return replace(self, **changes)
+
+    def for_image_targets(self) -> "ControlOptions":
+        """These options with the ``image:`` settings in place of the general ones."""
+        return self.replace(max_deviation=self.image_max_deviation, step_mode=self.image_step_mode,
+                            reprobe_tolerance=self.image_reprobe_tolerance, max_retries=self.image_max_retries)
 
 
 #: ControlOptions field -> path in the config section.
@@ -306,6 +333,8 @@ _PATHS = {
     "adjoint_effort_weight": ("adjoint", "effort_weight"),
     "adjoint_max_iterations": ("adjoint", "max_iterations"), "adjoint_ftol": ("adjoint", "ftol"),
     "adjoint_gtol": ("adjoint", "gtol"), "adjoint_memory": ("adjoint", "memory"),
+    "image_max_deviation": ("image", "max_deviation"), "image_step_mode": ("image", "step"),
+    "image_reprobe_tolerance": ("image", "reprobe_tolerance"), "image_max_retries": ("image", "retries"),
     "naive_stiffness": ("naive", "stiffness"), "naive_damping_ratio": ("naive", "damping_ratio"),
     "output_dt": ("output_dt",),
 }

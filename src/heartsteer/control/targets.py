@@ -385,8 +385,8 @@ def image_targets(
         normal, zeros for a ball target); optional ``radius`` (P,) mm. This is the
         layout :func:`heartsteer.io.edits.read_targets` returns.
     window : float, optional
-        Window length, s, ending at each target's time. By default a node's window
-        starts at its previous target's time (or the run start).
+        Window length, s, ending at each target's time. By default a window starts at
+        the previous due time of any target (the previous image frame), or the run start.
 
     Raises
     ------
@@ -433,11 +433,12 @@ def image_targets(
     if window is not None:
         start = np.maximum(0, end - max(1, int(round(window / h))))
     else:
-        order = np.lexsort((end, node))
-        prev_node, prev_end = -1, 0
-        for k in order:
-            start[k] = prev_end if node[k] == prev_node else 0
-            prev_node, prev_end = node[k], end[k]
+        # Frame by frame: every window opens at the previous due time (the previous image
+        # frame), so the windows of one frame form one group and groups follow each other
+        # instead of merging into one run-long group.
+        due = np.unique(end)
+        prev = np.concatenate([[0], due[:-1]])
+        start = prev[np.searchsorted(due, end)]
     return TargetSet(node=node, start=start, end=end, target=target, normal=normal, radius=rad,
                      weight=weight, frame=frame, slice=slc, source=np.arange(P, dtype=np.int64))
 

@@ -19,6 +19,8 @@ the file builds the same model. ParaView opens the file as it is.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 from pathlib import Path
 
@@ -30,7 +32,7 @@ from heartsteer.io._atomic import atomic_path
 from heartsteer.mesh import Mesh
 from heartsteer.mesh.springs import springs_from_cells
 
-__all__ = ["mesh_from_arrays", "read", "write"]
+__all__ = ["is_heart_mesh", "mesh_from_arrays", "read", "write"]
 
 
 def write(path: str | os.PathLike[str], mesh: Mesh) -> Path:
@@ -95,6 +97,22 @@ def mesh_from_arrays(points, cells, point_data: dict, *, name: str = "heart") ->
                 fibres=get("fibres", float, (n, 3)), transmural=transmural, layer=layer, name=name)
 
 
+def _meshio_read(path: Path) -> meshio.Mesh:
+    """meshio.read, quiet, with every failure an InputError naming the file.
+
+    meshio prints to the console and calls sys.exit() on a VTU it cannot parse (e.g. one
+    without cells), which must neither reach our stderr nor end the process."""
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            return meshio.read(path)
+    except (Exception, SystemExit) as exc:  # meshio raises many kinds
+        if isinstance(exc, SystemExit):  # meshio's own message went to the muted console
+            raise InputError(f"{path}: cannot read mesh (meshio cannot parse it; is the file complete, "
+                             f"with cells?)") from None
+        reason = " ".join(str(exc).split())[:200]
+        raise InputError(f"{path}: cannot read mesh ({type(exc).__name__}: {reason})") from None
+
+
 def read(path: str | os.PathLike[str], *, name: str | None = None) -> Mesh:
     """Read a mesh written by :func:`write` (point data optional) into a :class:`Mesh`.
 
@@ -107,10 +125,7 @@ def read(path: str | os.PathLike[str], *, name: str | None = None) -> Mesh:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: mesh file not found")
-    try:
-        m = meshio.read(path)
-    except Exception as exc:  # meshio raises many kinds
-        raise InputError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from None
+    m = _meshio_read(path)
     tets = [c.data for c in m.cells if c.type == "tetra"]
     if not tets:
         raise InputError(f"{path}: no tetrahedra")
@@ -118,3 +133,16 @@ def read(path: str | os.PathLike[str], *, name: str | None = None) -> Mesh:
     if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
         raise InputError(f"{path}: points must be finite (n, 3)")
     return mesh_from_arrays(pts, np.concatenate(tets), dict(m.point_data), name=name or path.stem)
+
+
+def is_heart_mesh(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a heart written by :func:`write` (a VTU with node labels and
+    fibres), which should beat as the heart scene rather than load as a bare mesh."""
+    path = Path(path)
+    if path.suffix.lower() != ".vtu" or not path.is_file():
+        return False
+    try:
+        m = _meshio_read(path)
+    except InputError:  # not ours: the generic mesh reader reports what is wrong with it
+        return False
+    return {"node_labels", "fibres"} <= set(m.point_data) and any(c.type == "tetra" for c in m.cells)

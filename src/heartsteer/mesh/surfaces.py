@@ -186,3 +186,30 @@ def cavity_volume(points: ArrayLike, triangles: ArrayLike, *, signed: bool = Fal
 
 def _signed(a: NDArray[np.float64], b: NDArray[np.float64], c: NDArray[np.float64]) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def apex_anchor_nodes(mesh: Mesh, *, radius: float = 10.0) -> NDArray[np.int64]:
+    """Epicardial nodes within ``radius`` mm of the heart's apex.
+
+    The long axis runs from the base nodes' centroid to the farthest epicardial node
+    (the apex). In a beating heart the apex stays nearly still and the base descends
+    toward it (atrioventricular plane displacement), which is what cine images show;
+    anchoring these nodes instead of the base ring lets the pilot move that way.
+
+    Raises
+    ------
+    InputError
+        If the mesh has no base or no epicardial nodes (not a heart).
+    """
+    labels = np.asarray(mesh.node_labels)
+    base = np.flatnonzero(labels == NodeLabel.BASE)
+    epi = np.flatnonzero(labels == NodeLabel.EPI)
+    if not len(base) or not len(epi):
+        raise InputError(f"mesh {mesh.name}: apex anchors need base and epicardium node labels")
+    if not (np.isfinite(radius) and radius > 0):
+        raise InputError(f"apex anchor radius must be > 0 mm, got {radius!r}")
+    pts = np.asarray(mesh.points, float)
+    centre = pts[base].mean(axis=0)
+    apex = epi[np.argmax(np.linalg.norm(pts[epi] - centre, axis=1))]
+    near = epi[np.linalg.norm(pts[epi] - pts[apex], axis=1) <= radius]
+    return np.sort(near).astype(np.int64)

@@ -16,6 +16,7 @@
 Lengths in mm (patient LPS coordinates), times in s.
 """
 
+from heartsteer.registration.accuracy import contour_distances_over_time
 from heartsteer.registration.compare import compare_frame, summarize_distances
 from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageContour, contour_set
 from heartsteer.registration.fit import (WARP_FRACTIONS, FitResult, Similarity, first_stable, register_mesh,
@@ -28,6 +29,7 @@ from heartsteer.registration.surfaces import contour_surfaces
 from heartsteer.registration.targets import ImageTargets, PilotSampler, image_targets, simulation_times
 
 __all__ = [
+    "contour_distances_over_time",
     "CONTOUR_TYPES",
     "WARP_FRACTIONS",
     "REGISTER_SCHEMA",

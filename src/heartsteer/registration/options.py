@@ -81,12 +81,23 @@ REGISTER_SCHEMA: dict[str, Any] = {
         "target_types": {"type": "array", "items": {"enum": _TYPES}, "uniqueItems": True, "minItems": 1,
                          "default": ["lv_endo", "lv_epi", "rv_endo"],
                          "description": "Contour types that give targets."},
-        "correspondence": {"enum": ["arc_length", "closest"], "default": "arc_length",
+        "correspondence": {"enum": ["arc_length", "closest"], "default": "closest",
                            "description": "Targets: how a model contour point finds its image point on a closed "
                                           "contour: by relative arc length after aligning start and orientation, or "
                                           "the closest point. Open image contours always use the closest point."},
-        "max_shift_mm": {"type": "number", "exclusiveMinimum": 0, "default": 25.0,
-                         "description": "Targets: drop correspondences that would move a point farther than this (mm)."},
+        "max_shift_mm": {"type": "number", "exclusiveMinimum": 0, "default": 6.0,
+                         "description": "Targets: drop correspondences that would move a point farther than this (mm): the pilot is already within a few mm of the contours, so a longer shift matches a contour point to the wrong part of the image contour and would tear the wall."},
+        "outlier_mm": {"type": ["number", "null"], "exclusiveMinimum": 0, "default": 3.0,
+                       "description": "Targets: drop a node's target when its shift differs by more than this (mm) "
+                                      "from the median shift of its outlier_neighbours nearest target nodes on the "
+                                      "same slice (a contour point matched to the wrong part of the image contour "
+                                      "would tear the wall). null: keep every target."},
+        "target_spacing_mm": {"type": ["number", "null"], "exclusiveMinimum": 0, "default": 10.0,
+                              "description": "Targets: control nodes at least this far apart (mm, on the "
+                                             "end-diastolic mesh); the control spreads each one's force over "
+                                             "the wall between them. null: every surface node near a slice."},
+        "outlier_neighbours": {"type": "integer", "minimum": 2, "default": 8,
+                               "description": "Targets: nodes whose median shift a target is checked against."},
         "min_weight": {"type": "number", "minimum": 0, "maximum": 1, "default": 0.1,
                        "description": "Targets: weight of a node at the band's edge (1 on the plane)."},
         "include_ed_frame": {"type": "boolean", "default": False,
@@ -121,8 +132,11 @@ class RegisterOptions:
     band: float = 0.5
     band_mm: float | None = None
     target_types: tuple[str, ...] = ("lv_endo", "lv_epi", "rv_endo")
-    correspondence: str = "arc_length"
-    max_shift_mm: float = 25.0
+    correspondence: str = "closest"
+    max_shift_mm: float = 6.0
+    outlier_mm: float | None = 3.0
+    outlier_neighbours: int = 8
+    target_spacing_mm: float | None = 10.0
     min_weight: float = 0.1
     include_ed_frame: bool = False
 

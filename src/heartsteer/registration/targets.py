@@ -47,7 +47,8 @@ from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageCon
 from heartsteer.registration.options import RegisterOptions, register_options
 from heartsteer.registration.slicing import SlicePlane, SurfaceCut, closest_on_polylines, cut_surface
 
-__all__ = ["ImageTargets", "PilotSampler", "image_targets", "match_contours", "simulation_times",
+__all__ = ["ImageTargets", "PilotSampler", "consistent_shifts", "image_targets", "match_contours", "simulation_times",
+           "spaced_nodes",
            "slice_spacing", "slice_targets"]
 
 _F = NDArray[np.float64]
@@ -359,6 +360,67 @@ def slice_targets(points: _F, surfaces: dict[str, _I], arcs: dict[str, list[Imag
     return {k: np.concatenate(v) for k, v in rows.items()}
 
 
+def consistent_shifts(points: _F, shift: _F, slice_id: _I, *, limit: float, neighbours: int = 8) -> NDArray[np.bool_]:
+    """Which target shifts agree with their neighbours' (one frame).
+
+    A node's shift is kept when it lies within ``limit`` mm of the component-wise median
+    shift of its ``neighbours`` nearest target nodes of the same slice (itself excluded).
+    The wall's motion is smooth along a slice, so a shift far off its neighbours' comes
+    from a contour point matched to the wrong part of the image contour.
+
+    Parameters
+    ----------
+    points : ndarray of shape (k, 3), mm
+        The target nodes' positions.
+    shift : ndarray of shape (k, 3), mm
+    slice_id : ndarray of shape (k,), int
+    limit : float, mm
+    neighbours : int
+
+    Returns
+    -------
+    ndarray of shape (k,), bool
+    """
+    from scipy.spatial import cKDTree
+
+    keep = np.ones(len(points), bool)
+    for sid in np.unique(slice_id):
+        rows = np.flatnonzero(slice_id == sid)
+        if len(rows) <= 2:
+            continue
+        k = min(neighbours, len(rows) - 1) + 1
+        _, nb = cKDTree(points[rows]).query(points[rows], k=k)
+        med = np.median(shift[rows][nb[:, 1:]], axis=1)
+        keep[rows] = np.linalg.norm(shift[rows] - med, axis=1) <= limit
+    return keep
+
+
+def spaced_nodes(points: _F, node: _I, weight: _F, *, spacing: float) -> _I:
+    """Control nodes at least ``spacing`` mm apart, chosen greedily from the target rows.
+
+    Nodes that carry the most target weight over all frames (on a slice plane at most
+    frames) come first; a node is taken unless a taken node lies closer than
+    ``spacing`` (at the positions ``points``, e.g. the end-diastolic mesh). Fewer,
+    spread-out control nodes whose forces are spread over the wall between them move
+    it smoothly; a force on every surface node fights the wall's own stiffness node by
+    node and can tear thin walls.
+    """
+    from scipy.spatial import cKDTree
+
+    uniq, inv = np.unique(node, return_inverse=True)
+    total = np.bincount(inv, weights=weight, minlength=len(uniq))
+    order = uniq[np.lexsort((uniq, -total))]
+    tree = cKDTree(points[order])
+    taken = np.zeros(len(order), bool)
+    blocked = np.zeros(len(order), bool)
+    for i in range(len(order)):
+        if blocked[i]:
+            continue
+        taken[i] = True
+        blocked[tree.query_ball_point(points[order[i]], spacing - 1e-9)] = True
+    return np.sort(order[taken])
+
+
 @dataclass(frozen=True, eq=False)
 class ImageTargets:
     """The image targets of a patient, one row per (node, frame), and the frames' times.
@@ -446,7 +508,7 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
         raise InputError("targets: the band around the slices is undefined (one short-axis slice; set register.band_mm)")
     cols: dict[str, list] = {k: [] for k in ("node", "time", "target", "frame", "slice", "weight", "normal", "shift")}
     per_frame: dict[str, int] = {}
-    matched = unmatched = 0
+    matched = unmatched = dropped = 0
     distances = {}
     for f in contours.frames():
         t = float(sim_t[f])
@@ -491,17 +553,32 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
         nodes = np.array(sorted(best), np.int64)
         vals = [best[int(i)] for i in nodes]
         shift = np.array([v[2] for v in vals])
+        slice_of = np.array([v[1] for v in vals], np.int64)
+        if options.outlier_mm is not None:
+            keep = consistent_shifts(X[nodes], shift, slice_of, limit=options.outlier_mm,
+                                     neighbours=options.outlier_neighbours)
+            dropped += int((~keep).sum())
+            nodes, shift, slice_of = nodes[keep], shift[keep], slice_of[keep]
+            vals = [v for v, k in zip(vals, keep) if k]
+            if not len(nodes):
+                continue
         cols["node"].append(nodes)
         cols["time"].append(np.full(len(nodes), t))
         cols["target"].append(X[nodes] + shift)
         cols["frame"].append(np.full(len(nodes), f, np.int64))
-        cols["slice"].append(np.array([v[1] for v in vals], np.int64))
+        cols["slice"].append(slice_of)
         cols["weight"].append(np.array([v[3] for v in vals]))
         cols["normal"].append(np.array([v[4] for v in vals]))
         cols["shift"].append(shift)
         per_frame[str(f)] = len(nodes)
     if cols["node"]:
         c = {k: np.concatenate(v) for k, v in cols.items()}
+        if options.target_spacing_mm is not None and len(c["node"]):
+            chosen = spaced_nodes(np.asarray(pilot(0.0), float), c["node"], c["weight"],
+                                  spacing=options.target_spacing_mm)
+            keep = np.isin(c["node"], chosen)
+            c = {k: v[keep] for k, v in c.items()}
+            per_frame = {str(f): int(np.sum(c["frame"] == int(f))) for f in per_frame}
     else:
         c = {"node": np.zeros(0, np.int64), "time": np.zeros(0), "target": np.zeros((0, 3)),
              "frame": np.zeros(0, np.int64), "slice": np.zeros(0, np.int64), "weight": np.zeros(0),
@@ -509,4 +586,5 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
     return ImageTargets(**c, frame_times=sim_t,
                         pilot_distances=summarize_distances(distances, types=tuple(options.target_types)),
                         counts={"rows_per_frame": per_frame, "contours_matched": matched,
-                                "contours_unmatched": unmatched, "band_mm": float(band)})
+                                "contours_unmatched": unmatched, "outliers_dropped": dropped,
+                                "band_mm": float(band)})

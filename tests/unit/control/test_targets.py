@@ -104,7 +104,7 @@ def test_image_targets_windows_follow_the_frames(sheet):
              "target": np.zeros((3, 3)), "normal": np.tile([0, 0, 1.0], (3, 1)),
              "frame": np.array([1, 2, 1]), "slice": np.array([0, 0, 1]), "weight": np.ones(3)}
     ts = image_targets(table, pilot, fixed=model.fixed)
-    np.testing.assert_array_equal(ts.start, [0, 20, 0])
+    np.testing.assert_array_equal(ts.start, [0, 30, 20])  # each opens at the previous due time
     np.testing.assert_array_equal(ts.end, [20, 40, 30])
     ts = image_targets(table, pilot, fixed=model.fixed, window=0.005)
     np.testing.assert_array_equal(ts.start, [15, 35, 25])

@@ -80,8 +80,14 @@ def phantom_targets():
     surfaces = contour_surfaces(mesh)
     X = mesh.points
     pilot = PilotSampler(np.array([0.0, 0.8]), np.stack([X, X]))  # a pilot that stays at end-diastole
-    targets = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"])
+    targets = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"],
+                            options=EVERY_NODE)
     return contours, truth, X, surfaces, targets
+
+
+#: Targets on every surface node near a slice, however far (the derivation itself, not the
+#: control's choice of a sparse, plausible subset).
+EVERY_NODE = register_options({"target_spacing_mm": None, "max_shift_mm": 25.0})
 
 
 def test_targets_move_the_model_contours_onto_the_image(phantom_targets):
@@ -119,7 +125,7 @@ def test_target_rows_are_sane(phantom_targets):
     assert np.abs(np.einsum("ij,ij->i", tg.target - X[tg.node], tg.normal)).max() < 1e-9
     assert np.allclose(tg.target - X[tg.node], tg.shift)
     # weights fall from 1 on the plane to the minimum at the band's edge
-    opts = register_options()
+    opts = EVERY_NODE
     assert tg.weight.min() >= opts.min_weight - 1e-12 and tg.weight.max() <= 1.0
     d = np.abs(np.einsum("ij,ij->i", X[tg.node] - np.array([contours.planes[int(s)].position for s in tg.slice]),
                          tg.normal))
@@ -134,7 +140,8 @@ def test_targets_follow_a_moving_pilot(phantom_targets):
     contours, truth, X, surfaces, _ = phantom_targets
     shift = np.array([1.5, -0.5, 0.8])
     pilot = PilotSampler(np.array([0.0, 0.8]), np.stack([X, X + shift]))
-    tg = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"], measure=False)
+    tg = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"], measure=False,
+                       options=EVERY_NODE)
     f = 7
     sel = tg.frame == f
     Xf = pilot(float(tg.frame_times[f]))
@@ -167,3 +174,32 @@ def test_options_errors_name_the_key():
         register_options({"band": -1})
     with pytest.raises(ConfigError, match="register.target_types"):
         register_options({"target_types": ["lv_endo", "septum"]})
+
+
+def test_default_targets_are_sparse_plausible_and_consistent(phantom_targets):
+    """The default subset: control nodes >= target_spacing_mm apart, shifts <= max_shift_mm, each
+    within outlier_mm of its neighbours' median; and a planted outlier is dropped."""
+    from scipy.spatial import cKDTree
+
+    from heartsteer.registration.targets import consistent_shifts, spaced_nodes
+
+    contours, truth, X, surfaces, every = phantom_targets
+    pilot = PilotSampler(np.array([0.0, 0.8]), np.stack([X, X]))
+    opts = register_options()
+    tg = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"], measure=False)
+    nodes = np.unique(tg.node)
+    pairs = cKDTree(X[nodes]).query_pairs(opts.target_spacing_mm - 1e-6)
+    assert not pairs and len(nodes) >= 100
+    assert np.linalg.norm(tg.shift, axis=1).max() <= opts.max_shift_mm + 1e-9
+    assert set(tg.node.tolist()) <= set(every.node.tolist())
+    # spaced_nodes takes the heaviest node first
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [20.0, 0, 0]])
+    assert spaced_nodes(pts, np.array([0, 1, 2, 1]), np.array([1.0, 0.8, 0.5, 0.8]), spacing=5.0).tolist() == [1, 2]
+    # a shift 8 mm off its neighbours' is an outlier; a smooth field keeps every row
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 30, (40, 3))
+    sh = 0.05 * p + rng.normal(0, 0.1, (40, 3))
+    assert consistent_shifts(p, sh, np.zeros(40, int), limit=3.0).all()
+    sh[7] += [8.0, 0, 0]
+    keep = consistent_shifts(p, sh, np.zeros(40, int), limit=3.0)
+    assert not keep[7] and keep.sum() == 39

@@ -1,0 +1,235 @@
+"""``metrics.json`` of a patient's results folder (ARCHITECTURE §8 keys, and more).
+
+:func:`patient_metrics` reads the §1 layout under a results folder ``R``::
+
+    R/segment/guidepoints/   the patient's contours (the reference of contour_distance_mm)
+    R/segment/segment.json   patient id, segmentation seconds
+    R/register/              mesh_ed.vtu, targets.h5 (/frames/time), registration.json
+    R/simulate/pilot.h5      R/control/controlled.h5
+    R/timing.json            stage wall seconds, when ``heartsteer run`` made the folder
+
+and returns::
+
+    patient_id
+    contour_distance_mm            {pilot, controlled}: {lv_endo, lv_epi, rv_endo} mean mm over frames × slices
+    contour_distance_mm_per_frame  {pilot, controlled}: {type: {slice: [mm or null per frame]}}
+    contour_distance_mm_per_slice  {pilot, controlled}: {type: {slice: mm}}
+    contour_distance_mm_truth      as contour_distance_mm, against known true contours (``truth``)
+    targets                        {count, reached_fraction, error_mm_median, error_mm_max}
+    targets_per_frame              {frame: {count, reached_fraction, error_mm_median}}
+    effort                         {sum_u2_h, max_u}   (µN² s, µN)
+    pattern                        {step_length_correlation, jerk_ratio} (median over paths; min/max too)
+    mesh                           controlled run: {inverted, min_volume_ratio, max_stretch,
+                                   max_spring_strain, max_spring_strain_pilot}
+    timing_s                       {segment, register, simulate, control, report}
+    frame_times_s
+
+Contour distances are in-plane symmetric mean distances (mm) between the model's cut
+and the image contour of each slice at every image frame
+(:func:`heartsteer.registration.contour_distances_over_time`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from heartsteer.errors import InputError
+
+__all__ = ["patient_metrics", "write_metrics"]
+
+_TYPES = ("lv_endo", "lv_epi", "rv_endo")
+
+
+def _mean_by_type(summary: dict) -> dict:
+    return {t: float(summary[t]["symmetric_mm"]) for t in _TYPES if t in summary and "symmetric_mm" in summary[t]}
+
+
+def _per_slice(summary: dict) -> dict:
+    return {t: summary[t].get("per_slice_mm", {}) for t in _TYPES if t in summary}
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return {}
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg})") from None
+
+
+def _mesh_health(traj, pilot) -> dict:
+    from heartsteer.registration.fit import tet_quality
+
+    rest = np.asarray(traj.mesh["points"], float)
+    cells = np.asarray(traj.mesh["cells"], np.int64)
+    idx = np.asarray(traj.springs["index"], np.int64)
+    l0 = np.asarray(traj.springs["rest_length"], float)
+    worst = {"inverted": 0, "min_volume_ratio": np.inf, "max_stretch": 0.0}
+    strain = 0.0
+    for q in traj.positions:
+        if cells.shape[1] == 4:
+            qual = tet_quality(rest, q, cells)
+            worst["inverted"] = max(worst["inverted"], qual["inverted"])
+            worst["min_volume_ratio"] = min(worst["min_volume_ratio"], qual["min_volume_ratio"])
+            worst["max_stretch"] = max(worst["max_stretch"], qual["max_stretch"])
+        length = np.linalg.norm(q[idx[:, 1]] - q[idx[:, 0]], axis=1)
+        strain = max(strain, float(np.max(np.abs(length / l0 - 1.0))))
+    pilot_strain = 0.0
+    for q in pilot.positions:
+        length = np.linalg.norm(q[idx[:, 1]] - q[idx[:, 0]], axis=1)
+        pilot_strain = max(pilot_strain, float(np.max(np.abs(length / l0 - 1.0))))
+    return {**{k: float(v) if k != "inverted" else int(v) for k, v in worst.items()},
+            "max_spring_strain": strain, "max_spring_strain_pilot": pilot_strain}
+
+
+def _sampled(traj, every: float):
+    """Rows of a trajectory at least ``every`` seconds apart (for the per-sample health checks)."""
+    t = traj.time
+    keep = [0]
+    for k in range(1, len(t)):
+        if t[k] - t[keep[-1]] >= every - 1e-9:
+            keep.append(k)
+    if keep[-1] != len(t) - 1:
+        keep.append(len(t) - 1)
+    return traj.positions[keep]
+
+
+def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = None,
+                    truth: str | os.PathLike[str] | None = None) -> dict:
+    """The metrics of a patient's results folder (see the module docstring).
+
+    Parameters
+    ----------
+    results : path
+        The patient's results folder (ARCHITECTURE §1 layout).
+    timing : dict, optional
+        Stage wall seconds; default ``timing.json`` of the folder, else what each
+        stage's outputs record.
+    truth : path, optional
+        A guide-point folder of true contours (a phantom's ``truth/guidepoints``).
+
+    Raises
+    ------
+    InputError
+        If a stage's output is missing or unreadable.
+    """
+    from types import SimpleNamespace
+
+    from heartsteer.control.metrics import pattern_metrics, target_metrics
+    from heartsteer.io import gpfile, hdf5, meshvtu
+    from heartsteer.io.targets import read_frame_times
+    from heartsteer.registration import PilotSampler, contour_distances_over_time, contour_set, contour_surfaces
+
+    R = Path(results)
+    gp = R / "segment" / "guidepoints"
+    files = {"contours": gp / "SliceInfoFile.txt", "mesh": R / "register" / "mesh_ed.vtu",
+             "targets": R / "register" / "targets.h5", "pilot": R / "simulate" / "pilot.h5",
+             "controlled": R / "control" / "controlled.h5"}
+    for what, path in files.items():
+        if not path.is_file():
+            raise InputError(f"{R}: no {path.relative_to(R)} (the {what}); run the stages first")
+    contours = contour_set(gpfile.read_gpfiles(gp), gpfile.read_slice_info(files["contours"]))
+    mesh = meshvtu.read(files["mesh"], name="heart")
+    surfaces = contour_surfaces(mesh)
+    frame_times = read_frame_times(files["targets"])
+    if frame_times is None:
+        raise InputError(f"{files['targets']}: no /frames/time")
+    pilot = hdf5.read(files["pilot"])
+    controlled = hdf5.read(files["controlled"])
+    if controlled.positions.shape[1] != mesh.n_nodes or pilot.positions.shape[1] != mesh.n_nodes:
+        raise InputError(f"{R}: the pilot, the controlled run and mesh_ed.vtu have different node counts")
+    runs = {"pilot": pilot, "controlled": controlled}
+    samplers = {k: PilotSampler(v.time, v.positions, v.velocities) for k, v in runs.items()}
+
+    out: dict = {"patient_id": _read_json(R / "segment" / "segment.json").get("patient"),
+                 "frame_times_s": [float(t) for t in frame_times]}
+    dist, per_frame, per_slice = {}, {}, {}
+    for name, sampler in samplers.items():
+        summary, table = contour_distances_over_time(sampler, surfaces, contours, frame_times, types=_TYPES)
+        dist[name], per_frame[name], per_slice[name] = _mean_by_type(summary), table, _per_slice(summary)
+        dist.setdefault("missed", {})[name] = {t: int(summary[t]["missed"]) for t in _TYPES if t in summary}
+    out["contour_distance_mm"] = {k: dist[k] for k in ("pilot", "controlled")}
+    out["contour_distance_missed"] = dist["missed"]
+    out["contour_distance_mm_per_frame"] = per_frame
+    out["contour_distance_mm_per_slice"] = per_slice
+    if truth is not None:
+        truth = Path(truth)
+        true_contours = contour_set(gpfile.read_gpfiles(truth), gpfile.read_slice_info(truth / "SliceInfoFile.txt"))
+        out["contour_distance_mm_truth"] = {
+            name: _mean_by_type(contour_distances_over_time(s, surfaces, true_contours, frame_times,
+                                                            types=_TYPES)[0])
+            for name, s in samplers.items()}
+
+    table = controlled.targets
+    if table is None or len(table) == 0:
+        out["targets"] = target_metrics([], [])
+        out["targets_per_frame"] = {}
+    else:
+        out["targets"] = target_metrics(table["error_mm"], table["reached"])
+        out["targets_per_frame"] = {
+            str(int(f)): {"count": int(m.sum()), "reached_fraction": float(table["reached"][m].mean()),
+                          "error_mm_median": float(np.median(table["error_mm"][m]))}
+            for f in np.unique(table["frame"]) for m in [table["frame"] == f]}
+    attrs = controlled.attrs
+    out["effort"] = {"sum_u2_h": float(attrs.get("control_sum_u2_h", 0.0)), "max_u": float(attrs.get("control_max_u", 0.0))}
+
+    # Pattern preservation over each target's window, on the steps both runs store.
+    steps = controlled.extra.get("steps")
+    good = np.zeros(0, bool)
+    if steps is not None and table is not None and len(table):
+        start = np.asarray(controlled.extra["control_paths/start"], np.int64)
+        end = np.asarray(controlled.extra["control_paths/end"], np.int64)
+        steps = np.asarray(steps, np.int64)
+        rs = np.searchsorted(steps, start)
+        re = np.searchsorted(steps, end)
+        ok = (rs < len(steps)) & (re < len(steps))
+        rs, re = np.minimum(rs, len(steps) - 1), np.minimum(re, len(steps) - 1)
+        # only windows whose every step is stored (the controlled steps are)
+        good = ok & (steps[rs] == start) & (steps[re] == end) & (re - rs == end - start) & (end - start >= 4)
+    if good.any():
+        pilot_q = np.stack([samplers["pilot"](float(t)) for t in controlled.time])
+        nodes = np.asarray(table["node"], np.int64)
+        windows = np.stack([rs, re], 1)
+        pm = pattern_metrics(controlled.positions, pilot_q, float(attrs["dt"]), nodes[good], windows[good])
+        corr = np.asarray(pm["per_path"]["step_length_correlation"], float)
+        ratio = np.asarray(pm["per_path"]["jerk_ratio"], float)
+        ratio = ratio[np.isfinite(ratio)]
+        out["pattern"] = {"step_length_correlation": float(np.median(corr)) if len(corr) else 1.0,
+                          "jerk_ratio": float(np.median(ratio)) if len(ratio) else 1.0,
+                          "step_length_correlation_min": float(corr.min()) if len(corr) else 1.0,
+                          "jerk_ratio_max": float(ratio.max()) if len(ratio) else 1.0,
+                          "paths": int(good.sum())}
+    else:
+        out["pattern"] = {"step_length_correlation": None, "jerk_ratio": None}
+
+    out["mesh"] = _mesh_health(SimpleNamespace(mesh=controlled.mesh, springs=controlled.springs,
+                                               positions=_sampled(controlled, 0.01)),
+                               SimpleNamespace(positions=_sampled(pilot, 0.01)))
+
+    if timing is None:
+        timing = _read_json(R / "timing.json")
+    if not timing:
+        reg = _read_json(R / "register" / "registration.json").get("seconds", {})
+        seg = _read_json(R / "segment" / "segment.json").get("seconds", {})
+        timing = {"segment": float(sum(seg.values())) if isinstance(seg, dict) else float(seg or 0.0),
+                  "register": float(sum(reg.values())),
+                  "simulate": float(pilot.attrs.get("wall_time_s", 0.0)),
+                  "control": float(attrs.get("wall_time_s", 0.0))}
+    out["timing_s"] = {k: round(float(timing.get(k, 0.0)), 3) for k in ("segment", "register", "simulate",
+                                                                          "control", "report")}
+    return out
+
+
+def write_metrics(results: str | os.PathLike[str], **kwargs) -> dict:
+    """:func:`patient_metrics`, written to ``results/metrics.json`` (atomically); returns it."""
+    from heartsteer.io._atomic import atomic_path
+
+    metrics = patient_metrics(results, **kwargs)
+    path = Path(results) / "metrics.json"
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(metrics, indent=2, allow_nan=False, default=float) + "\n", encoding="utf-8")
+    return metrics
