@@ -33,3 +33,39 @@ def test_series_round_trip(tmp_path):
     grid = reader.read()[0]
     np.testing.assert_allclose(grid.points, pos[2])
     assert "displacement" in grid.point_data
+
+
+def _trajectory(path, time, positions, forces=None):
+    from heartsteer.io import hdf5
+
+    n = positions.shape[1]
+    mesh = {"points": positions[0], "cells": np.array([[0, 1, 2, 3]]), "node_labels": np.zeros(n, np.int8),
+            "mass": np.ones(n), "fixed": np.zeros(n, bool)}
+    springs = {"index": np.array([[0, 1]]), "rest_length": np.ones(1), "stiffness": np.ones(1),
+               "damping": np.zeros(1), "kind": np.zeros(1, np.int8)}
+    return hdf5.write(path, mesh=mesh, springs=springs, time=time, positions=positions,
+                      velocities=np.zeros_like(positions), dt=0.01, integrator="bdf2", wall_time_s=0.0,
+                      control_forces=forces)
+
+
+def test_export_controlled_with_pilot_deviation(tmp_path):
+    """deviation_from_pilot is |q - q_pilot(t)|, the pilot linear in time between its samples."""
+    from heartsteer.cli.export import export_trajectory
+
+    rest = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    tp = np.array([0.0, 0.1, 0.2])
+    pilot = rest + np.array([0.0, 1.0, 2.0])[:, None, None] * np.array([1.0, 0, 0])   # x moves 10 mm/s
+    tc = np.array([0.0, 0.05, 0.1, 0.15, 0.2])
+    ctl = rest + (10 * tc)[:, None, None] * np.array([1.0, 0, 0]) + np.array([0, 0, 0.5])
+    ctl[0] = rest
+    forces = np.ones((5, 4, 3))
+    _trajectory(tmp_path / "pilot.h5", tp, pilot)
+    _trajectory(tmp_path / "ctl.h5", tc, ctl, forces)
+    pvd = export_trajectory(tmp_path / "ctl.h5", tmp_path / "vtk", pilot=tmp_path / "pilot.h5")
+    entries = vtk.read_pvd(pvd)
+    assert len(entries) == 5
+    for k, (_, f) in enumerate(entries):
+        m = vtk.read_frame(f)
+        np.testing.assert_allclose(m.point_data["deviation_from_pilot"], 0.0 if k == 0 else 0.5, atol=1e-12)
+        np.testing.assert_allclose(m.point_data["control_force"], 1.0)
+        np.testing.assert_allclose(m.point_data["displacement"], ctl[k] - rest, atol=1e-12)

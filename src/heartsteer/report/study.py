@@ -1,0 +1,162 @@
+"""The study page ``results/study/report.html``: one comparison across runs (ARCHITECTURE §10).
+
+A study is a sweep over patients × parameter values; each run is a patient results
+folder (ARCHITECTURE §1) with its ``metrics.json``. The page has one table of the §8
+metrics per run (with a link to the run's own ``report.html`` when it exists) and
+grouped bar charts of contour distance, targets, effort, pattern and wall time.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from heartsteer.errors import InputError
+from heartsteer.report import figures
+from heartsteer.report.data import REPORT_TYPES, load_metrics
+from heartsteer.report.figures import TYPE_NAMES
+from heartsteer.report.patient import _number, fmt
+
+__all__ = ["StudyRun", "build_study_page", "load_runs", "study_columns", "write_study_report"]
+
+#: Stages of a run's wall time (§8 ``timing_s``).
+TIMING_STAGES = ("segment", "register", "simulate", "control", "report")
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One run of a study: its label, folder and metrics (None when unavailable)."""
+
+    label: str
+    root: Path
+    metrics: dict | None
+    note: str = ""
+
+    @property
+    def patient_id(self) -> str:
+        return str((self.metrics or {}).get("patient_id") or self.root.name)
+
+    def get(self, group: str, key: str, run: str | None = None) -> float | None:
+        m = self.metrics or {}
+        g = m.get(group) or {}
+        if run is not None:
+            g = g.get(run) or {}
+        return _number(g.get(key)) if isinstance(g, dict) else None
+
+
+def load_runs(roots: Sequence[str | os.PathLike[str]], labels: Sequence[str] | None = None) -> list[StudyRun]:
+    """Read the runs' metrics.
+
+    Parameters
+    ----------
+    roots : results folders
+    labels : one label per run, optional (default: ``patient_id`` / folder name, made unique)
+
+    Raises
+    ------
+    InputError
+        No runs, a folder that does not exist, or a label count that differs from the runs.
+    """
+    roots = [Path(r) for r in roots]
+    if not roots:
+        raise InputError("a study needs at least one run")
+    if labels is not None and len(labels) != len(roots):
+        raise InputError(f"{len(labels)} labels for {len(roots)} runs")
+    runs = []
+    for k, root in enumerate(roots):
+        if not root.is_dir():
+            raise InputError(f"{root}: results folder not found")
+        metrics, note = load_metrics(root)
+        label = labels[k] if labels is not None else None
+        if label is None:
+            pid = str((metrics or {}).get("patient_id") or "")
+            label = f"{pid} ({root.name})" if pid and pid != root.name else root.name
+        runs.append(StudyRun(str(label), root, metrics, note))
+    seen: dict[str, int] = {}
+    unique = []
+    for r in runs:
+        n = seen.get(r.label, 0)
+        seen[r.label] = n + 1
+        unique.append(r if n == 0 else StudyRun(f"{r.label} #{n + 1}", r.root, r.metrics, r.note))
+    return unique
+
+
+def study_columns() -> list[tuple[str, str, str, str | None, str]]:
+    """Columns of the study table: (heading, group, key, run or None, unit)."""
+    cols = []
+    for run in ("pilot", "controlled"):
+        for t in REPORT_TYPES:
+            cols.append((f"{TYPE_NAMES[t]}, {run}", "contour_distance_mm", t, run, "mm"))
+    cols += [("targets", "targets", "count", None, ""), ("reached", "targets", "reached_fraction", None, "%"),
+             ("error median", "targets", "error_mm_median", None, "mm"), ("error max", "targets", "error_mm_max", None, "mm"),
+             ("Σ|u|²h", "effort", "sum_u2_h", None, "µN²·s"), ("max |u|", "effort", "max_u", None, "µN"),
+             ("step-length correlation", "pattern", "step_length_correlation", None, ""),
+             ("jerk ratio", "pattern", "jerk_ratio", None, "")]
+    cols += [(f"time {s}", "timing_s", s, None, "s") for s in TIMING_STAGES]
+    return cols
+
+
+def _table(runs: list[StudyRun], out_dir: Path) -> tuple[list[dict], list[dict]]:
+    cols = study_columns()
+    head = [{"name": c[0], "unit": c[4]} for c in cols]
+    rows = []
+    for r in runs:
+        cells = []
+        for _, group, key, run, unit in cols:
+            v = r.get(group, key, run)
+            if v is not None and unit == "%":
+                v = 100 * v
+            cells.append(fmt(int(v) if key == "count" and v is not None else v, 4))
+        report = r.root / "report.html"
+        link = os.path.relpath(report, out_dir) if report.is_file() else None
+        rows.append({"label": r.label, "patient": r.patient_id, "cells": cells, "link": link, "note": r.note})
+    return head, rows
+
+
+def _panels(runs: list[StudyRun]) -> list[tuple[str, str, dict]]:
+    def series(group, key, run=None, scale=1.0):
+        return [None if (v := r.get(group, key, run)) is None else v * scale for r in runs]
+
+    panels = [
+        ("Contour distance, pilot", "mm", {TYPE_NAMES[t]: series("contour_distance_mm", t, "pilot") for t in REPORT_TYPES}),
+        ("Contour distance, controlled", "mm",
+         {TYPE_NAMES[t]: series("contour_distance_mm", t, "controlled") for t in REPORT_TYPES}),
+        ("Targets reached", "%", {"reached": series("targets", "reached_fraction", scale=100.0)}),
+        ("Target error", "mm", {"median": series("targets", "error_mm_median"), "max": series("targets", "error_mm_max")}),
+        ("Control effort Σ|u|²h", "µN²·s", {"Σ|u|²h": series("effort", "sum_u2_h")}),
+        ("Largest control force", "µN", {"max |u|": series("effort", "max_u")}),
+        ("Pattern preservation", "", {"step-length correlation": series("pattern", "step_length_correlation"),
+                                      "jerk ratio": series("pattern", "jerk_ratio")}),
+        ("Wall time", "s", {s: series("timing_s", s) for s in TIMING_STAGES}),
+    ]
+    return panels
+
+
+def build_study_page(runs: list[StudyRun], *, out_dir: str | os.PathLike[str] = ".", title: str = "Study",
+                     progress: Callable[[int, int], None] | None = None) -> str:
+    """The study page's HTML."""
+    from heartsteer.report.html import render
+
+    head, rows = _table(runs, Path(out_dir))
+    if progress is not None:
+        progress(1, 2)
+    labels = [r.label for r in runs]
+    picture = figures.study_bars(labels, _panels(runs), title="Metrics per run")
+    if progress is not None:
+        progress(2, 2)
+    notes = [f"{r.label}: {r.note}" for r in runs if r.note and r.metrics is None]
+    return render("study.html.j2", title=title, head=head, rows=rows, comparison=picture, notes=notes,
+                  n_runs=len(runs))
+
+
+def write_study_report(roots: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], *,
+                       labels: Sequence[str] | None = None, title: str = "Study",
+                       progress: Callable[[int, int], None] | None = None) -> Path:
+    """Read the runs and write the study page to ``out``."""
+    from heartsteer.report.html import write_page
+
+    out = Path(out)
+    runs = load_runs(roots, labels)
+    return write_page(out, build_study_page(runs, out_dir=out.parent, title=title, progress=progress))
