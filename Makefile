@@ -1,6 +1,6 @@
 # Two commands on a fresh machine: `make demo` and `make test`.
-# Both create .venv from the pinned requirements.lock, install the system library
-# that off-screen rendering needs when it is missing, then do their job.
+# Both create .venv from the pinned requirements.lock, install the system packages
+# that rendering needs when they are missing (checked on every call), then do their job.
 
 PY      ?= python3
 VENV    := .venv
@@ -22,17 +22,26 @@ $(STAMP): requirements.lock pyproject.toml
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-# libOSMesa gives VTK a window-less OpenGL context (vtkOSOpenGLRenderWindow).
+# libOSMesa gives VTK a window-less OpenGL context (vtkOSOpenGLRenderWindow);
+# Debian's chromium renders and checks the HTML reports headless.
+APT_INSTALL = apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq
+
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa.so; then \
 	  echo "installing libosmesa6 for off-screen rendering"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6 >/dev/null; \
+	  $(APT_INSTALL) libosmesa6 >/dev/null; \
+	fi
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  echo "installing chromium for the HTML reports"; \
+	  $(APT_INSTALL) chromium >/dev/null; \
 	fi
 
-demo: $(STAMP)
-	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/snakemake --cores 2
+# The main job: every patient of configs/patients.tsv (sample_data/) through every stage,
+# to results/<patient>/report.html. `snakemake demo_scenes` runs the engine demo scenes.
+demo: system-deps $(STAMP)
+	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/snakemake --profile workflow/profiles/local
 
-test: $(STAMP)
+test: system-deps $(STAMP)
 	$(BIN)/python -m pytest -q
 
 # sample_data/ holds only what `heartsteer phantom` makes (see README.md).

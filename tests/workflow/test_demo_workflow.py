@@ -1,50 +1,26 @@
-"""The Snakefile lints clean, plans the demo, and runs the thin-shell demo to its ParaView series."""
+"""The engine demo scenes stay available as the `demo_scenes` target: planned, and the thin
+shell run to its ParaView series."""
 
-import os
-import shutil
-import subprocess
-import sys
-from pathlib import Path
+from __future__ import annotations
 
-import pytest
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def _snakemake(*args, cwd=REPO):
-    exe = Path(sys.executable).with_name("snakemake")
-    if not exe.exists():
-        pytest.skip("snakemake is not installed in this environment")
-    env = dict(os.environ, PATH=f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}")
-    return subprocess.run([str(exe), *args], cwd=cwd, capture_output=True, text=True, env=env, timeout=600)
-
-
-def test_lint():
-    r = _snakemake("--lint")
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "Congratulations" in r.stdout + r.stderr
+from .conftest import copy_workflow, job_counts, output, snakemake
 
 
 def test_dry_run_plans_every_scene():
-    r = _snakemake("-n", "--quiet", "rules")
-    assert r.returncode == 0, r.stderr
-    out = r.stdout + r.stderr
-    for rule in ("simulate_scene", "export_scene"):
-        assert rule in out
+    r = snakemake("-n", "demo_scenes")
+    assert r.returncode == 0, output(r)
+    counts = job_counts(r.stdout)
+    assert counts["simulate_scene"] == 3 and counts["export_scene"] == 3
 
 
 def test_thin_shell_demo_runs(tmp_path):
-    work = tmp_path / "wf"
-    shutil.copytree(REPO / "workflow", work / "workflow")
-    shutil.copytree(REPO / "configs", work / "configs")
-    shutil.copy(REPO / "Snakefile", work / "Snakefile")
-    r = _snakemake("--cores", "1", "--config", 'demo_scenes=["thin_shell"]', cwd=work)
-    assert r.returncode == 0, r.stderr[-2000:]
+    work = copy_workflow(tmp_path / "wf")
+    r = snakemake("--cores", "1", "demo_scenes", "--config", 'demo_scenes=["thin_shell"]', cwd=work)
+    assert r.returncode == 0, output(r)[-2000:]
     pvd = work / "results/demo/thin_shell/thin_shell.pvd"
-    assert pvd.is_file()
     from heartsteer.io import vtk
 
     assert len(vtk.read_pvd(pvd)) == 51  # 0.5 s at 10 ms
-    assert (work / "logs/simulate/thin_shell.log").is_file()
-    again = _snakemake("--cores", "1", "-n", "--config", 'demo_scenes=["thin_shell"]', cwd=work)
-    assert "Nothing to be done" in again.stdout + again.stderr
+    assert (work / "logs/demo/simulate/thin_shell.log").is_file()
+    again = snakemake("--cores", "1", "-n", "demo_scenes", "--config", 'demo_scenes=["thin_shell"]', cwd=work)
+    assert "Nothing to be done" in output(again)

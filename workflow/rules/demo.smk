@@ -1,4 +1,10 @@
-# Demo scenes of the deformable engine: simulate, then write a ParaView series.
+# Demo scenes of the deformable engine (`snakemake demo_scenes`): simulate, then write a
+# ParaView series to results/demo/<scene>/.
+
+
+rule demo_scenes:
+    input:
+        demo_outputs(),
 
 
 rule simulate_scene:
@@ -7,7 +13,7 @@ rule simulate_scene:
     output:
         "results/demo/{scene}/{scene}.h5",
     log:
-        "logs/simulate/{scene}.log",
+        "logs/demo/simulate/{scene}.log",
     params:
         exe=HEARTSTEER,
     wildcard_constraints:
@@ -16,7 +22,7 @@ rule simulate_scene:
         "../envs/heartsteer.yaml"
     shell:
         "{params.exe} simulate --scene {wildcards.scene} --config {input.config} "
-        "--out {output} 2> {log}"
+        "--out {output} > {log} 2>&1"
 
 
 rule export_scene:
@@ -25,11 +31,11 @@ rule export_scene:
     output:
         "results/demo/{scene}/{scene}.pvd",
     log:
-        "logs/export/{scene}.log",
+        "logs/demo/export/{scene}.log",
     params:
         exe=HEARTSTEER,
         outdir=subpath(output[0], parent=True),
     conda:
         "../envs/heartsteer.yaml"
     shell:
-        "{params.exe} export {input} --out {params.outdir} 2> {log}"
+        "{params.exe} export {input} --out {params.outdir} > {log} 2>&1"

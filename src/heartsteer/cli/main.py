@@ -17,7 +17,8 @@ from heartsteer import __version__
 from heartsteer.errors import HeartsteerError
 
 #: Subcommand modules, in the order ``heartsteer --help`` lists them.
-SUBCOMMANDS = ("simulate", "export", "phantom", "segment", "register", "control", "edit")
+SUBCOMMANDS = ("simulate", "export", "phantom", "segment", "register", "control", "run", "report", "study", "edit",
+               "config")
 
 
 def build_parser() -> argparse.ArgumentParser:

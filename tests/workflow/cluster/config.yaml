@@ -1,0 +1,11 @@
+# Profile of the cluster-generic executor test: jobs go through submit.sh / status.sh as
+# they would through sbatch / squeue (every job a separate snakemake process).
+executor: cluster-generic
+cluster-generic-submit-cmd: "sh tests/workflow/cluster/submit.sh {rule}"
+cluster-generic-status-cmd: "sh tests/workflow/cluster/status.sh"
+jobs: 2
+latency-wait: 10
+max-status-checks-per-second: 2
+printshellcmds: true
+default-resources:
+  mem_mb: 1000
