@@ -14,7 +14,7 @@ simulation:
   output_dt: 0.01
 anchors:
   region: apex      # the epicardial apex is held and the base descends, as cine images show (or: base)
-  apex_radius: 20.0 # mm: the apical patch held
+  apex_radius: 30.0 # mm: the apical patch held
   stiffness: 2.0e4  # g/s^2 per anchored node: held near its rest position
   damping_ratio: 0.5  # of the critical damping of the lightest anchored node
 heartbeat:

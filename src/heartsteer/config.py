@@ -149,7 +149,7 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
         "material": {"density": 1.06e-3, "youngs_modulus": 2.0e4, "damping_ratio": 0.2,
                      "kind_weights": {"structural": 1.0, "shear": 0.5, "bending": 0.25, "transmural": 1.0}},
         "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
-        "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 20.0},
+        "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 30.0},
         "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
                       "fibre": -0.18, "sheet": 0.50, "cross": -0.15},
     },

@@ -43,8 +43,9 @@ For a path (control node c, target q_d due at step T + N):
    path misses D, its Θ_max, max_factor and δ are widened and the group is re-run, at
    most ``retries.max`` times; the attempt with the fewest misses (then the smallest
    total error) is kept, and misses are reported with ``reached = false`` and their
-   error (a window that diverges on a retry is dropped; on the first try the
-   DivergenceError is raised).
+   error (a window that diverges on a retry is dropped; one whose first try
+   diverges is run again with max_deviation × 0.25, then × 0.05, then without
+   control, and the DivergenceError is raised only if even that diverges).
 7. **Spread**: the force of node c is applied as ``W[:, c] f`` (§8.7), the radius
    limited to half the distance to the nearest other control node.
 8. **Exactness**: the force stored is the force applied; in exact mode the step is
@@ -509,6 +510,37 @@ class LocallyOptimal:
         return clamp_forces(f, G, max_force=o.max_force, max_shift=shift)
 
 
+class _VolumeGuard:
+    """Stops a controlled window whose forces crush an element the pilot keeps intact.
+
+    The inversion check of the engine only catches a tetrahedron that has already
+    turned inside out; many control nodes pushing in one slice plane can flatten a
+    one-element-thick wall (the RV free wall) long before. A controlled step that
+    leaves any tetrahedron below ``min_volume_ratio`` of its rest volume raises a
+    DivergenceError, so the window is run again more gently."""
+
+    def __init__(self, model: Model, ratio: float | None) -> None:
+        cells = np.asarray(model.cells)
+        self.on = ratio is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
+        if self.on:
+            self.cells, self.ratio = cells, float(ratio)
+            self.v0 = self._volumes(model.rest_points)
+
+    def _volumes(self, q: _F) -> _F:
+        a = q[self.cells[:, 0]]
+        return np.einsum("ij,ij->i", np.cross(q[self.cells[:, 1]] - a, q[self.cells[:, 2]] - a),
+                         q[self.cells[:, 3]] - a)
+
+    def check(self, state: State) -> None:
+        if not self.on:
+            return
+        r = self._volumes(state.q) / self.v0
+        worst = int(np.argmin(r))
+        if r[worst] < self.ratio:
+            raise DivergenceError(f"control crushed an element to {r[worst]:.2g} of its rest volume",
+                                  step=state.step, time=state.t, node=int(self.cells[worst, 0]))
+
+
 def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
                     state0: State, records: _Recorder, theta_max: _F, delta: _F, factor: _F | None,
                     h: float) -> _Attempt:
@@ -532,6 +564,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     x_prev = np.zeros((n, 3))
     extrapolate = False
     last_probe = 0
+    guard = _VolumeGuard(model, options.min_volume_ratio)
     for k in range(group.n_steps):
         new = np.flatnonzero(group.start == k)
         if len(new):
@@ -592,6 +625,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             else:
                 new_state = stepper.step(state, h, forces)
                 miss = np.linalg.norm(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]), axis=1)
+            guard.check(new_state)
             moved = response.apply(active, f_all[active])
             dv_control[:] = 0.0
             dv_control[active] = moved / a
@@ -769,6 +803,34 @@ def run_control(
         cg_iterations=iters, response_iterations=stepper.response_iterations, info=info)
 
 
+#: On a window whose first attempt diverges, max_deviation is scaled by these in turn
+#: before the window is run without control (its targets then reported unreached).
+GENTLER_DEVIATION = (0.25, 0.05)
+
+
+def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
+                     theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError) -> _Attempt:
+    """The window again with smaller pushes, and finally uncontrolled, after it diverged.
+
+    Many control nodes pushing at once can crush a thin wall that the pilot keeps intact;
+    a window is not worth the whole run. If even the uncontrolled window diverges, the
+    state it starts from is already broken and the original error is raised."""
+    from dataclasses import replace
+
+    base = options.max_deviation if options.max_deviation is not None else 0.5
+    for scale in GENTLER_DEVIATION:
+        try:
+            return _run_lo_attempt(stepper, model, group, options.replace(max_deviation=base * scale), state,
+                                   records.child(), theta_max, delta, factor, h)
+        except DivergenceError:
+            continue
+    try:
+        free = replace(group, weight=np.zeros_like(group.weight))
+        return _run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta, factor, h)
+    except DivergenceError:
+        raise exc from None
+
+
 def finish_attempt(attempt: _Attempt, group: _Group) -> _Attempt:
     attempt.error = np.linalg.norm(_mv(group.proj, attempt.end_q - group.target), axis=1)
     attempt.reached = attempt.error <= group.radius
@@ -786,9 +848,12 @@ def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state:
         try:
             result = _run_lo_attempt(stepper, model, group, options, state, records.child(), theta_max, delta,
                                      factor, h)
-        except DivergenceError:
+        except DivergenceError as exc:
             if best is None:
-                raise
+                result = _gentler_attempt(stepper, model, group, options, state, records, theta_max, delta,
+                                          factor, h, exc)
+                finish_attempt(result, group)
+                return result, n + 1
             break
         n += 1
         finish_attempt(result, group)

@@ -180,6 +180,10 @@ _PROPERTIES = {
                           "most this many of its spring lengths off its free motion per step "
                           "(a guard against unreachable targets blowing up the run; null: none).",
                           exclusive_minimum=0, nullable=True),
+    "min_volume_ratio": _num(0.1, "A controlled step that leaves a tetrahedron below this fraction "
+                             "of its rest volume counts as a divergence: the window is run again "
+                             "more gently (null: only inverted elements count).", exclusive_minimum=0,
+                             nullable=True),
     "response": {"enum": ["calibrated", "mass"], "default": "calibrated",
                  "description": "Response model in u = G⁻¹ (q_θ - q̂) (eq. 16 is G = c h² / m). "
                                 "mass: the node mass, as in the paper. calibrated: G from the "
@@ -265,6 +269,7 @@ class ControlOptions:
     gamma_relative: float = 0.05
     max_force: float | None = None
     max_deviation: float | None = 0.5
+    min_volume_ratio: float | None = 0.1
     response: str = "calibrated"
     step_mode: str = "exact"
     landing_corrections: int = 2
@@ -319,7 +324,7 @@ _PATHS = {
     "seek_max_deg": ("seek_angle", "max_deg"), "seek_ramp": ("seek_angle", "ramp"),
     "seek_max_factor": ("seek_angle", "max_factor"),
     "beta": ("beta",), "gamma": ("gamma",), "gamma_relative": ("gamma_relative",),
-    "max_force": ("max_force",), "max_deviation": ("max_deviation",), "response": ("response",), "step_mode": ("step",),
+    "max_force": ("max_force",), "max_deviation": ("max_deviation",), "min_volume_ratio": ("min_volume_ratio",), "response": ("response",), "step_mode": ("step",),
     "landing_corrections": ("landing_corrections",), "step_corrections": ("step_corrections",),
     "correction_tolerance": ("correction_tolerance",), "reprobe_tolerance": ("reprobe_tolerance",),
     "max_retries": ("retries", "max"), "retry_angle_deg": ("retries", "angle_increase_deg"),

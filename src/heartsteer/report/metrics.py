@@ -20,7 +20,8 @@ and returns::
     effort                         {sum_u2_h, max_u}   (µN² s, µN)
     pattern                        {step_length_correlation, jerk_ratio} (median over paths; min/max too)
     mesh                           controlled run: {inverted, min_volume_ratio, max_stretch,
-                                   max_spring_strain, max_spring_strain_pilot}
+                                   max_spring_strain}, and the pilot's min_volume_ratio_pilot,
+                                   max_spring_strain_pilot (samples every 10 ms)
     timing_s                       {segment, register, simulate, control, report}
     frame_times_s
 
@@ -78,11 +79,14 @@ def _mesh_health(traj, pilot) -> dict:
             worst["max_stretch"] = max(worst["max_stretch"], qual["max_stretch"])
         length = np.linalg.norm(q[idx[:, 1]] - q[idx[:, 0]], axis=1)
         strain = max(strain, float(np.max(np.abs(length / l0 - 1.0))))
-    pilot_strain = 0.0
+    pilot_strain, pilot_ratio = 0.0, np.inf
     for q in pilot.positions:
         length = np.linalg.norm(q[idx[:, 1]] - q[idx[:, 0]], axis=1)
         pilot_strain = max(pilot_strain, float(np.max(np.abs(length / l0 - 1.0))))
+        if cells.shape[1] == 4:
+            pilot_ratio = min(pilot_ratio, tet_quality(rest, q, cells)["min_volume_ratio"])
     return {**{k: float(v) if k != "inverted" else int(v) for k, v in worst.items()},
+            "min_volume_ratio_pilot": float(pilot_ratio),
             "max_spring_strain": strain, "max_spring_strain_pilot": pilot_strain}
 
 
