@@ -22,9 +22,18 @@ from numba import njit
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
 
+#: Springs per block of the spring kernels: their scratch (≤ 20 numbers a spring) stays in L1.
+_CHUNK = 128
+
+
 @njit(**_OPTS)
 def spring_forces(q, v, index, rest, stiffness, damping, forces):
-    """Add the spring forces ``f_i = -(k (|d| - l0) + k_d (Δv·d̂)) d̂`` to ``forces``."""
+    """Add the spring forces ``f_i = -(k (|d| - l0) + k_d (Δv·d̂)) d̂`` to ``forces``.
+
+    One loop: blocked like :func:`linearize` this kernel is slower (0.23 against
+    0.19 ms on the heart), its ~30 instructions a spring being too few to pay for
+    the extra pass.
+    """
     for s in range(index.shape[0]):
         i = index[s, 0]
         j = index[s, 1]
@@ -47,9 +56,12 @@ def spring_forces(q, v, index, rest, stiffness, damping, forces):
 
 
 @njit(**_OPTS)
-def linearize(q, v, w, p, index, rest, stiffness, damping, a, b,
+def linearize(q, v, w, p, index, rest0, strain, act, stiffness, damping, a, b,
               g, alpha, beta, normal, block):
     """One pass over the springs for an implicit step.
+
+    The rest lengths are the heartbeat's, ``rest0 (1 + act strain)`` (as
+    :meth:`heartsteer.dynamics.integrators.Integrator.rest_lengths`, to the bit).
 
     Adds ``F + K̃ w + (∂F/∂q - K̃) p`` of the springs to ``g`` (n, 3). Here F
     is the spring force at (q, v); K̃ is ∂F/∂q with the compressive geometric
@@ -61,82 +73,169 @@ def linearize(q, v, w, p, index, rest, stiffness, damping, a, b,
 
     Stores each spring's block of ``A`` as (``alpha``, ``beta``, ``normal``)
     and adds it to the per-node diagonal blocks ``block`` (n, 6: xx, xy, xz,
-    yy, yz, zz). One output array for the three vector terms keeps the number
-    of scattered read-modify-writes per spring low, which is what this loop's
-    time is made of.
+    yy, yz, zz).
+
+    The springs go in blocks of ``_CHUNK``: gather the node differences, compute
+    (a loop with no indirect access, which the compiler vectorizes, sqrt and
+    division included), scatter. About 1.6× faster on the heart than one loop
+    doing all three per spring, which is bound by its ~100 scalar instructions
+    and not by memory; the arithmetic per spring is the same, so are the results.
     """
-    for s in range(index.shape[0]):
-        i = index[s, 0]
-        j = index[s, 1]
-        dx = q[i, 0] - q[j, 0]
-        dy = q[i, 1] - q[j, 1]
-        dz = q[i, 2] - q[j, 2]
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        inv = 1.0 / length
-        nx = dx * inv
-        ny = dy * inv
-        nz = dz * inv
-        ux = v[i, 0] - v[j, 0]
-        uy = v[i, 1] - v[j, 1]
-        uz = v[i, 2] - v[j, 2]
-        dvn = ux * nx + uy * ny + uz * nz
-        k = stiffness[s]
-        kd = damping[s]
-        mag = k * (length - rest[s]) + kd * dvn
-        # Geometric stiffness (1 - l0/|d|) only in tension: the buckling clamp.
-        c_true = 1.0 - rest[s] * inv
-        c = c_true if c_true > 0.0 else 0.0
-        # -K̃_s w = k (c e + (1 - c)(e·n) n), e = w_i - w_j
-        ex = w[i, 0] - w[j, 0]
-        ey = w[i, 1] - w[j, 1]
-        ez = w[i, 2] - w[j, 2]
-        en = (1.0 - c) * (ex * nx + ey * ny + ez * nz)
-        # The explicit second-order correction with p, across the spring.
-        px = p[i, 0] - p[j, 0]
-        py = p[i, 1] - p[j, 1]
-        pz = p[i, 2] - p[j, 2]
-        pn = px * nx + py * ny + pz * nz
-        qx = px - pn * nx
-        qy = py - pn * ny
-        qz = pz - pn * nz
-        gc = k * (c_true - c)
-        kd_l = kd * inv
-        gq = ux * qx + uy * qy + uz * qz  # relative velocity across the spring, dotted with q
-        cq = gc + kd_l * dvn
-        tx = mag * nx + k * (c * ex + en * nx) + cq * qx + kd_l * gq * nx
-        ty = mag * ny + k * (c * ey + en * ny) + cq * qy + kd_l * gq * ny
-        tz = mag * nz + k * (c * ez + en * nz) + cq * qz + kd_l * gq * nz
-        g[i, 0] -= tx
-        g[i, 1] -= ty
-        g[i, 2] -= tz
-        g[j, 0] += tx
-        g[j, 1] += ty
-        g[j, 2] += tz
-        be = b * k * c
-        al = a * kd + b * k * (1.0 - c)
-        alpha[s] = al
-        beta[s] = be
-        normal[s, 0] = nx
-        normal[s, 1] = ny
-        normal[s, 2] = nz
-        b00 = be + al * nx * nx
-        b01 = al * nx * ny
-        b02 = al * nx * nz
-        b11 = be + al * ny * ny
-        b12 = al * ny * nz
-        b22 = be + al * nz * nz
-        block[i, 0] += b00
-        block[i, 1] += b01
-        block[i, 2] += b02
-        block[i, 3] += b11
-        block[i, 4] += b12
-        block[i, 5] += b22
-        block[j, 0] += b00
-        block[j, 1] += b01
-        block[j, 2] += b02
-        block[j, 3] += b11
-        block[j, 4] += b12
-        block[j, 5] += b22
+    ns = index.shape[0]
+    diff = np.empty((12, _CHUNK))
+    out = np.empty((8, _CHUNK))
+    for start in range(0, ns, _CHUNK):
+        m = min(_CHUNK, ns - start)
+        for k in range(m):
+            i = index[start + k, 0]
+            j = index[start + k, 1]
+            diff[0, k] = q[i, 0] - q[j, 0]
+            diff[1, k] = q[i, 1] - q[j, 1]
+            diff[2, k] = q[i, 2] - q[j, 2]
+            diff[3, k] = v[i, 0] - v[j, 0]
+            diff[4, k] = v[i, 1] - v[j, 1]
+            diff[5, k] = v[i, 2] - v[j, 2]
+            diff[6, k] = w[i, 0] - w[j, 0]
+            diff[7, k] = w[i, 1] - w[j, 1]
+            diff[8, k] = w[i, 2] - w[j, 2]
+            diff[9, k] = p[i, 0] - p[j, 0]
+            diff[10, k] = p[i, 1] - p[j, 1]
+            diff[11, k] = p[i, 2] - p[j, 2]
+        for k in range(m):
+            s = start + k
+            dx = diff[0, k]
+            dy = diff[1, k]
+            dz = diff[2, k]
+            length = np.sqrt(dx * dx + dy * dy + dz * dz)
+            inv = 1.0 / length
+            nx = dx * inv
+            ny = dy * inv
+            nz = dz * inv
+            ux = diff[3, k]
+            uy = diff[4, k]
+            uz = diff[5, k]
+            dvn = ux * nx + uy * ny + uz * nz
+            ks = stiffness[s]
+            kd = damping[s]
+            rest = (strain[s] * act + 1.0) * rest0[s]
+            mag = ks * (length - rest) + kd * dvn
+            # Geometric stiffness (1 - l0/|d|) only in tension: the buckling clamp.
+            c_true = 1.0 - rest * inv
+            c = max(c_true, 0.0)
+            # -K̃_s w = k (c e + (1 - c)(e·n) n), e = w_i - w_j
+            ex = diff[6, k]
+            ey = diff[7, k]
+            ez = diff[8, k]
+            en = (1.0 - c) * (ex * nx + ey * ny + ez * nz)
+            # The explicit second-order correction with p, across the spring.
+            px = diff[9, k]
+            py = diff[10, k]
+            pz = diff[11, k]
+            pn = px * nx + py * ny + pz * nz
+            qx = px - pn * nx
+            qy = py - pn * ny
+            qz = pz - pn * nz
+            gc = ks * (c_true - c)
+            kd_l = kd * inv
+            gq = ux * qx + uy * qy + uz * qz  # relative velocity across the spring, dotted with q
+            cq = gc + kd_l * dvn
+            out[0, k] = mag * nx + ks * (c * ex + en * nx) + cq * qx + kd_l * gq * nx
+            out[1, k] = mag * ny + ks * (c * ey + en * ny) + cq * qy + kd_l * gq * ny
+            out[2, k] = mag * nz + ks * (c * ez + en * nz) + cq * qz + kd_l * gq * nz
+            out[3, k] = b * ks * c
+            out[4, k] = a * kd + b * ks * (1.0 - c)
+            out[5, k] = nx
+            out[6, k] = ny
+            out[7, k] = nz
+        for k in range(m):
+            s = start + k
+            i = index[s, 0]
+            j = index[s, 1]
+            tx = out[0, k]
+            ty = out[1, k]
+            tz = out[2, k]
+            be = out[3, k]
+            al = out[4, k]
+            nx = out[5, k]
+            ny = out[6, k]
+            nz = out[7, k]
+            alpha[s] = al
+            beta[s] = be
+            normal[s, 0] = nx
+            normal[s, 1] = ny
+            normal[s, 2] = nz
+            g[i, 0] -= tx
+            g[i, 1] -= ty
+            g[i, 2] -= tz
+            g[j, 0] += tx
+            g[j, 1] += ty
+            g[j, 2] += tz
+            b00 = be + al * nx * nx
+            b01 = al * nx * ny
+            b02 = al * nx * nz
+            b11 = be + al * ny * ny
+            b12 = al * ny * nz
+            b22 = be + al * nz * nz
+            block[i, 0] += b00
+            block[i, 1] += b01
+            block[i, 2] += b02
+            block[i, 3] += b11
+            block[i, 4] += b12
+            block[i, 5] += b22
+            block[j, 0] += b00
+            block[j, 1] += b01
+            block[j, 2] += b02
+            block[j, 3] += b11
+            block[j, 4] += b12
+            block[j, 5] += b22
+
+
+@njit(**_OPTS)
+def node_terms(q, v, w, mass, gravity, drag, anchors, anchor_points, k_anchor, c_anchor,
+               control, a, b, forces, diag, block):
+    """The node-local part of an implicit step, in one pass.
+
+    ``forces`` = gravity, drag, anchor forces and ``control`` (n, 3; pass an
+    array of shape (0, 3) for none), then ``-k_anchor w`` at the anchors;
+    ``diag`` = ``m (1 + a drag)`` (+ ``a c_anchor + b k_anchor`` at the anchors);
+    ``block`` = diag on its xx, yy, zz entries, zero elsewhere. The same
+    arithmetic, in the same order, as :meth:`Integrator.node_forces` and the
+    numpy lines it replaces. ``anchors`` must not repeat a node.
+    """
+    has_control = control.shape[0] > 0
+    for i in range(q.shape[0]):
+        mi = mass[i]
+        dm = drag * mi
+        for c in range(3):
+            f = mi * gravity[c]
+            if drag != 0.0:
+                f = f - dm * v[i, c]
+            forces[i, c] = f
+        d = mi * (1.0 + a * drag)
+        diag[i] = d
+    for k in range(anchors.shape[0]):
+        i = anchors[k]
+        for c in range(3):
+            forces[i, c] = forces[i, c] - (k_anchor * (q[i, c] - anchor_points[k, c])
+                                           + c_anchor * v[i, c])
+    if has_control:
+        for i in range(q.shape[0]):
+            for c in range(3):
+                forces[i, c] = forces[i, c] + control[i, c]
+    da = a * c_anchor + b * k_anchor
+    for k in range(anchors.shape[0]):
+        i = anchors[k]
+        for c in range(3):
+            forces[i, c] = forces[i, c] - k_anchor * w[i, c]
+        diag[i] = diag[i] + da
+    for i in range(q.shape[0]):
+        d = diag[i]
+        block[i, 0] = d
+        block[i, 1] = 0.0
+        block[i, 2] = 0.0
+        block[i, 3] = d
+        block[i, 4] = 0.0
+        block[i, 5] = d
 
 
 @njit(**_OPTS)
@@ -319,30 +418,80 @@ def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, ma
 
 
 @njit(**_OPTS)
-def predict(q, q_prev, v, v_prev, v_prev2, mass, a, c1, bdf2, extrapolate, w, p, dv, rhs):
+def predict(q, q_prev, v, v_prev, v_prev2, v_prev3, v_prev4, mass, a, c1, bdf2, order,
+            w, p, dv, rhs):
     """Per-node set-up of an implicit step (see :mod:`heartsteer.dynamics.integrators`).
 
     w = (q_n - q_{n-1})/3 + a v_n (BDF2) or a v_n (backward Euler);
     p = w + a Δv_{n-1}, the predicted position change;
-    dv = the CG warm start, Δv_{n-1} or 2 Δv_{n-1} - Δv_{n-2};
+    dv = the CG warm start: the polynomial of degree ``order`` (0…3) through the
+    last ``order + 1`` values of Δv, at the next step. On the beating heart at
+    h = 1 ms its median relative error is 5 % (degree 0), 0.4 % (1), 0.04 % (2)
+    and 0.005 % (3); at 10 ms 38, 22, 13 and 12 %;
     rhs = c1 M Δv_{n-1} (the force part is added after the spring pass).
+    Unused history arrays may be any array of the right shape.
     """
     third = 1.0 / 3.0
     for i in range(q.shape[0]):
         m = c1 * mass[i]
         for c in range(3):
-            dvp = v[i, c] - v_prev[i, c]
+            d1 = v[i, c] - v_prev[i, c]
             if bdf2:
                 wi = third * (q[i, c] - q_prev[i, c]) + a * v[i, c]
             else:
                 wi = a * v[i, c]
             w[i, c] = wi
-            p[i, c] = wi + a * dvp
-            if extrapolate:
-                dv[i, c] = 2.0 * dvp - (v_prev[i, c] - v_prev2[i, c])
+            p[i, c] = wi + a * d1
+            if order == 0:
+                dv[i, c] = d1
             else:
-                dv[i, c] = dvp
-            rhs[i, c] = m * dvp
+                d2 = v_prev[i, c] - v_prev2[i, c]
+                if order == 1:
+                    dv[i, c] = 2.0 * d1 - d2
+                else:
+                    d3 = v_prev2[i, c] - v_prev3[i, c]
+                    if order == 2:
+                        dv[i, c] = 3.0 * d1 - 3.0 * d2 + d3
+                    else:
+                        d4 = v_prev3[i, c] - v_prev4[i, c]
+                        dv[i, c] = 4.0 * d1 - 6.0 * d2 + 4.0 * d3 - d4
+            rhs[i, c] = m * d1
+
+
+@njit(**_OPTS)
+def extrapolation_errors(v, v_prev, v_prev2, v_prev3, v_prev4, dv, max_order, use_max, out):
+    """How well each warm start of :func:`predict` (degree 0…``max_order``) would have
+    predicted ``dv``, this step's solution: ``out[k]`` is the largest node error
+    (``use_max``) or the root sum of squares. Unused history arrays may be anything."""
+    for k in range(4):
+        out[k] = 0.0
+    for i in range(v.shape[0]):
+        e = np.zeros(4)
+        for c in range(3):
+            d1 = v[i, c] - v_prev[i, c]
+            x = dv[i, c]
+            g0 = d1 - x
+            e[0] += g0 * g0
+            if max_order >= 1:
+                d2 = v_prev[i, c] - v_prev2[i, c]
+                g1 = 2.0 * d1 - d2 - x
+                e[1] += g1 * g1
+                if max_order >= 2:
+                    d3 = v_prev2[i, c] - v_prev3[i, c]
+                    g2 = 3.0 * d1 - 3.0 * d2 + d3 - x
+                    e[2] += g2 * g2
+                    if max_order >= 3:
+                        d4 = v_prev3[i, c] - v_prev4[i, c]
+                        g3 = 4.0 * d1 - 6.0 * d2 + 4.0 * d3 - d4 - x
+                        e[3] += g3 * g3
+        for k in range(max_order + 1):
+            if use_max:
+                if e[k] > out[k]:
+                    out[k] = e[k]
+            else:
+                out[k] += e[k]
+    for k in range(4):
+        out[k] = np.sqrt(out[k])
 
 
 @njit(**_OPTS)

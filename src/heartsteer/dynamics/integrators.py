@@ -11,8 +11,11 @@ With ``a``, ``b`` and ``w`` below, each step solves for Δv = v_{n+1} - v_n
     backward Euler: a = h,    b = h²,    c₁ = 0,   w = h v_n
                     q_{n+1} = q_n + h v_{n+1}
 
-by block-Jacobi preconditioned CG on the fixed spring pattern, warm started
-with the previous Δv. Fixed nodes are eliminated: their Δv is prescribed
+by preconditioned CG on the fixed spring pattern, warm started with Δv
+extrapolated from the last steps. The preconditioner is block Jacobi or
+symmetric block Gauss–Seidel (:mod:`heartsteer.dynamics._sgs`), by default
+chosen step by step from the last step's iteration count (see
+:class:`SolverOptions`). Fixed nodes are eliminated: their Δv is prescribed
 (held, or moved by the model's kinematics) and moved to the right-hand side.
 
 ``symplectic_euler`` is the explicit baseline:
@@ -32,10 +35,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from heartsteer.dynamics import _kernels as K
+from heartsteer.dynamics import _sgs
 from heartsteer.dynamics.model import Control, Model, State
 from heartsteer.errors import DivergenceError, InputError
 
 INTEGRATORS = ("bdf2", "backward_euler", "symplectic_euler")
+_NO_CONTROL = np.zeros((0, 3))
+PRECONDITIONERS = ("auto", "sgs", "jacobi")
+#: ``auto`` moves to Gauss–Seidel after a block-Jacobi solve of at least this many
+#: iterations, and back after a Gauss–Seidel solve of at most ``_TO_JACOBI``.
+_TO_SGS = 8
+_TO_JACOBI = 2
 
 
 @dataclass
@@ -50,8 +60,8 @@ class SolverOptions:
         Absolute floor on ``|r|₂`` (g·mm/s).
     position_tol : float
         Also stop once the estimated error of every node's next position is
-        below this, mm (``a · max_i |(P r)_i|``, P the block-Jacobi
-        preconditioner); 0 disables it.
+        below this, mm (``a · max_i |(P r)_i|``, P the preconditioner in use:
+        block Jacobi, or ``M⁻¹`` of Gauss–Seidel); 0 disables it.
     max_iterations : int
         CG iteration cap per step.
     speed_limit : float
@@ -59,7 +69,25 @@ class SolverOptions:
     check_inversion_every : int
         Check tetrahedra for inversion every this many steps (0 = never).
     extrapolate : bool
-        Warm-start CG with Δv extrapolated from the last two steps (else the last Δv).
+        Warm-start CG with Δv extrapolated from the last steps (else the last Δv).
+    extrapolation_order : int
+        Highest degree of the polynomial through the last Δv's that gives the warm
+        start (0…3). Each step uses the degree that would have predicted the previous
+        step's Δv best (in the norm of the stopping test: the largest node error with
+        ``position_tol``, else the 2-norm), up to this and to what the state's history
+        holds: on the heart degree 3 wins at 1 ms (CG iterations 6 → 3 with block
+        Jacobi) and degree 1 from about 5 ms, where the high degrees amplify the
+        history's noise. Only the CG starting point depends on it, not the solution.
+    preconditioner : {"auto", "sgs", "jacobi"}
+        Block Jacobi, or symmetric block Gauss–Seidel: it needs about 2.3× fewer
+        iterations on the heart, but an iteration costs about 1.6× a block-Jacobi one
+        and a solve has a fixed cost of about three, so it pays from about eight
+        block-Jacobi iterations on (steps of several ms). ``auto`` (default) starts
+        with block Jacobi and switches after a step of 8 or more iterations, and
+        back after a Gauss–Seidel step of 2 or fewer. The solution is the same to
+        the solver tolerance whichever is used. :func:`build_model` sorts the springs
+        by node pair with ``index[s, 0] < index[s, 1]``, which Gauss–Seidel needs; a
+        hand-made model whose springs are not so sorted always uses block Jacobi.
     """
 
     rtol: float = 1e-6
@@ -69,8 +97,16 @@ class SolverOptions:
     speed_limit: float = 1e5
     check_inversion_every: int = 10
     extrapolate: bool = True
+    preconditioner: str = "auto"
+    extrapolation_order: int = 3
 
     def __post_init__(self) -> None:
+        if self.extrapolation_order not in (0, 1, 2, 3):
+            raise InputError(f"solver extrapolation_order must be 0, 1, 2 or 3, "
+                             f"got {self.extrapolation_order}")
+        if self.preconditioner not in PRECONDITIONERS:
+            raise InputError(f"solver preconditioner must be one of {', '.join(PRECONDITIONERS)}, "
+                             f"got {self.preconditioner!r}")
         if not (self.rtol > 0):
             raise InputError(f"solver rtol must be > 0, got {self.rtol}")
         if self.max_iterations < 1:
@@ -94,13 +130,17 @@ class _Workspace:
         self.dv = np.zeros((n, 3))
         self.fixed_dv = np.zeros((n, 3))
         self.tmp = np.zeros((n, 3))
-        self.alpha = np.zeros(s)
-        self.beta = np.zeros(s)
-        self.normal = np.zeros((s, 3))
+        #: Each spring's block of A packed as (beta, alpha, nx, ny, nz), for the Gauss–Seidel
+        #: sweeps; ``alpha``, ``beta`` and ``normal`` are views of it.
+        self.springs = np.zeros((s, 5))
+        self.beta = self.springs[:, 0]
+        self.alpha = self.springs[:, 1]
+        self.normal = self.springs[:, 2:5]
         self.block = np.zeros((n, 6))
         self.dinv = np.zeros((n, 3, 3))
         self.diag = np.zeros(n)
         self.work = np.zeros((4, n, 3))
+        self.sgs_work = np.zeros((8, n, 3))
         self.rest = np.zeros(s)
 
 
@@ -115,10 +155,21 @@ class Integrator:
         self.ws = _Workspace(model.n_nodes, model.n_springs)
         self.free = ~model.fixed
         self._has_fixed = bool(model.fixed.any())
+        self._anchors_unique = len(np.unique(model.anchor_nodes)) == len(model.anchor_nodes)
         self._tets = model.cells if model.cells.ndim == 2 and model.cells.shape[1] == 4 else None
         if self._tets is not None:
             self._tet_sign = np.sign(_signed_volumes(model.rest_points, self._tets))
+        #: Row pointer of the springs as the upper triangle (empty: Gauss–Seidel unavailable).
+        self._rows = _sgs.upper_rows(model.spring_index, model.n_nodes)
+        self._cols = np.ascontiguousarray(model.spring_index[:, 1], dtype=np.int32)
+        #: The preconditioner of the next step ("sgs" or "jacobi").
+        self.preconditioner = ("sgs" if self.options.preconditioner == "sgs" and len(self._rows)
+                               else "jacobi")
         self.last_iterations = 0
+        self.last_preconditioner = self.preconditioner
+        #: Warm-start degree of the next step (see ``SolverOptions.extrapolation_order``).
+        self.extrapolation_order = self.options.extrapolation_order
+        self._extrapolation_errors = np.zeros(4)
         self.last_residual = 0.0
         #: Seconds spent assembling (forces, linearization) and solving, summed over steps.
         self.timings = {"assemble": 0.0, "solve": 0.0}
@@ -195,26 +246,41 @@ class BDF2(Integrator):
             a, b, c1 = 2.0 * h / 3.0, 4.0 * h * h / 9.0, 1.0 / 3.0
         else:
             a, b, c1 = h, h * h, 0.0
-        extrapolate = (self.options.extrapolate and state_in.v_prev2 is not None
-                       and state_in.step > 1)
+        # The warm start's degrees available from the state's history, and the one used.
+        available = 0
+        if self.options.extrapolate:
+            for prev in (state_in.v_prev2, state_in.v_prev3, state_in.v_prev4):
+                if prev is None or available >= min(self.options.extrapolation_order,
+                                                    state_in.step - 1):
+                    break
+                available += 1
+        order = min(available, self.extrapolation_order)
         # w, the predicted Δq = w + a Δv_{n-1} (for the Jacobian correction), the
-        # warm start (Δv extrapolated from the last two steps) and c1 M Δv_{n-1}.
-        K.predict(q, state_in.q_prev, v, state_in.v_prev,
-                  state_in.v_prev2 if extrapolate else state_in.v_prev, m.mass, a, c1, bdf2,
-                  extrapolate, ws.w, ws.p, ws.dv, ws.rhs)
+        # warm start (Δv extrapolated from the last steps) and c1 M Δv_{n-1}.
+        v2 = state_in.v_prev2 if order >= 1 else v
+        v3 = state_in.v_prev3 if order >= 2 else v
+        v4 = state_in.v_prev4 if order >= 3 else v
+        K.predict(q, state_in.q_prev, v, state_in.v_prev, v2, v3, v4, m.mass, a, c1, bdf2,
+                  order, ws.w, ws.p, ws.dv, ws.rhs)
 
         # g = F + K̃ w + (∂F/∂q - K̃) p: node forces and anchors here, springs in the kernel.
-        self.node_forces(q, v, control, ws.forces)
-        np.multiply(m.mass, 1.0 + a * m.drag, out=ws.diag)
-        if len(m.anchor_nodes):
+        if self._anchors_unique:
+            K.node_terms(q, v, ws.w, m.mass, m.gravity, m.drag, m.anchor_nodes, m.anchor_points,
+                         m.anchor_stiffness, m.anchor_damping,
+                         _NO_CONTROL if control is None else control.forces, a, b,
+                         ws.forces, ws.diag, ws.block)
+        else:
+            self.node_forces(q, v, control, ws.forces)
+            np.multiply(m.mass, 1.0 + a * m.drag, out=ws.diag)
             ws.forces[m.anchor_nodes] -= m.anchor_stiffness * ws.w[m.anchor_nodes]
             ws.diag[m.anchor_nodes] += a * m.anchor_damping + b * m.anchor_stiffness
-        ws.block[:] = 0.0
-        ws.block[:, 0] = ws.diag
-        ws.block[:, 3] = ws.diag
-        ws.block[:, 5] = ws.diag
-        K.linearize(q, v, ws.w, ws.p, m.spring_index, self.rest_lengths(t1), m.stiffness,
-                    m.damping, a, b, ws.forces, ws.alpha, ws.beta, ws.normal, ws.block)
+            ws.block[:] = 0.0
+            ws.block[:, 0] = ws.diag
+            ws.block[:, 3] = ws.diag
+            ws.block[:, 5] = ws.diag
+        K.linearize(q, v, ws.w, ws.p, m.spring_index, m.rest_length, m.activation_strain,
+                    m.activation_at(t1), m.stiffness, m.damping, a, b, ws.forces, ws.alpha,
+                    ws.beta, ws.normal, ws.block)
         K.invert_blocks(ws.block, self.free, ws.dinv)
         # rhs = c1 M Δv_{n-1} + a g
         K.add_scaled(ws.rhs, ws.forces, a)
@@ -234,10 +300,34 @@ class BDF2(Integrator):
             ws.rhs[fixed] = 0.0
             ws.dv[fixed] = ws.fixed_dv[fixed]
         t_solve = _perf()
-        it, res = K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free,
-                        ws.dinv, ws.rhs, ws.dv, self.options.rtol, self.options.atol,
-                        self.options.position_tol / a, self.options.max_iterations, ws.work)
+        opts = self.options
+        if self.preconditioner == "sgs":
+            it, res = _sgs.pcg_sgs(self._rows, self._cols, ws.springs, ws.diag, ws.block,
+                                   ws.dinv, self.free, ws.rhs, ws.dv, opts.rtol, opts.atol,
+                                   opts.position_tol / a, opts.max_iterations, ws.sgs_work)
+        elif len(self._rows):
+            it, res = _sgs.pcg_jacobi(self._rows, self._cols, ws.springs, ws.diag, self.free,
+                                      ws.dinv, ws.rhs, ws.dv, opts.rtol, opts.atol,
+                                      opts.position_tol / a, opts.max_iterations, ws.work)
+        else:
+            it, res = K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free,
+                            ws.dinv, ws.rhs, ws.dv, opts.rtol, opts.atol, opts.position_tol / a,
+                            opts.max_iterations, ws.work)
         self.last_iterations, self.last_residual = int(it), float(res)
+        self.last_preconditioner = self.preconditioner
+        if available >= 1:
+            # The degree that would have predicted this step's Δv best is the next one's.
+            errors = self._extrapolation_errors
+            K.extrapolation_errors(v, state_in.v_prev, state_in.v_prev2,
+                                   state_in.v_prev3 if available >= 2 else v,
+                                   state_in.v_prev4 if available >= 3 else v, ws.dv, available,
+                                   opts.position_tol > 0, errors)
+            self.extrapolation_order = int(np.argmin(errors[:available + 1]))
+        if opts.preconditioner == "auto" and len(self._rows):
+            if self.preconditioner == "jacobi" and it >= _TO_SGS:
+                self.preconditioner = "sgs"
+            elif self.preconditioner == "sgs" and it <= _TO_JACOBI:
+                self.preconditioner = "jacobi"
         t_end = _perf()
         self.timings["assemble"] += t_solve - t_start
         self.timings["solve"] += t_end - t_solve
@@ -285,10 +375,14 @@ class SymplecticEuler(Integrator):
 
 def _commit(state_in: State, state_out: State, q1, v1, t1: float, iterations: int) -> None:
     if state_out is state_in:
+        state_out.v_prev4 = state_in.v_prev3
+        state_out.v_prev3 = state_in.v_prev2
         state_out.v_prev2 = state_in.v_prev
         state_out.q_prev = state_in.q
         state_out.v_prev = state_in.v
     else:
+        state_out.v_prev4 = None if state_in.v_prev3 is None else state_in.v_prev3.copy()
+        state_out.v_prev3 = None if state_in.v_prev2 is None else state_in.v_prev2.copy()
         state_out.v_prev2 = state_in.v_prev.copy()
         state_out.q_prev = state_in.q.copy()
         state_out.v_prev = state_in.v.copy()

@@ -118,6 +118,9 @@ class State:
     cg_iterations: int = 0
     #: Velocity two steps back, for the extrapolated CG warm start (None at the start).
     v_prev2: _F | None = None
+    #: Velocities three and four steps back, for a higher-order warm start (None until known).
+    v_prev3: _F | None = None
+    v_prev4: _F | None = None
 
     @classmethod
     def at_rest(cls, model: Model, *, t: float = 0.0, q: ArrayLike | None = None,
@@ -133,9 +136,12 @@ class State:
         return cls(t=t, q=q0, v=v0, q_prev=q0.copy(), v_prev=v0.copy(), step=0)
 
     def copy(self) -> "State":
+        def copy(a):
+            return None if a is None else a.copy()
+
         return State(self.t, self.q.copy(), self.v.copy(), self.q_prev.copy(),
-                     self.v_prev.copy(), self.step, self.cg_iterations,
-                     None if self.v_prev2 is None else self.v_prev2.copy())
+                     self.v_prev.copy(), self.step, self.cg_iterations, copy(self.v_prev2),
+                     copy(self.v_prev3), copy(self.v_prev4))
 
 
 @dataclass(eq=False)
@@ -240,8 +246,12 @@ def build_model(
         eps = np.zeros(len(index))
     else:
         eps = np.asarray(activation_strain, float)
-    # Springs sorted by their node pair: the kernels then sweep memory in order
-    # (about twice as fast as kind-by-kind order on the heart).
+    # Springs as (i, j) with i < j, sorted by their node pair: the kernels then sweep
+    # memory in order (about twice as fast as kind-by-kind order on the heart), and the
+    # spring list is the upper triangle of the step's matrix row by row, which the
+    # Gauss–Seidel preconditioner needs. A spring's force does not depend on the order
+    # of its nodes.
+    index = np.sort(index, axis=1)
     order = np.flatnonzero(keep)
     order = order[np.lexsort((index[order, 1], index[order, 0]))]
     index, kind, rest, k_s, eps = index[order], kind[order], rest[order], k_s[order], eps[order]
