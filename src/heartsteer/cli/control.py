@@ -58,9 +58,12 @@ def load_targets(args_edits, args_targets, edits_inline, pilot, model, options):
     from heartsteer.io import edits as edits_io
 
     if args_targets is not None:
+        from heartsteer.control.targets import near_nodes
+
         table = edits_io.read_targets(args_targets)
+        passive = near_nodes(model.rest_points, model.anchor_nodes, options.image_anchor_clearance)
         return image_targets(table, pilot, fixed=model.fixed, radius=options.radius,
-                             window=options.image_window)
+                             window=options.image_window, passive=passive)
     if args_edits is not None:
         edits = edits_io.read(args_edits)
     elif edits_inline is not None:

@@ -3,7 +3,7 @@
     heartsteer report --results R [--images PATH [--image-format F]] [--config FILE] [--out R/report.html]
 
 Reads the results folder of ARCHITECTURE §1 (whatever stages have run) and
-``R/metrics.json`` (computed when missing, if the metrics code is available). The
+``R/metrics.json`` (computed and written when missing: the report stage's output). The
 page inlines every picture and its data and makes no network request. ``--images``
 gives the patient's MR images (else the label maps of ``R/segment/labels.nii.gz``
 stand in). ``--paraview DIR`` also writes the ParaView series of the pilot, the

@@ -220,6 +220,7 @@ class _Group:
     edge: _F                      # (P,) spring length scale at each control node, mm
     spread_radius: float          # mm (0: no spread)
     response: object = None       # CoupledResponse (probed lazily, kept for later groups on the same nodes)
+    motion: object = None         # the PilotMotion (every node), for the volume guard
 
     @property
     def n_steps(self) -> int:
@@ -253,7 +254,7 @@ def _make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGro
             end=ts.end - window.start, target=ts.target, proj=ts.projectors(), normal=ts.normal,
             plane=ts.is_plane, radius=ts.radius, weight=ts.weight, spread=group.spread,
             pilot=pilot.at_steps(ts.node, steps), edge=group.edge, spread_radius=group.spread_radius,
-            response=group.response)
+            response=group.response, motion=pilot)
     radii = None
     if options.spread and spread_radius:
         radii = neighbour_limited_radii(model, ts.node, spread_radius, options.spread_neighbour_fraction)
@@ -265,7 +266,7 @@ def _make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGro
         spread=spread_matrix(model, ts.node, radius=radii, falloff=options.spread_falloff,
                              enabled=options.spread),
         pilot=pilot.at_steps(ts.node, steps), edge=edge_lengths[ts.node],
-        spread_radius=float(radii.max()) if radii is not None else 0.0)
+        spread_radius=float(radii.max()) if radii is not None else 0.0, motion=pilot)
     group.response = coupled_response(model, group, options)
     if cache is not None:
         if len(cache) > 4:
@@ -516,15 +517,15 @@ class _VolumeGuard:
     The inversion check of the engine only catches a tetrahedron that has already
     turned inside out; many control nodes pushing in one slice plane can flatten a
     one-element-thick wall (the RV free wall) long before. A controlled step that
-    leaves any tetrahedron below ``min_volume_ratio`` of its rest volume raises a
-    DivergenceError, so the window is run again more gently."""
+    leaves any tetrahedron below ``min_volume_ratio`` of its volume in the pilot at
+    the same time raises a DivergenceError, so the window is run again more gently."""
 
-    def __init__(self, model: Model, ratio: float | None) -> None:
+    def __init__(self, model: Model, pilot: PilotMotion, ratio: float | None) -> None:
         cells = np.asarray(model.cells)
-        self.on = ratio is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
+        self.on = ratio is not None and pilot is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
         if self.on:
-            self.cells, self.ratio = cells, float(ratio)
-            self.v0 = self._volumes(model.rest_points)
+            self.cells, self.ratio, self.pilot = cells, float(ratio), pilot
+            self.all_nodes = np.arange(model.n_nodes)
 
     def _volumes(self, q: _F) -> _F:
         a = q[self.cells[:, 0]]
@@ -534,10 +535,11 @@ class _VolumeGuard:
     def check(self, state: State) -> None:
         if not self.on:
             return
-        r = self._volumes(state.q) / self.v0
+        ref = self._volumes(self.pilot.at_steps(self.all_nodes, [state.step])[0])
+        r = self._volumes(state.q) / np.where(ref > 0, ref, np.inf)
         worst = int(np.argmin(r))
         if r[worst] < self.ratio:
-            raise DivergenceError(f"control crushed an element to {r[worst]:.2g} of its rest volume",
+            raise DivergenceError(f"control crushed an element to {r[worst]:.2g} of its volume in the pilot",
                                   step=state.step, time=state.t, node=int(self.cells[worst, 0]))
 
 
@@ -564,7 +566,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     x_prev = np.zeros((n, 3))
     extrapolate = False
     last_probe = 0
-    guard = _VolumeGuard(model, options.min_volume_ratio)
+    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
     for k in range(group.n_steps):
         new = np.flatnonzero(group.start == k)
         if len(new):

@@ -127,6 +127,10 @@ _IMAGE = {
     "reprobe_tolerance": _num(0.25, "reprobe_tolerance for image targets (in predict mode a "
                               "drifting response is probed again at most every 20 steps).",
                               exclusive_minimum=0),
+    "anchor_clearance": _num(12.0, "Image targets on nodes within this distance (mm, at rest) of an "
+                             "anchored node are measured but not steered: pushing them would "
+                             "crush the wall against the held nodes (null: steer them all).",
+                             exclusive_minimum=0, nullable=True),
     "retries": _num(0, "retries.max for image targets: a frame's window is not re-run (the "
                     "next frame's window starts from wherever this one ended).", minimum=0,
                     integer=True),
@@ -180,10 +184,10 @@ _PROPERTIES = {
                           "most this many of its spring lengths off its free motion per step "
                           "(a guard against unreachable targets blowing up the run; null: none).",
                           exclusive_minimum=0, nullable=True),
-    "min_volume_ratio": _num(0.1, "A controlled step that leaves a tetrahedron below this fraction "
-                             "of its rest volume counts as a divergence: the window is run again "
-                             "more gently (null: only inverted elements count).", exclusive_minimum=0,
-                             nullable=True),
+    "min_volume_ratio": _num(0.25, "A controlled step that leaves a tetrahedron below this fraction "
+                             "of its volume in the pilot at the same time counts as a divergence: "
+                             "the window is run again more gently (null: only inverted elements "
+                             "count).", exclusive_minimum=0, nullable=True),
     "response": {"enum": ["calibrated", "mass"], "default": "calibrated",
                  "description": "Response model in u = G⁻¹ (q_θ - q̂) (eq. 16 is G = c h² / m). "
                                 "mass: the node mass, as in the paper. calibrated: G from the "
@@ -269,7 +273,7 @@ class ControlOptions:
     gamma_relative: float = 0.05
     max_force: float | None = None
     max_deviation: float | None = 0.5
-    min_volume_ratio: float | None = 0.1
+    min_volume_ratio: float | None = 0.25
     response: str = "calibrated"
     step_mode: str = "exact"
     landing_corrections: int = 2
@@ -296,6 +300,7 @@ class ControlOptions:
     image_step_mode: str = "predict"
     image_reprobe_tolerance: float = 0.25
     image_max_retries: int = 0
+    image_anchor_clearance: float | None = 12.0
     naive_stiffness: float | None = None
     naive_damping_ratio: float = 1.0
     output_dt: float | None = None
@@ -340,6 +345,7 @@ _PATHS = {
     "adjoint_gtol": ("adjoint", "gtol"), "adjoint_memory": ("adjoint", "memory"),
     "image_max_deviation": ("image", "max_deviation"), "image_step_mode": ("image", "step"),
     "image_reprobe_tolerance": ("image", "reprobe_tolerance"), "image_max_retries": ("image", "retries"),
+    "image_anchor_clearance": ("image", "anchor_clearance"),
     "naive_stiffness": ("naive", "stiffness"), "naive_damping_ratio": ("naive", "damping_ratio"),
     "output_dt": ("output_dt",),
 }

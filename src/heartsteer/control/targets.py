@@ -374,6 +374,7 @@ def image_targets(
     fixed: ArrayLike,
     radius: float = 0.5,
     window: float | None = None,
+    passive: ArrayLike | None = None,
 ) -> TargetSet:
     """Slice targets (from registration) as a :class:`TargetSet`.
 
@@ -387,6 +388,9 @@ def image_targets(
     window : float, optional
         Window length, s, ending at each target's time. By default a window starts at
         the previous due time of any target (the previous image frame), or the run start.
+    passive : array_like of shape (n,), bool, optional
+        Nodes whose targets are measured but not steered (weight 0), e.g. nodes next to
+        the anchors, which a push would crush against them.
 
     Raises
     ------
@@ -423,6 +427,8 @@ def image_targets(
         raise InputError(f"targets row {bad[0]}: radius must be > 0 mm, got {rad[bad[0]]}")
     norms = np.linalg.norm(normal, axis=1)
     normal = np.where(norms[:, None] > 0, normal / np.where(norms > 0, norms, 1.0)[:, None], 0.0)
+    if passive is not None:
+        weight = np.where(np.asarray(passive, bool)[node], 0.0, weight)
     t0, t1, h = pilot.t0, float(pilot.time[-1]), pilot.dt
     bad = np.flatnonzero((time < t0 - 1e-9) | (time > t1 + 1e-9))
     if len(bad):
@@ -441,6 +447,19 @@ def image_targets(
         start = prev[np.searchsorted(due, end)]
     return TargetSet(node=node, start=start, end=end, target=target, normal=normal, radius=rad,
                      weight=weight, frame=frame, slice=slc, source=np.arange(P, dtype=np.int64))
+
+
+def near_nodes(points: ArrayLike, nodes: ArrayLike, distance: float | None) -> NDArray[np.bool_]:
+    """Nodes within ``distance`` mm of any of ``nodes`` (all False for None or no nodes)."""
+    pts = np.asarray(points, float)
+    nodes = np.asarray(nodes, np.int64).reshape(-1)
+    out = np.zeros(len(pts), bool)
+    if distance is None or not len(nodes):
+        return out
+    from scipy.spatial import cKDTree
+
+    hits = cKDTree(pts[nodes]).query_ball_point(pts, float(distance), return_length=True)
+    return np.asarray(hits) > 0
 
 
 # -- windows ----------------------------------------------------------------------

@@ -78,19 +78,18 @@ def _read_json(path: Path) -> dict | None:
 def load_metrics(results_dir: str | os.PathLike[str]) -> tuple[dict | None, str]:
     """``(metrics, note)`` of a results folder.
 
-    ``metrics.json`` when present; else :func:`heartsteer.report.metrics.patient_metrics`
-    computes them (imported only then); else None with a note saying why.
+    ``metrics.json`` when present; else :func:`heartsteer.report.metrics.write_metrics`
+    computes and writes it (the report stage's output, ARCHITECTURE §1); else None with a
+    note saying why (a stage's output is missing).
     """
     root = Path(results_dir)
     data = _read_json(root / "metrics.json")
     if data is not None:
         return data, ""
+    from heartsteer.report.metrics import write_metrics
+
     try:
-        from heartsteer.report.metrics import patient_metrics
-    except ImportError:
-        return None, "metrics.json is missing and heartsteer.report.metrics is not available"
-    try:
-        return patient_metrics(root), "computed (metrics.json was missing)"
+        return write_metrics(root), "computed now (metrics.json was missing) and written"
     except InputError as exc:
         return None, f"metrics.json is missing and could not be computed: {exc}"
 
