@@ -10,7 +10,8 @@ Writes, under ``--out DIR`` (all or nothing: a temporary folder renamed when com
 
 Methods: ``opencv`` segments the images; ``labels`` takes given label maps
 (ACDC ``{id}_frameNN_gt.nii.gz``, NIfTI input only); ``guidepoints`` takes
-biv-me GP files (``--guidepoints DIR``, default ``PATH/guidepoints``) and
+biv-me GP files (``--guidepoints DIR`` or the config's ``segment.guidepoints``, default
+``PATH/guidepoints``) and
 passes them through after checking them against the images.
 
 Privacy: only the configured patient id (``--patient-id``, default the input
@@ -162,6 +163,9 @@ def run(args: argparse.Namespace) -> int:
     config = _load_config(args.config)
     method = args.method or config.pop("method", None) or "opencv"
     config.pop("method", None)
+    folder = config.pop("guidepoints", None)
+    if args.guidepoints is None and folder is not None:
+        args.guidepoints = Path(str(folder))
     if method not in METHODS:
         raise InputError(f"segment method must be one of {', '.join(METHODS)}, got {method!r}")
     options = SegmentOptions.from_mapping(config)

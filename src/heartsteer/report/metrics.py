@@ -15,10 +15,12 @@ and returns::
     contour_distance_mm_per_frame  {pilot, controlled}: {type: {slice: [mm or null per frame]}}
     contour_distance_mm_per_slice  {pilot, controlled}: {type: {slice: mm}}
     contour_distance_mm_truth      as contour_distance_mm, against known true contours (``truth``)
-    targets                        {count, reached_fraction, error_mm_median, error_mm_max}
+    targets                        {count, reached_fraction, error_mm_median, error_mm_max,
+                                   steered, steered_reached_fraction}
     targets_per_frame              {frame: {count, reached_fraction, error_mm_median}}
     effort                         {sum_u2_h, max_u}   (µN² s, µN)
     pattern                        {step_length_correlation, jerk_ratio} (median over paths; min/max too)
+    smoothness                     {laplacian_mm_near_planes, laplacian_mm_between_planes, kink_ratio}
     mesh                           controlled run: {inverted, min_volume_ratio, max_stretch,
                                    max_spring_strain}, and the pilot's min_volume_ratio_pilot,
                                    max_spring_strain_pilot (samples every 10 ms)
@@ -88,6 +90,40 @@ def _mesh_health(traj, pilot) -> dict:
     return {**{k: float(v) if k != "inverted" else int(v) for k, v in worst.items()},
             "min_volume_ratio_pilot": float(pilot_ratio),
             "max_spring_strain": strain, "max_spring_strain_pilot": pilot_strain}
+
+
+def _slice_smoothness(controlled, pilot_at, contours, frame_times, *, near: float = 1.5, far: float = 3.0) -> dict:
+    """Kinks at the slice planes: the control's deviation field against its neighbours'.
+
+    At every frame, the deviation ``d = q_controlled - q_pilot`` of each node minus the
+    mean over its spring neighbours (a graph Laplacian, mm) is compared between nodes
+    within ``near`` mm of a slice plane and nodes farther than ``far`` mm from every
+    plane. A controller that moved only the slice nodes would leave a step there: a
+    ratio of medians near 1 means the planes are not seen in the motion."""
+    from heartsteer.registration import PilotSampler
+
+    idx = np.asarray(controlled.springs["index"], np.int64)
+    kind = np.asarray(controlled.springs["kind"])
+    idx = idx[kind == 0] if np.any(kind == 0) else idx
+    n = controlled.positions.shape[1]
+    deg = np.bincount(idx.ravel(), minlength=n).astype(float)
+    sampler = PilotSampler(controlled.time, controlled.positions, controlled.velocities)
+    near_vals, far_vals = [], []
+    planes = list(contours.planes.values())
+    for t in frame_times:
+        q = sampler(float(t))
+        d = q - pilot_at(float(t))
+        acc = np.zeros((n, 3))
+        np.add.at(acc, idx[:, 0], d[idx[:, 1]])
+        np.add.at(acc, idx[:, 1], d[idx[:, 0]])
+        lap = np.linalg.norm(d - acc / np.maximum(deg, 1.0)[:, None], axis=1)
+        dist = np.min(np.abs(np.stack([p.distance_to_plane(q) for p in planes])), axis=0)
+        near_vals.append(lap[(dist <= near) & (deg > 0)])
+        far_vals.append(lap[(dist >= far) & (deg > 0)])
+    a, b = np.concatenate(near_vals), np.concatenate(far_vals)
+    med_a, med_b = float(np.median(a)) if len(a) else 0.0, float(np.median(b)) if len(b) else 0.0
+    return {"laplacian_mm_near_planes": med_a, "laplacian_mm_between_planes": med_b,
+            "kink_ratio": med_a / med_b if med_b > 0 else 1.0}
 
 
 def _sampled(traj, every: float):
@@ -174,6 +210,9 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
         out["targets_per_frame"] = {}
     else:
         out["targets"] = target_metrics(table["error_mm"], table["reached"])
+        steered = np.asarray(table["weight"]) > 0   # weight 0: measured, not steered (next to the anchors)
+        out["targets"]["steered"] = int(steered.sum())
+        out["targets"]["steered_reached_fraction"] = float(table["reached"][steered].mean()) if steered.any() else 1.0
         out["targets_per_frame"] = {
             str(int(f)): {"count": int(m.sum()), "reached_fraction": float(table["reached"][m].mean()),
                           "error_mm_median": float(np.median(table["error_mm"][m]))}
@@ -210,6 +249,7 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
     else:
         out["pattern"] = {"step_length_correlation": None, "jerk_ratio": None}
 
+    out["smoothness"] = _slice_smoothness(controlled, samplers["pilot"], contours, frame_times)
     out["mesh"] = _mesh_health(SimpleNamespace(mesh=controlled.mesh, springs=controlled.springs,
                                                positions=_sampled(controlled, 0.01)),
                                SimpleNamespace(positions=_sampled(pilot, 0.01)))

@@ -1,0 +1,91 @@
+"""``heartsteer run`` on a sample patient with known truth: every stage, the §1 layout, and
+the controlled heart following the images (issue #5 §2–§3).
+
+The phantom's true contours (``truth/guidepoints``) are the reference: the controlled
+heart's slice contours must lie within 1.0 mm (LV endocardium, epicardium) and 1.5 mm
+(RV endocardium) of them on average over every frame and slice, closer than the
+pilot's, with a healthy mesh and no kinks at the slice planes.
+"""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from heartsteer.cli.main import main
+from heartsteer.io import hdf5, vtk
+
+REPO = Path(__file__).resolve().parents[3]
+PATIENT = REPO / "sample_data" / "phantom01"
+GOALS = {"lv_endo": 1.0, "lv_epi": 1.0, "rv_endo": 1.5}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "phantom01"
+    code = main(["run", "--patient", str(PATIENT / "nifti"), "--format", "nifti", "--out", str(out),
+                 "--patient-id", "phantom01", "--truth", str(PATIENT / "truth" / "guidepoints"),
+                 "--no-report", "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_run_writes_the_stage_layout(run_dir):
+    for rel in ("segment/guidepoints/SliceInfoFile.txt", "segment/labels.nii.gz", "segment/segment.json",
+                "register/mesh_ed.vtu", "register/targets.h5", "register/registration.json",
+                "simulate/pilot.h5", "simulate/pilot.pvd", "control/controlled.h5", "control/controlled.pvd",
+                "metrics.json", "timing.json"):
+        assert (run_dir / rel).is_file(), rel
+    pilot = hdf5.read(run_dir / "simulate" / "pilot.h5")
+    controlled = hdf5.read(run_dir / "control" / "controlled.h5")
+    assert "frames/time" in controlled.extra and len(controlled.extra["frames/time"]) == 20
+    # The controlled series steps with the pilot's: one frame per pilot sample.
+    assert len(vtk.read_pvd(run_dir / "control" / "controlled.pvd")) == len(pilot.time)
+    assert pilot.config["scene"] == "heart" and pilot.mesh["node_labels"].max() == 4
+
+
+def test_metrics_have_the_contract_keys(run_dir):
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["patient_id"] == "phantom01"
+    for run in ("pilot", "controlled"):
+        assert set(m["contour_distance_mm"][run]) == set(GOALS)
+    assert {"count", "reached_fraction", "error_mm_median", "error_mm_max"} <= set(m["targets"])
+    assert set(m["effort"]) == {"sum_u2_h", "max_u"} and m["effort"]["max_u"] > 0
+    assert {"step_length_correlation", "jerk_ratio"} <= set(m["pattern"])
+    assert set(m["timing_s"]) == {"segment", "register", "simulate", "control", "report"}
+    assert all(m["timing_s"][k] > 0 for k in ("segment", "register", "simulate", "control"))
+    # targets next to the apex anchors are measured, not steered; the steered ones are reached
+    assert m["targets"]["count"] > 1000 and m["targets"]["steered"] >= 0.9 * m["targets"]["count"]
+    assert m["targets"]["steered_reached_fraction"] >= 0.95
+
+
+def test_controlled_heart_follows_the_true_contours(run_dir):
+    m = json.loads((run_dir / "metrics.json").read_text())
+    truth = m["contour_distance_mm_truth"]
+    for typ, goal in GOALS.items():
+        assert truth["controlled"][typ] <= goal, (typ, truth)
+        assert truth["controlled"][typ] < truth["pilot"][typ] - 0.1, (typ, truth)
+    # and it follows the segmented contours it was steered to at least as well
+    for typ, goal in GOALS.items():
+        assert m["contour_distance_mm"]["controlled"][typ] <= goal
+
+
+def test_controlled_mesh_stays_healthy_and_smooth(run_dir):
+    m = json.loads((run_dir / "metrics.json").read_text())
+    mesh = m["mesh"]
+    assert mesh["inverted"] == 0
+    assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"]
+    assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"]
+    # no kinks at the slice planes: the deviation from the pilot is as smooth there as between them
+    assert m["smoothness"]["kink_ratio"] <= 2.0
+
+
+def test_run_refuses_bad_input_with_one_line(tmp_path, capsys):
+    assert main(["run", "--patient", str(tmp_path / "missing"), "--format", "nifti",
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "patient folder not found" in err[0]
+    assert main(["run", "--patient", str(PATIENT / "nifti"), "--format", "nifti", "--out", str(tmp_path / "o"),
+                 "--truth", str(tmp_path)]) == 2
+    assert "SliceInfoFile.txt" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
