@@ -12,7 +12,9 @@ Prints a few lines of context and, last, one JSON object. Two cases (issue 4 §6
   steps with the optimized forces).
 * **Heart, 300 control nodes**: slice-like in-plane targets on 300 surface nodes at six
   frames over a beat; ``overhead_ratio`` is the controlled run's stepping time over the
-  pilot's (same model, step and solver).
+  pilot's (same model, step and solver) with the settings image targets get
+  (``control.image``: one solve per step); ``overhead_ratio_exact`` and
+  ``overhead_ratio_predict`` are the general settings with ``step: exact`` / ``predict``.
 
     .venv/bin/python bench/control.py [--quick]
 """
@@ -137,7 +139,9 @@ def heart_300(duration: float, step_mode: str, amplitude: float = 0.5, seed: int
         rows["slice"] += list(sl)
         rows["weight"] += [1.0] * 300
     ts = image_targets({k: np.asarray(v) for k, v in rows.items()}, pilot, fixed=model.fixed)
-    run = run_control(model, pilot, ts, control_options({"step": step_mode}), solver=scene.solver)
+    # "image": what `heartsteer control --targets` uses (the control.image settings)
+    options = control_options().for_image_targets() if step_mode == "image" else control_options({"step": step_mode})
+    run = run_control(model, pilot, ts, options, solver=scene.solver)
     return {"nodes": model.n_nodes, "control_nodes": 300, "targets": len(ts), "pilot_s": traj.wall_time_s,
             "controlled_s": run.wall_time_s, "overhead_ratio": run.wall_time_s / traj.wall_time_s,
             "reached_fraction": float(run.reached.mean()), "error_mm_max": float(run.error_mm.max()),
@@ -156,7 +160,7 @@ def main() -> None:
           f"{fig3['effort_ratio']:.2f}", file=sys.stderr)
     duration = 0.3 if args.quick else 0.8
     heart = {}
-    for mode in ("exact", "predict"):
+    for mode in ("image", "exact", "predict"):
         try:
             heart[mode] = heart_300(duration, mode)
         except DivergenceError as exc:      # report it: the figure is then missing, not made up
@@ -167,7 +171,9 @@ def main() -> None:
               f"{h['controlled_s']:.2f} s, overhead {h['overhead_ratio']}, reached "
               f"{h['reached_fraction']:.3f} {h.get('diverged', '')}", file=sys.stderr)
     result = dict(fig3)
-    result["overhead_ratio"] = heart["exact"]["overhead_ratio"]
+    result["overhead_ratio"] = heart["image"]["overhead_ratio"]
+    result["heart_image"] = heart["image"]
+    result["overhead_ratio_exact"] = heart["exact"]["overhead_ratio"]
     result["heart_exact"] = heart["exact"]
     result["heart_predict"] = heart["predict"]
     result["overhead_ratio_predict"] = heart["predict"]["overhead_ratio"]

@@ -105,7 +105,10 @@ def run(args: argparse.Namespace) -> int:
         report_args.func(report_args)
     timing["report"] = time.perf_counter() - t0
     write_timing()
-    metrics = write_metrics(args.out, timing=timing, truth=args.truth)
+    # Only the report's own time is new: update it rather than measure everything again.
+    metrics["timing_s"]["report"] = round(timing["report"], 3)
+    with atomic_path(args.out / "metrics.json") as tmp:
+        tmp.write_text(json.dumps(metrics, indent=2, allow_nan=False, default=float) + "\n", encoding="utf-8")
     cd = metrics["contour_distance_mm"]
     line = ", ".join(f"{k} {cd['pilot'].get(k, float('nan')):.2f} → {cd['controlled'].get(k, float('nan')):.2f} mm"
                      for k in ("lv_endo", "lv_epi", "rv_endo"))
