@@ -242,9 +242,6 @@ def test_segment_options_are_valid_or_name_the_bad_key(section):
         assert any(str(k) in str(exc) for k in section), (str(exc), section)
 
 
-@pytest.mark.xfail(strict=True, reason="registration/options.py: register_options lets NaN through "
-                                       "(JSON-Schema bounds do not reject NaN); the CLI refuses it via "
-                                       "config.load_config, the API does not")
 def test_register_options_refuse_nan():
     from heartsteer.registration import register_options
 

@@ -8,6 +8,7 @@ filled in. Core functions take the dataclass, never the mapping.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -172,6 +173,8 @@ def register_options(config: dict | None = None, **overrides) -> RegisterOptions
     for key in merged:
         if key not in REGISTER_SCHEMA["properties"]:
             raise ConfigError(f"config key register.{key}: unknown key")
+        if isinstance(merged[key], float) and not math.isfinite(merged[key]):
+            raise ConfigError(f"config key register.{key}: {merged[key]} is not a finite number")
     validator = jsonschema.Draft202012Validator(REGISTER_SCHEMA)
     errors = sorted(validator.iter_errors(merged), key=lambda e: list(e.absolute_path))
     if errors:

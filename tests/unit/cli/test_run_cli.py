@@ -54,8 +54,14 @@ def test_metrics_have_the_contract_keys(run_dir):
     assert {"step_length_correlation", "jerk_ratio"} <= set(m["pattern"])
     assert set(m["timing_s"]) == {"segment", "register", "simulate", "control", "report"}
     assert all(m["timing_s"][k] > 0 for k in ("segment", "register", "simulate", "control"))
-    # targets next to the apex anchors are measured, not steered; the steered ones are reached
-    assert m["targets"]["count"] > 1000 and m["targets"]["steered"] >= 0.9 * m["targets"]["count"]
+    # targets within control.image.anchor_clearance (12 mm) of the apex anchors are measured,
+    # not steered; the steered ones are reached
+    from heartsteer.control.targets import near_nodes
+
+    traj = hdf5.read(run_dir / "control" / "controlled.h5")
+    passive = near_nodes(traj.mesh["points"], traj.mesh["anchors"], 12.0)[traj.targets["node"]]
+    assert m["targets"]["count"] == len(traj.targets) > 1000
+    assert m["targets"]["steered"] == int((~passive).sum()) and passive.any()
     assert m["targets"]["steered_reached_fraction"] >= 0.95
 
 
