@@ -548,7 +548,8 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                     h: float) -> _Attempt:
     ctl = LocallyOptimal(model, group, options, theta_max, delta, factor)
     response = group.response
-    response.a = None          # probe at the window start (the structure is reused, not the values)
+    if not options.reuse_response:
+        response.a = None      # probe at the window start (the structure is reused, not the values)
     state = state0.copy()
     P, n = group.n_paths, model.n_nodes
     end_q = np.zeros((P, 3))

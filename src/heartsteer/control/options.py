@@ -131,6 +131,11 @@ _IMAGE = {
                              "anchored node are measured but not steered: pushing them would "
                              "crush the wall against the held nodes (null: steer them all).",
                              exclusive_minimum=0, nullable=True),
+    "reuse_response": {"type": "boolean", "default": True,
+                       "description": "Keep the response Γ probed in the previous frame's window when "
+                                      "the control nodes are the same (image targets keep their nodes "
+                                      "from frame to frame); it is probed again only when the steps "
+                                      "miss (reprobe_tolerance)."},
     "retries": _num(0, "retries.max for image targets: a frame's window is not re-run (the "
                     "next frame's window starts from wherever this one ended).", minimum=0,
                     integer=True),
@@ -188,6 +193,9 @@ _PROPERTIES = {
                              "of its volume in the pilot at the same time counts as a divergence: "
                              "the window is run again more gently (null: only inverted elements "
                              "count).", exclusive_minimum=0, nullable=True),
+    "reuse_response": {"type": "boolean", "default": False,
+                       "description": "Keep a window group's probed response for the next group on the "
+                                      "same control nodes instead of probing it again at its start."},
     "response": {"enum": ["calibrated", "mass"], "default": "calibrated",
                  "description": "Response model in u = G⁻¹ (q_θ - q̂) (eq. 16 is G = c h² / m). "
                                 "mass: the node mass, as in the paper. calibrated: G from the "
@@ -301,6 +309,8 @@ class ControlOptions:
     image_reprobe_tolerance: float = 0.25
     image_max_retries: int = 0
     image_anchor_clearance: float | None = 12.0
+    image_reuse_response: bool = True
+    reuse_response: bool = False
     naive_stiffness: float | None = None
     naive_damping_ratio: float = 1.0
     output_dt: float | None = None
@@ -315,7 +325,8 @@ class ControlOptions:
     def for_image_targets(self) -> "ControlOptions":
         """These options with the ``image:`` settings in place of the general ones."""
         return self.replace(max_deviation=self.image_max_deviation, step_mode=self.image_step_mode,
-                            reprobe_tolerance=self.image_reprobe_tolerance, max_retries=self.image_max_retries)
+                            reprobe_tolerance=self.image_reprobe_tolerance, max_retries=self.image_max_retries,
+                            reuse_response=self.image_reuse_response)
 
 
 #: ControlOptions field -> path in the config section.
@@ -345,7 +356,8 @@ _PATHS = {
     "adjoint_gtol": ("adjoint", "gtol"), "adjoint_memory": ("adjoint", "memory"),
     "image_max_deviation": ("image", "max_deviation"), "image_step_mode": ("image", "step"),
     "image_reprobe_tolerance": ("image", "reprobe_tolerance"), "image_max_retries": ("image", "retries"),
-    "image_anchor_clearance": ("image", "anchor_clearance"),
+    "image_anchor_clearance": ("image", "anchor_clearance"), "image_reuse_response": ("image", "reuse_response"),
+    "reuse_response": ("reuse_response",),
     "naive_stiffness": ("naive", "stiffness"), "naive_damping_ratio": ("naive", "damping_ratio"),
     "output_dt": ("output_dt",),
 }
