@@ -72,3 +72,21 @@ def test_failed_write_leaves_nothing(tmp_path):
         hdf5.write(tmp_path / "t.h5", mesh=mesh, springs=springs, time=t, positions=q[:, :2],
                    velocities=v, dt=0.01, integrator="bdf2", wall_time_s=0.0)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_outputs_get_the_umask_permissions(tmp_path):
+    """Outputs are as readable as a plain open() would make them (mkstemp makes them private)."""
+    import os
+
+    from heartsteer.io._atomic import atomic_dir, atomic_path
+
+    old = os.umask(0o022)
+    try:
+        with atomic_path(tmp_path / "a.txt") as tmp:
+            tmp.write_text("x")
+        with atomic_dir(tmp_path / "d") as tmp:
+            (tmp / "f").write_text("y")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755

@@ -79,11 +79,40 @@ def test_control_steers_the_pilot_through_the_targets(run):
     assert controlled.positions.shape[1:] == pilot.positions.shape[1:]
     assert controlled.time[0] == pytest.approx(pilot.time[0]) and controlled.time[-1] == pytest.approx(pilot.time[-1])
     assert controlled.control_forces is not None and np.abs(controlled.control_forces).max() > 0
+    # controlled.h5 holds every controlled step; its ParaView series keeps the pilot's
+    # samples, so the two series step together in ParaView
     series = vtk.read_pvd(work / RUN / "control/controlled.pvd")
-    assert len(series) == len(controlled.time)
+    assert len(series) == len(pilot.time)
+    np.testing.assert_allclose([t for t, _ in series], pilot.time, atol=1e-9)
+    assert len(list((work / RUN / "control/controlled").glob("*.vtu"))) == len(pilot.time)
     log = (work / "logs/control/phantom01.log").read_text()
     reached, total = map(int, re.search(r"(\d+)/(\d+) targets reached", log).groups())
     assert total > 0 and reached > 0
+
+
+@pytest.mark.parametrize("stage, name", [("simulate", "pilot"), ("control", "controlled")])
+def test_paraview_series_load_in_pyvista(run, stage, name):
+    """ParaView's reader (VTK's, through pyvista) finds one step per pilot sample, and each
+    step holds the trajectory's positions at that time and the ARCHITECTURE §10 point data."""
+    work, _ = run
+    import pyvista as pv
+
+    from heartsteer.io import hdf5
+
+    pilot = hdf5.read(work / RUN / "simulate/pilot.h5")
+    trajectory = hdf5.read(work / RUN / stage / f"{name}.h5")
+    reader = pv.get_reader(str(work / RUN / stage / f"{name}.pvd"))
+    assert reader.number_time_points == len(pilot.time)
+    np.testing.assert_allclose(reader.time_values, pilot.time, atol=1e-9)
+    wanted = {"displacement", "velocity"} | ({"control_force", "deviation_from_pilot"} if stage == "control" else set())
+    for step in (0, len(pilot.time) // 2, len(pilot.time) - 1):
+        reader.set_active_time_point(step)
+        frame = reader.read()[0]
+        k = int(np.argmin(np.abs(trajectory.time - pilot.time[step])))
+        assert trajectory.time[k] == pytest.approx(pilot.time[step], abs=1e-9)
+        assert frame.n_points == trajectory.positions.shape[1]
+        np.testing.assert_allclose(frame.points, trajectory.positions[k], atol=1e-9)  # mm, Float64 in the VTU
+        assert wanted <= set(frame.point_data.keys()), frame.point_data.keys()
 
 
 def test_report_writes_metrics_and_page(run):
@@ -122,7 +151,7 @@ def test_second_run_has_nothing_to_do(run):
     assert "Nothing to be done" in output(again)
 
 
-def test_snakemake_report_has_every_patient_result_with_captions(run, tmp_path):
+def test_snakemake_report_has_every_patient_result_with_captions(run):
     work, first = run
     assert first.returncode == 0, output(first)[-2000:]
     r = snakemake("--report", "report.html", "--configfile", "test.yaml", cwd=work)

@@ -99,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     metrics = write_metrics(args.out, timing=timing, truth=args.truth)
     if not args.no_report:
-        argv = ["report", "--results", str(args.out)] + (["--config", str(args.config)] if args.config else []) \
-            + (["--quiet"] if args.quiet else [])
+        argv = ["report", "--results", str(args.out), "--images", str(args.patient), "--image-format", args.format] \
+            + (["--config", str(args.config)] if args.config else []) + (["--quiet"] if args.quiet else [])
         report_args = parser.parse_args(argv)
         report_args.func(report_args)
     timing["report"] = time.perf_counter() - t0

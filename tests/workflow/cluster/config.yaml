@@ -6,6 +6,9 @@ cluster-generic-status-cmd: "sh tests/workflow/cluster/status.sh"
 jobs: 2
 latency-wait: 10
 max-status-checks-per-second: 2
+# The stand-in queue answers at once; snakemake's default of 10 s between status checks
+# would add up to 10 s of waiting to every job (and at shutdown) for nothing.
+seconds-between-status-checks: 1
 printshellcmds: true
 default-resources:
   mem_mb: 1000
