@@ -117,3 +117,19 @@ def test_errors_about_identified_files_name_files_not_people(identified, copy_of
     line = assert_refused(result, ["slice_002/frame_003.dcm", "PixelSpacing"], out)
     logs = "\n".join(r.getMessage() for r in caplog.records)
     assert _leaks({"stderr": line.encode(), "stdout": result[1].encode(), "log": logs.encode()}) == []
+
+
+def test_report_and_image_planes_never_show_identifying_fields(identified, tmp_path, capsys, caplog):
+    """The whole patient run of an identified DICOM export: the page, metrics and ParaView planes."""
+    caplog.set_level(logging.DEBUG)
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text("mesh: {resolution: 0.3, layers: 2}\nsimulation: {dt: 2.0e-3, output_dt: 0.02}\n")
+    R = tmp_path / "anon01"
+    code, out, err = run_cli(capsys, "run", "--patient", identified, "--format", "dicom", "--out", R,
+                             "--patient-id", "anon01", "--config", cfg, "--quiet")
+    assert code == 0, err
+    written = _files(R)
+    assert {"report.html", "metrics.json", "images/images.pvd"} <= set(written)
+    assert b"anon01" in written["report.html"]
+    logs = "\n".join(r.getMessage() for r in caplog.records)
+    assert _leaks({**written, "stdout": out.encode(), "stderr": err.encode(), "log": logs.encode()}) == []

@@ -60,6 +60,7 @@ def patient_outputs(patients):
             "results/{patient}/metrics.json",
             "results/{patient}/simulate/pilot.pvd",
             "results/{patient}/control/controlled.pvd",
+            "results/{patient}/images/images.pvd",
         ],
         patient=patients,
     )

@@ -1,8 +1,29 @@
-# Stage 5: metrics.json and the patient's report.html from everything above.
+# Stage 5: the patient's slices as ParaView image planes; metrics.json and report.html from everything above.
+
+
+rule images:
+    input:
+        images=patient_images,
+        targets="results/{patient}/register/targets.h5",
+    output:
+        pvd="results/{patient}/images/images.pvd",
+        frames=directory("results/{patient}/images/images"),
+    log:
+        "logs/images/{patient}.log",
+    params:
+        exe=HEARTSTEER,
+        format=patient_format,
+        outdir=subpath(output.pvd, parent=True),
+    conda:
+        "../envs/heartsteer.yaml"
+    shell:
+        "{params.exe} export --images {input.images:q} --image-format {params.format} "
+        "--frame-times {input.targets} --out {params.outdir} > {log} 2>&1"
 
 
 rule patient_report:
     input:
+        images=patient_images,
         config="results/{patient}/config.yaml",
         segment="results/{patient}/segment/segment.json",
         overlays="results/{patient}/segment/overlays",
@@ -30,7 +51,9 @@ rule patient_report:
     params:
         exe=HEARTSTEER,
         results=subpath(output.html, parent=True),
+        format=patient_format,
     conda:
         "../envs/heartsteer.yaml"
     shell:
-        "{params.exe} report --results {params.results} --config {input.config} > {log} 2>&1"
+        "{params.exe} report --results {params.results} --images {input.images:q} --image-format {params.format} "
+        "--config {input.config} > {log} 2>&1"

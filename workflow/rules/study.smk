@@ -64,6 +64,7 @@ use rule control as study_control with:
 
 use rule patient_report as study_patient_report with:
     input:
+        images=patient_images,
         config="results/study/{study}/{run}/{patient}/config.yaml",
         segment="results/study/{study}/{run}/{patient}/segment/segment.json",
         overlays="results/study/{study}/{run}/{patient}/segment/overlays",

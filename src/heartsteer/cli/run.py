@@ -10,6 +10,7 @@ Runs, in order, exactly the stage commands the workflow's rules call, with the s
     DIR/register/  mesh_ed.vtu, targets.h5, registration.json
     DIR/simulate/  pilot.h5, pilot.pvd + pilot/*.vtu
     DIR/control/   controlled.h5, controlled.pvd + controlled/*.vtu
+    DIR/images/    images.pvd + images/*.vtm: the slices as planes in patient mm, per frame
     DIR/timing.json   wall seconds of every stage
     DIR/metrics.json  ARCHITECTURE §8 keys (heartsteer.report.metrics)
     DIR/report.html   the patient's page
@@ -97,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
     from heartsteer.report.metrics import write_metrics
 
     t0 = time.perf_counter()
+    images = ["export", "--images", str(args.patient), "--image-format", args.format,
+              "--frame-times", str(args.out / "register" / "targets.h5"), "--out", str(args.out / "images")]
+    images_args = parser.parse_args(images)
+    images_args.func(images_args)
     metrics = write_metrics(args.out, timing=timing, truth=args.truth)
     if not args.no_report:
         argv = ["report", "--results", str(args.out), "--images", str(args.patient), "--image-format", args.format] \

@@ -34,7 +34,7 @@ def test_run_writes_the_stage_layout(run_dir):
     for rel in ("segment/guidepoints/SliceInfoFile.txt", "segment/labels.nii.gz", "segment/segment.json",
                 "register/mesh_ed.vtu", "register/targets.h5", "register/registration.json",
                 "simulate/pilot.h5", "simulate/pilot.pvd", "control/controlled.h5", "control/controlled.pvd",
-                "metrics.json", "timing.json"):
+                "images/images.pvd", "metrics.json", "timing.json"):
         assert (run_dir / rel).is_file(), rel
     pilot = hdf5.read(run_dir / "simulate" / "pilot.h5")
     controlled = hdf5.read(run_dir / "control" / "controlled.h5")
@@ -42,6 +42,10 @@ def test_run_writes_the_stage_layout(run_dir):
     # The controlled series steps with the pilot's: one frame per pilot sample.
     assert len(vtk.read_pvd(run_dir / "control" / "controlled.pvd")) == len(pilot.time)
     assert pilot.config["scene"] == "heart" and pilot.mesh["node_labels"].max() == 4
+    # the slices as image planes, one frame per image frame, at the frames' simulation times
+    planes = vtk.read_pvd(run_dir / "images" / "images.pvd")
+    assert len(planes) == 20
+    assert [t for t, _ in planes] == pytest.approx(list(controlled.extra["frames/time"]))
 
 
 def test_metrics_have_the_contract_keys(run_dir):
