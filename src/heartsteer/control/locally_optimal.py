@@ -524,22 +524,18 @@ class _VolumeGuard:
         cells = np.asarray(model.cells)
         self.on = ratio is not None and pilot is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
         if self.on:
-            self.cells, self.ratio, self.pilot = cells, float(ratio), pilot
+            self.cells, self.ratio, self.pilot = np.ascontiguousarray(cells, np.int64), float(ratio), pilot
             self.all_nodes = np.arange(model.n_nodes)
-
-    def _volumes(self, q: _F) -> _F:
-        a = q[self.cells[:, 0]]
-        return np.einsum("ij,ij->i", np.cross(q[self.cells[:, 1]] - a, q[self.cells[:, 2]] - a),
-                         q[self.cells[:, 3]] - a)
 
     def check(self, state: State) -> None:
         if not self.on:
             return
-        ref = self._volumes(self.pilot.at_steps(self.all_nodes, [state.step])[0])
-        r = self._volumes(state.q) / np.where(ref > 0, ref, np.inf)
-        worst = int(np.argmin(r))
-        if r[worst] < self.ratio:
-            raise DivergenceError(f"control crushed an element to {r[worst]:.2g} of its volume in the pilot",
+        from heartsteer.control._adjoint_kernels import min_volume_ratio
+
+        ref = self.pilot.at_steps(self.all_nodes, [state.step])[0]
+        ratio, worst = min_volume_ratio(np.ascontiguousarray(state.q), np.ascontiguousarray(ref), self.cells)
+        if ratio < self.ratio:
+            raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot",
                                   step=state.step, time=state.t, node=int(self.cells[worst, 0]))
 
 
