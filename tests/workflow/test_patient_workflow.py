@@ -118,7 +118,10 @@ def test_paraview_series_load_in_pyvista(run, stage, name):
 def test_report_writes_metrics_and_page(run):
     work, _ = run
     metrics = json.loads((work / RUN / "metrics.json").read_text())
-    assert isinstance(metrics, dict) and metrics
+    for key in ("contour_distance_mm", "targets", "effort", "pattern", "timing_s"):   # ARCHITECTURE §8
+        assert key in metrics, key
+    assert set(metrics["contour_distance_mm"]) == {"pilot", "controlled"}
+    assert all(metrics["timing_s"][stage] > 0 for stage in ("segment", "register", "simulate", "control", "report"))
     page = (work / RUN / "report.html").read_text()
     assert page.lstrip().lower().startswith(("<!doctype html", "<html"))
     assert "phantom01" in page

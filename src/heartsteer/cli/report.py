@@ -14,6 +14,7 @@ The config's ``report:`` section is described in :mod:`heartsteer.report.options
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 from heartsteer.cli._common import Progress
@@ -66,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.results.is_dir():
         raise InputError(f"{args.results}: results folder not found")
     options = read_report_config(args.config)
+    t0 = time.perf_counter()
     progress = Progress(f"report {args.results.name}", enabled=not args.quiet, unit="stage")
     try:
         page = write_patient_report(args.results, args.out, images=args.images, image_format=args.image_format,
@@ -76,5 +78,23 @@ def run(args: argparse.Namespace) -> int:
                 print(pvd)
     finally:
         progress.close()
+    _record_report_time(args.results / "metrics.json", time.perf_counter() - t0)
     print(page)
     return 0
+
+
+def _record_report_time(path: Path, seconds: float) -> None:
+    """Put the report stage's own wall time into ``metrics.json`` when nothing has yet."""
+    import json
+
+    from heartsteer.io._atomic import atomic_path
+
+    if not path.is_file():
+        return
+    metrics = json.loads(path.read_text(encoding="utf-8"))
+    timing = metrics.setdefault("timing_s", {})
+    if timing.get("report"):
+        return
+    timing["report"] = round(seconds, 3)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(metrics, indent=2, allow_nan=False, default=float) + "\n", encoding="utf-8")
