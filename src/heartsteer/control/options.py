@@ -124,8 +124,9 @@ _IMAGE = {
                           "tear thin walls).", exclusive_minimum=0, nullable=True),
     "step": {"enum": ["predict", "exact"], "default": "predict",
              "description": "step for image targets: predict is one solve per step."},
-    "reprobe_tolerance": _num(0.25, "reprobe_tolerance for image targets (in predict mode a "
-                              "drifting response is probed again at most every 20 steps).",
+    "reprobe_tolerance": _num(0.5, "reprobe_tolerance for image targets (in predict mode a "
+                              "drifting response is probed again at most every 20 steps; the "
+                              "probes are most of the cost of hundreds of control nodes).",
                               exclusive_minimum=0),
     "anchor_clearance": _num(12.0, "Image targets on nodes within this distance (mm, at rest) of an "
                              "anchored node are measured but not steered: pushing them would "
@@ -306,7 +307,7 @@ class ControlOptions:
     adjoint_memory: int = 10
     image_max_deviation: float | None = 0.02
     image_step_mode: str = "predict"
-    image_reprobe_tolerance: float = 0.25
+    image_reprobe_tolerance: float = 0.5
     image_max_retries: int = 0
     image_anchor_clearance: float | None = 12.0
     image_reuse_response: bool = True
