@@ -1,0 +1,48 @@
+"""A drag whose pushes crush elements beyond the guard is run again more gently, not fatally."""
+
+import numpy as np
+
+from heartsteer.config import load_config
+from heartsteer.control import PilotMotion, control_options, resolve_edits, run_control
+from heartsteer.dynamics import simulate
+from heartsteer.scenes import build_scene
+
+
+def _worst_ratio(model, pilot, run) -> float:
+    """Smallest tetrahedron volume of the stored controlled states over the pilot's at the same step."""
+    def volumes(q):
+        c = model.cells
+        return np.linalg.det(np.stack([q[c[:, i]] - q[c[:, 0]] for i in (1, 2, 3)], axis=1))
+
+    everyone = np.arange(model.n_nodes)
+    return min(float(np.min(volumes(q) / volumes(pilot.at_steps(everyone, [k])[0])))
+               for k, q in zip(run.steps, run.positions))
+
+
+def test_a_drag_past_the_volume_guard_is_retried_gently_and_reported():
+    config = load_config(scene="heart", overrides={"mesh": {"resolution": 0.3, "layers": 2},
+                                                     "simulation": {"duration": 0.06, "dt": 1e-3}})
+    scene = build_scene(config)
+    model = scene.model
+    pilot = PilotMotion.from_trajectory(simulate(model, dt=1e-3, duration=0.06, solver=scene.solver))
+    # An LV endocardial node dragged 25 mm outward in 20 ms: reachable, but only by squeezing
+    # the wall around it well below 0.9 of its volume in the pilot.
+    lv = np.flatnonzero(model.node_labels == 1)
+    node = int(lv[len(lv) // 2])
+    outward = model.rest_points[node] - model.rest_points[lv].mean(axis=0)
+    outward[2] = 0.0
+    edits = [{"node": node, "time": 0.02, "offset": (25.0 * outward / np.linalg.norm(outward)).tolist(),
+              "window": 0.02}]
+
+    def run(ratio):
+        options = control_options({"max_deviation": None, "retries": {"max": 0}, "min_volume_ratio": ratio})
+        targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
+                                radius=options.radius, alpha=options.alpha,
+                                min_window_steps=options.min_window_steps)
+        return run_control(model, pilot, targets, options, solver=scene.solver)
+
+    free = run(None)
+    assert free.reached[0] and _worst_ratio(model, pilot, free) < 0.9
+    guarded = run(0.9)                                     # no DivergenceError: the window is redone
+    assert not guarded.reached[0] and guarded.error_mm[0] > free.error_mm[0]
+    assert _worst_ratio(model, pilot, guarded) >= 0.9 - 1e-9
