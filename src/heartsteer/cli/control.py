@@ -8,6 +8,11 @@ pilot's time span with the pilot's step. The output holds every step that had a
 control force (so ``/control/forces`` replays exactly) plus the pilot's samples,
 ``/control/targets`` with reached flags and errors, and ``/control_paths/*``
 (window start and end step, plane normal, radius of each target).
+
+With ``--targets`` (image targets from registration) the ``control.image`` settings
+replace the general ones (gentle pushes, one solve per step, no retries, targets next
+to the anchors measured but not steered), and ``--vtk`` exports the pilot's sample
+times only, so the controlled series steps with the pilot's.
 """
 
 from __future__ import annotations
