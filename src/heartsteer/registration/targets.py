@@ -28,6 +28,13 @@ For every image frame and slice:
    1 - (d / band)²)`` for a node at distance ``d`` from the plane (``min_weight`` beyond
    the band), ``time = t_sim``, with the image frame and slice id.
 
+6. **Plausible and sparse** (defaults): correspondences longer than ``max_shift_mm`` are
+   dropped; at each frame a node whose shift is more than ``outlier_mm`` off the median
+   of its ``outlier_neighbours`` nearest target nodes on the slice is dropped
+   (:func:`consistent_shifts`); and only control nodes at least ``target_spacing_mm``
+   apart on the end-diastolic mesh are kept (:func:`spaced_nodes`), the control's
+   spread carrying each one's force over the wall between them.
+
 The table is what :func:`heartsteer.io.edits.read_targets` returns and
 :func:`heartsteer.control.image_targets` takes.
 """
