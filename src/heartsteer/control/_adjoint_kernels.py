@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from heartsteer.dynamics._kernels import tet_signed_volume
+
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
 
@@ -123,30 +125,15 @@ def spring_vjp(q, v, qp, vp, dv, mu, index, rest, stiffness, damping, a, b, bdf2
 
 
 @njit(**_OPTS)
-def _signed_volume(q, tets, t):
-    a = tets[t, 0]
-    b0 = q[tets[t, 1], 0] - q[a, 0]
-    b1 = q[tets[t, 1], 1] - q[a, 1]
-    b2 = q[tets[t, 1], 2] - q[a, 2]
-    c0 = q[tets[t, 2], 0] - q[a, 0]
-    c1 = q[tets[t, 2], 1] - q[a, 1]
-    c2 = q[tets[t, 2], 2] - q[a, 2]
-    d0 = q[tets[t, 3], 0] - q[a, 0]
-    d1 = q[tets[t, 3], 1] - q[a, 1]
-    d2 = q[tets[t, 3], 2] - q[a, 2]
-    return b0 * (c1 * d2 - c2 * d1) - b1 * (c0 * d2 - c2 * d0) + b2 * (c0 * d1 - c1 * d0)
-
-
-@njit(**_OPTS)
 def min_volume_ratio(q, ref, tets):
     """(smallest signed-volume ratio of ``q`` to ``ref`` over the tetrahedra, its index);
     tetrahedra degenerate or inverted in ``ref`` are skipped."""
     best, worst = np.inf, -1
     for t in range(tets.shape[0]):
-        v0 = _signed_volume(ref, tets, t)
+        v0 = tet_signed_volume(ref, tets, t)
         if v0 <= 0.0:
             continue
-        r = _signed_volume(q, tets, t) / v0
+        r = tet_signed_volume(q, tets, t) / v0
         if r < best:
             best, worst = r, t
     return best, worst

@@ -533,20 +533,25 @@ def max_speed(v):
 
 
 @njit(**_OPTS)
+def tet_signed_volume(q, tets, t):
+    """Six times the signed volume of tetrahedron ``t`` at positions ``q``."""
+    a = tets[t, 0]
+    b0 = q[tets[t, 1], 0] - q[a, 0]
+    b1 = q[tets[t, 1], 1] - q[a, 1]
+    b2 = q[tets[t, 1], 2] - q[a, 2]
+    c0 = q[tets[t, 2], 0] - q[a, 0]
+    c1 = q[tets[t, 2], 1] - q[a, 1]
+    c2 = q[tets[t, 2], 2] - q[a, 2]
+    d0 = q[tets[t, 3], 0] - q[a, 0]
+    d1 = q[tets[t, 3], 1] - q[a, 1]
+    d2 = q[tets[t, 3], 2] - q[a, 2]
+    return b0 * (c1 * d2 - c2 * d1) - b1 * (c0 * d2 - c2 * d0) + b2 * (c0 * d1 - c1 * d0)
+
+
+@njit(**_OPTS)
 def first_inverted_tet(q, tets, rest_sign):
     """Index of the first tetrahedron whose signed volume changed sign, or -1."""
     for t in range(tets.shape[0]):
-        a = tets[t, 0]
-        b0 = q[tets[t, 1], 0] - q[a, 0]
-        b1 = q[tets[t, 1], 1] - q[a, 1]
-        b2 = q[tets[t, 1], 2] - q[a, 2]
-        c0 = q[tets[t, 2], 0] - q[a, 0]
-        c1 = q[tets[t, 2], 1] - q[a, 1]
-        c2 = q[tets[t, 2], 2] - q[a, 2]
-        d0 = q[tets[t, 3], 0] - q[a, 0]
-        d1 = q[tets[t, 3], 1] - q[a, 1]
-        d2 = q[tets[t, 3], 2] - q[a, 2]
-        vol = b0 * (c1 * d2 - c2 * d1) - b1 * (c0 * d2 - c2 * d0) + b2 * (c0 * d1 - c1 * d0)
-        if vol * rest_sign[t] <= 0.0:
+        if tet_signed_volume(q, tets, t) * rest_sign[t] <= 0.0:
             return t
     return -1
