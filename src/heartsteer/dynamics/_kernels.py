@@ -366,37 +366,21 @@ def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, ma
     residual : float
         Final ``|r|₂ / |b|₂`` (0 when b = 0).
     """
-    n = b.shape[0]
     r = work[0]
     z = work[1]
     p = work[2]
     ap = work[3]
-    bnorm = np.sqrt(_dot(b, b))
+    bnorm = _rhs_norm(b, free, x)
     if bnorm == 0.0:
-        for i in range(n):
-            if free[i]:
-                x[i, 0] = 0.0
-                x[i, 1] = 0.0
-                x[i, 2] = 0.0
         return 0, 0.0
     tol = max(rtol * bnorm, atol)
     xf = work[1]  # x with fixed rows zeroed, for the first residual
-    for i in range(n):
-        for c in range(3):
-            xf[i, c] = x[i, c] if free[i] else 0.0
+    _free_rows(x, free, xf)
     matvec(xf, diag, index, alpha, beta, normal, free, ap)
-    for i in range(n):
-        for c in range(3):
-            r[i, c] = b[i, c] - ap[i, c] if free[i] else 0.0
-            ap[i, c] = 0.0
-    # A zero step computes z = P r with the norms.
-    rr, rz, zmax = _update(x, r, p, ap, z, dinv, 0.0)
+    rr, rz, zmax = _cg_start(x, b, free, r, p, ap, z, dinv)
     rnorm = np.sqrt(rr)
     if rnorm <= tol or zmax <= ztol:
         return 0, rnorm / bnorm
-    for i in range(n):
-        for c in range(3):
-            p[i, c] = z[i, c]
     it = 0
     while it < maxiter:
         it += 1
@@ -408,13 +392,54 @@ def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, ma
         rnorm = np.sqrt(rr)
         if rnorm <= tol or zmax <= ztol:
             break
-        ratio = rz_new / rz
+        _new_direction(p, z, rz_new / rz)
         rz = rz_new
-        for i in range(n):
-            p[i, 0] = z[i, 0] + ratio * p[i, 0]
-            p[i, 1] = z[i, 1] + ratio * p[i, 1]
-            p[i, 2] = z[i, 2] + ratio * p[i, 2]
     return it, rnorm / bnorm
+
+
+@njit(**_OPTS)
+def _rhs_norm(b, free, x):
+    """|b|₂ of a CG solve; when it is 0 the free rows of x are set to the solution, 0."""
+    bnorm = np.sqrt(_dot(b, b))
+    if bnorm == 0.0:
+        for i in range(b.shape[0]):
+            if free[i]:
+                x[i, 0] = 0.0
+                x[i, 1] = 0.0
+                x[i, 2] = 0.0
+    return bnorm
+
+
+@njit(**_OPTS)
+def _free_rows(x, free, out):
+    """out = x with the fixed rows zeroed."""
+    for i in range(x.shape[0]):
+        for c in range(3):
+            out[i, c] = x[i, c] if free[i] else 0.0
+
+
+@njit(**_OPTS)
+def _cg_start(x, b, free, r, p, ap, z, dinv):
+    """The first CG residual from ``ap = A x_free``: r = b - ap on the free rows, then
+    z = P r and p = z (``ap`` is cleared). Returns (r·r, r·z, max |z_i|)."""
+    for i in range(b.shape[0]):
+        for c in range(3):
+            r[i, c] = b[i, c] - ap[i, c] if free[i] else 0.0
+            ap[i, c] = 0.0
+    rr, rz, zmax = _update(x, r, p, ap, z, dinv, 0.0)   # a zero step computes z = P r with the norms
+    for i in range(b.shape[0]):
+        for c in range(3):
+            p[i, c] = z[i, c]
+    return rr, rz, zmax
+
+
+@njit(**_OPTS)
+def _new_direction(p, z, ratio):
+    """p = z + ratio p."""
+    for i in range(p.shape[0]):
+        p[i, 0] = z[i, 0] + ratio * p[i, 0]
+        p[i, 1] = z[i, 1] + ratio * p[i, 1]
+        p[i, 2] = z[i, 2] + ratio * p[i, 2]
 
 
 @njit(**_OPTS)

@@ -44,7 +44,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from heartsteer.dynamics._kernels import _update
+from heartsteer.dynamics._kernels import _cg_start, _free_rows, _new_direction, _rhs_norm, _update
 
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
@@ -435,40 +435,21 @@ def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, max
     """Block-Jacobi preconditioned CG for ``A x = b``: the algorithm and stopping tests of
     :func:`heartsteer.dynamics._kernels.pcg`, on the packed springs (row by row, the
     product's dot product fused into it). ``work`` is scratch of shape (4, n, 3)."""
-    n = b.shape[0]
     r = work[0]
     z = work[1]
     p = work[2]
     ap = work[3]
-    bb = 0.0
-    for i in range(n):
-        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
-    bnorm = np.sqrt(bb)
+    bnorm = _rhs_norm(b, free, x)
     if bnorm == 0.0:
-        for i in range(n):
-            if free[i]:
-                x[i, 0] = 0.0
-                x[i, 1] = 0.0
-                x[i, 2] = 0.0
         return 0, 0.0
     tol = max(rtol * bnorm, atol)
     xf = work[1]  # x with fixed rows zeroed, for the first residual
-    for i in range(n):
-        for c in range(3):
-            xf[i, c] = x[i, c] if free[i] else 0.0
+    _free_rows(x, free, xf)
     matvec_rows(xf, diag, ptr, cols, springs, free, ap)
-    for i in range(n):
-        for c in range(3):
-            r[i, c] = b[i, c] - ap[i, c] if free[i] else 0.0
-            ap[i, c] = 0.0
-    # A zero step computes z = P r with the norms.
-    rr, rz, zmax = _update(x, r, p, ap, z, dinv, 0.0)
+    rr, rz, zmax = _cg_start(x, b, free, r, p, ap, z, dinv)
     rnorm = np.sqrt(rr)
     if rnorm <= tol or zmax <= ztol:
         return 0, rnorm / bnorm
-    for i in range(n):
-        for c in range(3):
-            p[i, c] = z[i, c]
     it = 0
     while it < maxiter:
         it += 1
@@ -479,10 +460,6 @@ def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, max
         rnorm = np.sqrt(rr)
         if rnorm <= tol or zmax <= ztol:
             break
-        ratio = rz_new / rz
+        _new_direction(p, z, rz_new / rz)
         rz = rz_new
-        for i in range(n):
-            p[i, 0] = z[i, 0] + ratio * p[i, 0]
-            p[i, 1] = z[i, 1] + ratio * p[i, 1]
-            p[i, 2] = z[i, 2] + ratio * p[i, 2]
     return it, rnorm / bnorm
