@@ -152,6 +152,10 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
         "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 30.0},
         "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
                       "fibre": -0.18, "sheet": 0.50, "cross": -0.15},
+        # CG also stops once no node's next position is off by more than 0.01 µm: at 1 ms
+        # that is 1 iteration instead of 3, and the beat moves 3.5 µm from the rtol-only
+        # run over 0.8 s (bench/step.py).
+        "solver": {"position_tol": 1e-5},
     },
     "mesh": {
         "mesh": {"file": None, "scale": 1.0, "thickness": 2.0},

@@ -34,9 +34,10 @@ def spring_forces(q, v, index, rest, stiffness, damping, forces):
     0.19 ms on the heart), its ~30 instructions a spring being too few to pay for
     the extra pass.
     """
-    for s in range(index.shape[0]):
-        i = index[s, 0]
-        j = index[s, 1]
+    for ss in range(index.shape[0]):
+        s = np.uint64(ss)
+        i = np.uint64(index[s, 0])
+        j = np.uint64(index[s, 1])
         dx = q[i, 0] - q[j, 0]
         dy = q[i, 1] - q[j, 1]
         dz = q[i, 2] - q[j, 2]
@@ -56,10 +57,10 @@ def spring_forces(q, v, index, rest, stiffness, damping, forces):
 
 
 @njit(**_OPTS)
-def linearize(q, v, w, p, index, rest0, strain, act, stiffness, damping, a, b,
-              g, alpha, beta, normal, block):
+def linearize(packed, index, rest0, strain, act, stiffness, damping, a, b, g, springs, block, ax):
     """One pass over the springs for an implicit step.
 
+    ``packed`` (n, 15) holds each node's (q, v, w, p, x0), as :func:`predict` writes it.
     The rest lengths are the heartbeat's, ``rest0 (1 + act strain)`` (as
     :meth:`heartsteer.dynamics.integrators.Integrator.rest_lengths`, to the bit).
 
@@ -71,36 +72,38 @@ def linearize(q, v, w, p, index, rest0, strain, act, stiffness, damping, a, b,
     O(h²) per step instead of O(h), which keeps BDF2 second order (a single
     linearization with an inexact Jacobian is only first order).
 
-    Stores each spring's block of ``A`` as (``alpha``, ``beta``, ``normal``)
-    and adds it to the per-node diagonal blocks ``block`` (n, 6: xx, xy, xz,
-    yy, yz, zz).
+    Stores each spring's block ``S_s = beta I + alpha n nᵀ`` of ``A`` packed as
+    ``springs[s] = (beta, alpha, nx, ny, nz)`` (s, 5), adds it to the per-node
+    diagonal blocks ``block`` (n, 6: xx, xy, xz, yy, yz, zz), and adds the springs'
+    part of ``A x0``, ``S_s (x0_i - x0_j)`` at i and its negative at j, to ``ax``:
+    block-Jacobi CG's first residual costs no pass of its own.
 
     The springs go in blocks of ``_CHUNK``: gather the node differences, compute
     (a loop with no indirect access, which the compiler vectorizes, sqrt and
     division included), scatter. About 1.6× faster on the heart than one loop
     doing all three per spring, which is bound by its ~100 scalar instructions
     and not by memory; the arithmetic per spring is the same, so are the results.
+    The scatter keeps the sums of the current first node in registers while the
+    springs share it (they are sorted by it: :func:`heartsteer.dynamics.model.build_model`),
+    which spares half its read-modify-writes. Node indices are unsigned in the
+    loops, which spares numba's negative-index wrap-around on every access.
     """
     ns = index.shape[0]
-    diff = np.empty((12, _CHUNK))
-    out = np.empty((8, _CHUNK))
+    diff = np.empty((15, _CHUNK))
+    out = np.empty((11, _CHUNK))
+    cur = np.uint64(0)
+    started = False
+    g0 = g1 = g2 = 0.0
+    c0 = c1 = c2 = c3 = c4 = c5 = 0.0
+    y0 = y1 = y2 = 0.0
     for start in range(0, ns, _CHUNK):
         m = min(_CHUNK, ns - start)
-        for k in range(m):
-            i = index[start + k, 0]
-            j = index[start + k, 1]
-            diff[0, k] = q[i, 0] - q[j, 0]
-            diff[1, k] = q[i, 1] - q[j, 1]
-            diff[2, k] = q[i, 2] - q[j, 2]
-            diff[3, k] = v[i, 0] - v[j, 0]
-            diff[4, k] = v[i, 1] - v[j, 1]
-            diff[5, k] = v[i, 2] - v[j, 2]
-            diff[6, k] = w[i, 0] - w[j, 0]
-            diff[7, k] = w[i, 1] - w[j, 1]
-            diff[8, k] = w[i, 2] - w[j, 2]
-            diff[9, k] = p[i, 0] - p[j, 0]
-            diff[10, k] = p[i, 1] - p[j, 1]
-            diff[11, k] = p[i, 2] - p[j, 2]
+        for kk in range(m):
+            k = np.uint64(kk)
+            i = np.uint64(index[start + kk, 0])
+            j = np.uint64(index[start + kk, 1])
+            for c in range(15):
+                diff[c, k] = packed[i, c] - packed[j, c]
         for k in range(m):
             s = start + k
             dx = diff[0, k]
@@ -139,18 +142,37 @@ def linearize(q, v, w, p, index, rest0, strain, act, stiffness, damping, a, b,
             kd_l = kd * inv
             gq = ux * qx + uy * qy + uz * qz  # relative velocity across the spring, dotted with q
             cq = gc + kd_l * dvn
+            be = b * ks * c
+            al = a * kd + b * ks * (1.0 - c)
             out[0, k] = mag * nx + ks * (c * ex + en * nx) + cq * qx + kd_l * gq * nx
             out[1, k] = mag * ny + ks * (c * ey + en * ny) + cq * qy + kd_l * gq * ny
             out[2, k] = mag * nz + ks * (c * ez + en * nz) + cq * qz + kd_l * gq * nz
-            out[3, k] = b * ks * c
-            out[4, k] = a * kd + b * ks * (1.0 - c)
+            out[3, k] = be
+            out[4, k] = al
             out[5, k] = nx
             out[6, k] = ny
             out[7, k] = nz
-        for k in range(m):
-            s = start + k
-            i = index[s, 0]
-            j = index[s, 1]
+            # S_s (x0_i - x0_j)
+            xx = diff[12, k]
+            xy = diff[13, k]
+            xz = diff[14, k]
+            t = al * (xx * nx + xy * ny + xz * nz)
+            out[8, k] = be * xx + t * nx
+            out[9, k] = be * xy + t * ny
+            out[10, k] = be * xz + t * nz
+        for kk in range(m):
+            k = np.uint64(kk)
+            s = np.uint64(start + kk)
+            i = np.uint64(index[s, 0])
+            j = np.uint64(index[s, 1])
+            if i != cur or not started:
+                if started:
+                    _flush(g, block, ax, cur, g0, g1, g2, c0, c1, c2, c3, c4, c5, y0, y1, y2)
+                started = True
+                cur = i
+                g0 = g1 = g2 = 0.0
+                c0 = c1 = c2 = c3 = c4 = c5 = 0.0
+                y0 = y1 = y2 = 0.0
             tx = out[0, k]
             ty = out[1, k]
             tz = out[2, k]
@@ -159,35 +181,63 @@ def linearize(q, v, w, p, index, rest0, strain, act, stiffness, damping, a, b,
             nx = out[5, k]
             ny = out[6, k]
             nz = out[7, k]
-            alpha[s] = al
-            beta[s] = be
-            normal[s, 0] = nx
-            normal[s, 1] = ny
-            normal[s, 2] = nz
-            g[i, 0] -= tx
-            g[i, 1] -= ty
-            g[i, 2] -= tz
-            g[j, 0] += tx
-            g[j, 1] += ty
-            g[j, 2] += tz
+            sx = out[8, k]
+            sy = out[9, k]
+            sz = out[10, k]
+            springs[s, 0] = be
+            springs[s, 1] = al
+            springs[s, 2] = nx
+            springs[s, 3] = ny
+            springs[s, 4] = nz
             b00 = be + al * nx * nx
             b01 = al * nx * ny
             b02 = al * nx * nz
             b11 = be + al * ny * ny
             b12 = al * ny * nz
             b22 = be + al * nz * nz
-            block[i, 0] += b00
-            block[i, 1] += b01
-            block[i, 2] += b02
-            block[i, 3] += b11
-            block[i, 4] += b12
-            block[i, 5] += b22
+            g0 += tx
+            g1 += ty
+            g2 += tz
+            c0 += b00
+            c1 += b01
+            c2 += b02
+            c3 += b11
+            c4 += b12
+            c5 += b22
+            y0 += sx
+            y1 += sy
+            y2 += sz
+            g[j, 0] += tx
+            g[j, 1] += ty
+            g[j, 2] += tz
             block[j, 0] += b00
             block[j, 1] += b01
             block[j, 2] += b02
             block[j, 3] += b11
             block[j, 4] += b12
             block[j, 5] += b22
+            ax[j, 0] -= sx
+            ax[j, 1] -= sy
+            ax[j, 2] -= sz
+    if started:
+        _flush(g, block, ax, cur, g0, g1, g2, c0, c1, c2, c3, c4, c5, y0, y1, y2)
+
+
+@njit(**_OPTS)
+def _flush(g, block, ax, i, g0, g1, g2, c0, c1, c2, c3, c4, c5, y0, y1, y2):
+    """Add node i's sums from :func:`linearize` (its springs as first node)."""
+    g[i, 0] -= g0
+    g[i, 1] -= g1
+    g[i, 2] -= g2
+    block[i, 0] += c0
+    block[i, 1] += c1
+    block[i, 2] += c2
+    block[i, 3] += c3
+    block[i, 4] += c4
+    block[i, 5] += c5
+    ax[i, 0] += y0
+    ax[i, 1] += y1
+    ax[i, 2] += y2
 
 
 @njit(**_OPTS)
@@ -285,9 +335,10 @@ def matvec(x, diag, index, alpha, beta, normal, free, y):
             y[i, 0] = 0.0
             y[i, 1] = 0.0
             y[i, 2] = 0.0
-    for s in range(index.shape[0]):
-        i = index[s, 0]
-        j = index[s, 1]
+    for ss in range(index.shape[0]):
+        s = np.uint64(ss)
+        i = np.uint64(index[s, 0])
+        j = np.uint64(index[s, 1])
         ex = x[i, 0] - x[j, 0]
         ey = x[i, 1] - x[j, 1]
         ez = x[i, 2] - x[j, 2]
@@ -443,8 +494,8 @@ def _new_direction(p, z, ratio):
 
 
 @njit(**_OPTS)
-def predict(q, q_prev, v, v_prev, v_prev2, v_prev3, v_prev4, mass, a, c1, bdf2, order,
-            w, p, dv, rhs):
+def predict(q, q_prev, v, v_prev, v_prev2, v_prev3, v_prev4, mass, a, c1, bdf2, order, free,
+            w, p, dv, rhs, packed):
     """Per-node set-up of an implicit step (see :mod:`heartsteer.dynamics.integrators`).
 
     w = (q_n - q_{n-1})/3 + a v_n (BDF2) or a v_n (backward Euler);
@@ -453,7 +504,9 @@ def predict(q, q_prev, v, v_prev, v_prev2, v_prev3, v_prev4, mass, a, c1, bdf2, 
     last ``order + 1`` values of Δv, at the next step. On the beating heart at
     h = 1 ms its median relative error is 5 % (degree 0), 0.4 % (1), 0.04 % (2)
     and 0.005 % (3); at 10 ms 38, 22, 13 and 12 %;
-    rhs = c1 M Δv_{n-1} (the force part is added after the spring pass).
+    rhs = c1 M Δv_{n-1} (the force part is added after the spring pass);
+    packed (n, 15) = (q, v, w, p, dv with the fixed rows zero) per node, what
+    :func:`linearize` reads: one row per node instead of five arrays.
     Unused history arrays may be any array of the right shape.
     """
     third = 1.0 / 3.0
@@ -468,19 +521,25 @@ def predict(q, q_prev, v, v_prev, v_prev2, v_prev3, v_prev4, mass, a, c1, bdf2, 
             w[i, c] = wi
             p[i, c] = wi + a * d1
             if order == 0:
-                dv[i, c] = d1
+                x = d1
             else:
                 d2 = v_prev[i, c] - v_prev2[i, c]
                 if order == 1:
-                    dv[i, c] = 2.0 * d1 - d2
+                    x = 2.0 * d1 - d2
                 else:
                     d3 = v_prev2[i, c] - v_prev3[i, c]
                     if order == 2:
-                        dv[i, c] = 3.0 * d1 - 3.0 * d2 + d3
+                        x = 3.0 * d1 - 3.0 * d2 + d3
                     else:
                         d4 = v_prev3[i, c] - v_prev4[i, c]
-                        dv[i, c] = 4.0 * d1 - 6.0 * d2 + 4.0 * d3 - d4
+                        x = 4.0 * d1 - 6.0 * d2 + 4.0 * d3 - d4
+            dv[i, c] = x
             rhs[i, c] = m * d1
+            packed[i, c] = q[i, c]
+            packed[i, 3 + c] = v[i, c]
+            packed[i, 6 + c] = wi
+            packed[i, 9 + c] = wi + a * d1
+            packed[i, 12 + c] = x if free[i] else 0.0
 
 
 @njit(**_OPTS)
@@ -491,30 +550,37 @@ def extrapolation_errors(v, v_prev, v_prev2, v_prev3, v_prev4, dv, max_order, us
     for k in range(4):
         out[k] = 0.0
     for i in range(v.shape[0]):
-        e = np.zeros(4)
+        e0 = 0.0
+        e1 = 0.0
+        e2 = 0.0
+        e3 = 0.0
         for c in range(3):
             d1 = v[i, c] - v_prev[i, c]
             x = dv[i, c]
             g0 = d1 - x
-            e[0] += g0 * g0
+            e0 += g0 * g0
             if max_order >= 1:
                 d2 = v_prev[i, c] - v_prev2[i, c]
                 g1 = 2.0 * d1 - d2 - x
-                e[1] += g1 * g1
+                e1 += g1 * g1
                 if max_order >= 2:
                     d3 = v_prev2[i, c] - v_prev3[i, c]
                     g2 = 3.0 * d1 - 3.0 * d2 + d3 - x
-                    e[2] += g2 * g2
+                    e2 += g2 * g2
                     if max_order >= 3:
                         d4 = v_prev3[i, c] - v_prev4[i, c]
                         g3 = 4.0 * d1 - 6.0 * d2 + 4.0 * d3 - d4 - x
-                        e[3] += g3 * g3
-        for k in range(max_order + 1):
-            if use_max:
-                if e[k] > out[k]:
-                    out[k] = e[k]
-            else:
-                out[k] += e[k]
+                        e3 += g3 * g3
+        if use_max:
+            out[0] = max(out[0], e0)
+            out[1] = max(out[1], e1)
+            out[2] = max(out[2], e2)
+            out[3] = max(out[3], e3)
+        else:
+            out[0] += e0
+            out[1] += e1
+            out[2] += e2
+            out[3] += e3
     for k in range(4):
         out[k] = np.sqrt(out[k])
 

@@ -109,8 +109,9 @@ def forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap
         ap[i, 2] = a2
         pap += p0 * a0 + p1 * a1 + p2 * a2
         # Send -L_ji u_i = S_s u_i to the later nodes j.
-        for s in range(ptr[i], ptr[i + 1]):
-            j = cols[s]
+        for ss in range(ptr[i], ptr[i + 1]):
+            s = np.uint64(ss)
+            j = np.uint64(cols[s])
             be = springs[s, 0]
             nx = springs[s, 2]
             ny = springs[s, 3]
@@ -156,8 +157,9 @@ def backward_sweep(ptr, cols, springs, block, dinv, step, x, t, rhat, ap, z, tz)
         w2 = z2
         # Farthest node first: the nearest (j = i + 1, just computed) ends the sum, so
         # the other terms need not wait for it.
-        for s in range(ptr[i + 1] - 1, ptr[i] - 1, -1):
-            j = cols[s]
+        for ss in range(ptr[i + 1] - 1, ptr[i] - 1, -1):
+            s = np.uint64(ss)
+            j = np.uint64(cols[s])
             e0 = tz[j, 0]
             e1 = tz[j, 1]
             e2 = tz[j, 2]
@@ -238,8 +240,9 @@ def residual_forward(b, xf, diag, ptr, cols, springs, free, dinv, acc_r, acc_u, 
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
-        for s in range(ptr[i], ptr[i + 1]):
-            j = cols[s]
+        for ss in range(ptr[i], ptr[i + 1]):
+            s = np.uint64(ss)
+            j = np.uint64(cols[s])
             ex = x0 - xf[j, 0]
             ey = x1 - xf[j, 1]
             ez = x2 - xf[j, 2]
@@ -285,8 +288,9 @@ def residual_forward(b, xf, diag, ptr, cols, springs, free, dinv, acc_r, acc_u, 
         rhat[i, 0] = u0
         rhat[i, 1] = u1
         rhat[i, 2] = u2
-        for s in range(ptr[i], ptr[i + 1]):
-            j = cols[s]
+        for ss in range(ptr[i], ptr[i + 1]):
+            s = np.uint64(ss)
+            j = np.uint64(cols[s])
             be = springs[s, 0]
             nx = springs[s, 2]
             ny = springs[s, 3]
@@ -381,6 +385,7 @@ def matvec_rows(x, diag, ptr, cols, springs, free, y):
     The same product as :func:`heartsteer.dynamics._kernels.matvec` (up to the order
     of the sums): node i's own row is summed in registers and written once, and
     its value is final once node i is done, so the dot product comes in the same pass.
+    Unsigned indices in the spring loop spare numba's negative-index wrap-around (1.15×).
     """
     n = x.shape[0]
     for i in range(n):
@@ -396,8 +401,9 @@ def matvec_rows(x, diag, ptr, cols, springs, free, y):
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
-        for s in range(ptr[i], ptr[i + 1]):
-            j = cols[s]
+        for ss in range(ptr[i], ptr[i + 1]):
+            s = np.uint64(ss)
+            j = np.uint64(cols[s])
             ex = x0 - x[j, 0]
             ey = x1 - x[j, 1]
             ez = x2 - x[j, 2]
@@ -431,10 +437,15 @@ def matvec_rows(x, diag, ptr, cols, springs, free, y):
 
 
 @njit(**_OPTS)
-def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, maxiter, work):
+def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, maxiter, work, ax):
     """Block-Jacobi preconditioned CG for ``A x = b``: the algorithm and stopping tests of
     :func:`heartsteer.dynamics._kernels.pcg`, on the packed springs (row by row, the
-    product's dot product fused into it). ``work`` is scratch of shape (4, n, 3)."""
+    product's dot product fused into it). ``work`` is scratch of shape (4, n, 3).
+
+    ``ax`` (n, 3) is the springs' part of ``A x`` at the warm start (x's fixed rows
+    counting as zero), as :func:`heartsteer.dynamics._kernels.linearize` adds it, which
+    spares the first product (it is overwritten); pass shape (0, 3) to have it computed.
+    """
     r = work[0]
     z = work[1]
     p = work[2]
@@ -443,10 +454,19 @@ def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, max
     if bnorm == 0.0:
         return 0, 0.0
     tol = max(rtol * bnorm, atol)
-    xf = work[1]  # x with fixed rows zeroed, for the first residual
-    _free_rows(x, free, xf)
-    matvec_rows(xf, diag, ptr, cols, springs, free, ap)
-    rr, rz, zmax = _cg_start(x, b, free, r, p, ap, z, dinv)
+    if ax.shape[0] > 0:
+        for i in range(x.shape[0]):
+            if free[i]:
+                d = diag[i]
+                ax[i, 0] += d * x[i, 0]
+                ax[i, 1] += d * x[i, 1]
+                ax[i, 2] += d * x[i, 2]
+        rr, rz, zmax = _cg_start(x, b, free, r, p, ax, z, dinv)
+    else:
+        xf = work[1]  # x with fixed rows zeroed, for the first residual
+        _free_rows(x, free, xf)
+        matvec_rows(xf, diag, ptr, cols, springs, free, ap)
+        rr, rz, zmax = _cg_start(x, b, free, r, p, ap, z, dinv)
     rnorm = np.sqrt(rr)
     if rnorm <= tol or zmax <= ztol:
         return 0, rnorm / bnorm

@@ -130,6 +130,10 @@ class _Workspace:
         self.dv = np.zeros((n, 3))
         self.fixed_dv = np.zeros((n, 3))
         self.tmp = np.zeros((n, 3))
+        #: The springs' part of A times the CG warm start (see ``_kernels.linearize``).
+        self.ax = np.zeros((n, 3))
+        #: Each node's (q, v, w, p, warm start) in one row, for the spring pass.
+        self.packed = np.zeros((n, 15))
         #: Each spring's block of A packed as (beta, alpha, nx, ny, nz), for the Gauss–Seidel
         #: sweeps; ``alpha``, ``beta`` and ``normal`` are views of it.
         self.springs = np.zeros((s, 5))
@@ -261,7 +265,7 @@ class BDF2(Integrator):
         v3 = state_in.v_prev3 if order >= 2 else v
         v4 = state_in.v_prev4 if order >= 3 else v
         K.predict(q, state_in.q_prev, v, state_in.v_prev, v2, v3, v4, m.mass, a, c1, bdf2,
-                  order, ws.w, ws.p, ws.dv, ws.rhs)
+                  order, self.free, ws.w, ws.p, ws.dv, ws.rhs, ws.packed)
 
         # g = F + K̃ w + (∂F/∂q - K̃) p: node forces and anchors here, springs in the kernel.
         if self._anchors_unique:
@@ -278,9 +282,11 @@ class BDF2(Integrator):
             ws.block[:, 0] = ws.diag
             ws.block[:, 3] = ws.diag
             ws.block[:, 5] = ws.diag
-        K.linearize(q, v, ws.w, ws.p, m.spring_index, m.rest_length, m.activation_strain,
-                    m.activation_at(t1), m.stiffness, m.damping, a, b, ws.forces, ws.alpha,
-                    ws.beta, ws.normal, ws.block)
+        # The spring pass also gives block-Jacobi CG's first residual: A x0 at the warm start.
+        ws.ax[:] = 0.0
+        K.linearize(ws.packed, m.spring_index, m.rest_length, m.activation_strain,
+                    m.activation_at(t1), m.stiffness, m.damping, a, b, ws.forces, ws.springs,
+                    ws.block, ws.ax)
         K.invert_blocks(ws.block, self.free, ws.dinv)
         # rhs = c1 M Δv_{n-1} + a g
         K.add_scaled(ws.rhs, ws.forces, a)
@@ -308,7 +314,7 @@ class BDF2(Integrator):
         elif len(self._rows):
             it, res = _sgs.pcg_jacobi(self._rows, self._cols, ws.springs, ws.diag, self.free,
                                       ws.dinv, ws.rhs, ws.dv, opts.rtol, opts.atol,
-                                      opts.position_tol / a, opts.max_iterations, ws.work)
+                                      opts.position_tol / a, opts.max_iterations, ws.work, ws.ax)
         else:
             it, res = K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free,
                             ws.dinv, ws.rhs, ws.dv, opts.rtol, opts.atol, opts.position_tol / a,

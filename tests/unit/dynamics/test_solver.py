@@ -89,7 +89,8 @@ def test_cg_converges_to_the_dense_solution(solver):
                                np.zeros((8, n, 3)))
     elif solver == "jacobi_packed":
         it, res = _sgs.pcg_jacobi(sys["ptr"], sys["cols"], sys["springs"], sys["diag"], free,
-                                  sys["dinv"], b, x, 1e-12, 0.0, 0.0, 200, np.zeros((4, n, 3)))
+                                  sys["dinv"], b, x, 1e-12, 0.0, 0.0, 200, np.zeros((4, n, 3)),
+                                  np.zeros((0, 3)))
     else:
         sp = sys["springs"]
         it, res = K.pcg(sys["diag"], sys["index"], sp[:, 1].copy(), sp[:, 0].copy(),
@@ -196,9 +197,15 @@ def test_extrapolated_warm_start_is_exact_for_a_polynomial():
     out = {name: np.zeros((n, 3)) for name in ("w", "p", "dv", "rhs")}
     errors = []
     for order in range(4):
+        packed = np.zeros((n, 15))
+        free = np.arange(n) != 0
         K.predict(q, q, v[5], v[4], v[3], v[2], v[1], np.ones(n), 0.01, 1 / 3, True, order,
-                  out["w"], out["p"], out["dv"], out["rhs"])
+                  free, out["w"], out["p"], out["dv"], out["rhs"], packed)
         errors.append(np.abs(out["dv"] - dv(5)).max())
+        # The packed rows the spring pass reads: q, v, w, p and the warm start (fixed rows 0).
+        np.testing.assert_array_equal(packed[:, :12], np.hstack([q, v[5], out["w"], out["p"]]))
+        np.testing.assert_array_equal(packed[free, 12:], out["dv"][free])
+        assert np.all(packed[~free, 12:] == 0.0)
     assert errors[3] <= 1e-11 * np.abs(dv(5)).max()
     assert min(errors[:3]) > 1e-3 * np.abs(dv(5)).max()
 
@@ -272,8 +279,10 @@ def test_auto_switches_to_gauss_seidel_at_large_steps():
     used = {}
     for dt in (1e-3, 1e-2):
         # Inversion checks off: the generator's coarse meshes can invert a tetrahedron in
-        # systole (see bench/step.py); only the solver's choices matter here.
-        solver = replace(scene.solver, preconditioner="auto", check_inversion_every=0)
+        # systole (see bench/step.py); only the solver's choices matter here, on the
+        # residual test alone (the position test ends most solves after one iteration).
+        solver = replace(scene.solver, preconditioner="auto", check_inversion_every=0,
+                         position_tol=0.0)
         integ = make_integrator("bdf2", model, solver)
         state = State.at_rest(model)
         seen = []
@@ -336,13 +345,22 @@ def test_blocked_linearize_matches_the_formula():
     a, b = 2e-3 / 3, 4e-6 / 9
     g, block = np.zeros((n_nodes, 3)), np.zeros((n_nodes, 6))
     springs = np.zeros((len(index), 5))
-    K.linearize(q, v, w, p, index, rest0, strain, act, k, kd, a, b, g, springs[:, 1], springs[:, 0],
-                springs[:, 2:], block)
+    x0 = rng.normal(size=(n_nodes, 3))
+    ax = np.zeros((n_nodes, 3))
+    K.linearize(np.hstack([q, v, w, p, x0]), index, rest0, strain, act, k, kd, a, b, g, springs,
+                block, ax)
     rest = rest0 * (1.0 + act * strain)
     assert np.any(rest > np.linalg.norm(q[index[:, 0]] - q[index[:, 1]], axis=1))  # some compressed
     g_ref, alpha, beta, normal, block_ref = _linearize_reference(q, v, w, p, index, rest, k, kd, a, b)
+    # The springs' part of A x0: S_s (x0_i - x0_j) at i, its negative at j.
+    i, j = index[:, 0], index[:, 1]
+    e = x0[i] - x0[j]
+    t = beta[:, None] * e + (alpha * np.einsum("sk,sk->s", e, normal))[:, None] * normal
+    ax_ref = np.zeros_like(x0)
+    np.add.at(ax_ref, i, t)
+    np.add.at(ax_ref, j, -t)
     for got, want in ((g, g_ref), (springs[:, 1], alpha), (springs[:, 0], beta),
-                      (springs[:, 2:], normal), (block, block_ref)):
+                      (springs[:, 2:], normal), (block, block_ref), (ax, ax_ref)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
 
 
