@@ -137,3 +137,12 @@ def min_volume_ratio(q, ref, tets):
         if r < best:
             best, worst = r, t
     return best, worst
+
+
+@njit(**_OPTS)
+def hermite(p0, v0, p1, v1, h00, h10, h01, h11, out):
+    """out = h00 p0 + h10 v0 + h01 p1 + h11 v1, in that order (as the numpy expression
+    of :meth:`heartsteer.control.targets.PilotMotion.at_times`)."""
+    for i in range(p0.shape[0]):
+        for c in range(3):
+            out[i, c] = h00 * p0[i, c] + h10 * v0[i, c] + h01 * p1[i, c] + h11 * v1[i, c]

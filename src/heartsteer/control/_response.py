@@ -139,22 +139,27 @@ class CoupledResponse:
             self.a = a
             self._lu = {}
 
+    def _restricted(self, active: NDArray[np.int64]):
+        """(Γ_AA as CSR, its sparse LU), kept while the active set repeats."""
+        key = active.tobytes()
+        hit = self._lu.get(key)
+        if hit is None:
+            idx = (3 * active[:, None] + np.arange(3)[None]).ravel()
+            sub = self.matrix[idx][:, idx].tocsr()
+            if len(self._lu) > 8:
+                self._lu.clear()
+            hit = self._lu[key] = (sub, splu(sub.tocsc()))
+        return hit
+
     def solve(self, active: NDArray[np.int64], d: _F) -> _F:
         """Forces (A, 3) on the active paths that move them by ``d`` (A, 3) together."""
         if self.mode == "mass" or len(active) == 1:
             return np.einsum("pij,pj->pi", self.diag_inverse[active], d)
-        key = active.tobytes()
-        lu = self._lu.get(key)
-        if lu is None:
-            idx = (3 * active[:, None] + np.arange(3)[None]).ravel()
-            sub = self.matrix[idx][:, idx].tocsc()
-            lu = splu(sub)
-            if len(self._lu) > 8:
-                self._lu.clear()
-            self._lu[key] = lu
+        lu = self._restricted(active)[1]
         return lu.solve(np.ascontiguousarray(d, float).ravel()).reshape(-1, 3)
 
     def apply(self, active: NDArray[np.int64], f: _F) -> _F:
         """Γ_AA f: the predicted displacements of the active nodes for forces ``f``."""
-        idx = (3 * active[:, None] + np.arange(3)[None]).ravel()
-        return (self.matrix[idx][:, idx] @ f.ravel()).reshape(-1, 3)
+        if self.mode == "mass" or len(active) == 1:
+            return np.einsum("pij,pj->pi", self.blocks[active], f)
+        return (self._restricted(active)[0] @ np.ascontiguousarray(f, float).ravel()).reshape(-1, 3)

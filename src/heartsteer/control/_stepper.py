@@ -33,12 +33,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from heartsteer.dynamics import _kernels as K
+from heartsteer.dynamics._sgs import pcg_jacobi
 from heartsteer.dynamics.integrators import BDF2, Integrator, SolverOptions, make_integrator
 from heartsteer.dynamics.model import Control, Model, State
 
 _F = NDArray[np.float64]
 
 _PCG_ARGS = K.pcg.py_func.__code__.co_argcount
+_NO_AX = np.zeros((0, 3))
 
 
 def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work) -> int:
@@ -138,9 +140,15 @@ class ResponseStepper:
         if self._has_fixed:
             b[self.model.fixed] = 0.0
             x[self.model.fixed] = 0.0
-        ws, m = self.integ.ws, self.model
-        it = pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free, ws.dinv,
-                 b, x, float(rtol), float(atol), float(ptol) / self.a, opts.max_iterations, self._work)
+        ws, m, integ = self.integ.ws, self.model, self.integ
+        if len(integ._rows):       # the engine's packed springs (sorted): the faster product
+            it, _ = pcg_jacobi(integ._rows, integ._cols, ws.springs, ws.diag, self.free, ws.dinv, b, x,
+                               float(rtol), float(atol), float(ptol) / self.a, opts.max_iterations,
+                               self._work, _NO_AX)
+        else:
+            it = pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free, ws.dinv,
+                     b, x, float(rtol), float(atol), float(ptol) / self.a, opts.max_iterations,
+                     self._work)
         self.response_iterations += int(it)
         self.response_solves += 1
         return int(it)

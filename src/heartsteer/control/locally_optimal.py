@@ -66,6 +66,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from heartsteer.control import _choose
 from heartsteer.control._response import CoupledResponse
 from heartsteer.control._stepper import ResponseStepper
 from heartsteer.control.options import ControlOptions
@@ -77,6 +78,7 @@ from heartsteer.errors import DivergenceError, InputError
 from heartsteer.io._tables import TARGET_DTYPE
 
 _F = NDArray[np.float64]
+_EMPTY = np.zeros(0)
 
 
 
@@ -303,25 +305,6 @@ def probe_response(stepper: ResponseStepper, model: Model, group: _Group,
     return response
 
 
-def _unit_perpendicular(r_hat: _F, normal: _F, plane: NDArray[np.bool_]) -> _F:
-    """A unit vector ⟂ ``r_hat`` (and ⟂ ``normal`` for plane targets, i.e. in the slice plane).
-
-    For a plane target whose ``r_hat`` is the normal itself (or zero), any in-plane unit vector."""
-    out = np.zeros_like(r_hat)
-    for axis in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])):
-        need = np.linalg.norm(out, axis=1) < 0.5
-        if not need.any():
-            break
-        other = np.where(plane[:, None], normal, axis[None])
-        cand = np.cross(other, r_hat)
-        bad = np.linalg.norm(cand, axis=1) < 1e-6
-        cand = np.where((plane & bad)[:, None], np.cross(normal, axis[None]), cand)
-        norm = np.linalg.norm(cand, axis=1)
-        ok = need & (norm > 1e-6)
-        out[ok] = cand[ok] / norm[ok, None]
-    return out
-
-
 def clamp_forces(f: _F, G: _F, *, max_force: float | None, max_shift: _F | None) -> _F:
     """Scale each force so that ``|f| <= max_force`` and ``|G f| <= max_shift``."""
     scale = np.ones(len(f))
@@ -382,6 +365,8 @@ class LocallyOptimal:
         self.L_cap = np.full(P, np.inf)
         self.turn0 = np.full(P, np.pi)
         self.chosen = np.zeros((P, 3))
+        K = options.candidates
+        self._base = np.linspace(-1.0, 1.0, K) if K > 1 else np.zeros(1)
 
     def start_paths(self, new: NDArray[np.int64], q: _F) -> None:
         """Fix D0, the step profile and L for paths starting now (``q`` current positions)."""
@@ -436,74 +421,20 @@ class LocallyOptimal:
 
         ``q`` holds every node's current position, ``qh`` (A, 3) the active nodes'
         uncontrolled next positions, ``Ginv`` (A, 3, 3) the inverse of each node's own
-        response block (for u_θ in J)."""
+        response block (for u_θ in J). The search is :func:`heartsteer.control._choose.choose`."""
         g, o = self.g, self.o
-        c = g.node[active]
-        qi, qd = q[c], g.target[active]
-        proj, plane = g.proj[active], g.plane[active]
-        e = _mv(proj, qd - qi)
-        dist = np.linalg.norm(e, axis=1)
-        # Radius vector length and direction.
-        rpar = self.rpar[k, active]
-        ell = self.ell[k, active]
-        eff = self.ell_eff[k, active]
-        static = self.static[active]
-        if o.length_mode == "window":
-            L = self.L_window[active]
-        else:
-            L = np.clip(self.delta[active] * dist / self._denominator(k, active), 0.0, self.L_cap[active])
-        R_len = L * eff
-        e_hat = e / np.where(dist > 0, dist, 1.0)[:, None]
-        normal = g.normal[active]
-        use_pilot = (ell > 1e-12 * np.maximum(eff, 1e-300)) & ~static
-        r_hat = np.where(use_pilot[:, None], rpar / np.where(ell > 0, ell, 1.0)[:, None], e_hat)
-        zero_dir = np.linalg.norm(r_hat, axis=1) == 0
-        if zero_dir.any():
-            fallback = _unit_perpendicular(normal[zero_dir], normal[zero_dir], plane[zero_dir])
-            fallback[~plane[zero_dir]] = (1.0, 0.0, 0.0)
-            r_hat[zero_dir] = fallback
-        ecomp = np.einsum("pi,pi->p", e, r_hat)
-        perp = e - ecomp[:, None] * r_hat
-        pn = np.linalg.norm(perp, axis=1)
-        tiny = pn <= 1e-9 * np.maximum(dist, 1e-300)
-        perp_hat = perp / np.where(tiny, 1.0, pn)[:, None]
-        if tiny.any():
-            perp_hat[tiny] = _unit_perpendicular(r_hat[tiny], normal[tiny], plane[tiny])
-        phi = np.arctan2(np.where(tiny, 0.0, pn), ecomp)
-        # Seek-angle range growing over the window.
-        i = k - g.start[active]
-        frac = np.minimum(1.0, (i + 1) / (o.seek_ramp * self.N[active]))
-        t0 = np.deg2rad(o.seek_start_deg)
-        theta_max = self.theta_max[active]
-        if self.factor is not None:
-            # At most `factor` times the turn the drag needs (at the start or now, whichever
-            # is larger: a pilot that curves away from the target widens it).
-            turn = np.maximum(self.turn0[active], self._turn(k, active, qi))
-            theta_max = np.minimum(theta_max, np.maximum(self.factor[active] * turn, max(t0, 1e-5)))
-        theta_i = t0 + (np.maximum(theta_max, t0) - t0) * frac
-        K = o.candidates
-        base = np.linspace(-1.0, 1.0, K) if K > 1 else np.zeros(1)
-        theta = np.concatenate([base[None] * theta_i[:, None],
-                                np.clip(phi, -theta_i, theta_i)[:, None]], axis=1)   # (A, K+1)
-        dirs = (np.cos(theta)[:, :, None] * r_hat[:, None, :]
-                + np.sin(theta)[:, :, None] * perp_hat[:, None, :])
-        # Out of the slice plane the node follows its free motion.
-        free_part = (qh - qi) - _mv(proj, qh - qi)
-        cand = qi[:, None] + R_len[:, None, None] * dirs + free_part[:, None]
-        du = cand - qh[:, None]
-        u = np.einsum("pij,pkj->pki", Ginv, du)
-        miss = np.einsum("pij,pkj->pki", proj, cand - qd[:, None])
-        if o.gamma is not None:
-            gamma = np.full(len(active), o.gamma)
-        else:
-            scale = np.trace(Ginv, axis1=1, axis2=2) / 3.0
-            gamma = o.gamma_relative / np.maximum(scale, 1e-300) ** 2
-        J = (o.beta * g.weight[active])[:, None] * np.einsum("pki,pki->pk", miss, miss) \
-            + gamma[:, None] * np.einsum("pki,pki->pk", u, u)
-        best = np.argmin(J, axis=1)
-        rows = np.arange(len(active))
-        self.chosen[active] = cand[rows, best]
-        return du[rows, best]
+        du = np.empty((len(active), 3))
+        _choose.choose(
+            k, np.ascontiguousarray(active, np.int64), g.node, np.ascontiguousarray(q),
+            np.ascontiguousarray(qh, float), np.ascontiguousarray(Ginv, float), g.target, g.proj,
+            g.plane, g.normal, self.rpar[k], self.ell[k], self.ell_eff[k], self.static,
+            o.length_mode == "window", o.length_mode == "path", self.L_window, self.delta,
+            self.s_rem[k], self.pilot_end, g.pilot[k], o.loop_guard, self.L_cap, g.start, self.N,
+            o.seek_ramp, np.deg2rad(o.seek_start_deg), self.theta_max,
+            self.factor if self.factor is not None else _EMPTY, self.turn0, self._base, o.beta,
+            g.weight, np.nan if o.gamma is None else float(o.gamma), o.gamma_relative,
+            self.chosen, du)
+        return du
 
     def clamp(self, active: NDArray[np.int64], f: _F, G: _F) -> _F:
         o = self.o
@@ -525,14 +456,13 @@ class _VolumeGuard:
         self.on = ratio is not None and pilot is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
         if self.on:
             self.cells, self.ratio, self.pilot = np.ascontiguousarray(cells, np.int64), float(ratio), pilot
-            self.all_nodes = np.arange(model.n_nodes)
 
     def check(self, state: State) -> None:
         if not self.on:
             return
         from heartsteer.control._adjoint_kernels import min_volume_ratio
 
-        ref = self.pilot.at_steps(self.all_nodes, [state.step])[0]
+        ref = self.pilot.all_at_step(state.step)
         ratio, worst = min_volume_ratio(np.ascontiguousarray(state.q), np.ascontiguousarray(ref), self.cells)
         if ratio < self.ratio:
             raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot",

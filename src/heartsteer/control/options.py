@@ -124,6 +124,11 @@ _IMAGE = {
                           "tear thin walls).", exclusive_minimum=0, nullable=True),
     "step": {"enum": ["predict", "exact"], "default": "predict",
              "description": "step for image targets: predict is one solve per step."},
+    "response": {"enum": ["calibrated", "mass"], "default": "calibrated",
+                 "description": "response for image targets. mass (eq. 16) needs no probes and "
+                                "on the phantoms follows the contours as closely in less than half "
+                                "the control time, but it overrates the motion of a node held by "
+                                "stiff springs, so a target far off the pilot can be missed."},
     "reprobe_tolerance": _num(0.5, "reprobe_tolerance for image targets (in predict mode a "
                               "drifting response is probed again at most every 20 steps; the "
                               "probes are most of the cost of hundreds of control nodes).",
@@ -307,6 +312,7 @@ class ControlOptions:
     adjoint_memory: int = 10
     image_max_deviation: float | None = 0.02
     image_step_mode: str = "predict"
+    image_response: str = "calibrated"
     image_reprobe_tolerance: float = 0.5
     image_max_retries: int = 0
     image_anchor_clearance: float | None = 12.0
@@ -326,6 +332,7 @@ class ControlOptions:
     def for_image_targets(self) -> "ControlOptions":
         """These options with the ``image:`` settings in place of the general ones."""
         return self.replace(max_deviation=self.image_max_deviation, step_mode=self.image_step_mode,
+                            response=self.image_response,
                             reprobe_tolerance=self.image_reprobe_tolerance, max_retries=self.image_max_retries,
                             reuse_response=self.image_reuse_response)
 
@@ -356,6 +363,7 @@ _PATHS = {
     "adjoint_max_iterations": ("adjoint", "max_iterations"), "adjoint_ftol": ("adjoint", "ftol"),
     "adjoint_gtol": ("adjoint", "gtol"), "adjoint_memory": ("adjoint", "memory"),
     "image_max_deviation": ("image", "max_deviation"), "image_step_mode": ("image", "step"),
+    "image_response": ("image", "response"),
     "image_reprobe_tolerance": ("image", "reprobe_tolerance"), "image_max_retries": ("image", "retries"),
     "image_anchor_clearance": ("image", "anchor_clearance"), "image_reuse_response": ("image", "reuse_response"),
     "reuse_response": ("reuse_response",),

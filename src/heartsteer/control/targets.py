@@ -124,6 +124,27 @@ class PilotMotion:
         out[exact1] = p1[exact1]
         return out
 
+    def all_at_step(self, step: int) -> _F:
+        """Every node's position at one integration step, (n, 3): :meth:`at_steps` for all
+        nodes, to the bit, without its per-node copies (the volume guard asks every step)."""
+        from heartsteer.control._adjoint_kernels import hermite
+
+        t = self.time
+        time = float(self.time_of(step))
+        i = int(np.clip(np.searchsorted(t, time, side="right") - 1, 0, len(t) - 2))
+        span = t[i + 1] - t[i]
+        s = min(max((time - t[i]) / span, 0.0), 1.0)
+        tol = 1e-9 * self.dt / span
+        if s < tol:
+            return self.positions[i]
+        if s > 1.0 - tol:
+            return self.positions[i + 1]
+        s2, s3 = s * s, s * s * s
+        out = np.empty(self.positions.shape[1:])
+        hermite(self.positions[i], self.velocities[i], self.positions[i + 1], self.velocities[i + 1],
+                2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span, out)
+        return out
+
     def at_steps(self, nodes: ArrayLike, steps: ArrayLike) -> _F:
         """Positions of ``nodes`` at integration ``steps``, (len(steps), len(nodes), 3)."""
         return self.at_times(nodes, self.time_of(steps))

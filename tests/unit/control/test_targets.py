@@ -32,6 +32,9 @@ def test_hermite_pilot_is_exact_at_samples_and_accurate_between(sheet):
     err = np.abs(coarse.at_steps(nodes, np.arange(51)) - traj.positions).max()
     motion = np.abs(traj.positions[-1] - traj.positions[0]).max()
     assert err <= 1e-3 * motion
+    # The whole-mesh fast path the volume guard uses is the same interpolation, to the bit.
+    for step in (0, 1, 3, 5, 24, 50, 70):
+        np.testing.assert_array_equal(coarse.all_at_step(step), coarse.at_steps(nodes, [step])[0])
 
 
 def test_ball_and_in_plane_errors():
