@@ -195,10 +195,12 @@ _PROPERTIES = {
                           "most this many of its spring lengths off its free motion per step "
                           "(a guard against unreachable targets blowing up the run; null: none).",
                           exclusive_minimum=0, nullable=True),
-    "min_volume_ratio": _num(0.25, "A controlled step that leaves a tetrahedron below this fraction "
+    "min_volume_ratio": _num(0.35, "A controlled step that leaves a tetrahedron below this fraction "
                              "of its volume in the pilot at the same time counts as a divergence: "
                              "the window is run again more gently (null: only inverted elements "
-                             "count).", exclusive_minimum=0, nullable=True),
+                             "count). At 0.25 a squeezed wall could be left so thin that the next "
+                             "window inverted it even uncontrolled (the real study).",
+                             exclusive_minimum=0, nullable=True),
     "reuse_response": {"type": "boolean", "default": False,
                        "description": "Keep a window group's probed response for the next group on the "
                                       "same control nodes instead of probing it again at its start."},
@@ -287,7 +289,7 @@ class ControlOptions:
     gamma_relative: float = 0.05
     max_force: float | None = None
     max_deviation: float | None = 0.5
-    min_volume_ratio: float | None = 0.25
+    min_volume_ratio: float | None = 0.35
     response: str = "calibrated"
     step_mode: str = "exact"
     landing_corrections: int = 2
