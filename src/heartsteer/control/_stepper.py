@@ -33,25 +33,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from heartsteer.dynamics import _kernels as K
-from heartsteer.dynamics._sgs import pcg_jacobi
 from heartsteer.dynamics.integrators import BDF2, Integrator, SolverOptions, make_integrator
 from heartsteer.dynamics.model import Control, Model, State
 
 _F = NDArray[np.float64]
 
-_PCG_ARGS = K.pcg.py_func.__code__.co_argcount
-_NO_AX = np.zeros((0, 3))
-
-
 def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work) -> int:
-    """The engine's CG (:func:`heartsteer.dynamics._kernels.pcg`) on a stored matrix.
-
-    ``ztol`` is the engine's per-node preconditioned-residual test (0 disables it);
-    it is dropped for an engine whose kernel has no such test."""
-    if _PCG_ARGS == 14:
-        it, _ = K.pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work)
-    else:
-        it, _ = K.pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, maxiter, work)
+    """The engine's CG (:func:`heartsteer.dynamics._kernels.pcg`) on a stored matrix; returns
+    the iterations. ``ztol`` is its per-node preconditioned-residual test (0 disables it)."""
+    it, _ = K.pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work)
     return int(it)
 
 
@@ -140,15 +130,7 @@ class ResponseStepper:
         if self._has_fixed:
             b[self.model.fixed] = 0.0
             x[self.model.fixed] = 0.0
-        ws, m, integ = self.integ.ws, self.model, self.integ
-        if len(integ._rows):       # the engine's packed springs (sorted): the faster product
-            it, _ = pcg_jacobi(integ._rows, integ._cols, ws.springs, ws.diag, self.free, ws.dinv, b, x,
-                               float(rtol), float(atol), float(ptol) / self.a, opts.max_iterations,
-                               self._work, _NO_AX)
-        else:
-            it = pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free, ws.dinv,
-                     b, x, float(rtol), float(atol), float(ptol) / self.a, opts.max_iterations,
-                     self._work)
+        it, _ = self.integ.solve_jacobi(b, x, float(rtol), float(atol), float(ptol) / self.a, self._work)
         self.response_iterations += int(it)
         self.response_solves += 1
         return int(it)

@@ -371,6 +371,33 @@ def _dot(x, y):
     return acc
 
 
+@njit(inline="always", **_OPTS)
+def spring_block(springs, s, x0, x1, x2):
+    """``S_s x = beta x + alpha (x·n) n`` for spring s packed as ``springs[s] = (beta, alpha, n)``."""
+    be = springs[s, 0]
+    nx = springs[s, 2]
+    ny = springs[s, 3]
+    nz = springs[s, 4]
+    c = springs[s, 1] * (x0 * nx + x1 * ny + x2 * nz)
+    return be * x0 + c * nx, be * x1 + c * ny, be * x2 + c * nz
+
+
+@njit(inline="always", **_OPTS)
+def apply_inverse(dinv, i, x0, x1, x2):
+    """``dinv[i] x``: node i's 3×3 block of the preconditioner (n, 3, 3) times x."""
+    return (dinv[i, 0, 0] * x0 + dinv[i, 0, 1] * x1 + dinv[i, 0, 2] * x2,
+            dinv[i, 1, 0] * x0 + dinv[i, 1, 1] * x1 + dinv[i, 1, 2] * x2,
+            dinv[i, 2, 0] * x0 + dinv[i, 2, 1] * x1 + dinv[i, 2, 2] * x2)
+
+
+@njit(inline="always", **_OPTS)
+def apply_block(block, i, x0, x1, x2):
+    """``D_i x`` for node i's symmetric diagonal block packed as (xx, xy, xz, yy, yz, zz)."""
+    return (block[i, 0] * x0 + block[i, 1] * x1 + block[i, 2] * x2,
+            block[i, 1] * x0 + block[i, 3] * x1 + block[i, 4] * x2,
+            block[i, 2] * x0 + block[i, 4] * x1 + block[i, 5] * x2)
+
+
 @njit(**_OPTS)
 def _update(x, r, p, ap, z, dinv, step):
     """x += step p; r -= step Ap; z = P r. Returns (r·r, r·z, max |z_i|) in one pass."""
@@ -387,9 +414,7 @@ def _update(x, r, p, ap, z, dinv, step):
         r[i, 0] = r0
         r[i, 1] = r1
         r[i, 2] = r2
-        z0 = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
-        z1 = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
-        z2 = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
+        z0, z1, z2 = apply_inverse(dinv, i, r0, r1, r2)
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2

@@ -44,7 +44,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from heartsteer.dynamics._kernels import _cg_start, _free_rows, _new_direction, _rhs_norm, _update
+from heartsteer.dynamics._kernels import (_cg_start, _free_rows, _new_direction, _rhs_norm, _update,
+                                          apply_block, apply_inverse, spring_block)
 
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
@@ -92,15 +93,14 @@ def forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap
         t[i, 1] = t1
         t[i, 2] = t2
         # w = p - D t + (what the earlier nodes sent), then u = D⁻¹ w
-        w0 = p0 - (block[i, 0] * t0 + block[i, 1] * t1 + block[i, 2] * t2) + acc[i, 0]
-        w1 = p1 - (block[i, 1] * t0 + block[i, 3] * t1 + block[i, 4] * t2) + acc[i, 1]
-        w2 = p2 - (block[i, 2] * t0 + block[i, 4] * t1 + block[i, 5] * t2) + acc[i, 2]
+        d0, d1, d2 = apply_block(block, i, t0, t1, t2)
+        w0 = p0 - d0 + acc[i, 0]
+        w1 = p1 - d1 + acc[i, 1]
+        w2 = p2 - d2 + acc[i, 2]
         acc[i, 0] = 0.0
         acc[i, 1] = 0.0
         acc[i, 2] = 0.0
-        u0 = dinv[i, 0, 0] * w0 + dinv[i, 0, 1] * w1 + dinv[i, 0, 2] * w2
-        u1 = dinv[i, 1, 0] * w0 + dinv[i, 1, 1] * w1 + dinv[i, 1, 2] * w2
-        u2 = dinv[i, 2, 0] * w0 + dinv[i, 2, 1] * w1 + dinv[i, 2, 2] * w2
+        u0, u1, u2 = apply_inverse(dinv, i, w0, w1, w2)
         a0 = t0 + u0
         a1 = t1 + u1
         a2 = t2 + u2
@@ -112,14 +112,10 @@ def forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap
         for ss in range(ptr[i], ptr[i + 1]):
             s = np.uint64(ss)
             j = np.uint64(cols[s])
-            be = springs[s, 0]
-            nx = springs[s, 2]
-            ny = springs[s, 3]
-            nz = springs[s, 4]
-            c = springs[s, 1] * (u0 * nx + u1 * ny + u2 * nz)
-            acc[j, 0] += be * u0 + c * nx
-            acc[j, 1] += be * u1 + c * ny
-            acc[j, 2] += be * u2 + c * nz
+            k0, k1, k2 = spring_block(springs, s, u0, u1, u2)
+            acc[j, 0] += k0
+            acc[j, 1] += k1
+            acc[j, 2] += k2
     return pap
 
 
@@ -145,9 +141,7 @@ def backward_sweep(ptr, cols, springs, block, dinv, step, x, t, rhat, ap, z, tz)
         rhat[i, 0] = h0
         rhat[i, 1] = h1
         rhat[i, 2] = h2
-        z0 = block[i, 0] * h0 + block[i, 1] * h1 + block[i, 2] * h2
-        z1 = block[i, 1] * h0 + block[i, 3] * h1 + block[i, 4] * h2
-        z2 = block[i, 2] * h0 + block[i, 4] * h1 + block[i, 5] * h2
+        z0, z1, z2 = apply_block(block, i, h0, h1, h2)
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2
@@ -163,17 +157,11 @@ def backward_sweep(ptr, cols, springs, block, dinv, step, x, t, rhat, ap, z, tz)
             e0 = tz[j, 0]
             e1 = tz[j, 1]
             e2 = tz[j, 2]
-            be = springs[s, 0]
-            nx = springs[s, 2]
-            ny = springs[s, 3]
-            nz = springs[s, 4]
-            c = springs[s, 1] * (e0 * nx + e1 * ny + e2 * nz)
-            w0 += be * e0 + c * nx
-            w1 += be * e1 + c * ny
-            w2 += be * e2 + c * nz
-        y0 = dinv[i, 0, 0] * w0 + dinv[i, 0, 1] * w1 + dinv[i, 0, 2] * w2
-        y1 = dinv[i, 1, 0] * w0 + dinv[i, 1, 1] * w1 + dinv[i, 1, 2] * w2
-        y2 = dinv[i, 2, 0] * w0 + dinv[i, 2, 1] * w1 + dinv[i, 2, 2] * w2
+            k0, k1, k2 = spring_block(springs, s, e0, e1, e2)
+            w0 += k0
+            w1 += k1
+            w2 += k2
+        y0, y1, y2 = apply_inverse(dinv, i, w0, w1, w2)
         tz[i, 0] = y0
         tz[i, 1] = y1
         tz[i, 2] = y2
@@ -246,14 +234,7 @@ def residual_forward(b, xf, diag, ptr, cols, springs, free, dinv, acc_r, acc_u, 
             ex = x0 - xf[j, 0]
             ey = x1 - xf[j, 1]
             ez = x2 - xf[j, 2]
-            be = springs[s, 0]
-            nx = springs[s, 2]
-            ny = springs[s, 3]
-            nz = springs[s, 4]
-            c = springs[s, 1] * (ex * nx + ey * ny + ez * nz)
-            tx = be * ex + c * nx
-            ty = be * ey + c * ny
-            tz = be * ez + c * nz
+            tx, ty, tz = spring_block(springs, s, ex, ey, ez)
             a0 += tx
             a1 += ty
             a2 += tz
@@ -282,23 +263,17 @@ def residual_forward(b, xf, diag, ptr, cols, springs, free, dinv, acc_r, acc_u, 
         acc_u[i, 0] = 0.0
         acc_u[i, 1] = 0.0
         acc_u[i, 2] = 0.0
-        u0 = dinv[i, 0, 0] * w0 + dinv[i, 0, 1] * w1 + dinv[i, 0, 2] * w2
-        u1 = dinv[i, 1, 0] * w0 + dinv[i, 1, 1] * w1 + dinv[i, 1, 2] * w2
-        u2 = dinv[i, 2, 0] * w0 + dinv[i, 2, 1] * w1 + dinv[i, 2, 2] * w2
+        u0, u1, u2 = apply_inverse(dinv, i, w0, w1, w2)
         rhat[i, 0] = u0
         rhat[i, 1] = u1
         rhat[i, 2] = u2
         for ss in range(ptr[i], ptr[i + 1]):
             s = np.uint64(ss)
             j = np.uint64(cols[s])
-            be = springs[s, 0]
-            nx = springs[s, 2]
-            ny = springs[s, 3]
-            nz = springs[s, 4]
-            c = springs[s, 1] * (u0 * nx + u1 * ny + u2 * nz)
-            acc_u[j, 0] += be * u0 + c * nx
-            acc_u[j, 1] += be * u1 + c * ny
-            acc_u[j, 2] += be * u2 + c * nz
+            k0, k1, k2 = spring_block(springs, s, u0, u1, u2)
+            acc_u[j, 0] += k0
+            acc_u[j, 1] += k1
+            acc_u[j, 2] += k2
     return rr
 
 
@@ -407,14 +382,7 @@ def matvec_rows(x, diag, ptr, cols, springs, free, y):
             ex = x0 - x[j, 0]
             ey = x1 - x[j, 1]
             ez = x2 - x[j, 2]
-            be = springs[s, 0]
-            nx = springs[s, 2]
-            ny = springs[s, 3]
-            nz = springs[s, 4]
-            c = springs[s, 1] * (ex * nx + ey * ny + ez * nz)
-            tx = be * ex + c * nx
-            ty = be * ey + c * ny
-            tz = be * ez + c * nz
+            tx, ty, tz = spring_block(springs, s, ex, ey, ez)
             a0 += tx
             a1 += ty
             a2 += tz

@@ -228,6 +228,18 @@ class Integrator:
              control: Control | None = None) -> None:
         raise NotImplementedError
 
+    def solve_jacobi(self, b, x, rtol: float, atol: float, ztol: float, work,
+                     ax=_NO_CONTROL) -> tuple[int, float]:
+        """Block-Jacobi CG for ``A x = b`` with the last step's matrix (x: warm start in, solution
+        out): on the packed springs when they are sorted, else on the spring list.
+        ``ax`` is the springs' part of A x at the warm start, if known (see ``_sgs.pcg_jacobi``)."""
+        ws, m = self.ws, self.model
+        if len(self._rows):
+            return _sgs.pcg_jacobi(self._rows, self._cols, ws.springs, ws.diag, self.free, ws.dinv,
+                                   b, x, rtol, atol, ztol, self.options.max_iterations, work, ax)
+        return K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free, ws.dinv,
+                     b, x, rtol, atol, ztol, self.options.max_iterations, work)
+
 
 class BDF2(Integrator):
     """Implicit BDF2 (backward Euler for the first step), see the module docstring."""
@@ -311,14 +323,9 @@ class BDF2(Integrator):
             it, res = _sgs.pcg_sgs(self._rows, self._cols, ws.springs, ws.diag, ws.block,
                                    ws.dinv, self.free, ws.rhs, ws.dv, opts.rtol, opts.atol,
                                    opts.position_tol / a, opts.max_iterations, ws.sgs_work)
-        elif len(self._rows):
-            it, res = _sgs.pcg_jacobi(self._rows, self._cols, ws.springs, ws.diag, self.free,
-                                      ws.dinv, ws.rhs, ws.dv, opts.rtol, opts.atol,
-                                      opts.position_tol / a, opts.max_iterations, ws.work, ws.ax)
         else:
-            it, res = K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free,
-                            ws.dinv, ws.rhs, ws.dv, opts.rtol, opts.atol, opts.position_tol / a,
-                            opts.max_iterations, ws.work)
+            it, res = self.solve_jacobi(ws.rhs, ws.dv, opts.rtol, opts.atol, opts.position_tol / a,
+                                        ws.work, ws.ax)
         self.last_iterations, self.last_residual = int(it), float(res)
         self.last_preconditioner = self.preconditioner
         if available >= 1:
