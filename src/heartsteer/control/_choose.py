@@ -55,13 +55,14 @@ def _unit_perpendicular(r0, r1, r2, n0, n1, n2, plane):
 def choose(k, active, node, q, qh, ginv, target, proj, plane, normal, rpar, ell, eff, static,
            window_mode, path_mode, L_window, delta, s_rem, pilot_end, pilot_k, loop_guard, L_cap,
            start, n_steps, seek_ramp, t0, theta_max, factor, turn0, base, beta, weight,
-           gamma, gamma_relative, chosen, du_out):
+           gamma, gamma_relative, length_ramp, chosen, du_out):
     """Chosen candidate of each active path at local step ``k``.
 
     Per path p (arrays of length P, indexed by ``active``): ``rpar``, ``ell``, ``eff`` and
     ``s_rem`` are this step's in-plane pilot step, its length, the step profile and the
     remaining pilot path; ``pilot_k`` the pilot's position now. ``factor`` is empty when
-    the seek range has no turn limit; ``gamma`` NaN for the relative γ. Per active path a:
+    the seek range has no turn limit; ``gamma`` NaN for the relative γ; ``length_ramp``
+    the fraction of a window over which L eases in from 1 (0: at once). Per active path a:
     ``qh[a]`` is the uncontrolled next position and ``ginv[a]`` the inverse of the node's
     own response block. Writes ``chosen[p]`` (q_θ) and ``du_out[a]`` (q_θ - q̂).
     """
@@ -93,6 +94,10 @@ def choose(k, active, node, q, qh, ginv, target, proj, plane, normal, rpar, ell,
             if not den > 0.0:
                 den = np.inf
             L = min(max(delta[p] * dist / den, 0.0), L_cap[p])
+        if length_ramp > 0.0:
+            # L eases in from 1 (the pilot's own step): the node leaves its pilot motion
+            # without a jolt, as the seek angle eases in from start_deg
+            L = 1.0 + (L - 1.0) * min(1.0, (k - start[p] + 1) / (length_ramp * n_steps[p]))
         R_len = L * eff[p]
         inv_dist = 1.0 / dist if dist > 0.0 else 1.0
         n0, n1, n2 = normal[p, 0], normal[p, 1], normal[p, 2]

@@ -433,7 +433,7 @@ class LocallyOptimal:
             o.seek_ramp, np.deg2rad(o.seek_start_deg), self.theta_max,
             self.factor if self.factor is not None else _EMPTY, self.turn0, self._base, o.beta,
             g.weight, np.nan if o.gamma is None else float(o.gamma), o.gamma_relative,
-            self.chosen, du)
+            o.length_ramp, self.chosen, du)
         return du
 
     def clamp(self, active: NDArray[np.int64], f: _F, G: _F) -> _F:

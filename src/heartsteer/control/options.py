@@ -66,6 +66,11 @@ _LENGTH = {
     "loop_guard": _num(0.5, "The pilot displacement in L's denominator is at least this "
                        "fraction of the pilot's (remaining) path length (a pilot that loops "
                        "back would otherwise give a huge L).", exclusive_minimum=0, maximum=1),
+    "ramp": _num(0.05, "Fraction of a window over which L eases in linearly from 1 (the "
+                 "pilot's own step) to its formula, as the seek angle eases in from start_deg: "
+                 "the node leaves its pilot motion without a jolt (a step change of L is an "
+                 "impulse, most of the effort of a drag along the pilot's path). 0: at once.",
+                 minimum=0, maximum=1),
     "static_guard": _num(0.05, "If the pilot's path over the window is shorter than this fraction "
                          "of the drag distance (it barely moves), its step profile is replaced "
                          "by a uniform one; each step is also at least this fraction of the "
@@ -279,6 +284,7 @@ class ControlOptions:
     loop_guard: float = 0.5
     max_growth: float = 4.0
     static_guard: float = 0.05
+    length_ramp: float = 0.05
     candidates: int = 16
     seek_start_deg: float = 0.0
     seek_max_deg: float = 180.0
@@ -346,6 +352,7 @@ _PATHS = {
     "image_window": ("window", "image_window"),
     "delta": ("length_ratio", "delta"), "length_mode": ("length_ratio", "mode"),
     "loop_guard": ("length_ratio", "loop_guard"), "max_growth": ("length_ratio", "max_growth"), "static_guard": ("length_ratio", "static_guard"),
+    "length_ramp": ("length_ratio", "ramp"),
     "candidates": ("seek_angle", "candidates"), "seek_start_deg": ("seek_angle", "start_deg"),
     "seek_max_deg": ("seek_angle", "max_deg"), "seek_ramp": ("seek_angle", "ramp"),
     "seek_max_factor": ("seek_angle", "max_factor"),

@@ -57,6 +57,8 @@ def reference_choose(self, k, active, q, qh, Ginv):
         L = self.L_window[active]
     else:
         L = np.clip(self.delta[active] * dist / self._denominator(k, active), 0.0, self.L_cap[active])
+    if o.length_ramp > 0:
+        L = 1.0 + (L - 1.0) * np.minimum(1.0, (k - g.start[active] + 1) / (o.length_ramp * self.N[active]))
     R_len = L * eff
     e_hat = e / np.where(dist > 0, dist, 1.0)[:, None]
     normal = g.normal[active]
@@ -138,7 +140,8 @@ def _checked_runs(monkeypatch):
     return calls
 
 
-@pytest.mark.parametrize("section", [{}, {"length_ratio": {"mode": "window"}},
+@pytest.mark.parametrize("section", [{}, {"length_ratio": {"mode": "window", "ramp": 0.3}},
+                                     {"length_ratio": {"ramp": 0.0}},
                                      {"length_ratio": {"mode": "path"}, "gamma": 1e-3},
                                      {"seek_angle": {"max_factor": None}}])
 def test_search_matches_numpy_on_the_fig3_drags(fig3, monkeypatch, section):
