@@ -15,12 +15,17 @@
 
 Without ``--pilot`` the pilot is simulated here: the heart scene's config (with the
 file's overrides) on the adapted mesh, for one heartbeat period. Should it diverge (a
-fitted shape can buckle in the generic beat), the mesh is made again with 0.9, 0.8, …,
-0.25 and finally none of the nonrigid warp (the similarity-aligned heart) until the
-pilot runs (:func:`heartsteer.registration.first_stable`); ``registration.json`` says which (``warp_fraction``, ``pilot_attempts``) and
+fitted shape can buckle in the generic beat) or squeeze a tetrahedron below
+``register.pilot_min_volume_ratio`` of its rest volume (if set), the nonrigid warp is
+first halved around the node where it failed (``register.local_backoffs`` times, 0 by
+default), then the whole warp is scaled by 0.9, 0.8,
+…, 0.25 and finally 0 (the similarity-aligned heart) until the pilot runs
+(:func:`heartsteer.registration.first_stable`); ``registration.json`` says how
+(``warp_fraction``: the global fraction, ``warp_weights``: the per-node fractions'
+smallest and mean value and how many nodes were backed off, ``pilot_attempts``) and
 ``ed_contour_distance_mm`` measures the mesh written. With ``--pilot``, the pilot must
 have been simulated on this adapted mesh (same nodes and rest positions: ``mesh_ed.vtu``
-of a run without ``--pilot``, whichever warp fraction that run settled on).
+of a run without ``--pilot``, whatever warp that run settled on).
 The config file's ``register:`` section sets the options of
 :data:`heartsteer.registration.REGISTER_SCHEMA`.
 """
@@ -62,35 +67,37 @@ def _register_section(path: Path | None) -> dict:
 
 
 def _pilot_from_file(path: Path, fit, config: dict):
-    """(adapted mesh, warp fraction, pilot sampler, period) of a pilot simulated on one of the
+    """(adapted mesh, per-node warp weights, pilot sampler, period) of a pilot simulated on one of the
     meshes this fit makes (the full warp, or one :func:`first_stable` backed off to)."""
     import numpy as np
 
     from heartsteer.errors import InputError
     from heartsteer.io import hdf5
-    from heartsteer.registration import WARP_FRACTIONS, PilotSampler
+    from heartsteer.registration import PilotSampler
 
     traj = hdf5.read(path)
     rest = np.asarray(traj.mesh["points"], float)
     if rest.shape != fit.mesh.points.shape:
         raise InputError(f"{path}: the pilot has {len(rest)} nodes but the adapted mesh has {fit.mesh.n_nodes}")
-    best = None
-    for fraction in WARP_FRACTIONS:
-        candidate = fit.with_warp_fraction(fraction)
-        off = float(np.abs(rest - candidate.points).max())
-        if best is None or off < best[0]:
-            best = (off, fraction, candidate)
-    off, fraction, candidate = best
+    weights, _ = fit.warp_of(rest)
+    candidate = fit.with_warp(weights)
+    off = float(np.abs(rest - candidate.points).max())
     if off > 1e-3:
         raise InputError(f"{path}: the pilot was not simulated on this adapted mesh (rest positions differ by "
                          f"up to {off:.3g} mm); simulate it on mesh_ed.vtu or leave --pilot out")
     period = (traj.config.get("heartbeat") or {}).get("period") or config["heartbeat"]["period"]
-    return candidate, fraction, PilotSampler(traj.time, traj.positions, traj.velocities), float(period)
+    return candidate, weights, PilotSampler(traj.time, traj.positions, traj.velocities), float(period)
 
 
-def _simulate_pilot(mesh, config: dict, quiet: bool):
+def _simulate_pilot(mesh, config: dict, quiet: bool, min_volume_ratio: float | None = None):
+    """The pilot on ``mesh``; raises DivergenceError if it diverges or squeezes a tetrahedron
+    below ``min_volume_ratio`` of its rest volume at any stored sample."""
+    import numpy as np
+
+    from heartsteer.control._adjoint_kernels import min_volume_ratio as smallest_ratio
     from heartsteer.dynamics import simulate
     from heartsteer.dynamics.simulate import output_stride
+    from heartsteer.errors import DivergenceError
     from heartsteer.registration import PilotSampler
     from heartsteer.scenes import build_scene
 
@@ -105,12 +112,23 @@ def _simulate_pilot(mesh, config: dict, quiet: bool):
                         progress=progress)
     finally:
         progress.close()
+    cells = np.asarray(mesh.cells)
+    if min_volume_ratio is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells):
+        tets, rest = np.ascontiguousarray(cells, np.int64), np.ascontiguousarray(mesh.points, float)
+        for k in range(len(traj.time)):
+            ratio, worst = smallest_ratio(np.ascontiguousarray(traj.positions[k]), rest, tets)
+            if ratio < min_volume_ratio:
+                raise DivergenceError(f"a tetrahedron squeezed to {ratio:.2f} of its rest volume",
+                                      step=int(round((traj.time[k] - traj.time[0]) / sim["dt"])),
+                                      time=float(traj.time[k]), node=int(tets[worst, 0]))
     return PilotSampler(traj.time, traj.positions, traj.velocities), period
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
     import time
+
+    import numpy as np
 
     from heartsteer.config import load_config
     from heartsteer.errors import InputError
@@ -146,18 +164,19 @@ def run(args: argparse.Namespace) -> int:
             return meshvtu.read(meshvtu.write(tmp / "mesh_ed.vtu", candidate), name="heart")
 
         if args.pilot is not None:
-            candidate, fraction, pilot, period = _pilot_from_file(args.pilot, fit, config)
+            candidate, weights, pilot, period = _pilot_from_file(args.pilot, fit, config)
             mesh, attempts = written(candidate), []
         else:
             def run_pilot(candidate):
                 mesh = written(candidate)
-                return mesh, _simulate_pilot(mesh, config, args.quiet)
+                return mesh, _simulate_pilot(mesh, config, args.quiet, options.pilot_min_volume_ratio)
 
             def warn(failed, exc, following):
-                print(f"heartsteer register: the pilot diverged on the adapted mesh with {failed:g} of the "
-                      f"nonrigid warp ({exc}); trying {following:g}", file=sys.stderr)
+                print(f"heartsteer register: the pilot diverged on the adapted mesh with {failed} "
+                      f"({exc}); trying {following}", file=sys.stderr)
 
-            mesh, (pilot, period), fraction, attempts = first_stable(fit, run_pilot, on_retry=warn)
+            mesh, (pilot, period), weights, attempts = first_stable(fit, run_pilot, on_retry=warn,
+                                                                    local_tries=options.local_backoffs)
         seconds["pilot"] = time.perf_counter() - t1
         final = summarize_distances(compare_frame(mesh.points, contour_surfaces(mesh), contours, options.ed_frame))
         written_quality = tet_quality(generic.points, mesh.points, mesh.cells)
@@ -175,7 +194,9 @@ def run(args: argparse.Namespace) -> int:
             "period_s": period,
             "n_frames": contours.n_frames,
             "mesh": {"nodes": mesh.n_nodes, "tetrahedra": int(len(mesh.cells))},
-            "warp_fraction": fraction,
+            "warp_fraction": float(np.max(weights)),
+            "warp_weights": {"min": float(np.min(weights)), "mean": float(np.mean(weights)),
+                             "nodes_backed_off": int(np.sum(weights < np.max(weights)))},
             "pilot_attempts": attempts,
             "ed_contour_distance_mm": final,
             "mesh_quality": written_quality,

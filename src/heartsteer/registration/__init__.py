@@ -6,7 +6,8 @@
 * :func:`patient_frame` finds the long axis, the RV direction and the base level.
 * :func:`register_mesh` fits a similarity, then a smooth nonrigid warp, to the
   end-diastolic contours (:class:`FitResult` with the adapted :class:`~heartsteer.mesh.Mesh`);
-  :func:`first_stable` backs the warp off until the pilot's beat runs on it.
+  :func:`first_stable` backs the warp off (where the pilot fails, then everywhere) until
+  the pilot's beat runs on it.
 * :func:`cut_surface` / :func:`model_contours` intersect a surface with a slice plane;
   :func:`contour_distance` compares model and image contours in the plane.
 * :func:`simulation_times` maps image frames to simulation time; :func:`image_targets`
@@ -19,7 +20,7 @@ Lengths in mm (patient LPS coordinates), times in s.
 from heartsteer.registration.accuracy import contour_distances_over_time
 from heartsteer.registration.compare import compare_frame, summarize_distances
 from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageContour, contour_set
-from heartsteer.registration.fit import (WARP_FRACTIONS, FitResult, Similarity, first_stable, register_mesh,
+from heartsteer.registration.fit import (LOCAL_RADIUS_MM, WARP_FRACTIONS, FitResult, Similarity, first_stable, register_mesh,
                                          tet_quality, warp_directions)
 from heartsteer.registration.frame import PatientFrame, patient_frame
 from heartsteer.registration.options import REGISTER_SCHEMA, RegisterOptions, register_options
@@ -32,6 +33,7 @@ __all__ = [
     "contour_distances_over_time",
     "CONTOUR_TYPES",
     "WARP_FRACTIONS",
+    "LOCAL_RADIUS_MM",
     "REGISTER_SCHEMA",
     "ContourSet",
     "FitResult",

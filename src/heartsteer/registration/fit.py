@@ -32,9 +32,10 @@ wall normals with its inverse transpose (``F⁻ᵀ n``), both renormalized and t
 made tangent to the wall again; ``F`` at a node is the volume-weighted mean of its
 tetrahedra's.
 
-A healthy rest mesh can still buckle in the generic heartbeat (the real study's blunt
-LV apex does at peak systole, whatever the time step); :func:`first_stable` then backs
-the nonrigid warp off (:meth:`FitResult.with_warp_fraction`) until the pilot runs.
+A healthy rest mesh can still buckle in the generic heartbeat (the real study's LV base
+does in systole, whatever the time step); :func:`first_stable` then backs the nonrigid
+warp off where the pilot failed, then everywhere (:meth:`FitResult.with_warp`), until the
+pilot runs.
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ __all__ = ["WARP_FRACTIONS", "FitResult", "Similarity", "fit_similarity", "fit_n
 
 #: Fractions of the nonrigid warp :func:`first_stable` tries in turn (0: the similarity-aligned heart).
 WARP_FRACTIONS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.25, 0.0)
+#: Radius (mm, on the generic mesh) of :func:`first_stable`'s local back-offs of the warp.
+LOCAL_RADIUS_MM = 25.0
 
 _F = NDArray[np.float64]
 
@@ -135,22 +138,43 @@ class FitResult:
                 "residuals": self.residuals, "quality": self.quality, "seconds": self.seconds,
                 "iterations": self.iterations}
 
-    def with_warp_fraction(self, fraction: float) -> Mesh:
-        """The adapted mesh with only ``fraction`` (0 … 1) of the nonrigid displacement:
-        ``similarity + fraction · (fitted - similarity)``, directions carried by its warp.
+    def with_warp(self, weights) -> Mesh:
+        """The adapted mesh with only ``weights`` (0 … 1, one number or one per node) of the
+        nonrigid displacement: ``similarity + w · (fitted - similarity)``, fibres and wall
+        normals carried by that warp.
 
-        A milder fit for when the fitted shape does not survive the pilot's beat.
+        A milder fit, everywhere or around one region, for when the fitted shape does not
+        survive the pilot's beat.
         """
         if self.generic is None:
-            raise InputError("with_warp_fraction needs the generic mesh of the fit")
-        if not 0.0 <= fraction <= 1.0:
-            raise InputError(f"warp fraction must be in [0, 1], got {fraction}")
-        if fraction == 1.0:
+            raise InputError("with_warp needs the generic mesh of the fit")
+        w = np.asarray(weights, float)
+        if w.ndim not in (0, 1) or (w.ndim == 1 and len(w) != self.mesh.n_nodes):
+            raise InputError(f"warp weights must be one number or one per node ({self.mesh.n_nodes})")
+        if not np.all((w >= 0.0) & (w <= 1.0)):
+            raise InputError("warp fractions must be in [0, 1]")
+        if np.all(w == 1.0):
             return self.mesh
         X_sim = self.similarity.apply(self.generic.points)
-        X = X_sim + fraction * (self.mesh.points - X_sim)
+        X = X_sim + (w[:, None] if w.ndim else w) * (self.mesh.points - X_sim)
         fibres, normal = warp_directions(self.generic, X)
         return replace(self.mesh, points=X, fibres=fibres, transmural=normal)
+
+    def with_warp_fraction(self, fraction: float) -> Mesh:
+        """:meth:`with_warp` with one fraction for every node."""
+        return self.with_warp(float(fraction))
+
+    def warp_of(self, points: _F) -> tuple[_F, float]:
+        """The per-node warp weights of a mesh this fit made (:meth:`with_warp`) from its
+        node positions, and the largest distance (mm) by which ``points`` miss the mesh
+        those weights make: least squares along each node's nonrigid displacement."""
+        X_sim = self.similarity.apply(self.generic.points)
+        U = self.mesh.points - X_sim
+        uu = np.einsum("ij,ij->i", U, U)
+        w = np.where(uu > 1e-18, np.einsum("ij,ij->i", points - X_sim, U) / np.maximum(uu, 1e-300), 1.0)
+        w = np.clip(w, 0.0, 1.0)
+        off = float(np.abs(X_sim + w[:, None] * U - points).max())
+        return w, off
 
 
 # --------------------------------------------------------------------------- helpers
@@ -597,26 +621,34 @@ def register_mesh(mesh: Mesh, contours: ContourSet, options: RegisterOptions | N
                                  "initial_scale": sim_info["scale0"]})
 
 
-def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WARP_FRACTIONS, on_retry=None):
-    """The adapted mesh with the largest fraction of the nonrigid warp whose pilot runs.
+def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WARP_FRACTIONS,
+                 local_tries: int = 0, local_radius_mm: float = LOCAL_RADIUS_MM, on_retry=None):
+    """The adapted mesh with the most of the nonrigid warp whose pilot runs.
 
-    A fitted shape can buckle in the generic heartbeat (the real study's blunt LV apex
-    does, at peak systole, whatever the step): the pilot then diverges. This tries
-    ``fit.with_warp_fraction(f)`` for ``f`` in ``fractions`` until ``run_pilot(mesh)``
-    returns without :class:`~heartsteer.errors.DivergenceError`.
+    A fitted shape can buckle in the generic heartbeat: the pilot then diverges at some
+    node (the real study's LV base inverts in systole, whatever the step). Usually one
+    region fails, so with ``local_tries`` > 0 the warp is first halved there only: in a
+    cosine bump of radius ``local_radius_mm`` (on the generic mesh) around the node the
+    DivergenceError names, and the pilot is run again, at most ``local_tries`` times.
+    Then (or at once) the weights are scaled by each of ``fractions`` in turn (the whole
+    warp backed off).
 
     Parameters
     ----------
     fit : FitResult
     run_pilot : callable
         ``run_pilot(mesh) -> (mesh_used, pilot)``; raises DivergenceError when the run blows up.
+    local_tries : int
+        Local back-offs before the global ones (0: global only).
     on_retry : callable, optional
-        ``on_retry(fraction_failed, error, next_fraction)``, e.g. to warn.
+        ``on_retry(description, error, next_description)``, e.g. to warn.
 
     Returns
     -------
-    mesh_used, pilot, fraction, attempts
-        ``attempts`` lists ``{"warp_fraction", "error"}`` of the failed tries.
+    mesh_used, pilot, weights, attempts
+        ``weights`` (n,) is each node's fraction of the warp in ``mesh_used``;
+        ``attempts`` lists ``{"warp_fraction", "backed_off_at", "error"}`` of the failed
+        tries (the global fraction, the nodes around which the warp was halved so far).
 
     Raises
     ------
@@ -625,16 +657,36 @@ def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WA
     """
     from heartsteer.errors import DivergenceError
 
+    n = fit.mesh.n_nodes
+    rest = fit.generic.points if fit.generic is not None else fit.mesh.points
+    local = np.ones(n)
+    centres: list[int] = []
+    plan = [1.0] * (local_tries + 1) + [f for f in fractions if f < 1.0]
     attempts = []
-    for k, fraction in enumerate(fractions):
+    k = 0
+    while k < len(plan):
+        fraction = plan[k]
+        weights = local * fraction
         try:
-            mesh, pilot = run_pilot(fit.with_warp_fraction(fraction))
-            return mesh, pilot, fraction, attempts
+            mesh, pilot = run_pilot(fit.with_warp(weights))
+            return mesh, pilot, weights, attempts
         except DivergenceError as exc:
-            attempts.append({"warp_fraction": fraction, "error": str(exc)})
-            if k + 1 == len(fractions):
-                raise InputError(f"the pilot diverged on every adapted mesh tried (warp fractions "
-                                 f"{', '.join(f'{f:g}' for f in fractions)}): {exc}") from None
+            attempts.append({"warp_fraction": fraction, "backed_off_at": list(centres), "error": str(exc)})
+            here = f"{fraction:g} of the warp" + (f", halved around nodes {centres}" if centres else "")
+            node = int(exc.node)
+            local_step = k < local_tries and 0 <= node < n
+            if local_step:
+                d = np.linalg.norm(rest - rest[node], axis=1)
+                local *= 1.0 - 0.5 * np.where(d < local_radius_mm, 0.5 * (1.0 + np.cos(np.pi * d / local_radius_mm)), 0.0)
+                centres.append(node)
+                k += 1
+            else:
+                k = max(k + 1, local_tries + 1)      # on to the global fractions
+            if k >= len(plan):
+                tried = ", ".join(f"{f:g}" for f in [1.0] + [f for f in fractions if f < 1.0])
+                raise InputError(f"the pilot diverged on every adapted mesh tried (warp fractions {tried}"
+                                 f"{', after local back-offs' if centres else ''}): {exc}") from None
             if on_retry is not None:
-                on_retry(fraction, exc, fractions[k + 1])
-    raise InputError("first_stable: no warp fraction to try")
+                following = (f"{plan[k]:g} of the warp" + (f", halved around nodes {centres}" if centres else ""))
+                on_retry(here, exc, following)
+    raise InputError("first_stable: no warp fraction to try")  # pragma: no cover (plan is never empty)

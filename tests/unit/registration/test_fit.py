@@ -120,8 +120,46 @@ def test_backing_off_the_warp():
             raise DivergenceError("inverted element", step=3, time=0.2, node=16)
         return mesh, "pilot"
 
-    mesh, pilot, fraction, attempts = first_stable(fit, run_pilot)
-    assert fraction == 0.6 and pilot == "pilot" and tried == [1.0, 0.9, 0.8, 0.7, 0.6]
+    # Without local back-offs (the default): the global fractions in turn.
+    mesh, pilot, weights, attempts = first_stable(fit, run_pilot)
+    assert np.all(weights == 0.6) and pilot == "pilot" and tried == [1.0, 0.9, 0.8, 0.7, 0.6]
     assert [a["warp_fraction"] for a in attempts] == [1.0, 0.9, 0.8, 0.7]
     with pytest.raises(InputError, match="diverged on every adapted mesh"):
-        first_stable(fit, run_pilot, fractions=(1.0, 0.9))
+        first_stable(fit, run_pilot, fractions=(1.0, 0.9), local_tries=0)
+    # Local back-offs do not cure a global failure: after them, the global fractions too.
+    tried.clear()
+    mesh, pilot, weights, attempts = first_stable(fit, run_pilot, local_tries=2)
+    assert len(attempts) == 3 + 4 - 1 and attempts[2]["backed_off_at"] == [16, 16]
+    assert weights.max() <= 0.65 and weights.min() < weights.max()
+
+
+def test_backing_off_the_warp_where_the_pilot_fails():
+    """A beat that fails at one node while the warp there is over 0.3: the warp is halved
+    around that node (twice), and kept whole farther than the back-off radius."""
+    from heartsteer.errors import DivergenceError
+    from heartsteer.registration import LOCAL_RADIUS_MM, first_stable
+
+    fit = fitted("phantom01")
+    rest = generic_mesh().points
+    X_sim = fit.similarity.apply(rest)
+    U = fit.mesh.points - X_sim
+    node = int(np.argmax(np.linalg.norm(U, axis=1)))
+    tried = []
+
+    def run_pilot(mesh):
+        w = float(np.dot(mesh.points[node] - X_sim[node], U[node]) / np.dot(U[node], U[node]))
+        tried.append(round(w, 6))
+        if w > 0.3:
+            raise DivergenceError("inverted element", step=3, time=0.2, node=node)
+        return mesh, "pilot"
+
+    mesh, pilot, weights, attempts = first_stable(fit, run_pilot, local_tries=6)
+    assert tried == [1.0, 0.5, 0.25] and [a["backed_off_at"] for a in attempts] == [[], [node]]
+    assert weights[node] == pytest.approx(0.25)
+    d = np.linalg.norm(rest - rest[node], axis=1)
+    assert np.all(weights[d >= LOCAL_RADIUS_MM] == 1.0) and np.all(weights[d < LOCAL_RADIUS_MM] < 1.0)
+    assert np.all(np.diff(weights[np.argsort(d)][d[np.argsort(d)] < LOCAL_RADIUS_MM]) >= -1e-12)   # grows outward
+    np.testing.assert_allclose(mesh.points, X_sim + weights[:, None] * U)
+    w_back, off = fit.warp_of(mesh.points)                    # what `register --pilot` recovers
+    assert off < 1e-9
+    np.testing.assert_allclose(w_back[np.linalg.norm(U, axis=1) > 1e-6], weights[np.linalg.norm(U, axis=1) > 1e-6])

@@ -176,3 +176,21 @@ def test_register_unknown_config_key_exits_2(tmp_path, capsys):
     rc = main(["register", "--contours", str(truth_folder("phantom01")), "--config", str(config),
                "--out", str(tmp_path / "out")])
     assert rc == 2 and "register.bnad: unknown key" in capsys.readouterr().err
+
+
+def test_a_pilot_that_squeezes_the_wall_backs_the_warp_off(tmp_path, capsys):
+    """register.pilot_min_volume_ratio: a pilot that flattens a tetrahedron below it counts as
+    failed like a divergence; with local_backoffs the warp is first halved where it failed,
+    then everywhere, and with a bound no beat can keep, every mesh fails: exit 2 naming it."""
+    folder = truth_folder("phantom01")
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    config = tmp_path / "config.yaml"
+    config.write_text(QUICK + "register:\n  band: 0.4\n  pilot_min_volume_ratio: 0.999\n  local_backoffs: 1\n")
+    rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(tmp_path / "out"),
+               "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "diverged on every adapted mesh" in err and "after local back-offs" in err
+    assert "of its rest volume" in err and "halved around nodes" in err
+    assert not (tmp_path / "out").exists()
