@@ -37,6 +37,7 @@ from heartsteer.config import load_config, read_yaml  # noqa: E402
 from heartsteer.control import PilotMotion, control_options, image_targets, resolve_edits, run_control  # noqa: E402
 from heartsteer.control.metrics import pattern_metrics  # noqa: E402
 from heartsteer.dynamics import State, make_integrator, simulate  # noqa: E402
+from heartsteer.dynamics.simulate import output_stride  # noqa: E402
 from heartsteer.errors import DivergenceError  # noqa: E402
 from heartsteer.io import edits as edits_io  # noqa: E402
 from heartsteer.scenes import build_scene  # noqa: E402
@@ -113,7 +114,9 @@ def heart_300(duration: float, step_mode: str, amplitude: float = 0.5, seed: int
     config = load_config(scene="heart", overrides={"simulation": {"duration": duration}})
     scene = build_scene(config)
     model = scene.model
-    traj = simulate(model, dt=1e-3, duration=duration, solver=scene.solver)
+    # The pilot stored as `heartsteer run` stores it: every output_dt (10 ms), not every step.
+    every = output_stride(1e-3, config["simulation"].get("output_dt"))
+    traj = simulate(model, dt=1e-3, duration=duration, solver=scene.solver, output_every=every)
     pilot = PilotMotion.from_trajectory(traj)
     P, lab = model.rest_points, model.node_labels
     rng = np.random.default_rng(seed)
@@ -124,7 +127,7 @@ def heart_300(duration: float, step_mode: str, amplitude: float = 0.5, seed: int
     frames = np.linspace(0.08, duration - 0.02, 6)
     rows = {k: [] for k in ("node", "time", "target", "normal", "frame", "slice", "weight")}
     for f, t in enumerate(frames):
-        q = traj.positions[int(round(t / 1e-3)), nodes]
+        q = pilot.at_times(nodes, [t])[0]
         centre = np.array([q[sl == j].mean(axis=0) for j in range(len(zs))])[sl]
         radial = q - centre
         radial[:, 2] = 0.0

@@ -92,7 +92,9 @@ def write_controlled(out: Path, model, run, config: dict, *, t0: float, frame_ti
     extra = {"cg_iterations": run.cg_iterations, "steps": run.steps,
              "control_paths/start": ts.start, "control_paths/end": ts.end,
              "control_paths/normal": ts.normal, "control_paths/radius": ts.radius,
-             "control_paths/source": ts.source}
+             "control_paths/source": ts.source,
+             "control_track/nodes": run.track_nodes, "control_track/steps": run.track_steps,
+             "control_track/positions": run.track_positions}
     if frame_times is not None:
         extra["frames/time"] = np.asarray(frame_times, float)
     attrs = {"control_method": run.method, "control_attempts": np.asarray(run.attempts, np.int64),

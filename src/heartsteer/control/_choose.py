@@ -150,13 +150,20 @@ def choose(k, active, node, q, qh, ginv, target, proj, plane, normal, rpar, ell,
         bw = beta * weight[p]
         best = np.inf
         b0 = b1 = b2 = 0.0
+        # the samples are evenly spaced (base = linspace(-1, 1, K)): their cosines and sines
+        # by rotation from the first, two trigonometric calls per path instead of 2K
+        ct = np.cos(base[0] * theta_i)
+        sn = np.sin(base[0] * theta_i)
+        step = (base[1] - base[0]) * theta_i if n_cand > 2 else 0.0
+        cd = np.cos(step)
+        sd = np.sin(step)
         for j in range(n_cand):
-            if j < n_cand - 1:
-                theta = base[j] * theta_i
-            else:
+            if j == n_cand - 1:
                 theta = min(max(phi, -theta_i), theta_i)
-            ct = np.cos(theta)
-            sn = np.sin(theta)
+                ct = np.cos(theta)
+                sn = np.sin(theta)
+            elif j > 0:
+                ct, sn = ct * cd - sn * sd, sn * cd + ct * sd
             c0 = qi0 + R_len * (ct * r0 + sn * s0) + f0
             c1 = qi1 + R_len * (ct * r1 + sn * s1) + f1
             c2 = qi2 + R_len * (ct * r2 + sn * s2) + f2

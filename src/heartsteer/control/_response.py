@@ -59,8 +59,16 @@ class CoupledResponse:
         Reach of each node's response, mm (geodesic; its spread patch plus the few
         springs over which a step's response decays): the block between two nodes is
         zero unless they are closer than the sum of their reaches.
-    mode : ``"calibrated"`` or ``"mass"``
+    mode : ``"calibrated"``, ``"diagonal"`` or ``"mass"``
         ``mass`` is eq. 16 of the paper: Γ = a²/m_c on the diagonal, no coupling.
+        ``diagonal``: the node's own block only (no coupling between control nodes,
+        no solve per step), tracked at every step from the step's matrix:
+        ``Γ_cc = C_c a² W_cc D_c⁻¹``, with D_c the node's 3×3 diagonal block of A (mass,
+        damping and the springs' stiffness at the node, read from the last step) and
+        C_c the 3×3 correction that makes it equal the probed block at the first
+        probe (the part of the node's motion its spread patch and its neighbours
+        add). It is probed once; on the beating heart with 300 control nodes C_c is
+        within 3-7 % of the identity (the patches are single nodes there).
     """
 
     def __init__(self, model, nodes: NDArray[np.int64], spread, radius: float, mode: str = "calibrated") -> None:
@@ -72,6 +80,9 @@ class CoupledResponse:
         self.matrix: sp.csr_matrix | None = None
         self.a = None
         self._lu = {}
+        self.correction: _F | None = None     # diagonal mode: C (P, 3, 3) and its inverse
+        self._correction_inverse: _F | None = None
+        self.own = np.asarray(spread[self.nodes, np.arange(P)], float).reshape(P) if P else np.zeros(0)
         if mode == "mass" or P == 0:
             self.pairs = (np.arange(P), np.arange(P))
             self.colour = np.zeros(P, np.int64)
@@ -84,6 +95,8 @@ class CoupledResponse:
         same = self.nodes[d.row] == self.nodes[d.col]
         pair_reach = reach[d.row] + reach[d.col]
         near = (d.data <= pair_reach) & ~(same & (d.row != d.col))
+        if mode == "diagonal":
+            near &= d.row == d.col                         # only each node's own block
         self.pairs = (d.row[near], d.col[near])            # (receiver, source)
         # Two sources may share a probe if no node is within reach of both.
         clash = d.data <= pair_reach + 2.0 * float(reach.max())
@@ -97,9 +110,44 @@ class CoupledResponse:
     def n_probes(self) -> int:
         return 0 if self.mode == "mass" else 3 * (int(self.colour.max()) + 1 if self.P else 0)
 
+    @property
+    def needs_probe(self) -> bool:
+        """Whether :meth:`probe` will run CG solves (and so needs a freshly predicted step)."""
+        if self.mode == "diagonal":
+            return self.correction is None and self.P > 0
+        return self.a is None
+
+    @property
+    def uncoupled(self) -> bool:
+        """Whether Γ is block-diagonal (no solve couples the nodes)."""
+        return self.mode in ("mass", "diagonal")
+
+    def invalidate(self) -> None:
+        """Forget the probed values (the next :meth:`probe` measures them again)."""
+        self.a = None
+        self.correction = self._correction_inverse = None
+
+    def _node_model(self, stepper, a: float) -> tuple[_F, _F]:
+        """``a² W_cc D_c⁻¹`` and its inverse from the workspace's last matrix, (P, 3, 3) each."""
+        ws = stepper.integ.ws
+        d = ws.block[self.nodes]                             # packed symmetric (xx, xy, xz, yy, yz, zz)
+        D = d[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(self.P, 3, 3)
+        scale = a * a * self.own
+        inverse = D / np.where(scale > 0, scale, np.inf)[:, None, None]
+        return ws.dinv[self.nodes] * scale[:, None, None], inverse
+
+    def track(self, stepper, a: float) -> None:
+        """Diagonal mode: Γ's blocks from the workspace's last matrix with the probed
+        correction (no solve)."""
+        base, base_inv = self._node_model(stepper, a)
+        self.blocks = np.einsum("pij,pjk->pik", self.correction, base)
+        self.diag_inverse = np.einsum("pij,pjk->pik", base_inv, self._correction_inverse)
+        self.a = a
+
     def probe(self, stepper, *, rtol: float = 1e-3) -> None:
         """Measure Γ on the stepper's last predicted step (3 solves per colour)."""
-        P, a = self.P, stepper.a
+        P = self.P
+        a = stepper.a
         self.a = a
         self._lu = {}
         if self.mode == "mass":
@@ -128,12 +176,17 @@ class CoupledResponse:
         self.blocks = np.zeros((P, 3, 3))
         self.blocks[recv[diag]] = vals[diag]
         self.diag_inverse = np.linalg.inv(self.blocks)
+        if self.mode == "diagonal":
+            base, base_inv = self._node_model(stepper, a)
+            self.correction = np.einsum("pij,pjk->pik", self.blocks, base_inv)
+            self._correction_inverse = np.linalg.inv(self.correction)
 
     def rescale(self, a: float) -> None:
         """Scale Γ by (a / a_probe)² when the step's ``a`` changes (first step to BDF2)."""
         if self.a is not None and a != self.a:
             s = (a / self.a) ** 2
-            self.matrix = self.matrix * s
+            if self.matrix is not None:
+                self.matrix = self.matrix * s
             self.blocks = self.blocks * s
             self.diag_inverse = self.diag_inverse / s
             self.a = a
@@ -153,13 +206,13 @@ class CoupledResponse:
 
     def solve(self, active: NDArray[np.int64], d: _F) -> _F:
         """Forces (A, 3) on the active paths that move them by ``d`` (A, 3) together."""
-        if self.mode == "mass" or len(active) == 1:
+        if self.uncoupled or len(active) == 1:
             return np.einsum("pij,pj->pi", self.diag_inverse[active], d)
         lu = self._restricted(active)[1]
         return lu.solve(np.ascontiguousarray(d, float).ravel()).reshape(-1, 3)
 
     def apply(self, active: NDArray[np.int64], f: _F) -> _F:
         """Γ_AA f: the predicted displacements of the active nodes for forces ``f``."""
-        if self.mode == "mass" or len(active) == 1:
+        if self.uncoupled or len(active) == 1:
             return np.einsum("pij,pj->pi", self.blocks[active], f)
         return (self._restricted(active)[0] @ np.ascontiguousarray(f, float).ravel()).reshape(-1, 3)

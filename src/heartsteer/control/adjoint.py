@@ -288,7 +288,7 @@ def run_adjoint_group(stepper, model: Model, group, options: ControlOptions, sta
     for k in range(group.n_steps):
         st = states[k + 1]
         active = bool(np.any(problem.mask[k]))
-        records.add(k0 + k + 1, st, U[k] if active else np.zeros_like(U[k]))
+        records.add(k0 + k + 1, st, U[k] if active else None, controlled=True)
         if active:
             effort.add(U[k], h)
         iterations.append(st.cg_iterations)

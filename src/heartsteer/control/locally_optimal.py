@@ -90,11 +90,11 @@ class ControlledRun:
     ----------
     time : ndarray of shape (T,), s
     steps : ndarray of shape (T,), int64
-        Step index of each sample (every controlled step is stored).
+        Step index of each sample: the output samples, plus every step of every
+        controlled window when ``control.store`` is ``every_step``.
     positions, velocities : ndarray of shape (T, n, 3), mm, mm/s
     forces : ndarray of shape (T, n, 3), µN
-        The control force applied over the step that ends at each sample; steps
-        that are not stored had no control force.
+        The control force applied over the step that ends at each sample.
     targets : TargetSet
         The paths, with their (possibly merged) window starts.
     reached : ndarray of shape (P,), bool
@@ -117,6 +117,12 @@ class ControlledRun:
         CG iterations of the response solves (probes, responses, corrections), summed.
     info : dict
         Method-specific figures (e.g. the adjoint's iterations).
+    track_nodes : ndarray of shape (U,), int64
+        The control nodes (sorted, unique).
+    track_steps : ndarray of shape (S,), int64
+        Every step 0..n_steps.
+    track_positions : ndarray of shape (S, U, 3), mm
+        The control nodes' positions at every step (for the pattern metrics).
     """
 
     time: _F
@@ -137,6 +143,11 @@ class ControlledRun:
     cg_iterations: NDArray[np.int32] = field(default_factory=lambda: np.zeros(0, np.int32))
     response_iterations: int = 0
     info: dict = field(default_factory=dict)
+    track_nodes: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    track_steps: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    track_positions: _F = field(default_factory=lambda: np.zeros((0, 0, 3)))
+    #: (step, spread or None, forces) of every step that had a control force
+    applied: list = field(default_factory=list, repr=False)
 
     def target_table(self, t0: float = 0.0) -> NDArray:
         """The ``/control/targets`` table (:data:`TARGET_DTYPE`), one row per path."""
@@ -153,40 +164,61 @@ class ControlledRun:
         return table
 
     def step_forces(self, n_steps: int) -> _F:
-        """Force applied in every step 0..n_steps-1, (n_steps, n, 3), from the stored samples."""
-        out = np.zeros((n_steps,) + self.forces.shape[1:])
-        k = self.steps[1:] - 1
-        ok = (k >= 0) & (k < n_steps)
-        out[k[ok]] = self.forces[1:][ok]
+        """Force applied in every step 0..n_steps-1, (n_steps, n, 3), µN: exactly what the
+        dynamics received (kept for every step whatever was stored)."""
+        out = np.zeros((n_steps, self.positions.shape[1], 3))
+        for step, spread, f in self.applied:
+            k = step - 1
+            if 0 <= k < n_steps:
+                out[k] = f if spread is None else spread @ f
         return out
 
 
 # -- recording --------------------------------------------------------------------
 
 class _Recorder:
-    def __init__(self, keep: NDArray[np.bool_], store_controlled: bool) -> None:
+    """What a run keeps: the output samples (and, for ``store: every_step``, every step of
+    the controlled windows), the control nodes' positions at every step, and the force
+    of every controlled step in compact form (the per-path forces and their spread)."""
+
+    def __init__(self, keep: NDArray[np.bool_], store_controlled: bool, track_nodes: NDArray[np.int64]) -> None:
         self.keep = keep
         self.store_controlled = store_controlled
+        self.track_nodes = track_nodes
         self.steps: list[int] = []
         self.t: list[float] = []
         self.q: list[_F] = []
         self.v: list[_F] = []
         self.f: list[_F | None] = []
+        self.track_steps: list[int] = []
+        self.track_q: list[_F] = []
+        self.applied: list = []
 
-    def add(self, step: int, state: State, forces: _F | None) -> None:
-        if self.keep[step] or (forces is not None and self.store_controlled):
+    def add(self, step: int, state: State, forces: _F | None, *, controlled: bool = False,
+            spread=None, path_forces: _F | None = None) -> None:
+        """Record the state after ``step``; ``forces`` (n, 3) is the force applied over it
+        (None: none), ``controlled`` whether the step lies in a controlled window, and
+        ``spread @ path_forces`` the same force in compact form, if known."""
+        if self.keep[step] or (controlled and self.store_controlled):
             self.steps.append(step)
             self.t.append(state.t)
             self.q.append(state.q)
             self.v.append(state.v)
             self.f.append(forces)
+        self.track_steps.append(step)
+        self.track_q.append(state.q[self.track_nodes])
+        if forces is not None:
+            if path_forces is not None:
+                self.applied.append((step, spread, path_forces.copy()))
+            else:
+                self.applied.append((step, None, forces))
 
     def extend(self, other: "_Recorder") -> None:
-        for name in ("steps", "t", "q", "v", "f"):
+        for name in ("steps", "t", "q", "v", "f", "track_steps", "track_q", "applied"):
             getattr(self, name).extend(getattr(other, name))
 
     def child(self) -> "_Recorder":
-        return _Recorder(self.keep, self.store_controlled)
+        return _Recorder(self.keep, self.store_controlled, self.track_nodes)
 
 
 @dataclass
@@ -475,7 +507,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     ctl = LocallyOptimal(model, group, options, theta_max, delta, factor)
     response = group.response
     if not options.reuse_response:
-        response.a = None      # probe at the window start (the structure is reused, not the values)
+        response.invalidate()  # probe at the window start (the structure is reused, not the values)
     state = state0.copy()
     P, n = group.n_paths, model.n_nodes
     end_q = np.zeros((P, 3))
@@ -494,19 +526,22 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     extrapolate = False
     last_probe = 0
     guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
+    diagonal = response.mode == "diagonal"
     for k in range(group.n_steps):
         new = np.flatnonzero(group.start == k)
         if len(new):
             ctl.start_paths(new, state.q)
         active = np.flatnonzero((group.start <= k) & (k < group.end) & steering)
         a = stepper.a_for(state, h)
-        if exact or (len(active) and response.a is None and not fresh):
+        if exact or (len(active) and response.needs_probe and not fresh):
             pred = stepper.predict(state, h)        # q̂ and this step's matrix A
         else:
             pred = None
-        if len(active) and response.a is None:
+        if len(active) and response.needs_probe:
             response.probe(stepper)
             probes += 1
+        elif len(active) and diagonal:
+            response.track(stepper, a)              # the last step's matrix, no solve
         if response.a is not None:
             response.rescale(a)
         forces = None
@@ -566,7 +601,8 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
         iterations.append(stepper.integ.last_iterations)
         fresh = True
         state = new_state
-        records.add(k0 + k + 1, state, forces if forces is not None else np.zeros((n, 3)))
+        records.add(k0 + k + 1, state, forces, controlled=True, spread=group.spread,
+                    path_forces=f_all if forces is not None else None)
         due = np.flatnonzero(group.end == k + 1)
         end_q[due] = state.q[group.node[due]]
     attempt = _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
@@ -660,9 +696,12 @@ def run_control(
         stride = max(1, int(np.floor(options.output_dt / h + 1e-9)))
         keep[::stride] = True
     keep[0] = keep[n_steps] = True
-    records = _Recorder(keep, store_controlled=options.output_dt is None)
+    if len(planned):
+        keep[planned.end] = True        # every target's due step (image frames) is a sample
+    records = _Recorder(keep, store_controlled=options.store == "every_step",
+                        track_nodes=np.unique(planned.node))
     state = State.at_rest(model, t=pilot.t0, q=pilot.positions[0], v=pilot.velocities[0])
-    records.add(0, state, np.zeros((model.n_nodes, 3)))
+    records.add(0, state, None)
     edges = _node_edge_lengths(model)
     spread_radius = options.spread_radius
     if options.spread and spread_radius is None:
@@ -729,7 +768,10 @@ def run_control(
         targets=planned, reached=reached, error_mm=error, final_positions=final,
         effort={"sum_u2_h": effort.sum_u2_h, "max_u": effort.max_u}, dt=h,
         integrator=stepper.name, method=options.method, wall_time_s=wall, attempts=attempts,
-        cg_iterations=iters, response_iterations=stepper.response_iterations, info=info)
+        cg_iterations=iters, response_iterations=stepper.response_iterations, info=info,
+        track_nodes=records.track_nodes, track_steps=np.asarray(records.track_steps, np.int64),
+        track_positions=np.asarray(records.track_q).reshape(-1, len(records.track_nodes), 3),
+        applied=records.applied)
 
 
 #: On a window whose first attempt diverges, max_deviation is scaled by these in turn
@@ -742,8 +784,9 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     """The window again with smaller pushes, and finally uncontrolled, after it diverged.
 
     Many control nodes pushing at once can crush a thin wall that the pilot keeps intact;
-    a window is not worth the whole run. If even the uncontrolled window diverges, the
-    state it starts from is already broken and the original error is raised."""
+    a window is not worth the whole run. If even the uncontrolled window diverges (the
+    engine's own checks: the volume guard does not apply without forces), the state it
+    starts from is already broken and the original error is raised."""
     from dataclasses import replace
 
     base = options.max_deviation if options.max_deviation is not None else 0.5
@@ -754,8 +797,11 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
         except DivergenceError:
             continue
     try:
+        # No control force at all: the volume guard (which stops forces crushing the wall) is
+        # off, the engine's own checks (NaN, speed, inverted elements) stay.
         free = replace(group, weight=np.zeros_like(group.weight))
-        return _run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta, factor, h)
+        return _run_lo_attempt(stepper, model, free, options.replace(min_volume_ratio=None), state,
+                               records.child(), theta_max, delta, factor, h)
     except DivergenceError:
         raise exc from None
 

@@ -171,14 +171,17 @@ def locality_metrics(model, controlled_q: ArrayLike, pilot_q: ArrayLike, nodes: 
 
 
 def run_metrics(run, pilot, model=None, *, spread_radius: float | None = None) -> dict:
-    """Target, effort and pattern metrics of a :class:`ControlledRun` (§8 ``metrics.json`` keys)."""
-    steps = run.steps
-    pilot_q = pilot.at_steps(np.arange(pilot.n_nodes), steps)
+    """Target, effort and pattern metrics of a :class:`ControlledRun` (§8 ``metrics.json`` keys).
+
+    The pattern metrics use the control nodes' positions at every step (``track_*``)."""
     out = {"targets": target_metrics(run.error_mm, run.reached), "effort": dict(run.effort)}
-    dense = np.all(np.diff(steps) == 1)
-    if dense and len(run.targets):
+    steps = run.track_steps
+    if len(run.targets) and len(steps) and np.all(np.diff(steps) == 1):
         ts = run.targets
-        out["pattern"] = pattern_metrics(run.positions, pilot_q, run.dt, ts.node,
+        nodes = run.track_nodes
+        pilot_q = pilot.at_steps(nodes, steps)
+        out["pattern"] = pattern_metrics(run.track_positions, pilot_q, run.dt,
+                                         np.searchsorted(nodes, ts.node),
                                          np.stack([ts.start, ts.end], 1) - steps[0])
     return out
 
@@ -226,7 +229,7 @@ def run_naive_group(stepper, model, group, options, state, records, h: float):
             stepper.check(pred)
             effort.add(forces, h)
         st = pred
-        records.add(k0 + k + 1, st, forces if forces is not None else np.zeros((n, 3)))
+        records.add(k0 + k + 1, st, forces, controlled=True)
         due = np.flatnonzero(group.end == k + 1)
         end_q[due] = st.q[group.node[due]]
     due = np.flatnonzero(group.end == 0)

@@ -129,11 +129,14 @@ _IMAGE = {
                           "tear thin walls).", exclusive_minimum=0, nullable=True),
     "step": {"enum": ["predict", "exact"], "default": "predict",
              "description": "step for image targets: predict is one solve per step."},
-    "response": {"enum": ["calibrated", "mass"], "default": "calibrated",
-                 "description": "response for image targets. mass (eq. 16) needs no probes and "
-                                "on the phantoms follows the contours as closely in less than half "
-                                "the control time, but it overrates the motion of a node held by "
-                                "stiff springs, so a target far off the pilot can be missed."},
+    "response": {"enum": ["calibrated", "diagonal", "mass"], "default": "diagonal",
+                 "description": "response for image targets. diagonal needs no probes and follows "
+                                "the contours as closely as calibrated (phantom01 and the real study "
+                                "to 0.01 mm) in a third of the control time; with hundreds of "
+                                "control nodes their spread patches shrink to single nodes, so the "
+                                "node's own block is nearly all of Γ. mass (eq. 16) overrates a "
+                                "node's motion by about half (it ignores the springs), so fewer "
+                                "targets are reached."},
     "reprobe_tolerance": _num(0.5, "reprobe_tolerance for image targets (in predict mode a "
                               "drifting response is probed again at most every 20 steps; the "
                               "probes are most of the cost of hundreds of control nodes).",
@@ -150,6 +153,10 @@ _IMAGE = {
     "retries": _num(0, "retries.max for image targets: a frame's window is not re-run (the "
                     "next frame's window starts from wherever this one ended).", minimum=0,
                     integer=True),
+    "store": {"enum": ["every_step", "samples"], "default": "samples",
+              "description": "store for image targets: a beating heart under hundreds of control "
+                             "nodes has a nonzero force at nearly every step, and storing every "
+                             "step densely costs more than stepping it (187 MB per patient)."},
 }
 
 _ADJOINT = {
@@ -209,11 +216,15 @@ _PROPERTIES = {
     "reuse_response": {"type": "boolean", "default": False,
                        "description": "Keep a window group's probed response for the next group on the "
                                       "same control nodes instead of probing it again at its start."},
-    "response": {"enum": ["calibrated", "mass"], "default": "calibrated",
+    "response": {"enum": ["calibrated", "diagonal", "mass"], "default": "calibrated",
                  "description": "Response model in u = G⁻¹ (q_θ - q̂) (eq. 16 is G = c h² / m). "
                                 "mass: the node mass, as in the paper. calibrated: G from the "
-                                "step's own matrix (a² A⁻¹, probed at each window start and "
-                                "updated from every step's measured response)."},
+                                "step's own matrix (a² A⁻¹ among the control nodes, probed by CG "
+                                "solves at each window start and again when steps miss). "
+                                "diagonal: one block-Jacobi sweep of the step's own matrix, "
+                                "a² W_cc D_c⁻¹ (D_c the node's diagonal block: mass, damping and "
+                                "spring stiffness), no coupling between control nodes; no solve, "
+                                "taken afresh every step."},
     "step": {"enum": ["predict", "exact"], "default": "exact",
              "description": "How a controlled step is taken. predict: the force is chosen from an "
                             "estimate of the uncontrolled step (the last step's velocity change, "
@@ -246,9 +257,14 @@ _PROPERTIES = {
                     _IMAGE),
     "adjoint": _group("The adjoint (L-BFGS-B) baseline, method: adjoint.", _ADJOINT),
     "naive": _group("The naive spring baseline, method: naive.", _NAIVE),
-    "output_dt": _num(None, "Controlled runs store every step with a nonzero control force (so "
-                      "/control/forces replays exactly) plus the pilot's samples; a number "
-                      "stores only every output_dt s instead (the replay is then not exact).",
+    "store": {"enum": ["every_step", "samples"], "default": "every_step",
+              "description": "every_step: the output holds every step of every controlled window "
+                             "besides the samples, so /control/forces replays the run exactly from "
+                             "the file. samples: only the samples (output_dt) are stored; the "
+                             "control nodes' positions at every step are kept for the pattern "
+                             "metrics (/control_track) and the forces of every step in memory "
+                             "(ControlledRun.step_forces replays exactly)."},
+    "output_dt": _num(None, "Interval between stored samples, s (null: the pilot's samples).",
                       exclusive_minimum=0, nullable=True),
 }
 
@@ -320,11 +336,13 @@ class ControlOptions:
     adjoint_memory: int = 10
     image_max_deviation: float | None = 0.02
     image_step_mode: str = "predict"
-    image_response: str = "calibrated"
+    image_response: str = "diagonal"
     image_reprobe_tolerance: float = 0.5
     image_max_retries: int = 0
     image_anchor_clearance: float | None = 12.0
     image_reuse_response: bool = True
+    image_store: str = "samples"
+    store: str = "every_step"
     reuse_response: bool = False
     naive_stiffness: float | None = None
     naive_damping_ratio: float = 1.0
@@ -342,7 +360,7 @@ class ControlOptions:
         return self.replace(max_deviation=self.image_max_deviation, step_mode=self.image_step_mode,
                             response=self.image_response,
                             reprobe_tolerance=self.image_reprobe_tolerance, max_retries=self.image_max_retries,
-                            reuse_response=self.image_reuse_response)
+                            reuse_response=self.image_reuse_response, store=self.image_store)
 
 
 #: ControlOptions field -> path in the config section.
@@ -377,7 +395,7 @@ _PATHS = {
     "image_anchor_clearance": ("image", "anchor_clearance"), "image_reuse_response": ("image", "reuse_response"),
     "reuse_response": ("reuse_response",),
     "naive_stiffness": ("naive", "stiffness"), "naive_damping_ratio": ("naive", "damping_ratio"),
-    "output_dt": ("output_dt",),
+    "output_dt": ("output_dt",), "store": ("store",), "image_store": ("image", "store"),
 }
 assert set(_PATHS) == {f.name for f in fields(ControlOptions)} - {"section"}
 

@@ -108,10 +108,11 @@ class PilotMotion:
         s = np.clip((times - t[i]) / span, 0.0, 1.0)
         tol = 1e-9 * self.dt / span
         s = np.where(s < tol, 0.0, np.where(s > 1.0 - tol, 1.0, s))
-        p0 = self.positions[i][:, nodes]
-        p1 = self.positions[i + 1][:, nodes]
-        v0 = self.velocities[i][:, nodes]
-        v1 = self.velocities[i + 1][:, nodes]
+        rows, cols = i[:, None], nodes[None, :]          # gather (times, nodes) at once, no full copies
+        p0 = self.positions[rows, cols]
+        p1 = self.positions[rows + 1, cols]
+        v0 = self.velocities[rows, cols]
+        v1 = self.velocities[rows + 1, cols]
         s2, s3 = s * s, s * s * s
         h00 = (2 * s3 - 3 * s2 + 1)[:, None, None]
         h10 = ((s3 - 2 * s2 + s) * span)[:, None, None]

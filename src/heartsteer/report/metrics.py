@@ -92,6 +92,48 @@ def _mesh_health(traj, pilot) -> dict:
             "max_spring_strain": strain, "max_spring_strain_pilot": pilot_strain}
 
 
+def _pattern(controlled, pilot, table, dt: float) -> dict:
+    """Pattern preservation over each target's window, from the control nodes' positions at
+    every step (``/control_track``), or from the steps the controlled file stores."""
+    from heartsteer.control import PilotMotion
+    from heartsteer.control.metrics import pattern_metrics
+
+    extra = controlled.extra
+    none = {"step_length_correlation": None, "jerk_ratio": None}
+    if table is None or not len(table) or "control_paths/start" not in extra:
+        return none
+    start = np.asarray(extra["control_paths/start"], np.int64)
+    end = np.asarray(extra["control_paths/end"], np.int64)
+    nodes = np.asarray(table["node"], np.int64)
+    if "control_track/positions" in extra:
+        steps = np.asarray(extra["control_track/steps"], np.int64)
+        track_nodes = np.asarray(extra["control_track/nodes"], np.int64)
+        q = np.asarray(extra["control_track/positions"], float)
+        columns = np.searchsorted(track_nodes, nodes)
+    else:
+        steps = np.asarray(extra.get("steps", np.zeros(0)), np.int64)
+        track_nodes, q, columns = None, controlled.positions, nodes
+    if not len(steps):
+        return none
+    rs = np.minimum(np.searchsorted(steps, start), len(steps) - 1)
+    re = np.minimum(np.searchsorted(steps, end), len(steps) - 1)
+    # only windows whose every step is there
+    good = (steps[rs] == start) & (steps[re] == end) & (re - rs == end - start) & (end - start >= 4)
+    if not good.any():
+        return none
+    motion = PilotMotion.from_trajectory(pilot)
+    pilot_q = motion.at_steps(track_nodes if track_nodes is not None else np.arange(q.shape[1]), steps)
+    pm = pattern_metrics(q, pilot_q, dt, columns[good], np.stack([rs, re], 1)[good])
+    corr = np.asarray(pm["per_path"]["step_length_correlation"], float)
+    ratio = np.asarray(pm["per_path"]["jerk_ratio"], float)
+    ratio = ratio[np.isfinite(ratio)]
+    return {"step_length_correlation": float(np.median(corr)) if len(corr) else 1.0,
+            "jerk_ratio": float(np.median(ratio)) if len(ratio) else 1.0,
+            "step_length_correlation_min": float(corr.min()) if len(corr) else 1.0,
+            "jerk_ratio_max": float(ratio.max()) if len(ratio) else 1.0,
+            "paths": int(good.sum())}
+
+
 def _slice_smoothness(controlled, pilot_at, contours, frame_times, *, near: float = 1.5, far: float = 3.0) -> dict:
     """Kinks at the slice planes: the control's deviation field against its neighbours'.
 
@@ -220,34 +262,7 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
     attrs = controlled.attrs
     out["effort"] = {"sum_u2_h": float(attrs.get("control_sum_u2_h", 0.0)), "max_u": float(attrs.get("control_max_u", 0.0))}
 
-    # Pattern preservation over each target's window, on the steps both runs store.
-    steps = controlled.extra.get("steps")
-    good = np.zeros(0, bool)
-    if steps is not None and table is not None and len(table):
-        start = np.asarray(controlled.extra["control_paths/start"], np.int64)
-        end = np.asarray(controlled.extra["control_paths/end"], np.int64)
-        steps = np.asarray(steps, np.int64)
-        rs = np.searchsorted(steps, start)
-        re = np.searchsorted(steps, end)
-        ok = (rs < len(steps)) & (re < len(steps))
-        rs, re = np.minimum(rs, len(steps) - 1), np.minimum(re, len(steps) - 1)
-        # only windows whose every step is stored (the controlled steps are)
-        good = ok & (steps[rs] == start) & (steps[re] == end) & (re - rs == end - start) & (end - start >= 4)
-    if good.any():
-        pilot_q = np.stack([samplers["pilot"](float(t)) for t in controlled.time])
-        nodes = np.asarray(table["node"], np.int64)
-        windows = np.stack([rs, re], 1)
-        pm = pattern_metrics(controlled.positions, pilot_q, float(attrs["dt"]), nodes[good], windows[good])
-        corr = np.asarray(pm["per_path"]["step_length_correlation"], float)
-        ratio = np.asarray(pm["per_path"]["jerk_ratio"], float)
-        ratio = ratio[np.isfinite(ratio)]
-        out["pattern"] = {"step_length_correlation": float(np.median(corr)) if len(corr) else 1.0,
-                          "jerk_ratio": float(np.median(ratio)) if len(ratio) else 1.0,
-                          "step_length_correlation_min": float(corr.min()) if len(corr) else 1.0,
-                          "jerk_ratio_max": float(ratio.max()) if len(ratio) else 1.0,
-                          "paths": int(good.sum())}
-    else:
-        out["pattern"] = {"step_length_correlation": None, "jerk_ratio": None}
+    out["pattern"] = _pattern(controlled, pilot, table, float(attrs["dt"]))
 
     out["smoothness"] = _slice_smoothness(controlled, samplers["pilot"], contours, frame_times)
     out["mesh"] = _mesh_health(SimpleNamespace(mesh=controlled.mesh, springs=controlled.springs,

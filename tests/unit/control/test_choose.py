@@ -14,6 +14,8 @@ from heartsteer.control import image_targets, run_control
 from heartsteer.control import locally_optimal as lo
 from heartsteer.control.locally_optimal import _mv
 
+from ._models import shell_slice_targets
+
 
 def unit_perpendicular(r_hat, normal, plane):
     """A unit vector ⟂ ``r_hat`` (and ⟂ ``normal`` for plane targets, i.e. in the slice plane).
@@ -154,12 +156,7 @@ def test_search_matches_numpy_on_slice_targets(fig3, monkeypatch):
     """In-plane targets (one with its pilot step along the normal: no in-plane radius vector)."""
     calls = _checked_runs(monkeypatch)
     model, pilot = fig3.model, fig3.pilot
-    nodes = np.array([45, 210, 333])
-    t = np.array([0.06, 0.08, 0.1])
-    q = pilot.at_times(nodes, t)[np.arange(3), np.arange(3)]
-    table = {"node": nodes, "time": t, "target": q + np.array([[1.0, 0.5, 3.0], [-0.5, 1.0, 0.0], [0.0, 0.0, 2.0]]),
-             "normal": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
-             "frame": np.array([1, 2, 3]), "slice": np.array([0, 1, 0]), "weight": np.ones(3)}
+    table = shell_slice_targets(pilot)
     ts = image_targets(table, pilot, fixed=model.fixed)
     run = run_control(model, pilot, ts, fig3.options().for_image_targets(), solver=fig3.solver)
     assert len(calls) > 20 and np.isfinite(run.error_mm).all()

@@ -10,6 +10,8 @@ from heartsteer.control.metrics import pattern_metrics
 from heartsteer.control.spread import k_ring, laplacian_magnitude, structural_neighbours
 from heartsteer.dynamics import Control, SolverOptions, State, make_integrator, simulate
 
+from ._models import shell_slice_targets
+
 
 @pytest.fixture(scope="module")
 def fig3_run(fig3):
@@ -142,3 +144,62 @@ def test_variants_run_and_report(fig3, section):
     assert np.all(np.isfinite(run.positions)) and np.isfinite(run.error_mm).all()
     if section.get("method") != "naive":
         assert run.error_mm[0] < 5.0
+
+
+def test_sampled_storage_keeps_the_run_the_forces_and_the_pattern(fig3):
+    """``store: samples`` (the image default) changes what is kept, not the run: the samples and
+    every due step are stored, the control nodes' positions at every step are tracked, and the
+    forces of every step replay exactly (step_forces) as from a run that stores every step."""
+    from heartsteer.control import PilotMotion, image_targets
+    from heartsteer.control.metrics import run_metrics
+
+    model, sim = fig3.model, fig3.config["simulation"]
+    pilot = PilotMotion.from_trajectory(simulate(model, dt=sim["dt"], duration=0.2, solver=fig3.solver,
+                                                 output_every=10))     # stored every 10 ms, as the CLI does
+    table = shell_slice_targets(pilot)
+    nodes = table["node"]
+    ts = image_targets(table, pilot, fixed=model.fixed)
+    base = fig3.options().for_image_targets()
+    assert base.store == "samples"
+    runs = {mode: run_control(model, pilot, ts, base.replace(store=mode), solver=fig3.solver)
+            for mode in ("every_step", "samples")}
+    dense, sampled = runs["every_step"], runs["samples"]
+    assert len(sampled.steps) < len(dense.steps) / 2
+    assert set(pilot.sample_steps()) | set(ts.end) == set(sampled.steps)
+    common = np.searchsorted(dense.steps, sampled.steps)
+    np.testing.assert_array_equal(dense.steps[common], sampled.steps)
+    np.testing.assert_array_equal(dense.positions[common], sampled.positions)
+    np.testing.assert_array_equal(dense.forces[common], sampled.forces)
+    np.testing.assert_array_equal(dense.track_positions, sampled.track_positions)
+    np.testing.assert_array_equal(sampled.track_nodes, np.unique(nodes))
+    np.testing.assert_array_equal(sampled.track_steps, np.arange(pilot.n_steps + 1))
+    cols = np.searchsorted(sampled.track_nodes, nodes)
+    np.testing.assert_array_equal(sampled.track_positions[dense.steps][:, cols], dense.positions[:, nodes])
+    n = pilot.n_steps
+    np.testing.assert_array_equal(dense.step_forces(n), sampled.step_forces(n))
+    assert np.abs(sampled.step_forces(n)).max() > 0
+    # The dense run's stored forces are the compact ones, step for step.
+    k = dense.steps[1:] - 1
+    np.testing.assert_array_equal(dense.step_forces(n)[k], dense.forces[1:])
+    assert run_metrics(sampled, pilot)["pattern"] == run_metrics(dense, pilot)["pattern"]
+
+
+def test_length_ratio_eases_in_so_a_drag_starts_without_a_jolt(fig3):
+    """With L stepping at once from 1 to its formula (ramp 0) the first steps of the Fig. 3
+    single drag (along the pilot's fall) carry an impulse; easing L in over 5 % of the window
+    (the default) cuts it several-fold and lowers the drag's effort, and both end inside D."""
+    ts = fig3.targets(edits=fig3.edits[:1])
+    runs = {ramp: run_control(fig3.model, fig3.pilot, ts, fig3.options(length_ratio={"ramp": ramp}),
+                              solver=fig3.solver) for ramp in (0.0, 0.05)}
+    at_once, eased = runs[0.0], runs[0.05]
+    assert fig3.options().length_ramp == 0.05
+    n = fig3.pilot.n_steps
+    first = slice(int(ts.start[0]), int(ts.start[0]) + 3)
+
+    def first_force(run):
+        return float(np.linalg.norm(run.step_forces(n)[first], axis=2).max())
+
+    assert eased.reached.all() and at_once.reached.all()
+    assert first_force(eased) <= 0.2 * first_force(at_once), (first_force(eased), first_force(at_once))
+    assert eased.effort["sum_u2_h"] <= 0.85 * at_once.effort["sum_u2_h"], (eased.effort, at_once.effort)
+    assert eased.effort["max_u"] < 0.5 * at_once.effort["max_u"]

@@ -63,3 +63,42 @@ def test_probed_response_predicts_the_displacement():
     stepper.respond(np.asarray(W @ f), x, rtol=1e-12, atol=0.0)
     np.testing.assert_allclose(resp.apply(np.arange(2), f), stepper.a * x[nodes], rtol=1e-8, atol=1e-14)
     np.testing.assert_allclose(resp.solve(np.arange(2), stepper.a * x[nodes]), f, rtol=1e-6, atol=1e-6)
+
+
+def test_diagonal_response_is_probed_once_then_tracks_the_nodes_own_block():
+    """``response: diagonal``: at its probe the blocks are the probed ones; later it follows the
+    step's matrix without a solve. Over the next half beat of the sheet (its springs' rest
+    lengths and stiffness change) the tracked blocks stay closer to a fresh probe than the
+    probed ones would (over longer spans the patch's rotation wears the correction out)."""
+    model = small_sheet()
+    opts = SolverOptions(rtol=1e-12, max_iterations=5000)
+    stepper = ResponseStepper(model, "bdf2", opts)
+    nodes = np.array([6, 18])
+    W = spread_matrix(model, nodes, radius=7.5)          # patches of several nodes: W_cc < 1
+    assert np.all(np.asarray(W[nodes, [0, 1]]).ravel() < 0.6)
+    state = State.at_rest(model)
+    state = stepper.predict(state, 1e-3)
+    stepper.predict(state, 1e-3)
+    diag = CoupledResponse(model, nodes, W, radius=15.0, mode="diagonal")
+    assert diag.needs_probe and diag.uncoupled
+    diag.probe(stepper, rtol=1e-12)
+    assert not diag.needs_probe
+    full = CoupledResponse(model, nodes, W, radius=15.0)
+    full.probe(stepper, rtol=1e-12)
+    np.testing.assert_allclose(diag.blocks, full.blocks, rtol=1e-9, atol=1e-18)
+    probed = diag.blocks.copy()
+    diag.track(stepper, stepper.a)                       # same matrix: the same blocks
+    np.testing.assert_allclose(diag.blocks, full.blocks, rtol=1e-9, atol=1e-18)
+    np.testing.assert_allclose(np.einsum("pij,pjk->pik", diag.blocks, diag.diag_inverse),
+                               np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-9)
+    for _ in range(2):
+        for _ in range(10 if _ == 0 else 15):
+            state = stepper.step(state, 1e-3)
+        iterations = stepper.response_iterations
+        diag.track(stepper, stepper.a)
+        assert stepper.response_iterations == iterations    # no solve
+        full.probe(stepper, rtol=1e-12)
+        scale = np.abs(full.blocks).max()
+        tracked = np.abs(diag.blocks - full.blocks).max() / scale
+        stale = np.abs(probed - full.blocks).max() / scale
+        assert tracked < 0.7 * stale and tracked < 0.06, (tracked, stale)
