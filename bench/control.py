@@ -12,8 +12,9 @@ Prints a few lines of context and, last, one JSON object. Two cases (issue 4 §6
   steps with the optimized forces).
 * **Heart, 300 control nodes**: slice-like in-plane targets on 300 surface nodes at six
   frames over a beat; ``overhead_ratio`` is the controlled run's stepping time over the
-  pilot's (same model, step and solver) with the settings image targets get
-  (``control.image``: one solve per step); ``overhead_ratio_exact`` and
+  pilot's (same model, step and solver; the pilot stored every 10 ms as ``heartsteer
+  run`` stores it) with the settings image targets get (``control.image``: one solve per
+  step, the diagonal response, samples stored), medians of three runs; ``overhead_ratio_exact`` and
   ``overhead_ratio_predict`` are the general settings with ``step: exact`` / ``predict``.
 
     .venv/bin/python bench/control.py [--quick]
@@ -165,6 +166,15 @@ def main() -> None:
     heart = {}
     for mode in ("image", "exact", "predict"):
         try:
+            if mode == "image":
+                # the headline figure: three runs, medians (the machine is noisy)
+                runs = [heart_300(duration, mode) for _ in range(3)]
+                heart[mode] = dict(runs[0])
+                for key in ("pilot_s", "controlled_s"):
+                    heart[mode][key] = float(np.median([r[key] for r in runs]))
+                    heart[mode][key + "_runs"] = [round(r[key], 3) for r in runs]
+                heart[mode]["overhead_ratio"] = heart[mode]["controlled_s"] / heart[mode]["pilot_s"]
+                continue
             heart[mode] = heart_300(duration, mode)
         except DivergenceError as exc:      # report it: the figure is then missing, not made up
             heart[mode] = {"diverged": str(exc), "overhead_ratio": None, "pilot_s": float("nan"),

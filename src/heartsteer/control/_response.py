@@ -67,8 +67,8 @@ class CoupledResponse:
         damping and the springs' stiffness at the node, read from the last step) and
         C_c the 3×3 correction that makes it equal the probed block at the first
         probe (the part of the node's motion its spread patch and its neighbours
-        add). It is probed once; on the beating heart with 300 control nodes C_c is
-        within 3-7 % of the identity (the patches are single nodes there).
+        add). It is probed once; on the beating heart with 300 control nodes the probed
+        blocks are 1.03-1.07 times ``a² D_c⁻¹`` (the patches are single nodes there).
     """
 
     def __init__(self, model, nodes: NDArray[np.int64], spread, radius: float, mode: str = "calibrated") -> None:
@@ -146,8 +146,7 @@ class CoupledResponse:
 
     def probe(self, stepper, *, rtol: float = 1e-3) -> None:
         """Measure Γ on the stepper's last predicted step (3 solves per colour)."""
-        P = self.P
-        a = stepper.a
+        P, a = self.P, stepper.a
         self.a = a
         self._lu = {}
         if self.mode == "mass":
@@ -179,7 +178,7 @@ class CoupledResponse:
         if self.mode == "diagonal":
             base, base_inv = self._node_model(stepper, a)
             self.correction = np.einsum("pij,pjk->pik", self.blocks, base_inv)
-            self._correction_inverse = np.linalg.inv(self.correction)
+            self._correction_inverse = np.einsum("pij,pjk->pik", base, self.diag_inverse)   # no inverse of C
 
     def rescale(self, a: float) -> None:
         """Scale Γ by (a / a_probe)² when the step's ``a`` changes (first step to BDF2)."""

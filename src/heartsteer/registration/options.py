@@ -84,7 +84,7 @@ REGISTER_SCHEMA: dict[str, Any] = {
                            "description": "When the pilot fails, halve the warp this many times around the node where "
                                           "it failed (a 25 mm cosine bump) before backing the whole warp off. On the "
                                           "real study 6 (with pilot_min_volume_ratio 0.35) keeps the full fit (ED RV "
-                                          "3.0 mm instead of 5.0) and a pilot 2.23 / 2.17 / 3.68 mm off the reference "
+                                          "3.0 mm instead of 5.0) and a pilot 2.24 / 2.17 / 3.68 mm off the reference "
                                           "contours instead of 2.57 / 2.54 / 5.20, but the controlled run then crushes "
                                           "the wall near the LV base, so 0 (the whole warp backed off) is the default."},
         "band": {"type": "number", "exclusiveMinimum": 0, "default": 0.5,

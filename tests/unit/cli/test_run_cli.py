@@ -10,6 +10,7 @@ pilot's, with a healthy mesh and no kinks at the slice planes.
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from heartsteer.cli.main import main
@@ -39,6 +40,11 @@ def test_run_writes_the_stage_layout(run_dir):
     pilot = hdf5.read(run_dir / "simulate" / "pilot.h5")
     controlled = hdf5.read(run_dir / "control" / "controlled.h5")
     assert "frames/time" in controlled.extra and len(controlled.extra["frames/time"]) == 20
+    # image targets store the pilot's samples and the frames' due steps, not every step; the
+    # control nodes are tracked at every step
+    steps, track = controlled.extra["steps"], controlled.extra["control_track/steps"]
+    assert len(steps) <= len(pilot.time) + 20 and np.array_equal(track, np.arange(track[-1] + 1))
+    assert controlled.extra["control_track/positions"].shape == (len(track), len(controlled.extra["control_track/nodes"]), 3)
     # The controlled series steps with the pilot's: one frame per pilot sample.
     assert len(vtk.read_pvd(run_dir / "control" / "controlled.pvd")) == len(pilot.time)
     assert pilot.config["scene"] == "heart" and pilot.mesh["node_labels"].max() == 4
@@ -56,6 +62,8 @@ def test_metrics_have_the_contract_keys(run_dir):
     assert {"count", "reached_fraction", "error_mm_median", "error_mm_max"} <= set(m["targets"])
     assert set(m["effort"]) == {"sum_u2_h", "max_u"} and m["effort"]["max_u"] > 0
     assert {"step_length_correlation", "jerk_ratio"} <= set(m["pattern"])
+    # from the control nodes' positions at every step (the file stores only the samples)
+    assert -1.0 <= m["pattern"]["step_length_correlation"] <= 1.0 and m["pattern"]["paths"] > 1000
     assert set(m["timing_s"]) == {"segment", "register", "simulate", "control", "report"}
     assert all(m["timing_s"][k] > 0 for k in ("segment", "register", "simulate", "control"))
     # targets within control.image.anchor_clearance (12 mm) of the apex anchors are measured,
