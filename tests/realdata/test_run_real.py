@@ -2,10 +2,11 @@
 
 The controlled run must finish with a healthy mesh and bring every contour type closer
 to the reference than the pilot. Issue #5's goals are LV endocardium ≤ 2.0, LV
-epicardium ≤ 2.5 and RV ≤ 3.0 mm; measured 2.22, 2.19 and 4.36 mm (pilot 2.57, 2.54,
-5.20), so only the epicardium's goal is asserted here: the others are open, and
-asserting a looser number would hide that. Before the volume guard rose from 0.25 to 0.35
-of the pilot's volume this run stopped with a crushed apical element.
+epicardium ≤ 2.5 and RV ≤ 3.0 mm; measured 1.99, 1.92 and 3.34 mm (pilot 2.24, 2.17,
+3.68). The epicardium's goal is asserted; the endocardium's is met by 0.007 mm only (too
+close to assert across machines) and the RV's is open: asserting a looser number would
+hide that. The registration keeps the full fit away from the LV base (local back-offs):
+with the whole warp halved instead the run reached 2.22 / 2.19 / 4.36 mm.
 """
 
 from __future__ import annotations
@@ -43,9 +44,18 @@ def test_controlled_heart_is_closer_to_the_reference_than_the_pilot(run_dir):
     assert distances["controlled"]["lv_epi"] <= 2.5
 
 
+def test_registration_backs_the_warp_off_only_where_the_pilot_failed(run_dir):
+    summary = json.loads((run_dir / "register" / "registration.json").read_text())
+    assert summary["warp_fraction"] == 1.0 and summary["warp_weights"]["min"] < 0.5
+    assert 0 < summary["warp_weights"]["nodes_backed_off"] < 0.3 * summary["mesh"]["nodes"]
+    ed = summary["ed_contour_distance_mm"]          # measured 1.19 / 0.82 / 3.0 (half warp: 2.09 / 1.62 / 5.0)
+    assert ed["lv_endo"]["symmetric_mm"] <= 1.5 and ed["lv_epi"]["symmetric_mm"] <= 1.2
+    assert ed["rv_endo"]["symmetric_mm"] <= 3.5
+
+
 def test_real_controlled_mesh_stays_healthy(run_dir):
     mesh = json.loads((run_dir / "metrics.json").read_text())["mesh"]
     assert mesh["inverted"] == 0
-    # as on the phantoms (tests/unit/cli/test_run_cli.py); measured 0.39 against the pilot's 0.61
+    # as on the phantoms (tests/unit/cli/test_run_cli.py); measured 0.47 against the pilot's 0.53
     assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"], mesh
     assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"], mesh

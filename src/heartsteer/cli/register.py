@@ -16,9 +16,9 @@
 Without ``--pilot`` the pilot is simulated here: the heart scene's config (with the
 file's overrides) on the adapted mesh, for one heartbeat period. Should it diverge (a
 fitted shape can buckle in the generic beat) or squeeze a tetrahedron below
-``register.pilot_min_volume_ratio`` of its rest volume (if set), the nonrigid warp is
-first halved around the node where it failed (``register.local_backoffs`` times, 0 by
-default), then the whole warp is scaled by 0.9, 0.8,
+``register.pilot_min_volume_ratio`` (0.35) of its rest volume, the nonrigid warp is
+first halved around the node where it failed (up to ``register.local_backoffs``, 6,
+times), then the whole warp is scaled by 0.9, 0.8,
 …, 0.25 and finally 0 (the similarity-aligned heart) until the pilot runs
 (:func:`heartsteer.registration.first_stable`); ``registration.json`` says how
 (``warp_fraction``: the global fraction, ``warp_weights``: the per-node fractions'

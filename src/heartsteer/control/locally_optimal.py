@@ -44,8 +44,9 @@ For a path (control node c, target q_d due at step T + N):
    most ``retries.max`` times; the attempt with the fewest misses (then the smallest
    total error) is kept, and misses are reported with ``reached = false`` and their
    error (a window that diverges on a retry is dropped; one whose first try
-   diverges is run again with max_deviation × 0.25, then × 0.05, then without
-   control, and the DivergenceError is raised only if even that diverges).
+   diverges is run again with max_deviation × 0.25, then × 0.05, then with its
+   nodes steered back onto their pilot positions, then without control, and the
+   DivergenceError is raised only if even that diverges).
 7. **Spread**: the force of node c is applied as ``W[:, c] f`` (§8.7), the radius
    limited to half the distance to the nearest other control node.
 8. **Exactness**: the force stored is the force applied; in exact mode the step is
@@ -781,12 +782,12 @@ GENTLER_DEVIATION = (0.25, 0.05)
 
 def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
                      theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError) -> _Attempt:
-    """The window again with smaller pushes, and finally uncontrolled, after it diverged.
+    """The window again with smaller pushes, then steered back toward the pilot, and finally
+    uncontrolled, after it diverged.
 
     Many control nodes pushing at once can crush a thin wall that the pilot keeps intact;
-    a window is not worth the whole run. If even the uncontrolled window diverges (the
-    engine's own checks: the volume guard does not apply without forces), the state it
-    starts from is already broken and the original error is raised."""
+    a window is not worth the whole run. If even the uncontrolled window diverges, the
+    state it starts from is already broken and the original error is raised."""
     from dataclasses import replace
 
     base = options.max_deviation if options.max_deviation is not None else 0.5
@@ -796,12 +797,18 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
                                    records.child(), theta_max, delta, factor, h)
         except DivergenceError:
             continue
+    # Back toward the pilot: the same nodes steered onto their pilot positions at the due
+    # steps (the pilot keeps the wall intact), which relieves a wall the earlier windows
+    # left squeezed; the window's own targets are then reported missed.
+    home = replace(group, target=group.pilot[group.end, np.arange(group.n_paths)])
     try:
-        # No control force at all: the volume guard (which stops forces crushing the wall) is
-        # off, the engine's own checks (NaN, speed, inverted elements) stay.
+        return _run_lo_attempt(stepper, model, home, options.replace(max_deviation=base * GENTLER_DEVIATION[0]),
+                               state, records.child(), theta_max, delta, factor, h)
+    except DivergenceError:
+        pass
+    try:
         free = replace(group, weight=np.zeros_like(group.weight))
-        return _run_lo_attempt(stepper, model, free, options.replace(min_volume_ratio=None), state,
-                               records.child(), theta_max, delta, factor, h)
+        return _run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta, factor, h)
     except DivergenceError:
         raise exc from None
 

@@ -207,11 +207,13 @@ _PROPERTIES = {
                           "most this many of its spring lengths off its free motion per step "
                           "(a guard against unreachable targets blowing up the run; null: none).",
                           exclusive_minimum=0, nullable=True),
-    "min_volume_ratio": _num(0.35, "A controlled step that leaves a tetrahedron below this fraction "
+    "min_volume_ratio": _num(0.5, "A controlled step that leaves a tetrahedron below this fraction "
                              "of its volume in the pilot at the same time counts as a divergence: "
                              "the window is run again more gently (null: only inverted elements "
-                             "count). At 0.25 a squeezed wall could be left so thin that the next "
-                             "window inverted it even uncontrolled (the real study).",
+                             "count). A flattened tetrahedron of a mass-spring mesh can snap through "
+                             "within a few steps: at 0.35 the real study's LV base was left "
+                             "collapsing (0.59, 0.49, 0.40 in three steps) at a window's end, and "
+                             "the next window squeezed it to 0.09 even uncontrolled.",
                              exclusive_minimum=0, nullable=True),
     "reuse_response": {"type": "boolean", "default": False,
                        "description": "Keep a window group's probed response for the next group on the "
@@ -311,7 +313,7 @@ class ControlOptions:
     gamma_relative: float = 0.05
     max_force: float | None = None
     max_deviation: float | None = 0.5
-    min_volume_ratio: float | None = 0.35
+    min_volume_ratio: float | None = 0.5
     response: str = "calibrated"
     step_mode: str = "exact"
     landing_corrections: int = 2

@@ -74,19 +74,18 @@ REGISTER_SCHEMA: dict[str, Any] = {
         "max_stretch": {"type": "number", "minimum": 1, "default": 2.5,
                         "description": "Largest principal stretch (and 1/smallest) of any tetrahedron in the nonrigid "
                                        "fit, relative to the similarity-aligned mesh; a step that exceeds it is shortened."},
-        "pilot_min_volume_ratio": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": 1, "default": None,
-                                   "description": "If set, the pilot on the adapted mesh must also keep every tetrahedron "
-                                                  "above this fraction of its rest volume, or the warp is backed off as "
-                                                  "when the pilot diverges (a flattened tetrahedron snaps through under "
-                                                  "the slightest control: the real study's LV base is squeezed to 0.20). "
-                                                  "null: only divergence counts."},
-        "local_backoffs": {"type": "integer", "minimum": 0, "default": 0,
+        "pilot_min_volume_ratio": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": 1, "default": 0.35,
+                                   "description": "The pilot on the adapted mesh must keep every tetrahedron above this "
+                                                  "fraction of its rest volume, or the warp is backed off as when the "
+                                                  "pilot diverges: a tetrahedron the beat flattens further snaps through "
+                                                  "under the slightest control (the real study's LV base is squeezed to "
+                                                  "0.20). null: only divergence counts."},
+        "local_backoffs": {"type": "integer", "minimum": 0, "default": 6,
                            "description": "When the pilot fails, halve the warp this many times around the node where "
-                                          "it failed (a 25 mm cosine bump) before backing the whole warp off. On the "
-                                          "real study 6 (with pilot_min_volume_ratio 0.35) keeps the full fit (ED RV "
-                                          "3.0 mm instead of 5.0) and a pilot 2.24 / 2.17 / 3.68 mm off the reference "
-                                          "contours instead of 2.57 / 2.54 / 5.20, but the controlled run then crushes "
-                                          "the wall near the LV base, so 0 (the whole warp backed off) is the default."},
+                                          "it failed (a 25 mm cosine bump on the generic mesh) before backing the whole "
+                                          "warp off. The real study then keeps its full fit away from the LV base (ED "
+                                          "contour distances 1.19 / 0.82 / 3.0 mm instead of 2.09 / 1.62 / 5.0 with the "
+                                          "whole warp halved). 0: back the whole warp off at once."},
         "band": {"type": "number", "exclusiveMinimum": 0, "default": 0.5,
                  "description": "Targets: surface nodes within this many slice spacings of a slice plane get an "
                                 "in-plane target from it."},
@@ -143,8 +142,8 @@ class RegisterOptions:
     smoothing_length_mm: float = 12.0
     min_volume_ratio: float = 0.25
     max_stretch: float = 2.5
-    pilot_min_volume_ratio: float | None = None
-    local_backoffs: int = 0
+    pilot_min_volume_ratio: float | None = 0.35
+    local_backoffs: int = 6
     band: float = 0.5
     band_mm: float | None = None
     target_types: tuple[str, ...] = ("lv_endo", "lv_epi", "rv_endo")

@@ -46,3 +46,31 @@ def test_a_drag_past_the_volume_guard_is_retried_gently_and_reported():
     guarded = run(0.9)                                     # no DivergenceError: the window is redone
     assert not guarded.reached[0] and guarded.error_mm[0] > free.error_mm[0]
     assert _worst_ratio(model, pilot, guarded) >= 0.9 - 1e-9
+
+
+def test_a_window_that_keeps_diverging_is_steered_back_to_the_pilot_before_it_is_let_go(fig3, monkeypatch):
+    """The fallbacks of a window whose first attempt diverges, in order: max_deviation × 0.25,
+    × 0.05, then the same nodes steered onto their pilot positions (× 0.25), and only then
+    no control; the first that runs is kept and the window's targets count as missed."""
+    from heartsteer.control import locally_optimal as lo
+    from heartsteer.errors import DivergenceError
+
+    seen = []
+    real = lo._run_lo_attempt
+
+    def attempt(stepper, model, group, options, *args, **kwargs):
+        home = np.allclose(group.target, group.pilot[group.end, np.arange(group.n_paths)])
+        seen.append((options.max_deviation, bool(home), int((group.weight > 0).sum())))
+        if not home:
+            raise DivergenceError("test", step=0, time=0.0, node=0)
+        return real(stepper, model, group, options, *args, **kwargs)
+
+    monkeypatch.setattr(lo, "_run_lo_attempt", attempt)
+    ts = fig3.targets(edits=fig3.edits[:1])
+    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
+    assert seen == [(0.5, False, 1), (0.125, False, 1), (0.025, False, 1), (0.125, True, 1)]
+    assert not run.reached[0]
+    # steered back home: the node ends at its pilot position, the drag's offset (20 mm) missed
+    assert run.error_mm[0] > 19.0
+    np.testing.assert_allclose(run.final_positions[0], fig3.pilot.at_steps([ts.node[0]], [ts.end[0]])[0, 0],
+                               atol=0.5)
