@@ -1,4 +1,5 @@
-"""``heartsteer run`` on the real study with its reference contours as input (issue #5 §3).
+"""``heartsteer run`` on the real study, with its reference contours as input and from our own
+segmentation (issue #5 §3).
 
 The controlled run must finish with a healthy mesh and bring every contour type closer
 to the reference than the pilot. Issue #5's goals are LV endocardium ≤ 2.0, LV
@@ -57,5 +58,32 @@ def test_real_controlled_mesh_stays_healthy(run_dir):
     mesh = json.loads((run_dir / "metrics.json").read_text())["mesh"]
     assert mesh["inverted"] == 0
     # as on the phantoms (tests/unit/cli/test_run_cli.py); measured 0.47 against the pilot's 0.53
+    assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"], mesh
+    assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"], mesh
+
+
+@pytest.fixture(scope="module")
+def own_run_dir(data_dir, tmp_path_factory):
+    study = data_dir / "bivme-patient1"
+    reference = study / "guidepoints"
+    if not (reference / "SliceInfoFile.txt").is_file():
+        pytest.skip(f"{reference} lacks the guide points")
+    out = tmp_path_factory.mktemp("real_own") / "bivme-patient1"
+    code = main(["run", "--patient", str(study / "dicom"), "--format", "dicom", "--out", str(out),
+                 "--patient-id", "bivme-patient1", "--truth", str(reference), "--no-report", "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_own_segmentation_run_finishes_closer_than_its_pilot_with_a_healthy_mesh(own_run_dir):
+    """From heartsteer's own segmentation (measured 2.40 / 2.62 / 4.04 mm against the reference,
+    pilot 2.51 / 2.75 / 4.23; goals 2.0 / 2.5 / 3.0 not met). Its window at t = 0.256 s cannot
+    run at all, so the window before is redone with a volume margin (control.min_volume_margin)."""
+    m = json.loads((own_run_dir / "metrics.json").read_text())
+    distances = m["contour_distance_mm_truth"]
+    for kind in ("lv_endo", "lv_epi", "rv_endo"):
+        assert distances["controlled"][kind] < distances["pilot"][kind], (kind, distances)
+    mesh = m["mesh"]
+    assert mesh["inverted"] == 0
     assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"], mesh
     assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"], mesh

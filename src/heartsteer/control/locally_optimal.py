@@ -45,8 +45,10 @@ For a path (control node c, target q_d due at step T + N):
    total error) is kept, and misses are reported with ``reached = false`` and their
    error (a window that diverges on a retry is dropped; one whose first try
    diverges is run again with max_deviation × 0.25, then × 0.05, then with its
-   nodes steered back onto their pilot positions, then without control, and the
-   DivergenceError is raised only if even that diverges).
+   nodes steered back onto their pilot positions, then without control; if even that
+   diverges, the window before is run again so that it ends with every tetrahedron
+   ``min_volume_margin`` above the guard, and only if this one then still diverges
+   is the DivergenceError raised).
 7. **Spread**: the force of node c is applied as ``W[:, c] f`` (§8.7), the radius
    limited to half the distance to the nearest other control node.
 8. **Exactness**: the force stored is the force applied; in exact mode the step is
@@ -214,9 +216,19 @@ class _Recorder:
             else:
                 self.applied.append((step, None, forces))
 
+    _LISTS = ("steps", "t", "q", "v", "f", "track_steps", "track_q", "applied")
+
     def extend(self, other: "_Recorder") -> None:
-        for name in ("steps", "t", "q", "v", "f", "track_steps", "track_q", "applied"):
+        for name in self._LISTS:
             getattr(self, name).extend(getattr(other, name))
+
+    def lengths(self) -> tuple[int, ...]:
+        return tuple(len(getattr(self, name)) for name in self._LISTS)
+
+    def truncate(self, lengths: tuple[int, ...]) -> None:
+        """Forget what was recorded after :meth:`lengths` returned ``lengths``."""
+        for name, n in zip(self._LISTS, lengths):
+            del getattr(self, name)[n:]
 
     def child(self) -> "_Recorder":
         return _Recorder(self.keep, self.store_controlled, self.track_nodes)
@@ -490,21 +502,23 @@ class _VolumeGuard:
         if self.on:
             self.cells, self.ratio, self.pilot = np.ascontiguousarray(cells, np.int64), float(ratio), pilot
 
-    def check(self, state: State) -> None:
+    def check(self, state: State, margin: float = 0.0) -> None:
+        """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume."""
         if not self.on:
             return
         from heartsteer.control._adjoint_kernels import min_volume_ratio
 
         ref = self.pilot.all_at_step(state.step)
         ratio, worst = min_volume_ratio(np.ascontiguousarray(state.q), np.ascontiguousarray(ref), self.cells)
-        if ratio < self.ratio:
-            raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot",
+        if ratio < self.ratio + margin:
+            at_end = f" at the end of its window (below {self.ratio + margin:.2g})" if margin else ""
+            raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot{at_end}",
                                   step=state.step, time=state.t, node=int(self.cells[worst, 0]))
 
 
 def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
                     state0: State, records: _Recorder, theta_max: _F, delta: _F, factor: _F | None,
-                    h: float) -> _Attempt:
+                    h: float, end_margin: float = 0.0) -> _Attempt:
     ctl = LocallyOptimal(model, group, options, theta_max, delta, factor)
     response = group.response
     if not options.reuse_response:
@@ -606,6 +620,10 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                     path_forces=f_all if forces is not None else None)
         due = np.flatnonzero(group.end == k + 1)
         end_q[due] = state.q[group.node[due]]
+    if steering.any() and end_margin:
+        # This window must not hand the next one a wall that is still collapsing: at its
+        # end every tetrahedron keeps a margin over the guard.
+        guard.check(state, margin=end_margin)
     attempt = _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
     attempt.probes = probes
     return attempt
@@ -728,7 +746,14 @@ def run_control(
                 progress(k, n_steps)
 
     info["group_s"] = []
-    for window in groups:
+    info["redone_with_margin"] = []
+    snapshots: dict[int, tuple] = {}
+    with_margin: set[int] = set()
+    gi = 0
+    while gi < len(groups):
+        window = groups[gi]
+        snapshots[gi] = (state.copy(), k, records.lengths(), effort.sum_u2_h, effort.max_u, len(attempts),
+                         len(info["group_s"]))
         advance(window.start)
         g0 = _time.perf_counter()
         group = _make_group(model, pilot, planned, window, options, edges, spread_radius, cache)
@@ -746,7 +771,24 @@ def run_control(
             best = run_naive_group(stepper, model, group, options, state, records.child(), h)
             n_attempts = 1
         else:
-            best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h)
+            margin = options.min_volume_margin if gi in with_margin else 0.0
+            try:
+                best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h, margin)
+            except DivergenceError:
+                # Not even the uncontrolled window runs: the window before left the wall
+                # collapsing. Run that one again, ending every tetrahedron with a margin
+                # over the guard, then this one.
+                if gi == 0 or (gi - 1) in with_margin or not options.min_volume_margin:
+                    raise
+                gi -= 1
+                with_margin.add(gi)
+                info["redone_with_margin"].append(int(groups[gi].start))
+                state0, k, lengths, effort.sum_u2_h, effort.max_u, n_att, n_s = snapshots[gi]
+                state = state0.copy()
+                records.truncate(lengths)
+                del attempts[n_att:]
+                del info["group_s"][n_s:]
+                continue
         records.extend(best.records)
         state = best.state
         error[window.paths] = best.error
@@ -759,6 +801,7 @@ def run_control(
         k = window.end
         if progress is not None:
             progress(k, n_steps)
+        gi += 1
     advance(n_steps)
     wall = _time.perf_counter() - wall0
     reached = error <= planned.radius
@@ -781,7 +824,8 @@ GENTLER_DEVIATION = (0.25, 0.05)
 
 
 def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
-                     theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError) -> _Attempt:
+                     theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError,
+                     end_margin: float = 0.0) -> _Attempt:
     """The window again with smaller pushes, then steered back toward the pilot, and finally
     uncontrolled, after it diverged.
 
@@ -794,7 +838,7 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     for scale in GENTLER_DEVIATION:
         try:
             return _run_lo_attempt(stepper, model, group, options.replace(max_deviation=base * scale), state,
-                                   records.child(), theta_max, delta, factor, h)
+                                   records.child(), theta_max, delta, factor, h, end_margin)
         except DivergenceError:
             continue
     # Back toward the pilot: the same nodes steered onto their pilot positions at the due
@@ -803,7 +847,7 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     home = replace(group, target=group.pilot[group.end, np.arange(group.n_paths)])
     try:
         return _run_lo_attempt(stepper, model, home, options.replace(max_deviation=base * GENTLER_DEVIATION[0]),
-                               state, records.child(), theta_max, delta, factor, h)
+                               state, records.child(), theta_max, delta, factor, h, end_margin)
     except DivergenceError:
         pass
     try:
@@ -820,7 +864,7 @@ def finish_attempt(attempt: _Attempt, group: _Group) -> _Attempt:
 
 
 def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state: State,
-                  records: _Recorder, h: float) -> tuple[_Attempt, int]:
+                  records: _Recorder, h: float, end_margin: float = 0.0) -> tuple[_Attempt, int]:
     theta_max = np.full(group.n_paths, np.deg2rad(options.seek_max_deg))
     delta = np.full(group.n_paths, options.delta)
     factor = None if options.seek_max_factor is None else np.full(group.n_paths, options.seek_max_factor)
@@ -829,11 +873,11 @@ def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state:
     for attempt in range(options.max_retries + 1):
         try:
             result = _run_lo_attempt(stepper, model, group, options, state, records.child(), theta_max, delta,
-                                     factor, h)
+                                     factor, h, end_margin)
         except DivergenceError as exc:
             if best is None:
                 result = _gentler_attempt(stepper, model, group, options, state, records, theta_max, delta,
-                                          factor, h, exc)
+                                          factor, h, exc, end_margin)
                 finish_attempt(result, group)
                 return result, n + 1
             break

@@ -215,6 +215,12 @@ _PROPERTIES = {
                              "collapsing (0.59, 0.49, 0.40 in three steps) at a window's end, and "
                              "the next window squeezed it to 0.09 even uncontrolled.",
                              exclusive_minimum=0, nullable=True),
+    "min_volume_margin": _num(0.1, "When not even the uncontrolled run of a window keeps the volume "
+                              "guard (the window before left the wall collapsing: a flattened "
+                              "tetrahedron can snap through within a few steps), that window is run "
+                              "again requiring every tetrahedron to end at least this much above "
+                              "min_volume_ratio, then the failing one (0: raise at once).",
+                              minimum=0, maximum=1),
     "reuse_response": {"type": "boolean", "default": False,
                        "description": "Keep a window group's probed response for the next group on the "
                                       "same control nodes instead of probing it again at its start."},
@@ -314,6 +320,7 @@ class ControlOptions:
     max_force: float | None = None
     max_deviation: float | None = 0.5
     min_volume_ratio: float | None = 0.5
+    min_volume_margin: float = 0.1
     response: str = "calibrated"
     step_mode: str = "exact"
     landing_corrections: int = 2
@@ -377,7 +384,8 @@ _PATHS = {
     "seek_max_deg": ("seek_angle", "max_deg"), "seek_ramp": ("seek_angle", "ramp"),
     "seek_max_factor": ("seek_angle", "max_factor"),
     "beta": ("beta",), "gamma": ("gamma",), "gamma_relative": ("gamma_relative",),
-    "max_force": ("max_force",), "max_deviation": ("max_deviation",), "min_volume_ratio": ("min_volume_ratio",), "response": ("response",), "step_mode": ("step",),
+    "max_force": ("max_force",), "max_deviation": ("max_deviation",), "min_volume_ratio": ("min_volume_ratio",),
+    "min_volume_margin": ("min_volume_margin",), "response": ("response",), "step_mode": ("step",),
     "landing_corrections": ("landing_corrections",), "step_corrections": ("step_corrections",),
     "correction_tolerance": ("correction_tolerance",), "reprobe_tolerance": ("reprobe_tolerance",),
     "max_retries": ("retries", "max"), "retry_angle_deg": ("retries", "angle_increase_deg"),

@@ -1,6 +1,7 @@
 """A drag whose pushes crush elements beyond the guard is run again more gently, not fatally."""
 
 import numpy as np
+import pytest
 
 from heartsteer.config import load_config
 from heartsteer.control import PilotMotion, control_options, resolve_edits, run_control
@@ -74,3 +75,39 @@ def test_a_window_that_keeps_diverging_is_steered_back_to_the_pilot_before_it_is
     assert run.error_mm[0] > 19.0
     np.testing.assert_allclose(run.final_positions[0], fig3.pilot.at_steps([ts.node[0]], [ts.end[0]])[0, 0],
                                atol=0.5)
+
+
+def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_margin(fig3, monkeypatch):
+    """When every fallback of a window diverges (the window before left the wall collapsing),
+    the window before is run again ending every tetrahedron ``min_volume_margin`` above the
+    guard, then the failing one; the record holds each step once. A second failure raises."""
+    from heartsteer.control import image_targets
+    from heartsteer.control import locally_optimal as lo
+    from heartsteer.errors import DivergenceError
+
+    from ._models import shell_slice_targets
+
+    ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
+    calls = []
+    real = lo._run_lo_group
+
+    def group_run(stepper, model, group, options, state, records, h, end_margin=0.0):
+        calls.append((int(group.window.start), end_margin))
+        first = [c for c in calls if c[0] == calls[0][0]]
+        if len(calls) > 1 and group.window.start == sorted({c[0] for c in calls})[1] and first[-1][1] == 0.0:
+            raise DivergenceError("test", step=int(group.window.start), time=0.0, node=0)
+        return real(stepper, model, group, options, state, records, h, end_margin)
+
+    monkeypatch.setattr(lo, "_run_lo_group", group_run)
+    options = fig3.options().for_image_targets()
+    run = run_control(fig3.model, fig3.pilot, ts, options, solver=fig3.solver)
+    starts = sorted({c[0] for c in calls})
+    assert calls[:4] == [(starts[0], 0.0), (starts[1], 0.0), (starts[0], 0.1), (starts[1], 0.0)]
+    assert run.info["redone_with_margin"] == [starts[0]]
+    assert len(run.attempts) == run.info["groups"] == len(run.info["group_s"])
+    assert np.all(np.diff(run.steps) > 0)
+    np.testing.assert_array_equal(run.track_steps, np.arange(fig3.pilot.n_steps + 1))
+    # without the margin option the first failure is final
+    calls.clear()
+    with pytest.raises(DivergenceError):
+        run_control(fig3.model, fig3.pilot, ts, options.replace(min_volume_margin=0.0), solver=fig3.solver)
