@@ -21,21 +21,40 @@ from heartsteer.cli.main import main
 pytestmark = pytest.mark.realdata
 
 
-@pytest.fixture(scope="module")
-def run_dir(data_dir, tmp_path_factory):
+def _run(data_dir, tmp_path_factory, name: str, reference_as_input: bool):
+    """``heartsteer run`` on the real study into a fresh folder; its results folder."""
     study = data_dir / "bivme-patient1"
     reference = study / "guidepoints"
     if not (reference / "SliceInfoFile.txt").is_file():
         pytest.skip(f"{reference} lacks the guide points")
-    base = tmp_path_factory.mktemp("real")
-    config = base / "config.yaml"
-    config.write_text(f"segment:\n  method: guidepoints\n  guidepoints: {reference}\n", encoding="utf-8")
+    base = tmp_path_factory.mktemp(name)
+    config = []
+    if reference_as_input:
+        path = base / "config.yaml"
+        path.write_text(f"segment:\n  method: guidepoints\n  guidepoints: {reference}\n", encoding="utf-8")
+        config = ["--config", str(path)]
     out = base / "bivme-patient1"
-    code = main(["run", "--patient", str(study / "dicom"), "--format", "dicom", "--out", str(out),
-                 "--config", str(config), "--patient-id", "bivme-patient1", "--truth", str(reference),
-                 "--no-report", "--quiet"])
+    code = main(["run", "--patient", str(study / "dicom"), "--format", "dicom", "--out", str(out), *config,
+                 "--patient-id", "bivme-patient1", "--truth", str(reference), "--no-report", "--quiet"])
     assert code == 0
     return out
+
+
+def _assert_healthy(mesh: dict) -> None:
+    """As on the phantoms (tests/unit/cli/test_run_cli.py)."""
+    assert mesh["inverted"] == 0
+    assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"], mesh
+    assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"], mesh
+
+
+@pytest.fixture(scope="module")
+def run_dir(data_dir, tmp_path_factory):
+    return _run(data_dir, tmp_path_factory, "real", reference_as_input=True)
+
+
+@pytest.fixture(scope="module")
+def own_run_dir(data_dir, tmp_path_factory):
+    return _run(data_dir, tmp_path_factory, "real_own", reference_as_input=False)
 
 
 def test_controlled_heart_is_closer_to_the_reference_than_the_pilot(run_dir):
@@ -55,24 +74,8 @@ def test_registration_backs_the_warp_off_only_where_the_pilot_failed(run_dir):
 
 
 def test_real_controlled_mesh_stays_healthy(run_dir):
-    mesh = json.loads((run_dir / "metrics.json").read_text())["mesh"]
-    assert mesh["inverted"] == 0
-    # as on the phantoms (tests/unit/cli/test_run_cli.py); measured 0.47 against the pilot's 0.53
-    assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"], mesh
-    assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"], mesh
-
-
-@pytest.fixture(scope="module")
-def own_run_dir(data_dir, tmp_path_factory):
-    study = data_dir / "bivme-patient1"
-    reference = study / "guidepoints"
-    if not (reference / "SliceInfoFile.txt").is_file():
-        pytest.skip(f"{reference} lacks the guide points")
-    out = tmp_path_factory.mktemp("real_own") / "bivme-patient1"
-    code = main(["run", "--patient", str(study / "dicom"), "--format", "dicom", "--out", str(out),
-                 "--patient-id", "bivme-patient1", "--truth", str(reference), "--no-report", "--quiet"])
-    assert code == 0
-    return out
+    # measured: smallest volume ratio 0.47 against the pilot's 0.53
+    _assert_healthy(json.loads((run_dir / "metrics.json").read_text())["mesh"])
 
 
 def test_own_segmentation_run_finishes_closer_than_its_pilot_with_a_healthy_mesh(own_run_dir):
@@ -83,7 +86,4 @@ def test_own_segmentation_run_finishes_closer_than_its_pilot_with_a_healthy_mesh
     distances = m["contour_distance_mm_truth"]
     for kind in ("lv_endo", "lv_epi", "rv_endo"):
         assert distances["controlled"][kind] < distances["pilot"][kind], (kind, distances)
-    mesh = m["mesh"]
-    assert mesh["inverted"] == 0
-    assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"], mesh
-    assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"], mesh
+    _assert_healthy(m["mesh"])
