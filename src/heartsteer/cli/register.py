@@ -94,11 +94,10 @@ def _simulate_pilot(mesh, config: dict, quiet: bool, min_volume_ratio: float | N
     below ``min_volume_ratio`` of its rest volume at any stored sample."""
     import numpy as np
 
-    from heartsteer.control._adjoint_kernels import min_volume_ratio as smallest_ratio
     from heartsteer.dynamics import simulate
     from heartsteer.dynamics.simulate import output_stride
     from heartsteer.errors import DivergenceError
-    from heartsteer.registration import PilotSampler
+    from heartsteer.registration import PilotSampler, smallest_volume_ratio
     from heartsteer.scenes import build_scene
 
     scene = build_scene(config, mesh=mesh)
@@ -114,13 +113,11 @@ def _simulate_pilot(mesh, config: dict, quiet: bool, min_volume_ratio: float | N
         progress.close()
     cells = np.asarray(mesh.cells)
     if min_volume_ratio is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells):
-        tets, rest = np.ascontiguousarray(cells, np.int64), np.ascontiguousarray(mesh.points, float)
-        for k in range(len(traj.time)):
-            ratio, worst = smallest_ratio(np.ascontiguousarray(traj.positions[k]), rest, tets)
-            if ratio < min_volume_ratio:
-                raise DivergenceError(f"a tetrahedron squeezed to {ratio:.2f} of its rest volume",
-                                      step=int(round((traj.time[k] - traj.time[0]) / sim["dt"])),
-                                      time=float(traj.time[k]), node=int(tets[worst, 0]))
+        ratio, k, worst = smallest_volume_ratio(traj.positions, mesh.points, cells)
+        if ratio < min_volume_ratio:
+            raise DivergenceError(f"a tetrahedron squeezed to {ratio:.2f} of its rest volume",
+                                  step=int(round((traj.time[k] - traj.time[0]) / sim["dt"])),
+                                  time=float(traj.time[k]), node=int(cells[worst, 0]))
     return PilotSampler(traj.time, traj.positions, traj.velocities), period
 
 

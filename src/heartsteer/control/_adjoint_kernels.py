@@ -125,21 +125,6 @@ def spring_vjp(q, v, qp, vp, dv, mu, index, rest, stiffness, damping, a, b, bdf2
 
 
 @njit(**_OPTS)
-def min_volume_ratio(q, ref, tets):
-    """(smallest signed-volume ratio of ``q`` to ``ref`` over the tetrahedra, its index);
-    tetrahedra degenerate or inverted in ``ref`` are skipped."""
-    best, worst = np.inf, -1
-    for t in range(tets.shape[0]):
-        v0 = tet_signed_volume(ref, tets, t)
-        if v0 <= 0.0:
-            continue
-        r = tet_signed_volume(q, tets, t) / v0
-        if r < best:
-            best, worst = r, t
-    return best, worst
-
-
-@njit(**_OPTS)
 def hermite(p0, v0, p1, v1, h00, h10, h01, h11, out):
     """out = h00 p0 + h10 v0 + h01 p1 + h11 v1, in that order (as the numpy expression
     of :meth:`heartsteer.control.targets.PilotMotion.at_times`)."""

@@ -506,7 +506,7 @@ class _VolumeGuard:
         """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume."""
         if not self.on:
             return
-        from heartsteer.control._adjoint_kernels import min_volume_ratio
+        from heartsteer.dynamics._kernels import min_volume_ratio
 
         ref = self.pilot.all_at_step(state.step)
         ratio, worst = min_volume_ratio(np.ascontiguousarray(state.q), np.ascontiguousarray(ref), self.cells)

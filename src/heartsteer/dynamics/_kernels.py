@@ -671,3 +671,18 @@ def first_inverted_tet(q, tets, rest_sign):
         if tet_signed_volume(q, tets, t) * rest_sign[t] <= 0.0:
             return t
     return -1
+
+
+@njit(**_OPTS)
+def min_volume_ratio(q, ref, tets):
+    """(smallest signed-volume ratio of ``q`` to ``ref`` over the tetrahedra, its index);
+    tetrahedra degenerate or inverted in ``ref`` are skipped."""
+    best, worst = np.inf, -1
+    for t in range(tets.shape[0]):
+        v0 = tet_signed_volume(ref, tets, t)
+        if v0 <= 0.0:
+            continue
+        r = tet_signed_volume(q, tets, t) / v0
+        if r < best:
+            best, worst = r, t
+    return best, worst

@@ -50,6 +50,18 @@ from heartsteer.dynamics._kernels import (_cg_start, _free_rows, _new_direction,
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
 
+@njit(inline="always", **_OPTS)
+def _send_forward(ptr, cols, springs, i, u0, u1, u2, acc):
+    """``acc[j] += S_s u`` over node i's springs s = (i, j) to later nodes (``-L_ji u_i``)."""
+    for ss in range(ptr[i], ptr[i + 1]):
+        s = np.uint64(ss)
+        j = np.uint64(cols[s])
+        k0, k1, k2 = spring_block(springs, s, u0, u1, u2)
+        acc[j, 0] += k0
+        acc[j, 1] += k1
+        acc[j, 2] += k2
+
+
 @njit(**_OPTS)
 def upper_rows(index, n):
     """Row pointer (n + 1,) of the springs as rows of U, or an empty array when the
@@ -109,13 +121,7 @@ def forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap
         ap[i, 2] = a2
         pap += p0 * a0 + p1 * a1 + p2 * a2
         # Send -L_ji u_i = S_s u_i to the later nodes j.
-        for ss in range(ptr[i], ptr[i + 1]):
-            s = np.uint64(ss)
-            j = np.uint64(cols[s])
-            k0, k1, k2 = spring_block(springs, s, u0, u1, u2)
-            acc[j, 0] += k0
-            acc[j, 1] += k1
-            acc[j, 2] += k2
+        _send_forward(ptr, cols, springs, i, u0, u1, u2, acc)
     return pap
 
 
@@ -267,13 +273,7 @@ def residual_forward(b, xf, diag, ptr, cols, springs, free, dinv, acc_r, acc_u, 
         rhat[i, 0] = u0
         rhat[i, 1] = u1
         rhat[i, 2] = u2
-        for ss in range(ptr[i], ptr[i + 1]):
-            s = np.uint64(ss)
-            j = np.uint64(cols[s])
-            k0, k1, k2 = spring_block(springs, s, u0, u1, u2)
-            acc_u[j, 0] += k0
-            acc_u[j, 1] += k1
-            acc_u[j, 2] += k2
+        _send_forward(ptr, cols, springs, i, u0, u1, u2, acc_u)
     return rr
 
 

@@ -21,7 +21,7 @@ from heartsteer.registration.accuracy import contour_distances_over_time
 from heartsteer.registration.compare import compare_frame, summarize_distances
 from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageContour, contour_set
 from heartsteer.registration.fit import (LOCAL_RADIUS_MM, WARP_FRACTIONS, FitResult, Similarity, first_stable, register_mesh,
-                                         tet_quality, warp_directions)
+                                         smallest_volume_ratio, tet_quality, warp_directions)
 from heartsteer.registration.frame import PatientFrame, patient_frame
 from heartsteer.registration.options import REGISTER_SCHEMA, RegisterOptions, register_options
 from heartsteer.registration.slicing import (SlicePlane, SurfaceCut, as_plane, contour_distance, cut_surface,
@@ -52,6 +52,7 @@ __all__ = [
     "contour_surfaces",
     "cut_surface",
     "first_stable",
+    "smallest_volume_ratio",
     "image_targets",
     "is_closed",
     "model_contours",

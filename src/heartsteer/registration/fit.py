@@ -59,7 +59,7 @@ from heartsteer.registration.slicing import SlicePlane, cut_surface
 from heartsteer.registration.surfaces import contour_surfaces
 
 __all__ = ["WARP_FRACTIONS", "FitResult", "Similarity", "fit_similarity", "fit_nonrigid", "first_stable",
-           "register_mesh", "tet_quality", "warp_directions"]
+           "register_mesh", "smallest_volume_ratio", "tet_quality", "warp_directions"]
 
 #: Fractions of the nonrigid warp :func:`first_stable` tries in turn (0: the similarity-aligned heart).
 WARP_FRACTIONS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.25, 0.0)
@@ -217,6 +217,22 @@ def tet_quality(reference: _F, points: _F, tets: NDArray[np.int64]) -> dict:
         stretch = np.maximum(sv[:, 0], 1.0 / np.maximum(sv[:, 2], 1e-12))
     return {"inverted": int((ratio <= 0).sum()), "min_volume_ratio": float(ratio.min()),
             "max_stretch": float(stretch.max()), "min_tet_volume_mm3": float(v1.min() / 6.0)}
+
+
+def smallest_volume_ratio(positions, reference: _F, tets: NDArray[np.int64]) -> tuple[float, int, int]:
+    """The smallest signed-volume ratio of any tetrahedron in any of ``positions`` (a sequence
+    of (n, 3) node positions) to its volume in ``reference``: (ratio, index of that sample,
+    index of that tetrahedron). Tetrahedra degenerate or inverted in ``reference`` are skipped."""
+    from heartsteer.dynamics._kernels import min_volume_ratio
+
+    tets = np.ascontiguousarray(tets, np.int64)
+    reference = np.ascontiguousarray(reference, float)
+    best = (np.inf, -1, -1)
+    for k, q in enumerate(positions):
+        ratio, worst = min_volume_ratio(np.ascontiguousarray(q, float), reference, tets)
+        if ratio < best[0]:
+            best = (float(ratio), k, int(worst))
+    return best
 
 
 def warp_directions(mesh: Mesh, points: _F) -> tuple[_F | None, _F | None]:

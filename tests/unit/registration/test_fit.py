@@ -98,6 +98,17 @@ def test_tet_quality_of_simple_maps():
     assert q["min_volume_ratio"] == pytest.approx(8) and q["max_stretch"] == pytest.approx(2)
     mirrored = mesh.points * [-1.0, 1.0, 1.0]
     assert tet_quality(mesh.points, mirrored, mesh.cells)["inverted"] == len(mesh.cells)
+    # the smallest ratio over a sequence of states: which state and which tetrahedron
+    from heartsteer.registration import smallest_volume_ratio
+
+    squeezed = mesh.points.copy()
+    t = mesh.cells[7]
+    squeezed[t[0]] = squeezed[t[1:]].mean(axis=0) * 0.9 + squeezed[t[0]] * 0.1    # flatten tet 7
+    states = [mesh.points, 2.0 * mesh.points, squeezed]
+    ratio, k, worst = smallest_volume_ratio(states, mesh.points, mesh.cells)
+    assert k == 2 and ratio == pytest.approx(tet_quality(mesh.points, squeezed, mesh.cells)["min_volume_ratio"])
+    assert t[0] in mesh.cells[worst] and ratio < 0.2
+    assert smallest_volume_ratio(states[:2], mesh.points, mesh.cells)[:2] == (pytest.approx(1.0), 0)
 
 
 def test_backing_off_the_warp():
