@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from heartsteer.cli.main import main
+from heartsteer.io import hdf5
 
 pytestmark = pytest.mark.realdata
 
@@ -87,3 +89,5 @@ def test_own_segmentation_run_finishes_closer_than_its_pilot_with_a_healthy_mesh
     for kind in ("lv_endo", "lv_epi", "rv_endo"):
         assert distances["controlled"][kind] < distances["pilot"][kind], (kind, distances)
     _assert_healthy(m["mesh"])
+    redone = hdf5.read(own_run_dir / "control" / "controlled.h5").attrs["control_redone_with_margin"]
+    assert len(redone) >= 1 and np.all(redone < round(0.256 / 1e-3)), redone

@@ -47,8 +47,9 @@ For a path (control node c, target q_d due at step T + N):
    diverges is run again with max_deviation × 0.25, then × 0.05, then with its
    nodes steered back onto their pilot positions, then without control; if even that
    diverges, the window before is run again so that it ends with every tetrahedron
-   ``min_volume_margin`` above the guard, and only if this one then still diverges
-   is the DivergenceError raised).
+   ``min_volume_margin`` above the guard; should the failing window still diverge,
+   the window before that one is redone too, and so on, up to ``backtrack_windows``
+   windows back, and only then is the DivergenceError raised).
 7. **Spread**: the force of node c is applied as ``W[:, c] f`` (§8.7), the radius
    limited to half the distance to the nearest other control node.
 8. **Exactness**: the force stored is the force applied; in exact mode the step is
@@ -777,10 +778,14 @@ def run_control(
             except DivergenceError:
                 # Not even the uncontrolled window runs: the window before left the wall
                 # collapsing. Run that one again, ending every tetrahedron with a margin
-                # over the guard, then this one.
-                if gi == 0 or (gi - 1) in with_margin or not options.min_volume_margin:
+                # over the guard, then this one; if that was done already, go back one
+                # window further (at most backtrack_windows).
+                back = gi - 1
+                while back in with_margin:
+                    back -= 1
+                if back < 0 or gi - back > options.backtrack_windows or not options.min_volume_margin:
                     raise
-                gi -= 1
+                gi = back
                 with_margin.add(gi)
                 info["redone_with_margin"].append(int(groups[gi].start))
                 state0, k, lengths, effort.sum_u2_h, effort.max_u, n_att, n_s = snapshots[gi]

@@ -221,6 +221,10 @@ _PROPERTIES = {
                               "again requiring every tetrahedron to end at least this much above "
                               "min_volume_ratio, then the failing one (0: raise at once).",
                               minimum=0, maximum=1),
+    "backtrack_windows": _num(3, "How many windows back min_volume_margin may reach: if the failing "
+                              "window still diverges after the window before it was redone, the one "
+                              "before that is redone too, and so on (1: only the window before).",
+                              minimum=1, integer=True),
     "reuse_response": {"type": "boolean", "default": False,
                        "description": "Keep a window group's probed response for the next group on the "
                                       "same control nodes instead of probing it again at its start."},
@@ -321,6 +325,7 @@ class ControlOptions:
     max_deviation: float | None = 0.5
     min_volume_ratio: float | None = 0.5
     min_volume_margin: float = 0.1
+    backtrack_windows: int = 3
     response: str = "calibrated"
     step_mode: str = "exact"
     landing_corrections: int = 2
@@ -385,7 +390,7 @@ _PATHS = {
     "seek_max_factor": ("seek_angle", "max_factor"),
     "beta": ("beta",), "gamma": ("gamma",), "gamma_relative": ("gamma_relative",),
     "max_force": ("max_force",), "max_deviation": ("max_deviation",), "min_volume_ratio": ("min_volume_ratio",),
-    "min_volume_margin": ("min_volume_margin",), "response": ("response",), "step_mode": ("step",),
+    "min_volume_margin": ("min_volume_margin",), "backtrack_windows": ("backtrack_windows",), "response": ("response",), "step_mode": ("step",),
     "landing_corrections": ("landing_corrections",), "step_corrections": ("step_corrections",),
     "correction_tolerance": ("correction_tolerance",), "reprobe_tolerance": ("reprobe_tolerance",),
     "max_retries": ("retries", "max"), "retry_angle_deg": ("retries", "angle_increase_deg"),

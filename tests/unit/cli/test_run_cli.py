@@ -45,6 +45,9 @@ def test_run_writes_the_stage_layout(run_dir):
     steps, track = controlled.extra["steps"], controlled.extra["control_track/steps"]
     assert len(steps) <= len(pilot.time) + 20 and np.array_equal(track, np.arange(track[-1] + 1))
     assert controlled.extra["control_track/positions"].shape == (len(track), len(controlled.extra["control_track/nodes"]), 3)
+    # one attempt per window; no window had to be redone with the volume margin
+    assert np.all(controlled.attrs["control_attempts"] >= 1)
+    assert controlled.attrs["control_redone_with_margin"].shape == (0,)
     # The controlled series steps with the pilot's: one frame per pilot sample.
     assert len(vtk.read_pvd(run_dir / "control" / "controlled.pvd")) == len(pilot.time)
     assert pilot.config["scene"] == "heart" and pilot.mesh["node_labels"].max() == 4

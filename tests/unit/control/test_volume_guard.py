@@ -80,7 +80,8 @@ def test_a_window_that_keeps_diverging_is_steered_back_to_the_pilot_before_it_is
 def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_margin(fig3, monkeypatch):
     """When every fallback of a window diverges (the window before left the wall collapsing),
     the window before is run again ending every tetrahedron ``min_volume_margin`` above the
-    guard, then the failing one; the record holds each step once. A second failure raises."""
+    guard, then the failing one; the record holds each step once. Without the margin the first
+    failure raises."""
     from heartsteer.control import image_targets
     from heartsteer.control import locally_optimal as lo
     from heartsteer.errors import DivergenceError
@@ -111,3 +112,41 @@ def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_
     calls.clear()
     with pytest.raises(DivergenceError):
         run_control(fig3.model, fig3.pilot, ts, options.replace(min_volume_margin=0.0), solver=fig3.solver)
+
+
+def test_a_window_still_failing_after_the_one_before_was_redone_reaches_one_window_further_back(fig3, monkeypatch):
+    """The third window diverges until the first one has been redone with the margin: the
+    second is redone, then (the third failing again) the first and the second, then the
+    third runs. With ``backtrack_windows`` 1 the second failure is final."""
+    from heartsteer.control import image_targets
+    from heartsteer.control import locally_optimal as lo
+    from heartsteer.errors import DivergenceError
+
+    from ._models import shell_slice_targets
+
+    ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
+    calls = []
+    real = lo._run_lo_group
+
+    def group_run(stepper, model, group, options, state, records, h, end_margin=0.0):
+        start = int(group.window.start)
+        calls.append((start, end_margin))
+        starts = sorted({c[0] for c in calls})
+        if len(starts) == 3 and start == starts[2] and (starts[0], 0.1) not in calls:
+            raise DivergenceError("test", step=start, time=0.0, node=0)
+        return real(stepper, model, group, options, state, records, h, end_margin)
+
+    monkeypatch.setattr(lo, "_run_lo_group", group_run)
+    options = fig3.options().for_image_targets()
+    assert options.backtrack_windows == 3
+    run = run_control(fig3.model, fig3.pilot, ts, options, solver=fig3.solver)
+    s0, s1, s2 = sorted({c[0] for c in calls})
+    assert calls == [(s0, 0.0), (s1, 0.0), (s2, 0.0), (s1, 0.1), (s2, 0.0), (s0, 0.1), (s1, 0.1), (s2, 0.0)]
+    assert run.info["redone_with_margin"] == [s1, s0]
+    assert len(run.attempts) == run.info["groups"] == len(run.info["group_s"]) == 3
+    assert np.all(np.diff(run.steps) > 0)
+    np.testing.assert_array_equal(run.track_steps, np.arange(fig3.pilot.n_steps + 1))
+    calls.clear()
+    with pytest.raises(DivergenceError):
+        run_control(fig3.model, fig3.pilot, ts, options.replace(backtrack_windows=1), solver=fig3.solver)
+    assert calls[-1] == (s2, 0.0) and (s0, 0.1) not in calls
