@@ -11,6 +11,7 @@
     DIR/registration.json   frame, similarity (rotation, scales), fit residuals per surface,
                             mesh quality, the warp fraction written and its ED contour
                             distances, target counts, the pilot's contour distances,
+                            the frames' phase alignment with the pilot (targets.phase_alignment),
                             options, seconds per stage
 
 Without ``--pilot`` the pilot is simulated here: the heart scene's config (with the

@@ -10,7 +10,8 @@
   the pilot's beat runs on it.
 * :func:`cut_surface` / :func:`model_contours` intersect a surface with a slice plane;
   :func:`contour_distance` compares model and image contours in the plane.
-* :func:`simulation_times` maps image frames to simulation time; :func:`image_targets`
+* :func:`simulation_times` maps image frames to simulation time, :func:`phase_alignment`
+  aligns them with the pilot's beat by LV cavity area landmarks; :func:`image_targets`
   derives the in-plane targets of the pilot's surface nodes for every frame and slice.
 * :func:`register_options` validates the ``register:`` config section (:data:`REGISTER_SCHEMA`).
 
@@ -24,12 +25,15 @@ from heartsteer.registration.fit import (LOCAL_RADIUS_MM, WARP_FRACTIONS, FitRes
                                          smallest_volume_ratio, tet_quality, warp_directions)
 from heartsteer.registration.frame import PatientFrame, patient_frame
 from heartsteer.registration.options import REGISTER_SCHEMA, RegisterOptions, register_options
+from heartsteer.registration.phase import PhaseAlignment, phase_alignment
 from heartsteer.registration.slicing import (SlicePlane, SurfaceCut, as_plane, contour_distance, cut_surface,
                                              is_closed, model_contours)
 from heartsteer.registration.surfaces import contour_surfaces
 from heartsteer.registration.targets import ImageTargets, PilotSampler, image_targets, simulation_times
 
 __all__ = [
+    "PhaseAlignment",
+    "phase_alignment",
     "contour_distances_over_time",
     "CONTOUR_TYPES",
     "WARP_FRACTIONS",

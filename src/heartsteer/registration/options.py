@@ -113,6 +113,19 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                "description": "Targets: nodes whose median shift a target is checked against."},
         "min_weight": {"type": "number", "minimum": 0, "maximum": 1, "default": 0.1,
                        "description": "Targets: weight of a node at the band's edge (1 on the plane)."},
+        "phase_alignment": {"enum": ["lv_area", "linear"], "default": "lv_area",
+                            "description": "How image frames map to simulation time. linear: by the fraction of the "
+                                           "cycle. lv_area: then warped piecewise-linearly so that the LV cavity area "
+                                           "curve of the images (summed over the short-axis slices with a closed LV in "
+                                           "every frame) falls through and rises back through each of phase_levels, and "
+                                           "reaches its minimum, when the pilot's cut through the same planes does "
+                                           "(heartsteer.registration.phase; linear when there is no systole to align). "
+                                           "The real study relaxes 60-100 ms later than the generic beat: aligned, its "
+                                           "pilot comes 0.19 mm closer to the LV endocardium."},
+        "phase_levels": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1},
+                         "minItems": 1, "uniqueItems": True, "default": [0.3, 0.6, 0.85],
+                         "description": "phase_alignment lv_area: levels of the normalized LV cavity area (1 at "
+                                        "end-diastole, 0 at end-systole) whose crossings are matched."},
         "include_ed_frame": {"type": "boolean", "default": False,
                              "description": "Targets: also give targets at end-diastole (simulation time 0, where the "
                                             "pilot starts on the fitted mesh)."},
@@ -153,11 +166,14 @@ class RegisterOptions:
     outlier_neighbours: int = 8
     target_spacing_mm: float | None = 10.0
     min_weight: float = 0.1
+    phase_alignment: str = "lv_area"
+    phase_levels: tuple[float, ...] = (0.3, 0.6, 0.85)
     include_ed_frame: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["target_types"] = list(self.target_types)
+        d["phase_levels"] = list(self.phase_levels)
         return d
 
 
@@ -198,4 +214,5 @@ def register_options(config: dict | None = None, **overrides) -> RegisterOptions
     values = {k: v["default"] for k, v in REGISTER_SCHEMA["properties"].items()}
     values.update(merged)
     values["target_types"] = tuple(values["target_types"])
+    values["phase_levels"] = tuple(float(x) for x in values["phase_levels"])
     return RegisterOptions(**values)

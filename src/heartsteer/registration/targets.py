@@ -4,8 +4,11 @@ For every image frame and slice:
 
 1. **Phase**: the frame's time after end-diastole, as a fraction of the image cycle,
    gives the simulation time ``t_sim = phase · period`` (:func:`simulation_times`);
-   the pilot is evaluated there (cubic Hermite between its samples when velocities
-   are stored, else linear).
+   with ``phase_alignment: lv_area`` (the default) these times are then warped so that
+   the images' LV cavity area curve passes its landmarks (end-systole, and the crossings
+   of ``phase_levels`` on the way down and back up) when the pilot's does
+   (:func:`heartsteer.registration.phase.phase_alignment`). The pilot is evaluated there
+   (cubic Hermite between its samples when velocities are stored, else linear).
 2. **Model contours**: each target type's surface (:func:`contour_surfaces`) is cut
    by the slice plane (:func:`heartsteer.registration.slicing.cut_surface`).
 3. **Correspondence**: every point of the model contour gets a point of the image
@@ -52,6 +55,7 @@ from heartsteer.imaging.metrics import angular_extent_mask
 from heartsteer.registration.compare import compare_frame, lv_centre, summarize_distances
 from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageContour
 from heartsteer.registration.options import RegisterOptions, register_options
+from heartsteer.registration.phase import phase_alignment
 from heartsteer.registration.slicing import SlicePlane, SurfaceCut, closest_on_polylines, cut_surface
 
 __all__ = ["ImageTargets", "PilotSampler", "consistent_shifts", "image_targets", "match_contours", "simulation_times",
@@ -450,6 +454,9 @@ class ImageTargets:
         (:func:`heartsteer.registration.compare.summarize_distances`).
     counts : dict
         Rows per frame, matched and unmatched (slice, type) contours.
+    phase : dict or None
+        How the frames' times were aligned with the pilot's beat
+        (:meth:`heartsteer.registration.phase.PhaseAlignment.summary`; None: not tried).
     """
 
     node: _I
@@ -463,6 +470,7 @@ class ImageTargets:
     frame_times: _F
     pilot_distances: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
+    phase: dict | None = None
 
     def __len__(self) -> int:
         return len(self.node)
@@ -477,7 +485,8 @@ class ImageTargets:
         return {"rows": int(len(self)), "nodes": int(len(np.unique(self.node))),
                 "frames": int(len(np.unique(self.frame))), "shift_mm_median": float(np.median(mag)),
                 "shift_mm_max": float(mag.max()), "frame_times_s": self.frame_times.tolist(),
-                "pilot_contour_distance_mm": self.pilot_distances, **self.counts}
+                "pilot_contour_distance_mm": self.pilot_distances, **self.counts,
+                "phase_alignment": self.phase or {"method": "linear", "reason": "off"}}
 
 
 def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[str, _I], contours: ContourSet, *,
@@ -509,6 +518,11 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
     """
     options = options or register_options()
     sim_t = simulation_times(contours.n_frames, period=period, frame_times=frame_times, ed_frame=options.ed_frame)
+    phase = None
+    if options.phase_alignment == "lv_area" and "lv_endo" in surfaces:
+        phase = phase_alignment(contours, pilot, surfaces["lv_endo"], sim_t, period=period,
+                                levels=options.phase_levels)
+        sim_t = phase.times
     spacing = slice_spacing(contours)
     band = options.band_mm if options.band_mm is not None else options.band * spacing
     if not (np.isfinite(band) and band > 0):
@@ -594,4 +608,5 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
                         pilot_distances=summarize_distances(distances, types=tuple(options.target_types)),
                         counts={"rows_per_frame": per_frame, "contours_matched": matched,
                                 "contours_unmatched": unmatched, "outliers_dropped": dropped,
-                                "band_mm": float(band)})
+                                "band_mm": float(band)},
+                        phase=None if phase is None else phase.summary())

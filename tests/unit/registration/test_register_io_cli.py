@@ -69,7 +69,14 @@ def test_register_writes_the_mesh_targets_and_summary(registered):
     frame_times = read_frame_times(out / "targets.h5")
     summary = json.loads((out / "registration.json").read_text())
     assert len(frame_times) == summary["n_frames"] == 20
-    assert np.allclose(frame_times, np.arange(20) * 0.04)  # GP files alone: evenly spaced frames
+    # GP files alone: evenly spaced frames, aligned with the pilot's beat by LV area landmarks
+    phase = summary["targets"]["phase_alignment"]
+    assert phase["method"] == "lv_area" and len(phase["image_landmarks_s"]) == 7, phase
+    assert np.allclose(frame_times, summary["targets"]["frame_times_s"])
+    assert frame_times[0] == 0.0 and np.all(np.diff(frame_times) > 0) and frame_times[-1] < 0.8
+    linear = np.arange(20) * 0.04
+    assert np.abs(frame_times - linear).max() == pytest.approx(phase["largest_shift_s"], abs=1e-4)
+    assert phase["largest_shift_s"] < 0.1
     assert table["node"].max() < mesh.n_nodes and np.all(np.isin(table["time"], frame_times))
     assert summary["options"]["band"] == 0.4 and summary["targets"]["band_mm"] == pytest.approx(4.0, abs=0.01)
     res = summary["residuals"]["nonrigid"]
