@@ -82,6 +82,8 @@ def load_targets(args_edits, args_targets, edits_inline, pilot, model, options):
 
 def write_controlled(out: Path, model, run, config: dict, *, t0: float, frame_times=None) -> Path:
     """Write a :class:`~heartsteer.control.ControlledRun` as a trajectory file (§6)."""
+    import json
+
     import numpy as np
 
     from heartsteer.io import hdf5
@@ -97,10 +99,13 @@ def write_controlled(out: Path, model, run, config: dict, *, t0: float, frame_ti
              "control_track/positions": run.track_positions}
     if frame_times is not None:
         extra["frames/time"] = np.asarray(frame_times, float)
+    # which windows fell back from their planned control, by first step (JSON: {"241": "uncontrolled"})
+    fallbacks = {str(s): f for s, f in zip(run.info.get("group_starts", []), run.info.get("fallbacks", [])) if f}
     attrs = {"control_method": run.method, "control_attempts": np.asarray(run.attempts, np.int64),
              "control_sum_u2_h": float(run.effort["sum_u2_h"]), "control_max_u": float(run.effort["max_u"]),
              "control_response_iterations": int(run.response_iterations),
-             "control_redone_with_margin": np.asarray(run.info.get("redone_with_margin", []), np.int64)}
+             "control_redone_with_margin": np.asarray(run.info.get("redone_with_margin", []), np.int64),
+             "control_fallbacks_json": json.dumps(fallbacks)}
     return hdf5.write(out, mesh=mesh, springs=springs, time=run.time, positions=run.positions,
                       velocities=run.velocities, dt=run.dt, integrator=run.integrator,
                       wall_time_s=run.wall_time_s, config=config, control_forces=run.forces,

@@ -374,6 +374,7 @@ class _Attempt:
     iterations: list
     error: _F | None = None
     reached: NDArray[np.bool_] | None = None
+    fallback: str = ""  # which of _gentler_attempt's runs this is ("" for the window as planned)
 
     def score(self):
         return (int(np.sum(~self.reached)), float(np.sum(self.error)))
@@ -519,7 +520,7 @@ class _VolumeGuard:
 
 def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
                     state0: State, records: _Recorder, theta_max: _F, delta: _F, factor: _F | None,
-                    h: float, end_margin: float = 0.0) -> _Attempt:
+                    h: float, end_margin: float = 0.0, guard_every_step: bool = False) -> _Attempt:
     ctl = LocallyOptimal(model, group, options, theta_max, delta, factor)
     response = group.response
     if not options.reuse_response:
@@ -564,6 +565,8 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
         if not len(active):
             new_state = pred if pred is not None else stepper.step(state, h, None)
             dv_control[:] = 0.0
+            if guard_every_step:
+                guard.check(new_state)
         else:
             nodes = group.node[active]
             blocks = response.blocks[active]
@@ -748,6 +751,8 @@ def run_control(
 
     info["group_s"] = []
     info["redone_with_margin"] = []
+    info["fallbacks"] = []  # per window as kept: "" or the fallback of _gentler_attempt that ran
+    info["group_starts"] = []
     snapshots: dict[int, tuple] = {}
     with_margin: set[int] = set()
     gi = 0
@@ -793,6 +798,8 @@ def run_control(
                 records.truncate(lengths)
                 del attempts[n_att:]
                 del info["group_s"][n_s:]
+                del info["fallbacks"][n_s:]
+                del info["group_starts"][n_s:]
                 continue
         records.extend(best.records)
         state = best.state
@@ -803,6 +810,8 @@ def run_control(
         iters[window.start:window.end] = best.iterations[:window.end - window.start]
         attempts.append(n_attempts)
         info["group_s"].append(_time.perf_counter() - g0)
+        info["fallbacks"].append(getattr(best, "fallback", ""))
+        info["group_starts"].append(int(window.start))
         k = window.end
         if progress is not None:
             progress(k, n_steps)
@@ -826,8 +835,6 @@ def run_control(
 #: On a window whose first attempt diverges, max_deviation is scaled by these in turn
 #: before the window is run without control (its targets then reported unreached).
 GENTLER_DEVIATION = (0.25, 0.05)
-
-
 def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
                      theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError,
                      end_margin: float = 0.0) -> _Attempt:
@@ -835,15 +842,21 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     uncontrolled, after it diverged.
 
     Many control nodes pushing at once can crush a thin wall that the pilot keeps intact;
-    a window is not worth the whole run. If even the uncontrolled window diverges, the
-    state it starts from is already broken and the original error is raised."""
+    a window is not worth the whole run. If even the uncontrolled window diverges or
+    crushes a tetrahedron below the volume guard (it is checked at every step there too),
+    the state it starts from is already broken and the original error is raised."""
     from dataclasses import replace
+
+    def labelled(attempt: _Attempt, label: str) -> _Attempt:
+        attempt.fallback = label
+        return attempt
 
     base = options.max_deviation if options.max_deviation is not None else 0.5
     for scale in GENTLER_DEVIATION:
         try:
-            return _run_lo_attempt(stepper, model, group, options.replace(max_deviation=base * scale), state,
-                                   records.child(), theta_max, delta, factor, h, end_margin)
+            return labelled(_run_lo_attempt(stepper, model, group, options.replace(max_deviation=base * scale),
+                                            state, records.child(), theta_max, delta, factor, h, end_margin),
+                            f"max_deviation x{scale:g}")
         except DivergenceError:
             continue
     # Back toward the pilot: the same nodes steered onto their pilot positions at the due
@@ -851,13 +864,17 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     # left squeezed; the window's own targets are then reported missed.
     home = replace(group, target=group.pilot[group.end, np.arange(group.n_paths)])
     try:
-        return _run_lo_attempt(stepper, model, home, options.replace(max_deviation=base * GENTLER_DEVIATION[0]),
-                               state, records.child(), theta_max, delta, factor, h, end_margin)
+        return labelled(_run_lo_attempt(stepper, model, home, options.replace(max_deviation=base * GENTLER_DEVIATION[0]),
+                                        state, records.child(), theta_max, delta, factor, h, end_margin),
+                        "steered to the pilot")
     except DivergenceError:
         pass
+    # Uncontrolled, but still guarded: a window that leaves the wall collapsing even on its
+    # own has inherited a broken state, which the window before must mend.
     try:
         free = replace(group, weight=np.zeros_like(group.weight))
-        return _run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta, factor, h)
+        return labelled(_run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta,
+                                        factor, h, guard_every_step=True), "uncontrolled")
     except DivergenceError:
         raise exc from None
 

@@ -48,6 +48,9 @@ def test_run_writes_the_stage_layout(run_dir):
     # one attempt per window; no window had to be redone with the volume margin
     assert np.all(controlled.attrs["control_attempts"] >= 1)
     assert controlled.attrs["control_redone_with_margin"].shape == (0,)
+    # windows that fell back from their planned control, by first step: each a window start
+    fallbacks = json.loads(controlled.attrs["control_fallbacks_json"])
+    assert set(map(int, fallbacks)) <= set(controlled.extra["control_paths/start"].tolist()), fallbacks
     # The controlled series steps with the pilot's: one frame per pilot sample.
     assert len(vtk.read_pvd(run_dir / "control" / "controlled.pvd")) == len(pilot.time)
     assert pilot.config["scene"] == "heart" and pilot.mesh["node_labels"].max() == 4

@@ -75,6 +75,35 @@ def test_a_window_that_keeps_diverging_is_steered_back_to_the_pilot_before_it_is
     assert run.error_mm[0] > 19.0
     np.testing.assert_allclose(run.final_positions[0], fig3.pilot.at_steps([ts.node[0]], [ts.end[0]])[0, 0],
                                atol=0.5)
+    assert run.info["fallbacks"] == ["steered to the pilot"] and run.info["group_starts"] == [int(ts.start[0])]
+
+
+def test_the_uncontrolled_fallback_is_guarded_too(fig3, monkeypatch):
+    """The last fallback, the window without control, still checks every step against the
+    volume guard (a wall collapsing on its own was handed over broken), so that the window
+    before is redone; with a guard it keeps, it is kept and recorded as uncontrolled."""
+    from heartsteer.control import locally_optimal as lo
+    from heartsteer.errors import DivergenceError
+
+    seen = []
+    real = lo._run_lo_attempt
+
+    def attempt(stepper, model, group, options, *args, guard_every_step=False, **kwargs):
+        seen.append((int((group.weight > 0).sum()), guard_every_step))
+        if group.weight.any():
+            raise DivergenceError("test", step=0, time=0.0, node=0)
+        return real(stepper, model, group, options, *args, guard_every_step=guard_every_step, **kwargs)
+
+    monkeypatch.setattr(lo, "_run_lo_attempt", attempt)
+    ts = fig3.targets(edits=fig3.edits[:1])
+    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
+    assert seen[-1] == (0, True) and len(seen) == 5
+    assert run.info["fallbacks"] == ["uncontrolled"] and not run.reached[0]
+    # and the guard was asked at every step of that uncontrolled window
+    checks = []
+    monkeypatch.setattr(lo._VolumeGuard, "check", lambda self, state, margin=0.0: checks.append(state.step))
+    run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
+    assert checks == list(range(int(ts.start[0]) + 1, int(ts.end[0]) + 1))
 
 
 def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_margin(fig3, monkeypatch):
