@@ -166,7 +166,9 @@ def phase_alignment(contours: ContourSet, pilot: Callable[[float], _F], lv_endo:
     ----------
     contours : ContourSet
     pilot : callable
-        ``pilot(t) -> (n, 3)`` node positions over ``[0, period]``.
+        ``pilot(t) -> (n, 3)`` node positions over ``[0, period]`` (a
+        :class:`~heartsteer.registration.PilotSampler` may end short of the period: its curve
+        is measured up to its last sample).
     lv_endo : ndarray of shape (k, 3), int
         The model's LV endocardium (``contour_surfaces(mesh)["lv_endo"]``).
     linear_times : array_like of shape (F,), s
@@ -188,7 +190,8 @@ def phase_alignment(contours: ContourSet, pilot: Callable[[float], _F], lv_endo:
     image = image_area_curve(contours, slices)[order]
     ti = np.r_[lin[order], period]
     image = np.r_[image, image[0]]  # the cycle closes at end-diastole
-    tp = np.linspace(0.0, period, PILOT_SAMPLES + 1)
+    end = min(period, pilot.span[1]) if hasattr(pilot, "span") else period  # a pilot stored short of the period
+    tp = np.linspace(0.0, end, PILOT_SAMPLES + 1)
     model = cavity_area_curve(pilot, lv_endo, contours, slices, tp)
     ratios = {"image": float(image.min() / image[0]) if image[0] > 0 else 1.0,
               "pilot": float(model.min() / model[0]) if model[0] > 0 else 1.0}

@@ -84,6 +84,11 @@ def test_aligned_frames_see_the_pilot_at_the_same_point_of_its_beat(phantom02):
     # not the pilot's cos² shape), 0.047 on average; linear 0.68 and 0.21
     assert aligned.max() < 0.2, aligned.round(3)
     assert linear.max() > 0.5 and aligned.mean() < 0.3 * linear.mean()
+    # a pilot stored up to 0.78 s only (an output interval that does not divide the period)
+    short = PilotSampler(pilot.time[:-1], pilot.positions[:-1])
+    cut = phase_alignment(contours, short, contour_surfaces(mesh)["lv_endo"], lin, period=PERIOD, levels=LEVELS)
+    assert cut.method == "lv_area"
+    np.testing.assert_allclose(cut.pilot_landmarks, al.pilot_landmarks, atol=4e-3)
     summary = al.summary()
     assert summary["method"] == "lv_area" and summary["largest_shift_s"] > 0.02
     assert summary["area_ratio_es"]["pilot"] == pytest.approx(0.55, abs=0.01)
