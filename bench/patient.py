@@ -4,8 +4,10 @@
 
 Patients: the two sample phantoms (against their true contours, ``truth/guidepoints``)
 and, when ``../shared/data`` (or ``$HEARTSTEER_DATA``) is there, the real study
-``bivme-patient1`` against its reference contours, twice: with the reference contours
-as input (``segment.method: guidepoints``) and with heartsteer's own segmentation.
+``bivme-patient1`` against its reference contours, three times: with the reference
+contours as input (``segment.method: guidepoints``), with heartsteer's own segmentation
+(default settings), and with its own segmentation drawing the contours as biv-me's
+annotators do (``segment.contour_convention: bivme``, like for like with the reference).
 ``--quick`` runs phantom01 only.
 
 For each run: the exit status (a failed stage gives its one-line reason), wall seconds
@@ -101,6 +103,9 @@ def main() -> None:
             cfg.write_text(f"segment:\n  method: guidepoints\n  guidepoints: {ref}\n", encoding="utf-8")
             jobs.append(("real_reference_contours", real / "dicom", "dicom", ref, REAL_GOALS, cfg))
             jobs.append(("real_own_segmentation", real / "dicom", "dicom", ref, REAL_GOALS, None))
+            bivme = base / "bivme_convention.yaml"
+            bivme.write_text("segment:\n  contour_convention: bivme\n", encoding="utf-8")
+            jobs.append(("real_own_segmentation_bivme", real / "dicom", "dicom", ref, REAL_GOALS, bivme))
     results = {name: run_patient(name, images, fmt, ref, goals, base / name, cfg)
                for name, images, fmt, ref, goals, cfg in jobs}
     print(json.dumps({"patients": results, "results_dir": str(base)}))

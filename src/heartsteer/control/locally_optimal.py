@@ -49,7 +49,9 @@ For a path (control node c, target q_d due at step T + N):
    diverges, the window before is run again so that it ends with every tetrahedron
    ``min_volume_margin`` above the guard; should the failing window still diverge,
    the window before that one is redone too, and so on, up to ``backtrack_windows``
-   windows back, and only then is the DivergenceError raised).
+   windows back; then, as a last resort, the window runs uncontrolled without the guard
+   (``info["fallbacks"]`` says so), and only if that diverges too (an inverted element)
+   is the DivergenceError raised).
 7. **Spread**: the force of node c is applied as ``W[:, c] f`` (§8.7), the radius
    limited to half the distance to the nearest other control node.
 8. **Exactness**: the force stored is the force applied; in exact mode the step is
@@ -755,6 +757,7 @@ def run_control(
     info["group_starts"] = []
     snapshots: dict[int, tuple] = {}
     with_margin: set[int] = set()
+    lenient: set[int] = set()  # windows whose uncontrolled fallback may pass the guard (last resort)
     gi = 0
     while gi < len(groups):
         window = groups[gi]
@@ -779,7 +782,8 @@ def run_control(
         else:
             margin = options.min_volume_margin if gi in with_margin else 0.0
             try:
-                best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h, margin)
+                best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h, margin,
+                                                 **({"lenient": True} if gi in lenient else {}))
             except DivergenceError:
                 # Not even the uncontrolled window runs: the window before left the wall
                 # collapsing. Run that one again, ending every tetrahedron with a margin
@@ -789,7 +793,12 @@ def run_control(
                 while back in with_margin:
                     back -= 1
                 if back < 0 or gi - back > options.backtrack_windows or not options.min_volume_margin:
-                    raise
+                    # Going back cannot mend it: as a last resort the window runs uncontrolled
+                    # even below the guard (recorded), unless that too diverges.
+                    if gi in lenient or options.min_volume_ratio is None:
+                        raise
+                    lenient.add(gi)
+                    continue
                 gi = back
                 with_margin.add(gi)
                 info["redone_with_margin"].append(int(groups[gi].start))
@@ -837,7 +846,7 @@ def run_control(
 GENTLER_DEVIATION = (0.25, 0.05)
 def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
                      theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError,
-                     end_margin: float = 0.0) -> _Attempt:
+                     end_margin: float = 0.0, lenient: bool = False) -> _Attempt:
     """The window again with smaller pushes, then steered back toward the pilot, and finally
     uncontrolled, after it diverged.
 
@@ -870,11 +879,13 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     except DivergenceError:
         pass
     # Uncontrolled, but still guarded: a window that leaves the wall collapsing even on its
-    # own has inherited a broken state, which the window before must mend.
+    # own has inherited a broken state, which the window before must mend. ``lenient``
+    # (when going back did not mend it) lets it pass the guard; only inversion then stops it.
     try:
         free = replace(group, weight=np.zeros_like(group.weight))
         return labelled(_run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta,
-                                        factor, h, guard_every_step=True), "uncontrolled")
+                                        factor, h, guard_every_step=not lenient),
+                        "uncontrolled, past the volume guard" if lenient else "uncontrolled")
     except DivergenceError:
         raise exc from None
 
@@ -886,7 +897,8 @@ def finish_attempt(attempt: _Attempt, group: _Group) -> _Attempt:
 
 
 def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state: State,
-                  records: _Recorder, h: float, end_margin: float = 0.0) -> tuple[_Attempt, int]:
+                  records: _Recorder, h: float, end_margin: float = 0.0,
+                  lenient: bool = False) -> tuple[_Attempt, int]:
     theta_max = np.full(group.n_paths, np.deg2rad(options.seek_max_deg))
     delta = np.full(group.n_paths, options.delta)
     factor = None if options.seek_max_factor is None else np.full(group.n_paths, options.seek_max_factor)
@@ -899,7 +911,7 @@ def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state:
         except DivergenceError as exc:
             if best is None:
                 result = _gentler_attempt(stepper, model, group, options, state, records, theta_max, delta,
-                                          factor, h, exc, end_margin)
+                                          factor, h, exc, end_margin, lenient=lenient)
                 finish_attempt(result, group)
                 return result, n + 1
             break

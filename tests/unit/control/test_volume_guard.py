@@ -106,6 +106,37 @@ def test_the_uncontrolled_fallback_is_guarded_too(fig3, monkeypatch):
     assert checks == list(range(int(ts.start[0]) + 1, int(ts.end[0]) + 1))
 
 
+def test_when_going_back_cannot_mend_a_window_it_runs_uncontrolled_past_the_guard(fig3, monkeypatch):
+    """The last resort: every guarded run of the window fails and there is no window to go
+    back to, so it runs uncontrolled without the guard, and the run says so. If that diverges
+    too, the error stands."""
+    from heartsteer.control import locally_optimal as lo
+    from heartsteer.errors import DivergenceError
+
+    seen = []
+    real = lo._run_lo_attempt
+
+    def attempt(stepper, model, group, options, *args, guard_every_step=False, **kwargs):
+        seen.append((int((group.weight > 0).sum()), guard_every_step))
+        if group.weight.any() or guard_every_step:
+            raise DivergenceError("test", step=0, time=0.0, node=0)
+        return real(stepper, model, group, options, *args, guard_every_step=guard_every_step, **kwargs)
+
+    monkeypatch.setattr(lo, "_run_lo_attempt", attempt)
+    ts = fig3.targets(edits=fig3.edits[:1])
+    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
+    assert seen[4] == (0, True) and seen[-1] == (0, False) and len(seen) == 10
+    assert run.info["fallbacks"] == ["uncontrolled, past the volume guard"] and not run.reached[0]
+    assert run.info["redone_with_margin"] == [] and np.all(np.diff(run.steps) > 0)
+
+    def never(stepper, model, group, options, *args, **kwargs):
+        raise DivergenceError("test", step=0, time=0.0, node=0)
+
+    monkeypatch.setattr(lo, "_run_lo_attempt", never)
+    with pytest.raises(DivergenceError):
+        run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
+
+
 def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_margin(fig3, monkeypatch):
     """When every fallback of a window diverges (the window before left the wall collapsing),
     the window before is run again ending every tetrahedron ``min_volume_margin`` above the
@@ -121,12 +152,12 @@ def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_
     calls = []
     real = lo._run_lo_group
 
-    def group_run(stepper, model, group, options, state, records, h, end_margin=0.0):
+    def group_run(stepper, model, group, options, state, records, h, end_margin=0.0, **kwargs):
         calls.append((int(group.window.start), end_margin))
         first = [c for c in calls if c[0] == calls[0][0]]
         if len(calls) > 1 and group.window.start == sorted({c[0] for c in calls})[1] and first[-1][1] == 0.0:
             raise DivergenceError("test", step=int(group.window.start), time=0.0, node=0)
-        return real(stepper, model, group, options, state, records, h, end_margin)
+        return real(stepper, model, group, options, state, records, h, end_margin, **kwargs)
 
     monkeypatch.setattr(lo, "_run_lo_group", group_run)
     options = fig3.options().for_image_targets()
@@ -157,13 +188,13 @@ def test_a_window_still_failing_after_the_one_before_was_redone_reaches_one_wind
     calls = []
     real = lo._run_lo_group
 
-    def group_run(stepper, model, group, options, state, records, h, end_margin=0.0):
+    def group_run(stepper, model, group, options, state, records, h, end_margin=0.0, **kwargs):
         start = int(group.window.start)
         calls.append((start, end_margin))
         starts = sorted({c[0] for c in calls})
         if len(starts) == 3 and start == starts[2] and (starts[0], 0.1) not in calls:
             raise DivergenceError("test", step=start, time=0.0, node=0)
-        return real(stepper, model, group, options, state, records, h, end_margin)
+        return real(stepper, model, group, options, state, records, h, end_margin, **kwargs)
 
     monkeypatch.setattr(lo, "_run_lo_group", group_run)
     options = fig3.options().for_image_targets()
