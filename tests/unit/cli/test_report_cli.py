@@ -45,7 +45,9 @@ def test_report_writes_page_and_paraview(results, tmp_path, capsys):
     assert {"displacement", "control_force", "deviation_from_pilot"} <= set(m.point_data)
     planes = imageplanes.read(tmp_path / "vtk" / "images.pvd")
     assert len(planes) == 8 and planes[0].kind == "label"
-    np.testing.assert_allclose(planes[0].frame_times, np.arange(20) * 0.04, atol=1e-9)
+    from heartsteer.io.targets import read_frame_times
+
+    np.testing.assert_allclose(planes[0].frame_times, read_frame_times(root / "register" / "targets.h5"), atol=1e-9)
 
 
 @pytest.mark.parametrize("argv,needle", [

@@ -29,11 +29,16 @@ def test_load_results_reads_every_stage(results):
     assert res.image_kind == "label" and len(res.planes) == 8
     assert res.contours.n_frames == 20 and len(res.frame_times) == 20
     assert res.pilot.positions.shape[1] == res.mesh.n_nodes == res.controlled.positions.shape[1]
-    # frame times are the simulation times of targets.h5 (period 0.8 s over 20 frames)
-    np.testing.assert_allclose(res.frame_times, np.arange(20) * 0.04, atol=1e-9)
+    # frame times are the simulation times of targets.h5 (20 frames over the 0.8 s period,
+    # aligned with the pilot's beat)
+    from heartsteer.io.targets import read_frame_times
+
+    np.testing.assert_array_equal(res.frame_times, read_frame_times(root / "register" / "targets.h5"))
+    assert res.frame_times[0] == 0.0 and np.all(np.diff(res.frame_times) > 0) and res.frame_times[-1] < 0.8
     # a controlled target node sits on its target at its time (by construction), the pilot does not
     qc = res.frame_positions("controlled")
-    f = int(round(facts["times"][0] / 0.04))
+    f = int(np.argmin(np.abs(res.frame_times - facts["times"][0])))
+    assert res.frame_times[f] == pytest.approx(facts["times"][0], abs=1e-9)
     assert np.linalg.norm(qc[f, facts["nodes"][0]] - res.pilot.positions[0, facts["nodes"][0]]) > 0
 
 
