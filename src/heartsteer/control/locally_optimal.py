@@ -844,6 +844,8 @@ def run_control(
 #: On a window whose first attempt diverges, max_deviation is scaled by these in turn
 #: before the window is run without control (its targets then reported unreached).
 GENTLER_DEVIATION = (0.25, 0.05)
+
+
 def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
                      theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError,
                      end_margin: float = 0.0, lenient: bool = False) -> _Attempt:
@@ -852,8 +854,9 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
 
     Many control nodes pushing at once can crush a thin wall that the pilot keeps intact;
     a window is not worth the whole run. If even the uncontrolled window diverges or
-    crushes a tetrahedron below the volume guard (it is checked at every step there too),
-    the state it starts from is already broken and the original error is raised."""
+    crushes a tetrahedron below the volume guard (it is checked at every step there too,
+    unless ``lenient``: the last resort of :func:`run_control`), the state it starts from
+    is already broken and the original error is raised."""
     from dataclasses import replace
 
     def labelled(attempt: _Attempt, label: str) -> _Attempt:

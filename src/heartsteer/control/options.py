@@ -219,7 +219,8 @@ _PROPERTIES = {
                               "guard (the window before left the wall collapsing: a flattened "
                               "tetrahedron can snap through within a few steps), that window is run "
                               "again requiring every tetrahedron to end at least this much above "
-                              "min_volume_ratio, then the failing one (0: raise at once).",
+                              "min_volume_ratio, then the failing one (0: redo none; the failing "
+                              "window then runs uncontrolled past the guard as a last resort).",
                               minimum=0, maximum=1),
     "backtrack_windows": _num(3, "How many windows back min_volume_margin may reach: if the failing "
                               "window still diverges after the window before it was redone, the one "

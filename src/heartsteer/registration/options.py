@@ -121,7 +121,7 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                            "reaches its minimum, when the pilot's cut through the same planes does "
                                            "(heartsteer.registration.phase; linear when there is no systole to align). "
                                            "The real study relaxes 60-100 ms later than the generic beat: aligned, its "
-                                           "pilot comes 0.19 mm closer to the LV endocardium."},
+                                           "pilot comes 0.2 mm closer to the LV contours."},
         "phase_levels": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1},
                          "minItems": 1, "uniqueItems": True, "default": [0.3, 0.6, 0.85],
                          "description": "phase_alignment lv_area: levels of the normalized LV cavity area (1 at "
