@@ -844,6 +844,10 @@ def run_control(
 #: On a window whose first attempt diverges, max_deviation is scaled by these in turn
 #: before the window is run without control (its targets then reported unreached).
 GENTLER_DEVIATION = (0.25, 0.05)
+#: What ``info["fallbacks"]`` (and the controlled file's ``control_fallbacks_json``) says a
+#: window ran instead of its planned control, in the order they are tried.
+FALLBACK_LABELS = tuple(f"max_deviation x{s:g}" for s in GENTLER_DEVIATION) + (
+    "steered to the pilot", "uncontrolled", "uncontrolled, past the volume guard")
 
 
 def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
@@ -868,7 +872,7 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
         try:
             return labelled(_run_lo_attempt(stepper, model, group, options.replace(max_deviation=base * scale),
                                             state, records.child(), theta_max, delta, factor, h, end_margin),
-                            f"max_deviation x{scale:g}")
+                            FALLBACK_LABELS[GENTLER_DEVIATION.index(scale)])
         except DivergenceError:
             continue
     # Back toward the pilot: the same nodes steered onto their pilot positions at the due
@@ -878,7 +882,7 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     try:
         return labelled(_run_lo_attempt(stepper, model, home, options.replace(max_deviation=base * GENTLER_DEVIATION[0]),
                                         state, records.child(), theta_max, delta, factor, h, end_margin),
-                        "steered to the pilot")
+                        FALLBACK_LABELS[-3])
     except DivergenceError:
         pass
     # Uncontrolled, but still guarded: a window that leaves the wall collapsing even on its
@@ -888,7 +892,7 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
         free = replace(group, weight=np.zeros_like(group.weight))
         return labelled(_run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta,
                                         factor, h, guard_every_step=not lenient),
-                        "uncontrolled, past the volume guard" if lenient else "uncontrolled")
+                        FALLBACK_LABELS[-1] if lenient else FALLBACK_LABELS[-2])
     except DivergenceError:
         raise exc from None
 

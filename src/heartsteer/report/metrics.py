@@ -24,6 +24,10 @@ and returns::
     mesh                           controlled run: {inverted, min_volume_ratio, max_stretch,
                                    max_spring_strain}, and the pilot's min_volume_ratio_pilot,
                                    max_spring_strain_pilot (samples every 10 ms)
+    windows                        control windows: {count, as_planned, and per fallback (max_deviation_x0.25,
+                                   max_deviation_x0.05, steered_to_the_pilot, uncontrolled,
+                                   uncontrolled_past_the_volume_guard) how many ran it;
+                                   redone_with_margin} (from the controlled file's attributes)
     timing_s                       {segment, register, simulate, control, report}
     frame_times_s
 
@@ -40,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from heartsteer.control.locally_optimal import FALLBACK_LABELS
 from heartsteer.errors import InputError
 
 __all__ = ["patient_metrics", "write_metrics"]
@@ -263,6 +268,8 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
     out["effort"] = {"sum_u2_h": float(attrs.get("control_sum_u2_h", 0.0)), "max_u": float(attrs.get("control_max_u", 0.0))}
 
     out["pattern"] = _pattern(controlled, pilot, table, float(attrs["dt"]))
+    if "control_attempts" in attrs:
+        out["windows"] = _windows(attrs)
 
     out["smoothness"] = _slice_smoothness(controlled, samplers["pilot"], contours, frame_times)
     out["mesh"] = _mesh_health(SimpleNamespace(mesh=controlled.mesh, springs=controlled.springs,
@@ -280,6 +287,17 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
                   "control": float(attrs.get("wall_time_s", 0.0))}
     out["timing_s"] = {k: round(float(timing.get(k, 0.0)), 3) for k in ("segment", "register", "simulate",
                                                                           "control", "report")}
+    return out
+
+
+def _windows(attrs) -> dict:
+    """How the control windows ran, from the controlled file's attributes."""
+    count = int(len(np.atleast_1d(attrs["control_attempts"])))
+    fallbacks = list(json.loads(attrs.get("control_fallbacks_json", "{}")).values())
+    out = {"count": count, "as_planned": count - len(fallbacks)}
+    for label in FALLBACK_LABELS:
+        out[label.replace(",", "").replace(" ", "_")] = fallbacks.count(label)
+    out["redone_with_margin"] = int(len(np.atleast_1d(attrs.get("control_redone_with_margin", []))))
     return out
 
 

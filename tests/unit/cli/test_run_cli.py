@@ -72,6 +72,10 @@ def test_metrics_have_the_contract_keys(run_dir):
     assert -1.0 <= m["pattern"]["step_length_correlation"] <= 1.0 and m["pattern"]["paths"] > 1000
     assert set(m["timing_s"]) == {"segment", "register", "simulate", "control", "report"}
     assert all(m["timing_s"][k] > 0 for k in ("segment", "register", "simulate", "control"))
+    # how the windows ran: each one as planned or by one fallback, all of phantom01's 19 counted
+    w = m["windows"]
+    assert w["count"] == 19 and w["redone_with_margin"] == 0
+    assert sum(v for k, v in w.items() if k not in ("count", "redone_with_margin")) == w["count"], w
     # targets within control.image.anchor_clearance (12 mm) of the apex anchors are measured,
     # not steered; the steered ones are reached
     from heartsteer.control.targets import near_nodes
