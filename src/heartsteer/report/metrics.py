@@ -206,7 +206,7 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
     """
     from types import SimpleNamespace
 
-    from heartsteer.control.metrics import pattern_metrics, target_metrics
+    from heartsteer.control.metrics import target_metrics
     from heartsteer.io import gpfile, hdf5, meshvtu
     from heartsteer.io.targets import read_frame_times
     from heartsteer.registration import PilotSampler, contour_distances_over_time, contour_set, contour_surfaces
