@@ -100,7 +100,7 @@ def write_controlled(out: Path, model, run, config: dict, *, t0: float, frame_ti
     if frame_times is not None:
         extra["frames/time"] = np.asarray(frame_times, float)
     # which windows fell back from their planned control, by first step (JSON: {"241": "uncontrolled"})
-    fallbacks = {str(s): f for s, f in zip(run.info.get("group_starts", []), run.info.get("fallbacks", [])) if f}
+    fallbacks = {str(start): label for start, label in run.info.get("fallbacks", {}).items()}
     attrs = {"control_method": run.method, "control_attempts": np.asarray(run.attempts, np.int64),
              "control_sum_u2_h": float(run.effort["sum_u2_h"]), "control_max_u": float(run.effort["max_u"]),
              "control_response_iterations": int(run.response_iterations),

@@ -753,8 +753,7 @@ def run_control(
 
     info["group_s"] = []
     info["redone_with_margin"] = []
-    info["fallbacks"] = []  # per window as kept: "" or the fallback of _gentler_attempt that ran
-    info["group_starts"] = []
+    info["fallbacks"] = {}  # first step of each kept window that fell back -> FALLBACK_LABELS entry
     snapshots: dict[int, tuple] = {}
     with_margin: set[int] = set()
     lenient: set[int] = set()  # windows whose uncontrolled fallback may pass the guard (last resort)
@@ -807,8 +806,8 @@ def run_control(
                 records.truncate(lengths)
                 del attempts[n_att:]
                 del info["group_s"][n_s:]
-                del info["fallbacks"][n_s:]
-                del info["group_starts"][n_s:]
+                for start in [s for s in info["fallbacks"] if s >= groups[gi].start]:
+                    del info["fallbacks"][start]
                 continue
         records.extend(best.records)
         state = best.state
@@ -819,8 +818,8 @@ def run_control(
         iters[window.start:window.end] = best.iterations[:window.end - window.start]
         attempts.append(n_attempts)
         info["group_s"].append(_time.perf_counter() - g0)
-        info["fallbacks"].append(getattr(best, "fallback", ""))
-        info["group_starts"].append(int(window.start))
+        if getattr(best, "fallback", ""):
+            info["fallbacks"][int(window.start)] = best.fallback
         k = window.end
         if progress is not None:
             progress(k, n_steps)

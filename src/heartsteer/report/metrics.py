@@ -44,7 +44,6 @@ from pathlib import Path
 
 import numpy as np
 
-from heartsteer.control.locally_optimal import FALLBACK_LABELS
 from heartsteer.errors import InputError
 
 __all__ = ["patient_metrics", "write_metrics"]
@@ -292,6 +291,8 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
 
 def _windows(attrs) -> dict:
     """How the control windows ran, from the controlled file's attributes."""
+    from heartsteer.control.locally_optimal import FALLBACK_LABELS
+
     count = int(len(np.atleast_1d(attrs["control_attempts"])))
     fallbacks = list(json.loads(attrs.get("control_fallbacks_json", "{}")).values())
     out = {"count": count, "as_planned": count - len(fallbacks)}

@@ -75,7 +75,7 @@ def test_a_window_that_keeps_diverging_is_steered_back_to_the_pilot_before_it_is
     assert run.error_mm[0] > 19.0
     np.testing.assert_allclose(run.final_positions[0], fig3.pilot.at_steps([ts.node[0]], [ts.end[0]])[0, 0],
                                atol=0.5)
-    assert run.info["fallbacks"] == ["steered to the pilot"] and run.info["group_starts"] == [int(ts.start[0])]
+    assert run.info["fallbacks"] == {int(ts.start[0]): "steered to the pilot"}
 
 
 def test_the_uncontrolled_fallback_is_guarded_too(fig3, monkeypatch):
@@ -98,7 +98,7 @@ def test_the_uncontrolled_fallback_is_guarded_too(fig3, monkeypatch):
     ts = fig3.targets(edits=fig3.edits[:1])
     run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
     assert seen[-1] == (0, True) and len(seen) == 5
-    assert run.info["fallbacks"] == ["uncontrolled"] and not run.reached[0]
+    assert run.info["fallbacks"] == {int(ts.start[0]): "uncontrolled"} and not run.reached[0]
     # and the guard was asked at every step of that uncontrolled window
     checks = []
     monkeypatch.setattr(lo._VolumeGuard, "check", lambda self, state, margin=0.0: checks.append(state.step))
@@ -126,7 +126,7 @@ def test_when_going_back_cannot_mend_a_window_it_runs_uncontrolled_past_the_guar
     ts = fig3.targets(edits=fig3.edits[:1])
     run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
     assert seen[4] == (0, True) and seen[-1] == (0, False) and len(seen) == 10
-    assert run.info["fallbacks"] == ["uncontrolled, past the volume guard"] and not run.reached[0]
+    assert run.info["fallbacks"] == {int(ts.start[0]): "uncontrolled, past the volume guard"} and not run.reached[0]
     assert run.info["redone_with_margin"] == [] and np.all(np.diff(run.steps) > 0)
 
     def never(stepper, model, group, options, *args, **kwargs):
