@@ -15,19 +15,24 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet
+from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageContour
 from heartsteer.registration.frame import polygon_area_centroid
 from heartsteer.registration.slicing import contour_distance, cut_surface
 
-__all__ = ["compare_frame", "lv_centre", "summarize_distances"]
+__all__ = ["compare_frame", "lv_centre", "lv_loop", "summarize_distances"]
+
+
+def lv_loop(contours: ContourSet, frame: int, slice_id: int) -> ImageContour | None:
+    """The slice's closed LV endocardium at a frame (the longest closed loop), or None."""
+    loops = [a for a in contours.get(frame, slice_id, "lv_endo") if a.closed]
+    return max(loops, key=lambda a: len(a.points)) if loops else None
 
 
 def lv_centre(contours: ContourSet, frame: int, slice_id: int) -> NDArray[np.float64] | None:
     """Area centroid (patient mm) of the slice's closed LV endocardium at a frame, or None."""
-    loops = [a for a in contours.get(frame, slice_id, "lv_endo") if a.closed]
-    if not loops:
+    loop = lv_loop(contours, frame, slice_id)
+    if loop is None:
         return None
-    loop = max(loops, key=lambda a: len(a.points))
     pl = contours.planes[slice_id]
     return pl.from_plane(polygon_area_centroid(pl.to_plane(loop.points))[1])
 

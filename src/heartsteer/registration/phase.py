@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from heartsteer.registration.compare import lv_loop
 from heartsteer.registration.contours import ContourSet
 from heartsteer.registration.frame import polygon_area_centroid
 from heartsteer.registration.slicing import cut_surface
@@ -94,8 +95,7 @@ def _loop_area(plane, points: ArrayLike) -> float:
 
 def _qualifying_slices(contours: ContourSet) -> list[int]:
     frames = contours.frames()
-    return [sid for sid in contours.slices("SAX")
-            if all(any(a.closed for a in contours.get(f, sid, "lv_endo")) for f in frames)]
+    return [sid for sid in contours.slices("SAX") if all(lv_loop(contours, f, sid) is not None for f in frames)]
 
 
 def image_area_curve(contours: ContourSet, slices: list[int]) -> _F:
@@ -103,8 +103,7 @@ def image_area_curve(contours: ContourSet, slices: list[int]) -> _F:
     out = np.zeros(contours.n_frames)
     for f in contours.frames():
         for sid in slices:
-            loops = [a for a in contours.get(f, sid, "lv_endo") if a.closed]
-            out[f] += _loop_area(contours.planes[sid], max(loops, key=lambda a: len(a.points)).points)
+            out[f] += _loop_area(contours.planes[sid], lv_loop(contours, f, sid).points)
     return out
 
 
