@@ -783,7 +783,7 @@ def run_control(
             try:
                 best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h, margin,
                                                  **({"lenient": True} if gi in lenient else {}))
-            except DivergenceError:
+            except DivergenceError as failure:
                 # Not even the uncontrolled window runs: the window before left the wall
                 # collapsing. Run that one again, ending every tetrahedron with a margin
                 # over the guard, then this one; if that was done already, go back one
@@ -795,7 +795,7 @@ def run_control(
                     # Going back cannot mend it: as a last resort the window runs uncontrolled
                     # even below the guard (recorded), unless that too diverges.
                     if gi in lenient or options.min_volume_ratio is None:
-                        raise
+                        raise _unrecoverable(failure, window, h, pilot.t0, gi - back - 1) from None
                     lenient.add(gi)
                     continue
                 gi = back
@@ -892,8 +892,21 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
         return labelled(_run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta,
                                         factor, h, guard_every_step=not lenient),
                         FALLBACK_LABELS[-1] if lenient else FALLBACK_LABELS[-2])
-    except DivergenceError:
+    except DivergenceError as last:
+        exc.uncontrolled_failure = last  # what stopped even the uncontrolled window (for the message)
         raise exc from None
+
+
+def _unrecoverable(failure: DivergenceError, window, h: float, t0: float, went_back: int) -> DivergenceError:
+    """The error that ends a controlled run: which window, what stopped it even uncontrolled,
+    how far back the run went, and what its controlled attempts ran into first."""
+    last = getattr(failure, "uncontrolled_failure", failure)
+    span = f"{t0 + window.start * h:.3f}-{t0 + window.end * h:.3f} s"
+    first = "" if last is failure else f"; its controlled attempts failed first: {failure.reason} at t = {failure.time:.4g} s"
+    return DivergenceError(
+        f"control cannot run the window {span}, not even uncontrolled ({last.reason}), "
+        f"after redoing {max(went_back, 0)} window(s) before it{first}",
+        step=last.step, time=last.time, node=last.node)
 
 
 def finish_attempt(attempt: _Attempt, group: _Group) -> _Attempt:

@@ -130,11 +130,20 @@ def test_when_going_back_cannot_mend_a_window_it_runs_uncontrolled_past_the_guar
     assert run.info["redone_with_margin"] == [] and np.all(np.diff(run.steps) > 0)
 
     def never(stepper, model, group, options, *args, **kwargs):
-        raise DivergenceError("test", step=0, time=0.0, node=0)
+        # the controlled attempts crush; the uncontrolled one (no steering weight) inverts
+        if group.weight.any():
+            raise DivergenceError("crushed", step=int(group.window.start) + 2, time=0.5, node=7)
+        raise DivergenceError("inverted element", step=int(group.window.start) + 5, time=0.6, node=9)
 
     monkeypatch.setattr(lo, "_run_lo_attempt", never)
-    with pytest.raises(DivergenceError):
+    with pytest.raises(DivergenceError) as failed:
         run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
+    # the error says which window, what stopped it even uncontrolled, and what came first
+    h, t0 = fig3.pilot.dt, fig3.pilot.t0
+    span = f"{t0 + ts.start[0] * h:.3f}-{t0 + ts.end[0] * h:.3f} s"
+    assert f"window {span}, not even uncontrolled (inverted element)" in str(failed.value)
+    assert "its controlled attempts failed first: crushed at t = 0.5 s" in str(failed.value)
+    assert (failed.value.step, failed.value.node) == (int(ts.start[0]) + 5, 9)
 
 
 def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_margin(fig3, monkeypatch):
