@@ -25,6 +25,18 @@ SCENES = ("thin_shell", "skirt", "heart", "mesh")
 OTHER_STAGE_KEYS = frozenset({"segment", "register", "control", "report", "study", "edits", "patient"})
 
 _POS = {"type": "number", "exclusiveMinimum": 0}
+
+#: Shape parameters of the generic heart a config may set (``mesh:`` of scene heart).
+HEART_SHAPE_KEYS = {
+    "length": "apex to base plane, mm",
+    "lv_radius": "LV endocardial short semi-axis, mm",
+    "lv_semi_axis": "LV endocardial long semi-axis, mm",
+    "lv_wall": "LV wall thickness at the equator, mm",
+    "rv_depth": "largest RV cavity width, septum to free wall, mm",
+    "rv_wall": "RV free-wall thickness, mm",
+    "rv_arc_deg": "angle between the anterior and posterior RV insertion lines, degrees",
+    "rv_apex_fraction": "height of the RV apex as a fraction of the LV meridian from apex to base",
+}
 _NONNEG = {"type": "number", "minimum": 0}
 _VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
 
@@ -44,6 +56,8 @@ SCHEMA: dict[str, Any] = {
                 "thickness": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Shell thickness (mm) for lumped masses of triangle meshes."},
                 "resolution": {**_POS, "description": "Heart: node density relative to the default 3372-node mesh."},
                 "layers": {"type": "integer", "minimum": 2, "description": "Heart: wall layers."},
+                **{k: {**_POS, "description": f"Heart: {d} (heartsteer.mesh.generic_heart's {k}; its default when absent)."}
+                   for k, d in HEART_SHAPE_KEYS.items()},
                 "nx": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along x."},
                 "ny": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along y."},
                 "spacing": {**_POS, "description": "Thin shell: node spacing, mm."},

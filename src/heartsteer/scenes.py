@@ -39,7 +39,10 @@ def build_mesh(config: dict) -> Mesh:
             from heartsteer.io import meshvtu
 
             return meshvtu.read(m["file"], name="heart")
-        return meshgen.generic_heart(resolution=m["resolution"], layers=m["layers"])
+        from heartsteer.config import HEART_SHAPE_KEYS
+
+        shape = {k: m[k] for k in HEART_SHAPE_KEYS if m.get(k) is not None}
+        return meshgen.generic_heart(resolution=m["resolution"], layers=m["layers"], **shape)
     if scene == "mesh":
         from heartsteer.io.meshfile import mesh_from_file
 

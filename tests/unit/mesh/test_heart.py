@@ -265,3 +265,24 @@ def test_bad_parameters(bad):
 
     with pytest.raises(InputError, match="generic_heart"):
         generic_heart(**bad)
+
+
+def test_a_config_sets_the_generic_hearts_shape():
+    """``mesh:`` of scene heart passes the shape parameters on to :func:`generic_heart`, so a
+    study can start from a heart whose RV insertion or apex suits its patients."""
+    import inspect
+
+    from heartsteer.config import HEART_SHAPE_KEYS, load_config
+    from heartsteer.errors import ConfigError
+    from heartsteer.scenes import build_mesh
+
+    assert set(HEART_SHAPE_KEYS) <= set(inspect.signature(generic_heart).parameters)
+    shape = {"rv_arc_deg": 120.0, "rv_apex_fraction": 0.3, "length": 85.0}
+    got = build_mesh(load_config(scene="heart", overrides={"mesh": shape}))
+    want = generic_heart(**shape)
+    np.testing.assert_array_equal(got.points, want.points)
+    np.testing.assert_array_equal(got.cells, want.cells)
+    assert np.ptp(got.points[:, 2]) == pytest.approx(85.0)
+    assert got.n_nodes != generic_heart().n_nodes          # the narrower RV has fewer nodes
+    with pytest.raises(ConfigError, match="rv_arc_deg"):
+        load_config(scene="heart", overrides={"mesh": {"rv_arc_deg": -5.0}})
