@@ -34,7 +34,8 @@ HEART_SHAPE_KEYS = {
     "lv_wall": "LV wall thickness at the equator, mm",
     "rv_depth": "largest RV cavity width, septum to free wall, mm",
     "rv_wall": "RV free-wall thickness, mm",
-    "rv_arc_deg": "angle between the anterior and posterior RV insertion lines, degrees",
+    "rv_arc_deg": "angle between the anterior and posterior RV insertion lines at the base, degrees",
+    "rv_arc_apex_deg": "the same angle on the RV apex ring (linear in between), degrees",
     "rv_apex_fraction": "height of the RV apex as a fraction of the LV meridian from apex to base",
 }
 _NONNEG = {"type": "number", "minimum": 0}

@@ -100,6 +100,7 @@ def generic_heart(
     rv_depth: float = 32.0,
     rv_wall: float = 4.5,
     rv_arc_deg: float = 150.0,
+    rv_arc_apex_deg: float | None = None,
     rv_apex_fraction: float = 0.2,
     helix_endo_deg: float = 60.0,
     helix_epi_deg: float = -60.0,
@@ -136,7 +137,12 @@ def generic_heart(
         horizontal toward the base).
     rv_arc_deg : float, degrees, default 150.0
         Angle about the long axis between the anterior (+y) and posterior (-y) RV
-        insertion lines, centred on +x.
+        insertion lines at the base, centred on +x.
+    rv_arc_apex_deg : float, degrees, optional
+        The same angle on the RV apex ring; in between it varies linearly with the
+        height above that ring. Real RVs narrow toward their apex (the real study's
+        insertion lines close from 127 degrees on its most basal short-axis slice to 53
+        on its most apical). Default: ``rv_arc_deg`` (insertion lines along meridians).
     rv_apex_fraction : float, default 0.2
         Height of the RV apex as a fraction of the LV mid-wall meridian length from
         the apex to the base.
@@ -174,7 +180,8 @@ def generic_heart(
     """
     _check(resolution=resolution, layers=layers, length=length, lv_radius=lv_radius,
            lv_semi_axis=lv_semi_axis, lv_wall=lv_wall, rv_depth=rv_depth,
-           rv_wall=rv_wall, rv_arc_deg=rv_arc_deg, rv_apex_fraction=rv_apex_fraction)
+           rv_wall=rv_wall, rv_arc_deg=rv_arc_deg, rv_apex_fraction=rv_apex_fraction,
+           rv_arc_apex_deg=rv_arc_deg if rv_arc_apex_deg is None else rv_arc_apex_deg)
     L = int(layers)
     if rv_layers is None:
         L_rv = max(2, min(L, 1 + int(round((L - 1) * rv_wall / lv_wall))))
@@ -183,8 +190,9 @@ def generic_heart(
             raise InputError(f"generic_heart: rv_layers must be an integer >= 2, got {rv_layers!r}")
         L_rv = int(rv_layers)
     h = _SPACING / np.sqrt(float(resolution))
-    half_arc = np.deg2rad(rv_arc_deg) / 2
     f_rv = float(rv_apex_fraction)
+    insertion = _InsertionArc(np.deg2rad(rv_arc_deg) / 2,
+                        np.deg2rad(rv_arc_deg if rv_arc_apex_deg is None else rv_arc_apex_deg) / 2, f_rv)
 
     # ---------------------------------------------------------------- LV geometry
     t = np.linspace(0.0, 1.0, L)  # transmural fraction of each LV layer
@@ -218,6 +226,7 @@ def generic_heart(
             n = max(5, int(round(2 * np.pi * rho[r] / h)))
             ring_theta.append((np.arange(n) + 0.5 * (r % 2)) * (2 * np.pi / n))
         else:
+            half_arc = float(insertion(s[r]))
             ns = max(2, int(round(2 * half_arc * rho[r] / h)))
             nf = max(2, int(round((2 * np.pi - 2 * half_arc) * rho[r] / h)))
             n_sept[r] = ns
@@ -242,14 +251,16 @@ def generic_heart(
             septal.append(np.zeros(len(tri), bool))
             continue
         ls, us = n_sept[r], n_sept[r + 1]
-        # septal arc; from the RV apex ring (all boundary) no triangle may have only
-        # boundary nodes, or the RV cavity would get a hole
+        h_lo, h_up = float(insertion(s[r])), float(insertion(s[r + 1]))
+        # septal arc (zipped by angle, so where the insertion lines lean each quad is cut
+        # along its shorter diagonal); from the RV apex ring (all boundary) no triangle may
+        # have only boundary nodes, or the RV cavity would get a hole
         tri = _strip(lo[: ls + 1], ring_theta[r][: ls + 1], up[: us + 1], ring_theta[r + 1][: us + 1],
                      force_ends=r == i_rv)
         tris.append(tri)
         septal.append(np.ones(len(tri), bool))
-        th_lo = np.r_[ring_theta[r][ls:], 2 * np.pi - half_arc]
-        th_up = np.r_[ring_theta[r + 1][us:], 2 * np.pi - half_arc]
+        th_lo = np.r_[ring_theta[r][ls:], 2 * np.pi - h_lo]
+        th_up = np.r_[ring_theta[r + 1][us:], 2 * np.pi - h_up]
         tri = _strip(np.r_[lo[ls:], lo[0]], th_lo, np.r_[up[us:], up[0]], th_up)
         tris.append(tri)
         septal.append(np.zeros(len(tri), bool))
@@ -277,7 +288,7 @@ def generic_heart(
     epi_id = lv_id[L - 1]
 
     # ---------------------------------------------------------------- RV surface
-    rv = _RightVentricle(epi, meridian, f_rv, half_arc, rv_depth, rv_wall, length)
+    rv = _RightVentricle(epi, meridian, f_rv, insertion, rv_depth, rv_wall, length)
     rows_u: list[NDArray[np.float64]] = []
     rows_p: list[NDArray[np.float64]] = []  # arc-length fraction along the row, for zipping
     rows_lv: list[NDArray[np.int64]] = []  # LV surface node of a boundary node, else -1
@@ -287,7 +298,7 @@ def generic_heart(
         x = rv.point(dense, s[r], 0.5)
         arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(x, axis=0), axis=1))]
         if r == i_rv:
-            u = ring_theta[r][: ns + 1] / half_arc
+            u = ring_theta[r][: ns + 1] / float(insertion(s[r]))
             lv_nodes = first[r] + np.arange(ns + 1)
         else:
             m = max(2, int(round(arc[-1] / h)))
@@ -447,8 +458,9 @@ def _check(**values: float) -> None:
         raise InputError(f"generic_heart: layers must be an integer >= 2, got {values['layers']!r}")
     if not values["rv_apex_fraction"] < 1:
         raise InputError(f"generic_heart: rv_apex_fraction must be below 1, got {values['rv_apex_fraction']}")
-    if not values["rv_arc_deg"] < 300:
-        raise InputError(f"generic_heart: rv_arc_deg must be below 300, got {values['rv_arc_deg']}")
+    for key in ("rv_arc_deg", "rv_arc_apex_deg"):
+        if not values[key] < 300:
+            raise InputError(f"generic_heart: {key} must be below 300, got {values[key]}")
     if not values["lv_semi_axis"] > values["lv_radius"]:
         raise InputError(
             f"generic_heart: lv_semi_axis ({values['lv_semi_axis']}) must exceed lv_radius "
@@ -501,19 +513,31 @@ class _Spheroid:
         return g / np.linalg.norm(g, axis=-1, keepdims=True)
 
 
+class _InsertionArc:
+    """Half the angle between the RV insertion lines at LV mid-wall arc-length fraction
+    ``s``: ``apex`` on the RV apex ring (``s = f_rv``), ``base`` at the base, linear in between."""
+
+    def __init__(self, base: float, apex: float, f_rv: float) -> None:
+        self.base, self.apex, self.f_rv = float(base), float(apex), float(f_rv)
+
+    def __call__(self, s) -> NDArray[np.float64]:
+        v = np.clip((np.asarray(s, float) - self.f_rv) / (1.0 - self.f_rv), 0.0, 1.0)
+        return self.apex + (self.base - self.apex) * v
+
+
 class _RightVentricle:
     """The RV free wall as a function of (u, s, τ): u from -1 (posterior insertion line,
-    θ = -rv_arc/2) to 1 (anterior), s the LV mid-wall arc-length fraction (the RV apex
-    ring to the base) and τ from 0 (RV endocardium) to 1 (RV epicardium)."""
+    θ = -arc(s)) to 1 (anterior, θ = arc(s)), s the LV mid-wall arc-length fraction (the RV
+    apex ring to the base) and τ from 0 (RV endocardium) to 1 (RV epicardium)."""
 
-    def __init__(self, epi: _Spheroid, meridian: _Meridian, f_rv: float, half_arc: float,
+    def __init__(self, epi: _Spheroid, meridian: _Meridian, f_rv: float, arc: _InsertionArc,
                  depth: float, wall: float, length: float) -> None:
         self.epi, self.meridian = epi, meridian
-        self.f_rv, self.half_arc, self.depth, self.wall, self.length = f_rv, half_arc, depth, wall, length
+        self.f_rv, self.arc, self.depth, self.wall, self.length = f_rv, arc, depth, wall, length
 
     def point(self, u, s, tau) -> NDArray[np.float64]:
         u, s = np.broadcast_arrays(np.asarray(u, float), np.asarray(s, float))
-        foot = self.epi.point(self.meridian.fraction(s), u * self.half_arc)
+        foot = self.epi.point(self.meridian.fraction(s), u * self.arc(s))
         foot[..., 2] = np.where(s >= 1.0, self.length, foot[..., 2])
         v = (s - self.f_rv) / (1.0 - self.f_rv)  # 0 at the RV apex ring, 1 at the base
         out = _turn_horizontal(self.epi.normal(foot), v)
@@ -525,7 +549,7 @@ class _RightVentricle:
     def to_boundary(self, u, s) -> NDArray[np.float64]:
         """About how far (mm, along the LV epicardium) (u, s) lies from the patch boundary."""
         ring = self.epi.a * np.sin(self.meridian.fraction(s) * self.epi.mu_base)
-        return np.minimum((1.0 - np.abs(u)) * self.half_arc * ring, (s - self.f_rv) * self.meridian.length)
+        return np.minimum((1.0 - np.abs(u)) * self.arc(s) * ring, (s - self.f_rv) * self.meridian.length)
 
     def frame(self, u, s, tau) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Unit outward normal and circumferential (increasing u) tangent of each RV layer

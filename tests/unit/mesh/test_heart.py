@@ -286,3 +286,34 @@ def test_a_config_sets_the_generic_hearts_shape():
     assert got.n_nodes != generic_heart().n_nodes          # the narrower RV has fewer nodes
     with pytest.raises(ConfigError, match="rv_arc_deg"):
         load_config(scene="heart", overrides={"mesh": {"rv_arc_deg": -5.0}})
+
+
+def _rv_extent_deg(mesh, z):
+    """Angle about the long axis that the RV endocardium's free wall spans at height z."""
+    tri = heart_surfaces(mesh)["rv_endo"]
+    p = _section(mesh.points, tri, z)
+    free = p[np.hypot(p[:, 0], p[:, 1]) > np.hypot(p[:, 0], p[:, 1]).min() + 3.0]  # off the septum
+    a = np.sort(np.arctan2(free[:, 1], free[:, 0]))
+    return float(np.degrees(2 * np.pi - np.diff(np.r_[a, a[0] + 2 * np.pi]).max()))
+
+
+def test_rv_insertion_lines_can_close_toward_the_rv_apex():
+    """rv_arc_apex_deg narrows the RV toward its apex, as real RVs do, and the heart still
+    beats without inverting a tetrahedron; by default the insertion lines are meridians."""
+    from heartsteer.config import load_config
+    from heartsteer.dynamics import simulate
+    from heartsteer.scenes import build_scene
+
+    levels = (35.0, 55.0, 80.0)
+    straight = [_rv_extent_deg(generic_heart(), z) for z in levels]
+    tapered_mesh = generic_heart(rv_arc_apex_deg=50.0)
+    tapered = [_rv_extent_deg(tapered_mesh, z) for z in levels]
+    assert np.ptp(straight) < 12.0                               # about 150 degrees all the way
+    assert tapered[0] < tapered[1] < tapered[2] and tapered[2] - tapered[0] > 40.0, tapered
+    assert tapered[2] == pytest.approx(straight[2], abs=20.0)    # near the base, as before
+    config = load_config(scene="heart", overrides={"mesh": {"rv_arc_apex_deg": 50.0}})
+    scene = build_scene(config)
+    traj = simulate(scene.model, dt=1e-3, duration=config["heartbeat"]["period"], solver=scene.solver,
+                    output_every=10)
+    rest = _volumes(scene.mesh.points, scene.mesh.cells)
+    assert min(float((_volumes(q, scene.mesh.cells) / rest).min()) for q in traj.positions) > 0.4
