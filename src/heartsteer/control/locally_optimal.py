@@ -45,13 +45,13 @@ For a path (control node c, target q_d due at step T + N):
    total error) is kept, and misses are reported with ``reached = false`` and their
    error (a window that diverges on a retry is dropped; one whose first try
    diverges is run again with max_deviation × 0.25, then × 0.05, then with its
-   nodes steered back onto their pilot positions, then without control; if even that
-   diverges, the window before is run again so that it ends with every tetrahedron
-   ``min_volume_margin`` above the guard; should the failing window still diverge,
-   the window before that one is redone too, and so on, up to ``backtrack_windows``
-   windows back; then, as a last resort, the window runs uncontrolled without the guard
-   (``info["fallbacks"]`` says so), and only if that diverges too (an inverted element)
-   is the DivergenceError raised).
+   nodes steered back onto their pilot positions, then without control, then with every
+   node pulled onto the pilot's motion; if even that diverges, the window before is run
+   again so that it ends with every tetrahedron ``min_volume_margin`` above the guard;
+   should the failing window still diverge, the window before that one is redone too,
+   and so on, up to ``backtrack_windows`` windows back; then, as a last resort, the
+   window runs pulled onto the pilot without the guard (``info["fallbacks"]`` says so),
+   and only if that diverges too (an inverted element) is the DivergenceError raised).
 7. **Spread**: the force of node c is applied as ``W[:, c] f`` (§8.7), the radius
    limited to half the distance to the nearest other control node.
 8. **Exactness**: the force stored is the force applied; in exact mode the step is
@@ -756,7 +756,7 @@ def run_control(
     info["fallbacks"] = {}  # first step of each kept window that fell back -> FALLBACK_LABELS entry
     snapshots: dict[int, tuple] = {}
     with_margin: set[int] = set()
-    lenient: set[int] = set()  # windows whose uncontrolled fallback may pass the guard (last resort)
+    lenient: set[int] = set()  # windows whose pull onto the pilot may pass the guard (last resort)
     gi = 0
     while gi < len(groups):
         window = groups[gi]
@@ -784,7 +784,7 @@ def run_control(
                 best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h, margin,
                                                  **({"lenient": True} if gi in lenient else {}))
             except DivergenceError as failure:
-                # Not even the uncontrolled window runs: the window before left the wall
+                # Not even the window pulled onto the pilot runs: the window before left the wall
                 # collapsing. Run that one again, ending every tetrahedron with a margin
                 # over the guard, then this one; if that was done already, go back one
                 # window further (at most backtrack_windows).
@@ -792,8 +792,8 @@ def run_control(
                 while back in with_margin:
                     back -= 1
                 if back < 0 or gi - back > options.backtrack_windows or not options.min_volume_margin:
-                    # Going back cannot mend it: as a last resort the window runs uncontrolled
-                    # even below the guard (recorded), unless that too diverges.
+                    # Going back cannot mend it: as a last resort the window runs pulled onto
+                    # the pilot even below the guard (recorded), unless that too diverges.
                     if gi in lenient or options.min_volume_ratio is None:
                         raise _unrecoverable(failure, window, h, pilot.t0, gi - back - 1) from None
                     lenient.add(gi)
@@ -846,20 +846,21 @@ GENTLER_DEVIATION = (0.25, 0.05)
 #: What ``info["fallbacks"]`` (and the controlled file's ``control_fallbacks_json``) says a
 #: window ran instead of its planned control, in the order they are tried.
 FALLBACK_LABELS = tuple(f"max_deviation x{s:g}" for s in GENTLER_DEVIATION) + (
-    "steered to the pilot", "uncontrolled", "uncontrolled, past the volume guard")
+    "steered to the pilot", "uncontrolled", "pulled onto the pilot", "pulled onto the pilot, past the volume guard")
 
 
 def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, state: State, records: _Recorder,
                      theta_max: _F, delta: _F, factor: _F | None, h: float, exc: DivergenceError,
                      end_margin: float = 0.0, lenient: bool = False) -> _Attempt:
-    """The window again with smaller pushes, then steered back toward the pilot, and finally
-    uncontrolled, after it diverged.
+    """The window again with smaller pushes, then steered back toward the pilot, then
+    uncontrolled, and finally with every node pulled onto the pilot, after it diverged.
 
     Many control nodes pushing at once can crush a thin wall that the pilot keeps intact;
-    a window is not worth the whole run. If even the uncontrolled window diverges or
-    crushes a tetrahedron below the volume guard (it is checked at every step there too,
-    unless ``lenient``: the last resort of :func:`run_control`), the state it starts from
-    is already broken and the original error is raised."""
+    a window is not worth the whole run. If even the pull onto the pilot diverges or
+    crushes a tetrahedron below the volume guard (checked at every step of these two,
+    unless ``lenient``: the last resort of :func:`run_control`, which skips the
+    uncontrolled run), the state it starts from is already broken and the original error
+    is raised."""
     from dataclasses import replace
 
     def labelled(attempt: _Attempt, label: str) -> _Attempt:
@@ -881,30 +882,81 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
     try:
         return labelled(_run_lo_attempt(stepper, model, home, options.replace(max_deviation=base * GENTLER_DEVIATION[0]),
                                         state, records.child(), theta_max, delta, factor, h, end_margin),
-                        FALLBACK_LABELS[-3])
+                        FALLBACK_LABELS[2])
     except DivergenceError:
         pass
-    # Uncontrolled, but still guarded: a window that leaves the wall collapsing even on its
-    # own has inherited a broken state, which the window before must mend. ``lenient``
-    # (when going back did not mend it) lets it pass the guard; only inversion then stops it.
+    # Uncontrolled, guarded at every step; then every node pulled onto the pilot's motion,
+    # which takes out what the earlier windows left (their deviation and its momentum),
+    # guarded too. A window that passes neither has inherited a broken state, which the
+    # window before must mend. ``lenient`` (when going back did not mend it): pulled onto
+    # the pilot past the guard; only an inverted element then stops it.
+    if not lenient:
+        try:
+            free = replace(group, weight=np.zeros_like(group.weight))
+            return labelled(_run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta,
+                                            factor, h, guard_every_step=True), FALLBACK_LABELS[3])
+        except DivergenceError:
+            pass
     try:
-        free = replace(group, weight=np.zeros_like(group.weight))
-        return labelled(_run_lo_attempt(stepper, model, free, options, state, records.child(), theta_max, delta,
-                                        factor, h, guard_every_step=not lenient),
-                        FALLBACK_LABELS[-1] if lenient else FALLBACK_LABELS[-2])
+        return labelled(_run_pilot_pull(stepper, model, group, options, state, records.child(), h, guarded=not lenient),
+                        FALLBACK_LABELS[5] if lenient else FALLBACK_LABELS[4])
     except DivergenceError as last:
-        exc.uncontrolled_failure = last  # what stopped even the uncontrolled window (for the message)
+        exc.last_resort_failure = last  # what stopped even the pull onto the pilot (for the message)
         raise exc from None
 
 
+#: "Pulled onto the pilot": at every step of the window each free node gets the force that,
+#: acting on its lumped mass alone, would take this fraction of the way from its free
+#: motion to the pilot's position (the stiffer true response takes less, but the soft
+#: modes in which a wall collapses move nearly so).
+PILOT_PULL = 0.3
+
+
+def _run_pilot_pull(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
+                    state0: State, records: _Recorder, h: float, *, guarded: bool) -> _Attempt:
+    """The window with every free node pulled toward the pilot's motion (the fallback that
+    undoes a deviation the earlier windows left collapsing the wall).
+
+    The force on node ``i`` over step ``k`` is ``PILOT_PULL m_i / a² (p_i - q̂_i)``, with
+    ``p`` the pilot's position and ``q̂`` the engine's own uncontrolled result at step
+    ``k + 1`` (``a`` as in :mod:`heartsteer.control._stepper`); the step is then the engine's
+    with that force, so replaying the stored forces gives it back. ``guarded``: the volume
+    guard at every step."""
+    state = state0.copy()
+    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
+    free = ~model.fixed
+    mass = model.mass[free]
+    k0 = group.window.start
+    end_q = np.zeros((group.n_paths, 3))
+    due = group.end == 0
+    end_q[due] = state.q[group.node[due]]
+    effort, iterations = _Effort(), []
+    for k in range(group.n_steps):
+        pred = stepper.predict(state, h)
+        forces = np.zeros((model.n_nodes, 3))
+        pilot = group.motion.all_at_step(k0 + k + 1)
+        forces[free] = (PILOT_PULL * mass / stepper.a**2)[:, None] * (pilot[free] - pred.q[free])
+        state = stepper.step(state, h, forces)
+        if guarded:
+            guard.check(state)
+        effort.add(forces, h)
+        iterations.append(stepper.integ.last_iterations)
+        records.add(k0 + k + 1, state, forces, controlled=True)
+        due = group.end == k + 1
+        end_q[due] = state.q[group.node[due]]
+    attempt = _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
+    attempt.probes = 0
+    return attempt
+
+
 def _unrecoverable(failure: DivergenceError, window, h: float, t0: float, went_back: int) -> DivergenceError:
-    """The error that ends a controlled run: which window, what stopped it even uncontrolled,
+    """The error that ends a controlled run: which window, what stopped even its pull onto the pilot,
     how far back the run went, and what its controlled attempts ran into first."""
-    last = getattr(failure, "uncontrolled_failure", failure)
+    last = getattr(failure, "last_resort_failure", failure)
     span = f"{t0 + window.start * h:.3f}-{t0 + window.end * h:.3f} s"
     first = "" if last is failure else f"; its controlled attempts failed first: {failure.reason} at t = {failure.time:.4g} s"
     return DivergenceError(
-        f"control cannot run the window {span}, not even uncontrolled ({last.reason}), "
+        f"control cannot run the window {span}, not even pulled onto the pilot ({last.reason}), "
         f"after redoing {max(went_back, 0)} window(s) before it{first}",
         step=last.step, time=last.time, node=last.node)
 

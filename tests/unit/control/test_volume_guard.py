@@ -106,42 +106,50 @@ def test_the_uncontrolled_fallback_is_guarded_too(fig3, monkeypatch):
     assert checks == list(range(int(ts.start[0]) + 1, int(ts.end[0]) + 1))
 
 
-def test_when_going_back_cannot_mend_a_window_it_runs_uncontrolled_past_the_guard(fig3, monkeypatch):
-    """The last resort: every guarded run of the window fails and there is no window to go
-    back to, so it runs uncontrolled without the guard, and the run says so. If that diverges
-    too, the error stands."""
+def test_when_going_back_cannot_mend_a_window_it_runs_pulled_onto_the_pilot_past_the_guard(fig3, monkeypatch):
+    """The last resort: every guarded run of the window fails (the pull onto the pilot
+    too) and there is no window to go back to, so it runs pulled onto the pilot without
+    the guard, and the run says so. If that diverges too, the error stands and says why."""
     from heartsteer.control import locally_optimal as lo
     from heartsteer.errors import DivergenceError
 
     seen = []
-    real = lo._run_lo_attempt
+    real, real_pull = lo._run_lo_attempt, lo._run_pilot_pull
 
     def attempt(stepper, model, group, options, *args, guard_every_step=False, **kwargs):
-        seen.append((int((group.weight > 0).sum()), guard_every_step))
-        if group.weight.any() or guard_every_step:
+        seen.append(("steered" if group.weight.any() else "uncontrolled", guard_every_step))
+        raise DivergenceError("test", step=0, time=0.0, node=0)
+
+    def pull(*args, guarded, **kwargs):
+        seen.append(("pulled", guarded))
+        if guarded:
             raise DivergenceError("test", step=0, time=0.0, node=0)
-        return real(stepper, model, group, options, *args, guard_every_step=guard_every_step, **kwargs)
+        return real_pull(*args, guarded=guarded, **kwargs)
 
     monkeypatch.setattr(lo, "_run_lo_attempt", attempt)
+    monkeypatch.setattr(lo, "_run_pilot_pull", pull)
     ts = fig3.targets(edits=fig3.edits[:1])
     run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
-    assert seen[4] == (0, True) and seen[-1] == (0, False) and len(seen) == 10
-    assert run.info["fallbacks"] == {int(ts.start[0]): "uncontrolled, past the volume guard"} and not run.reached[0]
-    assert run.info["redone_with_margin"] == [] and np.all(np.diff(run.steps) > 0)
+    guarded_chain = [("steered", False)] * 4 + [("uncontrolled", True), ("pulled", True)]
+    assert seen == guarded_chain + [("steered", False)] * 4 + [("pulled", False)]
+    assert run.info["fallbacks"] == {int(ts.start[0]): "pulled onto the pilot, past the volume guard"}
+    assert not run.reached[0] and run.info["redone_with_margin"] == [] and np.all(np.diff(run.steps) > 0)
 
     def never(stepper, model, group, options, *args, **kwargs):
-        # the controlled attempts crush; the uncontrolled one (no steering weight) inverts
-        if group.weight.any():
-            raise DivergenceError("crushed", step=int(group.window.start) + 2, time=0.5, node=7)
+        # the controlled attempts crush; the pull onto the pilot inverts an element
+        raise DivergenceError("crushed", step=int(group.window.start) + 2, time=0.5, node=7)
+
+    def inverts(stepper, model, group, *args, **kwargs):
         raise DivergenceError("inverted element", step=int(group.window.start) + 5, time=0.6, node=9)
 
     monkeypatch.setattr(lo, "_run_lo_attempt", never)
+    monkeypatch.setattr(lo, "_run_pilot_pull", inverts)
     with pytest.raises(DivergenceError) as failed:
         run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
-    # the error says which window, what stopped it even uncontrolled, and what came first
+    # the error says which window, what stopped it even pulled onto the pilot, and what came first
     h, t0 = fig3.pilot.dt, fig3.pilot.t0
     span = f"{t0 + ts.start[0] * h:.3f}-{t0 + ts.end[0] * h:.3f} s"
-    assert f"window {span}, not even uncontrolled (inverted element)" in str(failed.value)
+    assert f"window {span}, not even pulled onto the pilot (inverted element)" in str(failed.value)
     assert "its controlled attempts failed first: crushed at t = 0.5 s" in str(failed.value)
     assert (failed.value.step, failed.value.node) == (int(ts.start[0]) + 5, 9)
 
@@ -219,3 +227,53 @@ def test_a_window_still_failing_after_the_one_before_was_redone_reaches_one_wind
     with pytest.raises(DivergenceError):
         run_control(fig3.model, fig3.pilot, ts, options.replace(backtrack_windows=1), solver=fig3.solver)
     assert calls[-1] == (s2, 0.0) and (s0, 0.1) not in calls
+
+
+def test_the_pull_onto_the_pilot_takes_out_a_deviation_and_its_momentum(fig3):
+    """A window started off the pilot (a push a few steps before it left the shell bent and
+    moving away): pulled onto the pilot, the deviation falls to a small part of itself by
+    the window's end while, left alone, it does not; the forces the recorder keeps are the
+    ones the engine was given."""
+    from heartsteer.control import locally_optimal as lo
+    from heartsteer.control._stepper import ResponseStepper
+    from heartsteer.dynamics import State
+
+    model, pilot, h = fig3.model, fig3.pilot, fig3.pilot.dt
+    ts = fig3.targets(edits=fig3.edits[:1])
+    options = fig3.options()
+    planned, groups = lo.plan_windows(ts)
+    group = lo._make_group(model, pilot, planned, groups[0], options, lo._node_edge_lengths(model), None, {})
+    k0, k1 = int(groups[0].start), int(groups[0].end)
+    stepper = ResponseStepper(model, "bdf2", fig3.solver)
+    state = State.at_rest(model, t=pilot.t0, q=pilot.positions[0], v=pilot.velocities[0])
+    push = np.zeros((model.n_nodes, 3))
+    push[np.flatnonzero(~model.fixed)[:40], 2] = 200.0 * model.mass[np.flatnonzero(~model.fixed)[:40]] * 1e3
+    for k in range(k0):
+        state = stepper.step(state, h, push if k0 - 6 <= k < k0 - 2 else None)
+    everyone = np.arange(model.n_nodes)
+
+    def deviation(s):
+        return float(np.abs(s.q - pilot.at_steps(everyone, [s.step])[0]).max())
+
+    alone = state
+    for _ in range(k1 - k0):
+        alone = stepper.step(alone, h, None)
+    given = []
+    real_step = stepper.step
+
+    def step(st, dt, forces=None):
+        given.append(None if forces is None else forces.copy())
+        return real_step(st, dt, forces)
+
+    stepper.step = step
+    records = lo._Recorder(np.ones(pilot.n_steps + 1, bool), False, np.unique(ts.node))
+    pulled = lo._run_pilot_pull(stepper, model, group, options, state, records, h, guarded=True)
+    assert deviation(state) > 1.0                                   # mm, at the window start
+    print(f"deviation from the pilot: {deviation(state):.2f} mm at the start, {deviation(pulled.state):.3f} mm "
+          f"pulled, {deviation(alone):.2f} mm left alone")
+    assert deviation(pulled.state) < 0.2 * deviation(state) < 0.2 * deviation(alone)
+    stored = [f for _, _, f in records.applied]
+    applied = [f for f in given if f is not None]                   # (the predictions get none)
+    assert len(stored) == len(applied) == k1 - k0
+    assert all(np.array_equal(a, b) for a, b in zip(stored, applied))
+    assert pulled.effort.sum_u2_h > 0 and pulled.state.step == k1
