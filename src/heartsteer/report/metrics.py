@@ -15,6 +15,8 @@ and returns::
     contour_distance_mm_per_frame  {pilot, controlled}: {type: {slice: [mm or null per frame]}}
     contour_distance_mm_per_slice  {pilot, controlled}: {type: {slice: mm}}
     contour_distance_mm_truth      as contour_distance_mm, against known true contours (``truth``)
+    contour_distance_missed_truth  {pilot, controlled}: {type: true contours (frame × slice) the model's
+                                   cut does not reach at all, left out of the means above}
     targets                        {count, reached_fraction, error_mm_median, error_mm_max,
                                    steered, steered_reached_fraction}
     targets_per_frame              {frame: {count, reached_fraction, error_mm_median}}
@@ -25,8 +27,8 @@ and returns::
                                    max_spring_strain}, and the pilot's min_volume_ratio_pilot,
                                    max_spring_strain_pilot (samples every 10 ms)
     windows                        control windows: {count, as_planned, and per fallback (max_deviation_x0.25,
-                                   max_deviation_x0.05, steered_to_the_pilot, uncontrolled,
-                                   uncontrolled_past_the_volume_guard) how many ran it;
+                                   max_deviation_x0.05, steered_to_the_pilot, uncontrolled, pulled_onto_the_pilot,
+                                   pulled_onto_the_pilot_past_the_volume_guard) how many ran it;
                                    redone_with_margin} (from the controlled file's attributes)
     timing_s                       {segment, register, simulate, control, report}
     frame_times_s
@@ -245,10 +247,12 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
     if truth is not None:
         truth = Path(truth)
         true_contours = contour_set(gpfile.read_gpfiles(truth), gpfile.read_slice_info(truth / "SliceInfoFile.txt"))
-        out["contour_distance_mm_truth"] = {
-            name: _mean_by_type(contour_distances_over_time(s, surfaces, true_contours, frame_times,
-                                                            types=_TYPES)[0])
-            for name, s in samplers.items()}
+        truth_summary = {name: contour_distances_over_time(s, surfaces, true_contours, frame_times, types=_TYPES)[0]
+                         for name, s in samplers.items()}
+        out["contour_distance_mm_truth"] = {name: _mean_by_type(v) for name, v in truth_summary.items()}
+        # the means leave out the true contours the model does not reach at all: count them
+        out["contour_distance_missed_truth"] = {name: {t: int(v[t]["missed"]) for t in _TYPES if t in v}
+                                                for name, v in truth_summary.items()}
 
     table = controlled.targets
     if table is None or len(table) == 0:

@@ -90,6 +90,8 @@ def test_metrics_have_the_contract_keys(run_dir):
 def test_controlled_heart_follows_the_true_contours(run_dir):
     m = json.loads((run_dir / "metrics.json").read_text())
     truth = m["contour_distance_mm_truth"]
+    # every true contour is reached, so none is left out of those means
+    assert m["contour_distance_missed_truth"] == {run: {t: 0 for t in truth[run]} for run in ("pilot", "controlled")}
     for typ, goal in GOALS.items():
         assert truth["controlled"][typ] <= goal, (typ, truth)
         assert truth["controlled"][typ] < truth["pilot"][typ] - 0.1, (typ, truth)
