@@ -67,6 +67,25 @@ def _register_section(path: Path | None) -> dict:
     return section
 
 
+def _generic_heart(config: dict, contours, options):
+    """The generic heart to register, and how it was chosen (for registration.json): the
+    config's, or (scene heart, ``mesh.rv_arc_apex_deg`` not set) the candidate of
+    ``register.template_rv_arc_apex_deg`` whose similarity fit meets the RV best."""
+    from heartsteer.config import deep_merge
+    from heartsteer.registration import rank_templates
+    from heartsteer.scenes import build_mesh
+
+    mesh_keys = config.get("mesh") or {}
+    candidates = options.template_rv_arc_apex_deg
+    if config["scene"] != "heart" or mesh_keys.get("file") or "rv_arc_apex_deg" in mesh_keys or not candidates:
+        return build_mesh(config), {"chosen_by": "config", "rv_arc_apex_deg": mesh_keys.get("rv_arc_apex_deg")}
+    meshes = [build_mesh(deep_merge(config, {"mesh": {"rv_arc_apex_deg": a}})) for a in candidates]
+    scores = rank_templates(meshes, contours, options)
+    best = min(range(len(meshes)), key=lambda i: (scores[i]["missed"], scores[i]["rv_endo_mm"]))
+    return meshes[best], {"chosen_by": "similarity fit of the RV", "rv_arc_apex_deg": candidates[best],
+                          "candidates": [{"rv_arc_apex_deg": a, **sc} for a, sc in zip(candidates, scores)]}
+
+
 def _pilot_from_file(path: Path, fit, config: dict):
     """(adapted mesh, per-node warp weights, pilot sampler, period) of a pilot simulated on one of the
     meshes this fit makes (the full warp, or one :func:`first_stable` backed off to)."""
@@ -136,7 +155,6 @@ def run(args: argparse.Namespace) -> int:
     from heartsteer.registration import (compare_frame, contour_set, contour_surfaces, first_stable,
                                          image_targets, register_mesh, register_options, summarize_distances,
                                          tet_quality)
-    from heartsteer.scenes import build_mesh
 
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -151,7 +169,9 @@ def run(args: argparse.Namespace) -> int:
     contours = contour_set(gpfile.read_gpfiles(folder), gpfile.read_slice_info(info))
     seconds["read"] = time.perf_counter() - t0
 
-    generic = build_mesh(config)
+    t_template = time.perf_counter()
+    generic, template = _generic_heart(config, contours, options)
+    seconds["template"] = time.perf_counter() - t_template
     fit = register_mesh(generic, contours, options)
     seconds.update({f"fit_{k}": v for k, v in fit.seconds.items()})
 
@@ -195,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
             "warp_fraction": float(np.max(weights)),
             "warp_weights": {"min": float(np.min(weights)), "mean": float(np.mean(weights)),
                              "nodes_backed_off": int(np.sum(weights < np.max(weights)))},
+            "template": template,
             "pilot_attempts": attempts,
             "ed_contour_distance_mm": final,
             "mesh_quality": written_quality,

@@ -637,6 +637,33 @@ def register_mesh(mesh: Mesh, contours: ContourSet, options: RegisterOptions | N
                                  "initial_scale": sim_info["scale0"]})
 
 
+def rank_templates(meshes: list[Mesh], contours: ContourSet, options: RegisterOptions | None = None, *,
+                   frame: PatientFrame | None = None) -> list[dict]:
+    """How closely each candidate generic heart meets the end-diastolic RV contours after the
+    similarity fit alone (the nonrigid warp has the less to do, the closer it starts).
+
+    Returns, per mesh, ``{"rv_endo_mm": mean symmetric in-plane distance of the RV
+    endocardium over every view's slices (inf if none compares), "missed": RV contours its
+    cut does not reach}``; the best is the one with the fewest misses, then the smallest
+    distance.
+    """
+    from heartsteer.registration.options import register_options
+
+    options = options or register_options()
+    if frame is None:
+        frame = patient_frame(contours, frame=options.ed_frame, base_margin=options.base_margin,
+                              use_valves=options.use_valves, min_slices=options.min_slices)
+    targets = _fit_targets(contours, options)
+    out = []
+    for mesh in meshes:
+        surfaces = contour_surfaces(mesh)
+        sim, _ = fit_similarity(mesh, surfaces, targets, frame, options)
+        rv = summarize_distances(compare_frame(sim.apply(mesh.points), surfaces, contours, options.ed_frame,
+                                               view="all", types=("rv_endo",))).get("rv_endo", {})
+        out.append({"rv_endo_mm": float(rv.get("symmetric_mm", np.inf)), "missed": int(rv.get("missed", 0))})
+    return out
+
+
 def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WARP_FRACTIONS,
                  local_tries: int = 0, local_radius_mm: float = LOCAL_RADIUS_MM, on_retry=None):
     """The adapted mesh with the most of the nonrigid warp whose pilot runs.

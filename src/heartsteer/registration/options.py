@@ -31,6 +31,15 @@ REGISTER_SCHEMA: dict[str, Any] = {
         "ed_frame": {"type": "integer", "minimum": 0, "default": 0,
                      "description": "Image frame of end-diastole (0-based); the mesh is fitted to it and it maps to "
                                     "simulation time 0."},
+        "template_rv_arc_apex_deg": {
+            "type": "array", "items": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 300},
+            "default": [150.0, 100.0, 50.0],
+            "description": "Generic hearts to choose from, by the angle between their RV insertion lines on the "
+                           "RV apex ring (mesh.rv_arc_apex_deg; 150 = along meridians, as at the base): the one "
+                           "whose similarity fit leaves the RV endocardium closest to the end-diastolic contours "
+                           "is registered (RVs narrow toward the apex by different amounts: the real study's "
+                           "from 127 to 53 degrees, our phantoms' from 156 to 74). Empty, or mesh.rv_arc_apex_deg "
+                           "set in the config: the configured heart."},
         "min_slices": {"type": "integer", "minimum": 2, "default": 3,
                        "description": "Fewest short-axis slices with a closed LV endocardium at end-diastole."},
         "base_margin": {"type": "number", "minimum": 0, "maximum": 2, "default": 0.5,
@@ -138,6 +147,7 @@ class RegisterOptions:
     """Validated register options; see :data:`REGISTER_SCHEMA` for each field."""
 
     ed_frame: int = 0
+    template_rv_arc_apex_deg: tuple[float, ...] = (150.0, 100.0, 50.0)
     min_slices: int = 3
     base_margin: float = 0.5
     use_valves: bool = True
@@ -174,6 +184,7 @@ class RegisterOptions:
         d = asdict(self)
         d["target_types"] = list(self.target_types)
         d["phase_levels"] = list(self.phase_levels)
+        d["template_rv_arc_apex_deg"] = list(self.template_rv_arc_apex_deg)
         return d
 
 
@@ -215,4 +226,5 @@ def register_options(config: dict | None = None, **overrides) -> RegisterOptions
     values.update(merged)
     values["target_types"] = tuple(values["target_types"])
     values["phase_levels"] = tuple(float(x) for x in values["phase_levels"])
+    values["template_rv_arc_apex_deg"] = tuple(float(x) for x in values["template_rv_arc_apex_deg"])
     return RegisterOptions(**values)

@@ -86,6 +86,32 @@ def test_register_writes_the_mesh_targets_and_summary(registered):
     assert summary["targets"]["rows"] == len(table["node"])
     pilot = summary["targets"]["pilot_contour_distance_mm"]
     assert set(pilot) == {"lv_endo", "lv_epi", "rv_endo"}
+    # the generic heart chosen by its similarity fit of the RV (straight insertion lines here)
+    template = summary["template"]
+    assert template["chosen_by"] == "similarity fit of the RV" and template["rv_arc_apex_deg"] == 150.0
+    assert [c["rv_arc_apex_deg"] for c in template["candidates"]] == [150.0, 100.0, 50.0]
+    assert min(template["candidates"], key=lambda c: c["rv_endo_mm"])["rv_arc_apex_deg"] == 150.0
+    assert "template" in summary["seconds"]
+
+
+def test_a_configured_heart_shape_is_registered_as_it_is():
+    from heartsteer.cli.register import _generic_heart
+    from heartsteer.config import load_config
+    from heartsteer.registration import register_options
+
+    from ._phantoms import load_phantom
+
+    contours, _ = load_phantom("phantom01")
+    config = load_config(None, scene="heart", overrides={"mesh": {"rv_arc_apex_deg": 80.0}})
+    mesh, how = _generic_heart(config, contours, register_options())
+    assert how == {"chosen_by": "config", "rv_arc_apex_deg": 80.0}
+    from heartsteer.mesh import generic_heart
+
+    assert np.array_equal(mesh.points, generic_heart(rv_arc_apex_deg=80.0).points)
+    # an empty candidate list keeps the configured (default) heart too
+    mesh, how = _generic_heart(load_config(None, scene="heart"), contours,
+                               register_options({"template_rv_arc_apex_deg": []}))
+    assert how["chosen_by"] == "config" and np.array_equal(mesh.points, generic_heart().points)
 
 
 def test_register_with_a_pilot_of_its_mesh(registered, tmp_path):
