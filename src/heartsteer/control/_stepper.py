@@ -91,12 +91,16 @@ class ResponseStepper:
         """The uncontrolled step from ``state`` (left unchanged) as a new State."""
         return self.step(state, dt, None)
 
-    def step(self, state: State, dt: float, forces: _F | None = None) -> State:
+    def step(self, state: State, dt: float, forces: _F | None = None, *,
+             warm_nodes: NDArray[np.int64] | None = None, warm_dv: _F | None = None) -> State:
         """The engine's step from ``state`` (left unchanged) with control ``forces``, as a new State.
 
-        Afterwards the workspace holds the step's matrix A (for :meth:`respond`)."""
+        ``warm_nodes``/``warm_dv``: the predicted Δv of some nodes, the CG's start there
+        (:class:`~heartsteer.dynamics.model.Control`). Afterwards the workspace holds the
+        step's matrix A (for :meth:`respond`)."""
         out = State(state.t, state.q, state.v, state.q, state.v, state.step)
-        self.integ.step(self.model, state, out, dt, None if forces is None else Control(forces))
+        control = None if forces is None else Control(forces, warm_nodes, warm_dv)
+        self.integ.step(self.model, state, out, dt, control)
         self.engine_iterations += self.integ.last_iterations
         h = float(dt)
         self.dt = h

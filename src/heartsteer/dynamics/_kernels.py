@@ -568,13 +568,29 @@ def predict(q, q_prev, v, v_prev, v_prev2, v_prev3, v_prev4, mass, a, c1, bdf2, 
 
 
 @njit(**_OPTS)
-def extrapolation_errors(v, v_prev, v_prev2, v_prev3, v_prev4, dv, max_order, use_max, out):
+def set_warm_start(nodes, values, free, dv, packed):
+    """The CG warm start of ``nodes`` set to ``values`` (len(nodes), 3) in ``dv`` and in
+    ``packed``'s warm-start columns (as :func:`predict` writes them; fixed rows stay zero)."""
+    for k in range(nodes.shape[0]):
+        i = nodes[k]
+        if free[i]:
+            for c in range(3):
+                dv[i, c] = values[k, c]
+                packed[i, 12 + c] = values[k, c]
+
+
+@njit(**_OPTS)
+def extrapolation_errors(v, v_prev, v_prev2, v_prev3, v_prev4, dv, max_order, use_max, out, skip):
     """How well each warm start of :func:`predict` (degree 0…``max_order``) would have
     predicted ``dv``, this step's solution: ``out[k]`` is the largest node error
-    (``use_max``) or the root sum of squares. Unused history arrays may be anything."""
+    (``use_max``) or the root sum of squares, over the nodes not flagged in ``skip``
+    (bool (n,); empty: every node). Unused history arrays may be anything."""
     for k in range(4):
         out[k] = 0.0
+    some = skip.shape[0] > 0
     for i in range(v.shape[0]):
+        if some and skip[i]:
+            continue
         e0 = 0.0
         e1 = 0.0
         e2 = 0.0

@@ -12,7 +12,8 @@ With ``a``, ``b`` and ``w`` below, each step solves for Δv = v_{n+1} - v_n
                     q_{n+1} = q_n + h v_{n+1}
 
 by preconditioned CG on the fixed spring pattern, warm started with Δv
-extrapolated from the last steps. The preconditioner is block Jacobi or
+extrapolated from the last steps (or, at nodes whose Δv the caller predicts,
+``Control.warm_nodes``/``warm_dv``, that prediction). The preconditioner is block Jacobi or
 symmetric block Gauss–Seidel (:mod:`heartsteer.dynamics._sgs`), by default
 chosen step by step from the last step's iteration count (see
 :class:`SolverOptions`). Fixed nodes are eliminated: their Δv is prescribed
@@ -41,6 +42,7 @@ from heartsteer.errors import DivergenceError, InputError
 
 INTEGRATORS = ("bdf2", "backward_euler", "symplectic_euler")
 _NO_CONTROL = np.zeros((0, 3))
+_NO_SKIP = np.zeros(0, np.bool_)
 PRECONDITIONERS = ("auto", "sgs", "jacobi")
 #: ``auto`` moves to Gauss–Seidel after a block-Jacobi solve of at least this many
 #: iterations, and back after a Gauss–Seidel solve of at most ``_TO_JACOBI``.
@@ -146,6 +148,7 @@ class _Workspace:
         self.work = np.zeros((4, n, 3))
         self.sgs_work = np.zeros((8, n, 3))
         self.rest = np.zeros(s)
+        self.hinted = np.zeros(n, np.bool_)
 
 
 class Integrator:
@@ -228,6 +231,13 @@ class Integrator:
              control: Control | None = None) -> None:
         raise NotImplementedError
 
+    def _hinted(self, control: Control) -> NDArray[np.bool_]:
+        """The nodes whose warm start ``control`` gives, as a mask (n,)."""
+        mask = self.ws.hinted
+        mask[:] = False
+        mask[control.warm_nodes] = True
+        return mask
+
     def solve_jacobi(self, b, x, rtol: float, atol: float, ztol: float, work,
                      ax=_NO_CONTROL) -> tuple[int, float]:
         """Block-Jacobi CG for ``A x = b`` with the last step's matrix (x: warm start in, solution
@@ -278,6 +288,9 @@ class BDF2(Integrator):
         v4 = state_in.v_prev4 if order >= 3 else v
         K.predict(q, state_in.q_prev, v, state_in.v_prev, v2, v3, v4, m.mass, a, c1, bdf2,
                   order, self.free, ws.w, ws.p, ws.dv, ws.rhs, ws.packed)
+        hinted = control is not None and control.warm_nodes is not None
+        if hinted:
+            K.set_warm_start(control.warm_nodes, control.warm_dv, self.free, ws.dv, ws.packed)
 
         # g = F + K̃ w + (∂F/∂q - K̃) p: node forces and anchors here, springs in the kernel.
         if self._anchors_unique:
@@ -334,7 +347,7 @@ class BDF2(Integrator):
             K.extrapolation_errors(v, state_in.v_prev, state_in.v_prev2,
                                    state_in.v_prev3 if available >= 2 else v,
                                    state_in.v_prev4 if available >= 3 else v, ws.dv, available,
-                                   opts.position_tol > 0, errors)
+                                   opts.position_tol > 0, errors, self._hinted(control) if hinted else _NO_SKIP)
             self.extrapolation_order = int(np.argmin(errors[:available + 1]))
         if opts.preconditioner == "auto" and len(self._rows):
             if self.preconditioner == "jacobi" and it >= _TO_SGS:

@@ -146,9 +146,17 @@ class State:
 
 @dataclass(eq=False)
 class Control:
-    """External forces applied during one step, (n, 3) in g·mm/s² (zeros where unused)."""
+    """External forces applied during one step, (n, 3) in g·mm/s² (zeros where unused).
+
+    ``warm_nodes`` and ``warm_dv`` (optional) give the implicit step's CG a better start
+    for some nodes: their Δv = v_{n+1} - v_n as the caller predicts it (e.g. a controller
+    that knows where it pushes its nodes), in place of the extrapolation from the last
+    steps. Only the CG starting point depends on them, not the solution.
+    """
 
     forces: _F
+    warm_nodes: NDArray[np.int64] | None = None
+    warm_dv: _F | None = None
 
 
 def critical_damping(stiffness: _F, mass: _F, index: NDArray[np.int64]) -> _F:

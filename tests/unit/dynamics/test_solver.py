@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from heartsteer.dynamics import SolverOptions, State, build_model, simulate
+from heartsteer.dynamics import Control, SolverOptions, State, build_model, simulate
 from heartsteer.dynamics import _kernels as K
 from heartsteer.dynamics import _sgs
 from heartsteer.dynamics.integrators import make_integrator
@@ -233,6 +233,51 @@ def test_preconditioners_give_the_same_trajectory(dt):
     assert runs["sgs"].cg_iterations.sum() < runs["jacobi"].cg_iterations.sum()
 
 
+@pytest.mark.parametrize("preconditioner", ["jacobi", "sgs"])
+def test_warm_start_hint_changes_only_the_cg_start(preconditioner):
+    """A step given its nodes' Δv (Control.warm_nodes/warm_dv) lands where the step without
+    the hint does, to the solver tolerance, whatever the hint; the exact Δv as hint leaves
+    CG nothing to do there, and the hinted nodes do not choose the next warm start's degree."""
+    model = _shell()
+    rng = np.random.default_rng(4)
+    h = 1e-3
+    opts = SolverOptions(rtol=1e-10, preconditioner=preconditioner)
+    base = make_integrator("bdf2", model, opts)
+    state = State.at_rest(model, v=rng.normal(scale=20.0, size=model.rest_points.shape))
+    for _ in range(5):
+        base.step(model, state, state, h)
+    nodes = np.flatnonzero(~model.fixed)[::7]
+    forces = np.zeros((model.n_nodes, 3))
+    forces[nodes] = rng.normal(scale=50.0, size=(len(nodes), 3))
+    ref = state.copy()
+    integ = make_integrator("bdf2", model, opts)
+    integ.extrapolation_order = base.extrapolation_order
+    integ.step(model, state, ref, h, Control(forces))
+    exact_dv = ref.v - state.v
+    scale = np.abs(ref.q - state.q).max()
+    for hint in (exact_dv[nodes], exact_dv[nodes] + rng.normal(scale=1.0, size=(len(nodes), 3))):
+        hinted = make_integrator("bdf2", model, opts)
+        hinted.extrapolation_order = base.extrapolation_order
+        out = state.copy()
+        hinted.step(model, state, out, h, Control(forces, nodes, hint))
+        assert np.abs(out.q - ref.q).max() <= 1e-7 * scale
+        assert np.abs(out.v - ref.v).max() <= 1e-7 * np.abs(exact_dv).max()
+    every = np.flatnonzero(~model.fixed)
+    hinted = make_integrator("bdf2", model, opts)
+    hinted.extrapolation_order = base.extrapolation_order
+    hinted.step(model, state, state.copy(), h, Control(forces, every, exact_dv[every]))
+    assert hinted.last_iterations <= 1 < integ.last_iterations
+    # The hinted nodes' error of the extrapolation does not pick the degree.
+    out = np.zeros(4)
+    skip = np.zeros(model.n_nodes, bool)
+    skip[nodes] = True
+    v = [rng.normal(size=(model.n_nodes, 3)) for _ in range(5)]
+    dv = v[0] - v[1]
+    K.extrapolation_errors(v[0], v[1], v[2], v[3], v[4], dv, 3, True, out, skip)
+    d1 = (v[0] - v[1])[~skip]
+    np.testing.assert_allclose(out[0], np.sqrt(np.max(np.sum((d1 - dv[~skip]) ** 2, axis=1))))
+
+
 def test_steps_are_bit_reproducible():
     model = tetra_cluster(gravity=(0.0, -9810.0, 0.0))
     a = simulate(model, dt=5e-3, duration=0.2, solver=SolverOptions(preconditioner="sgs"))
@@ -375,15 +420,15 @@ def test_extrapolation_errors_rank_the_degrees():
         v.append(v[-1] + dv[k])
     out = np.zeros(4)
     for use_max in (True, False):
-        K.extrapolation_errors(v[5], v[4], v[3], v[2], v[1], dv[5], 3, use_max, out)
+        K.extrapolation_errors(v[5], v[4], v[3], v[2], v[1], dv[5], 3, use_max, out, np.zeros(0, bool))
         assert out[3] <= 1e-10 * np.abs(dv[5]).max() and np.all(out[:3] > 1e-3)
     # A constant Δv plus noise: the degree-0 prediction is the best.
     noisy = [np.ones((n, 3)) + 0.01 * rng.normal(size=(n, 3)) for _ in range(6)]
     v = [np.zeros((n, 3))]
     for k in range(5):
         v.append(v[-1] + noisy[k])
-    K.extrapolation_errors(v[5], v[4], v[3], v[2], v[1], noisy[5], 3, False, out)
+    K.extrapolation_errors(v[5], v[4], v[3], v[2], v[1], noisy[5], 3, False, out, np.zeros(0, bool))
     assert np.argmin(out) == 0 and out[3] > 5 * out[0]
     # Degrees above max_order are left at zero.
-    K.extrapolation_errors(v[5], v[4], v[3], v[2], v[1], noisy[5], 1, False, out)
+    K.extrapolation_errors(v[5], v[4], v[3], v[2], v[1], noisy[5], 1, False, out, np.zeros(0, bool))
     assert out[2] == 0.0 and out[3] == 0.0 and out[1] > 0.0
