@@ -8,9 +8,12 @@ so the total force is kept and the pose has no spike at the control node.
 
 from __future__ import annotations
 
+import heapq
+
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
+from numba import njit
 from scipy.sparse.csgraph import dijkstra
 
 from heartsteer.errors import InputError
@@ -81,13 +84,56 @@ def neighbour_limited_radii(model, nodes: ArrayLike, radius: float, fraction: fl
     uniq, inverse = np.unique(nodes, return_inverse=True)
     out = np.full(len(uniq), float(radius))
     if len(uniq) > 1:
-        d = geodesic_distances(model, uniq, radius / fraction).tocsc()[:, uniq].tocoo()
-        off = d.row != d.col
-        if off.any():
-            nearest = np.full(len(uniq), np.inf)
-            np.minimum.at(nearest, d.row[off], d.data[off])
-            out = np.minimum(out, fraction * nearest)
+        graph = spring_graph(model)
+        nearest = _nearest_other_source(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
+                                        graph.data.astype(np.float64), uniq, float(radius / fraction))
+        out = np.minimum(out, fraction * nearest)
     return out[inverse]
+
+
+@njit(cache=True, nogil=True)
+def _nearest_other_source(indptr, indices, weights, sources, limit):
+    """Geodesic distance from each source to the nearest other one (inf beyond ``limit``).
+
+    Dijkstra from each source in turn on the symmetric CSR graph, stopped at the first
+    other source it settles: its distance is the least ``d(u) + w(u, v)`` over settled
+    neighbours u, the same number scipy's ``dijkstra(..., limit=limit)`` gives (a node at
+    exactly ``limit`` counts, as there), at the cost of the nodes nearer than that source
+    instead of all those within ``limit``."""
+    n = indptr.shape[0] - 1
+    is_source = np.zeros(n, np.bool_)
+    is_source[sources] = True
+    dist = np.full(n, np.inf)
+    done = np.zeros(n, np.bool_)
+    touched = np.empty(n, np.int64)
+    out = np.full(sources.shape[0], np.inf)
+    for r in range(sources.shape[0]):
+        s = sources[r]
+        dist[s] = 0.0
+        touched[0] = s
+        nt = 1
+        heap = [(0.0, s)]
+        while len(heap):
+            d, u = heapq.heappop(heap)
+            if done[u]:
+                continue
+            done[u] = True
+            if u != s and is_source[u]:
+                out[r] = d
+                break
+            for e in range(indptr[u], indptr[u + 1]):
+                v = indices[e]
+                nd = d + weights[e]
+                if not done[v] and nd <= limit and nd < dist[v]:
+                    if dist[v] == np.inf:
+                        touched[nt] = v
+                        nt += 1
+                    dist[v] = nd
+                    heapq.heappush(heap, (nd, v))
+        for k in range(nt):
+            dist[touched[k]] = np.inf
+            done[touched[k]] = False
+    return out
 
 
 def spread_matrix(model, nodes: ArrayLike, *, radius, falloff: str = "cosine",

@@ -26,6 +26,26 @@ def test_spread_keeps_the_total_and_skips_fixed_nodes():
     np.testing.assert_allclose(radii, [5.0, 5.0, 0.5 * (5 * np.sqrt(2) + 10)])
 
 
+def test_neighbour_limited_radii_equal_the_full_dijkstra_table():
+    """The search stopped at the nearest other control node gives the very number the
+    scipy table of all distances within the limit gives (and inf beyond it)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from heartsteer.control.spread import spring_graph
+
+    model = small_sheet(n=9, seed=3)
+    rng = np.random.default_rng(5)
+    model.rest_length[:] *= rng.uniform(0.7, 1.3, len(model.rest_length))   # no ties
+    graph = spring_graph(model)
+    for count, radius, fraction in ((5, 12.0, 0.5), (12, 30.0, 0.5), (3, 4.0, 0.5), (30, 8.0, 0.25)):
+        nodes = rng.choice(model.n_nodes, count, replace=False)
+        d = dijkstra(graph, directed=False, indices=nodes, limit=radius / fraction)[:, nodes]
+        d[np.arange(count), np.arange(count)] = np.inf
+        expected = np.minimum(radius, fraction * d.min(axis=1))
+        got = neighbour_limited_radii(model, np.concatenate([nodes, nodes[:2]]), radius, fraction)
+        np.testing.assert_array_equal(got, np.concatenate([expected, expected[:2]]))
+
+
 def test_prediction_plus_response_is_the_engine_step_with_the_force():
     model = small_sheet()
     tight = SolverOptions(rtol=1e-13, max_iterations=5000)
