@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from heartsteer.dynamics._kernels import tet_signed_volume
+from heartsteer.dynamics._kernels import min_volume_ratio
 
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
@@ -131,3 +131,12 @@ def hermite(p0, v0, p1, v1, h00, h10, h01, h11, out):
     for i in range(p0.shape[0]):
         for c in range(3):
             out[i, c] = h00 * p0[i, c] + h10 * v0[i, c] + h01 * p1[i, c] + h11 * v1[i, c]
+
+
+@njit(**_OPTS)
+def hermite_min_volume_ratio(q, p0, v0, p1, v1, h00, h10, h01, h11, tets, ref):
+    """:func:`heartsteer.dynamics._kernels.min_volume_ratio` of ``q`` against the
+    reference :func:`hermite` interpolates (written to ``ref``, (n, 3) scratch): the
+    volume guard's test against the pilot between two samples in one call."""
+    hermite(p0, v0, p1, v1, h00, h10, h01, h11, ref)
+    return min_volume_ratio(q, ref, tets)

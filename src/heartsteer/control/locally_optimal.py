@@ -505,15 +505,23 @@ class _VolumeGuard:
         self.on = ratio is not None and pilot is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
         if self.on:
             self.cells, self.ratio, self.pilot = np.ascontiguousarray(cells, np.int64), float(ratio), pilot
+            self._ref = np.empty((model.n_nodes, 3))
 
     def check(self, state: State, margin: float = 0.0) -> None:
-        """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume."""
+        """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume
+        (the pilot interpolated at the step as :meth:`PilotMotion.all_at_step` does it)."""
         if not self.on:
             return
+        from heartsteer.control._adjoint_kernels import hermite_min_volume_ratio
         from heartsteer.dynamics._kernels import min_volume_ratio
 
-        ref = self.pilot.all_at_step(state.step)
-        ratio, worst = min_volume_ratio(np.ascontiguousarray(state.q), np.ascontiguousarray(ref), self.cells)
+        pilot, q = self.pilot, np.ascontiguousarray(state.q)
+        i, weights = pilot.hermite_at(state.step)
+        if weights is None:
+            ratio, worst = min_volume_ratio(q, np.ascontiguousarray(pilot.positions[i]), self.cells)
+        else:
+            ratio, worst = hermite_min_volume_ratio(q, pilot.positions[i], pilot.velocities[i], pilot.positions[i + 1],
+                                                    pilot.velocities[i + 1], *weights, self.cells, self._ref)
         if ratio < self.ratio + margin:
             at_end = f" at the end of its window (below {self.ratio + margin:.2g})" if margin else ""
             raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot{at_end}",

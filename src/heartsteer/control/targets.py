@@ -21,6 +21,7 @@ step ``k`` is at ``t0 + k * dt``.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field, replace
 
@@ -125,25 +126,42 @@ class PilotMotion:
         out[exact1] = p1[exact1]
         return out
 
-    def all_at_step(self, step: int) -> _F:
-        """Every node's position at one integration step, (n, 3): :meth:`at_steps` for all
-        nodes, to the bit, without its per-node copies (the volume guard asks every step)."""
-        from heartsteer.control._adjoint_kernels import hermite
-
-        t = self.time
-        time = float(self.time_of(step))
-        i = int(np.clip(np.searchsorted(t, time, side="right") - 1, 0, len(t) - 2))
-        span = t[i + 1] - t[i]
-        s = min(max((time - t[i]) / span, 0.0), 1.0)
+    def hermite_at(self, step: int) -> tuple[int, tuple[float, float, float, float] | None]:
+        """Where one integration step lies among the samples, as :meth:`at_times` puts it:
+        ``(i, None)`` if it is sample i (to :meth:`at_times`' tolerance), else ``(i, (h00,
+        h10, h01, h11))``, the Hermite weights of positions[i], velocities[i],
+        positions[i + 1] and velocities[i + 1]. Plain floats, the same numbers."""
+        times = self._times
+        time = times[0] + float(step) * self.dt
+        i = min(max(bisect.bisect_right(times, time) - 1, 0), len(times) - 2)
+        span = times[i + 1] - times[i]
+        s = min(max((time - times[i]) / span, 0.0), 1.0)
         tol = 1e-9 * self.dt / span
         if s < tol:
-            return self.positions[i]
+            return i, None
         if s > 1.0 - tol:
-            return self.positions[i + 1]
+            return i + 1, None
         s2, s3 = s * s, s * s * s
+        return i, (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span)
+
+    @property
+    def _times(self) -> list[float]:
+        times = self.__dict__.get("_time_list")
+        if times is None:
+            times = [float(t) for t in self.time]
+            object.__setattr__(self, "_time_list", times)
+        return times
+
+    def all_at_step(self, step: int) -> _F:
+        """Every node's position at one integration step, (n, 3): :meth:`at_steps` for all
+        nodes, to the bit, without its per-node copies."""
+        from heartsteer.control._adjoint_kernels import hermite
+
+        i, weights = self.hermite_at(step)
+        if weights is None:
+            return self.positions[i]
         out = np.empty(self.positions.shape[1:])
-        hermite(self.positions[i], self.velocities[i], self.positions[i + 1], self.velocities[i + 1],
-                2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span, out)
+        hermite(self.positions[i], self.velocities[i], self.positions[i + 1], self.velocities[i + 1], *weights, out)
         return out
 
     def at_steps(self, nodes: ArrayLike, steps: ArrayLike) -> _F:

@@ -120,3 +120,36 @@ def test_image_targets_windows_follow_the_frames(sheet):
     bad = dict(table, time=np.array([0.02, 0.5, 0.03]))
     with pytest.raises(InputError, match="outside the pilot's time span"):
         image_targets(bad, pilot, fixed=model.fixed)
+
+
+def test_volume_guard_between_samples_matches_the_interpolated_pilot():
+    """The guard's fused kernel (Hermite pilot + volume ratios in one call) gives the ratio
+    and element of min_volume_ratio against PilotMotion.all_at_step, to the bit, and raises
+    exactly when that ratio is below the threshold."""
+    from types import SimpleNamespace
+
+    from scipy.spatial import Delaunay
+
+    from heartsteer.control.locally_optimal import _VolumeGuard
+    from heartsteer.dynamics import State
+    from heartsteer.dynamics._kernels import min_volume_ratio
+    from heartsteer.errors import DivergenceError
+
+    rng = np.random.default_rng(11)
+    points = rng.uniform(0.0, 10.0, size=(60, 3))
+    tets = Delaunay(points).simplices.astype(np.int64)
+    a = points[tets[:, 0]]
+    vol = np.einsum("ij,ij->i", points[tets[:, 1]] - a, np.cross(points[tets[:, 2]] - a, points[tets[:, 3]] - a))
+    tets[vol < 0] = tets[vol < 0][:, [0, 2, 1, 3]]          # positively oriented
+    T, dt = 6, 1e-3
+    positions = points[None] + 0.05 * rng.normal(size=(T, len(points), 3))
+    pilot = PilotMotion(np.arange(T) * 5 * dt, positions, rng.normal(size=positions.shape), dt)
+    model = SimpleNamespace(cells=tets, n_nodes=len(points))
+    for step in (0, 1, 2, 5, 7, 12, 24, 25):
+        q = pilot.all_at_step(step) + 0.2 * rng.normal(size=points.shape)
+        expected = min_volume_ratio(q, np.ascontiguousarray(pilot.all_at_step(step)), tets)
+        state = State(step * dt, q, q, q, q, step)
+        _VolumeGuard(model, pilot, expected[0]).check(state)      # at the threshold: passes
+        with pytest.raises(DivergenceError) as err:
+            _VolumeGuard(model, pilot, np.nextafter(expected[0], np.inf)).check(state)
+        assert err.value.node == int(tets[expected[1], 0])
