@@ -71,7 +71,7 @@ class ResponseStepper:
         #: ``a`` of the last predicted step: q moves by ``a δ``.
         self.a = 0.0
         self.dt = 0.0
-        self.rhs_norm = 0.0
+        self._rhs_norm: float | None = 0.0
         #: CG iterations of the engine's solves and of the response solves, summed.
         self.engine_iterations = 0
         self.response_iterations = 0
@@ -92,25 +92,32 @@ class ResponseStepper:
         return self.step(state, dt, None)
 
     def step(self, state: State, dt: float, forces: _F | None = None, *,
-             warm_nodes: NDArray[np.int64] | None = None, warm_dv: _F | None = None) -> State:
-        """The engine's step from ``state`` (left unchanged) with control ``forces``, as a new State.
+             warm_nodes: NDArray[np.int64] | None = None, warm_dv: _F | None = None,
+             in_place: bool = False) -> State:
+        """The engine's step from ``state`` with control ``forces``, as a new State (or
+        ``state`` itself, advanced, with ``in_place``: no copies of its history).
 
         ``warm_nodes``/``warm_dv``: the predicted Δv of some nodes, the CG's start there
         (:class:`~heartsteer.dynamics.model.Control`). Afterwards the workspace holds the
         step's matrix A (for :meth:`respond`)."""
-        out = State(state.t, state.q, state.v, state.q, state.v, state.step)
+        bdf2 = self.implicit and not self.integ.first_order and state.step > 0
+        out = state if in_place else State(state.t, state.q, state.v, state.q, state.v, state.step)
         control = None if forces is None else Control(forces, warm_nodes, warm_dv)
         self.integ.step(self.model, state, out, dt, control)
         self.engine_iterations += self.integ.last_iterations
         h = float(dt)
         self.dt = h
-        if self.implicit:
-            bdf2 = not self.integ.first_order and state.step > 0
-            self.a = 2.0 * h / 3.0 if bdf2 else h
-            self.rhs_norm = float(np.sqrt(np.einsum("ij,ij->", self.integ.ws.rhs, self.integ.ws.rhs)))
-        else:
-            self.a = h
+        self.a = 2.0 * h / 3.0 if bdf2 else h
+        self._rhs_norm = None if self.implicit else 0.0
         return out
+
+    @property
+    def rhs_norm(self) -> float:
+        """|rhs₀| of the last step (its right-hand side without the control force)."""
+        if self._rhs_norm is None:
+            rhs = self.integ.ws.rhs
+            self._rhs_norm = float(np.sqrt(np.einsum("ij,ij->", rhs, rhs)))
+        return self._rhs_norm
 
     def respond(self, forces: _F, x: _F, *, rtol: float | None = None, atol: float | None = None,
                 position_tol: float | None = None) -> int:

@@ -574,7 +574,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             response.rescale(a)
         forces = None
         if not len(active):
-            new_state = pred if pred is not None else stepper.step(state, h, None)
+            new_state = pred if pred is not None else stepper.step(state, h, None, in_place=True)
             dv_control2[:] = dv_control
             dv_control[:] = 0.0
             if guard_every_step:
@@ -623,7 +623,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                 moved = response.apply(active, f_all[active])
                 warm_dv = _warm_start(state, nodes, None if pred is None else pred.v[nodes] - state.v[nodes],
                                       dv_control[active], dv_control2[active], moved / a)
-                new_state = stepper.step(state, h, forces, warm_nodes=nodes, warm_dv=warm_dv)
+                new_state = stepper.step(state, h, forces, warm_nodes=nodes, warm_dv=warm_dv, in_place=True)
                 miss = np.linalg.norm(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]), axis=1)
             guard.check(new_state)
             dv_control2[:] = dv_control

@@ -66,6 +66,14 @@ def test_prediction_plus_response_is_the_engine_step_with_the_force():
         state = ref
     # q moves by a² A⁻¹ u: a = 2h/3 for BDF2 (c = 4/9), h at the first step.
     assert stepper.a == 2e-3 / 3
+    # In place, the step is the same to the bit and leaves the arrays it replaced alone.
+    before = state.copy()
+    q_old = state.q
+    out = stepper.step(state, 1e-3, forces)
+    inplace = stepper.step(before, 1e-3, forces, in_place=True)
+    assert inplace is before and inplace.step == out.step and q_old is state.q
+    for name in ("q", "v", "q_prev", "v_prev", "v_prev2"):
+        np.testing.assert_array_equal(getattr(inplace, name), getattr(out, name))
 
 
 def test_probed_response_predicts_the_displacement():
