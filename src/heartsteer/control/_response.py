@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.linalg import splu
 
+from heartsteer.control import _blocks
 from heartsteer.control.spread import geodesic_distances
 
 _F = NDArray[np.float64]
@@ -130,18 +131,16 @@ class CoupledResponse:
     def _node_model(self, stepper, a: float) -> tuple[_F, _F]:
         """``a² W_cc D_c⁻¹`` and its inverse from the workspace's last matrix, (P, 3, 3) each."""
         ws = stepper.integ.ws
-        d = ws.block[self.nodes]                             # packed symmetric (xx, xy, xz, yy, yz, zz)
-        D = d[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(self.P, 3, 3)
-        scale = a * a * self.own
-        inverse = D / np.where(scale > 0, scale, np.inf)[:, None, None]
-        return ws.dinv[self.nodes] * scale[:, None, None], inverse
+        base, inverse = np.empty((self.P, 3, 3)), np.empty((self.P, 3, 3))
+        _blocks.node_model(ws.block, ws.dinv, self.nodes, self.own, float(a), base, inverse)
+        return base, inverse
 
     def track(self, stepper, a: float) -> None:
         """Diagonal mode: Γ's blocks from the workspace's last matrix with the probed
         correction (no solve)."""
         base, base_inv = self._node_model(stepper, a)
-        self.blocks = np.einsum("pij,pjk->pik", self.correction, base)
-        self.diag_inverse = np.einsum("pij,pjk->pik", base_inv, self._correction_inverse)
+        self.blocks = _blocks.matmul(self.correction, base, np.empty_like(base))
+        self.diag_inverse = _blocks.matmul(base_inv, self._correction_inverse, np.empty_like(base_inv))
         self.a = a
 
     def probe(self, stepper, *, rtol: float = 1e-3) -> None:
@@ -177,8 +176,8 @@ class CoupledResponse:
         self.diag_inverse = np.linalg.inv(self.blocks)
         if self.mode == "diagonal":
             base, base_inv = self._node_model(stepper, a)
-            self.correction = np.einsum("pij,pjk->pik", self.blocks, base_inv)
-            self._correction_inverse = np.einsum("pij,pjk->pik", base, self.diag_inverse)   # no inverse of C
+            self.correction = _blocks.matmul(self.blocks, base_inv, np.empty_like(base_inv))
+            self._correction_inverse = _blocks.matmul(base, self.diag_inverse, np.empty_like(base))  # no inverse of C
 
     def rescale(self, a: float) -> None:
         """Scale Γ by (a / a_probe)² when the step's ``a`` changes (first step to BDF2)."""
@@ -206,12 +205,12 @@ class CoupledResponse:
     def solve(self, active: NDArray[np.int64], d: _F) -> _F:
         """Forces (A, 3) on the active paths that move them by ``d`` (A, 3) together."""
         if self.uncoupled or len(active) == 1:
-            return np.einsum("pij,pj->pi", self.diag_inverse[active], d)
+            return _blocks.matvec(self.diag_inverse[active], np.asarray(d, float), np.empty((len(active), 3)))
         lu = self._restricted(active)[1]
         return lu.solve(np.ascontiguousarray(d, float).ravel()).reshape(-1, 3)
 
     def apply(self, active: NDArray[np.int64], f: _F) -> _F:
         """Γ_AA f: the predicted displacements of the active nodes for forces ``f``."""
         if self.uncoupled or len(active) == 1:
-            return np.einsum("pij,pj->pi", self.blocks[active], f)
+            return _blocks.matvec(self.blocks[active], np.asarray(f, float), np.empty((len(active), 3)))
         return (self._restricted(active)[0] @ np.ascontiguousarray(f, float).ravel()).reshape(-1, 3)

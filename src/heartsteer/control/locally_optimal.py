@@ -72,7 +72,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from heartsteer.control import _choose
+from heartsteer.control import _blocks, _choose
 from heartsteer.control._response import CoupledResponse
 from heartsteer.control._stepper import ResponseStepper
 from heartsteer.control.options import ControlOptions
@@ -243,9 +243,9 @@ class _Effort:
     max_u: float = 0.0
 
     def add(self, forces: _F, h: float) -> None:
-        sq = np.einsum("ij,ij->i", forces, forces)
-        self.sum_u2_h += float(sq.sum()) * h
-        self.max_u = max(self.max_u, float(np.sqrt(sq.max())) if len(sq) else 0.0)
+        total, most = _blocks.squares_sum_max(forces)
+        self.sum_u2_h += float(total) * h
+        self.max_u = max(self.max_u, float(np.sqrt(most)))
 
 
 # -- group context ----------------------------------------------------------------
@@ -327,7 +327,12 @@ def _make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGro
 
 def _mv(mats: _F, vecs: _F) -> _F:
     """Batched 3×3 matrix-vector products, (P, 3, 3) @ (P, 3)."""
-    return np.einsum("pij,pj->pi", mats, vecs)
+    return _blocks.matvec(mats, np.asarray(vecs, float), np.empty(np.shape(vecs)))
+
+
+def _norms(vecs: _F) -> _F:
+    """|v| of each row of (P, 3)."""
+    return _blocks.row_norms(vecs, np.empty(len(vecs)))
 
 
 def coupled_response(model: Model, group: _Group, options: ControlOptions) -> CoupledResponse:
@@ -355,14 +360,9 @@ def probe_response(stepper: ResponseStepper, model: Model, group: _Group,
 
 def clamp_forces(f: _F, G: _F, *, max_force: float | None, max_shift: _F | None) -> _F:
     """Scale each force so that ``|f| <= max_force`` and ``|G f| <= max_shift``."""
-    scale = np.ones(len(f))
-    if max_force is not None:
-        norm = np.linalg.norm(f, axis=1)
-        scale = np.minimum(scale, np.where(norm > max_force, max_force / np.maximum(norm, 1e-300), 1.0))
-    if max_shift is not None:
-        shift = np.linalg.norm(_mv(G, f), axis=1)
-        scale = np.minimum(scale, np.where(shift > max_shift, max_shift / np.maximum(shift, 1e-300), 1.0))
-    return f * scale[:, None]
+    shift = _EMPTY if max_shift is None else np.broadcast_to(np.asarray(max_shift, float), (len(f),))
+    return _blocks.clamp(np.asarray(f, float), np.asarray(G, float), np.nan if max_force is None else float(max_force),
+                         shift, np.empty((len(f), 3)))
 
 
 # -- the locally optimal controller over one group --------------------------------
@@ -590,7 +590,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             f_all = np.zeros((P, 3))
             f_all[active] = ctl.clamp(active, response.solve(active, d), blocks)
             forces = np.asarray(group.spread @ f_all)
-            d_norm = np.linalg.norm(d, axis=1)
+            d_norm = _norms(d)
             tol = options.correction_tolerance * d_norm + 1e-2 * group.radius[active]
             if exact:
                 # Warm start: δ extrapolated from the last two steps (forces change smoothly).
@@ -605,7 +605,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                 rounds = options.step_corrections + (options.landing_corrections if landing.any() else 0)
                 for r in range(rounds):
                     miss = _mv(group.proj[active], d - a * x[nodes])
-                    need = np.linalg.norm(miss, axis=1) > tol
+                    need = _norms(miss) > tol
                     if r >= options.step_corrections:
                         need |= landing
                     if not need.any():
@@ -614,7 +614,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                     f_all[active] = ctl.clamp(active, f_all[active] + response.solve(active, miss), blocks)
                     forces = np.asarray(group.spread @ f_all)
                     stepper.respond(forces, x)
-                miss = np.linalg.norm(_mv(group.proj[active], d - a * x[nodes]), axis=1)
+                miss = _norms(_mv(group.proj[active], d - a * x[nodes]))
                 new_state = stepper.apply(pred, x)
                 stepper.check(new_state)
                 moved = response.apply(active, f_all[active])
@@ -624,7 +624,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                 warm_dv = _warm_start(state, nodes, None if pred is None else pred.v[nodes] - state.v[nodes],
                                       dv_control[active], dv_control2[active], moved / a)
                 new_state = stepper.step(state, h, forces, warm_nodes=nodes, warm_dv=warm_dv, in_place=True)
-                miss = np.linalg.norm(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]), axis=1)
+                miss = _norms(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]))
             guard.check(new_state)
             dv_control2[:] = dv_control
             dv_control[:] = 0.0

@@ -1,0 +1,52 @@
+"""The per-path numba kernels against the numpy expressions they replace."""
+
+import numpy as np
+
+from heartsteer.control import _blocks
+from heartsteer.control.locally_optimal import clamp_forces
+
+
+def test_batched_products_and_norms_match_numpy():
+    rng = np.random.default_rng(1)
+    m, b, x = rng.normal(size=(40, 3, 3)), rng.normal(size=(40, 3, 3)), rng.normal(size=(40, 3))
+    np.testing.assert_allclose(_blocks.matvec(m, x, np.empty((40, 3))), np.einsum("pij,pj->pi", m, x),
+                               rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(_blocks.matmul(m, b, np.empty((40, 3, 3))), m @ b, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(_blocks.row_norms(x, np.empty(40)), np.linalg.norm(x, axis=1), rtol=1e-15)
+    y = x.copy()
+    np.testing.assert_allclose(_blocks.matvec(m, y, y), np.einsum("pij,pj->pi", m, x), rtol=1e-14, atol=1e-14)
+    total, most = _blocks.squares_sum_max(x)
+    sq = np.sum(x * x, axis=1)
+    np.testing.assert_allclose([total, most], [sq.sum(), sq.max()], rtol=1e-14)
+    assert _blocks.squares_sum_max(np.zeros((0, 3))) == (0.0, 0.0)
+
+
+def test_clamp_matches_the_formula():
+    rng = np.random.default_rng(2)
+    f, G = rng.normal(size=(50, 3)) * 10.0, rng.normal(size=(50, 3, 3))
+    shift = rng.uniform(0.0, 20.0, 50)
+    norm = np.linalg.norm(f, axis=1)
+    moved = np.linalg.norm(np.einsum("pij,pj->pi", G, f), axis=1)
+    for max_force, max_shift in ((None, None), (8.0, None), (None, shift), (8.0, shift), (8.0, 5.0)):
+        scale = np.ones(50)
+        if max_force is not None:
+            scale = np.minimum(scale, np.where(norm > max_force, max_force / norm, 1.0))
+        if max_shift is not None:
+            scale = np.minimum(scale, np.where(moved > max_shift, max_shift / moved, 1.0))
+        got = clamp_forces(f, G, max_force=max_force, max_shift=max_shift)
+        np.testing.assert_allclose(got, f * scale[:, None], rtol=1e-14)
+
+
+def test_node_model_matches_the_packed_blocks():
+    rng = np.random.default_rng(3)
+    n = 12
+    block = rng.normal(size=(n, 6))
+    dinv = rng.normal(size=(n, 3, 3))
+    nodes = np.array([3, 7, 7, 0])
+    own = np.array([1.0, 0.5, 0.0, 0.25])
+    base, inverse = np.empty((4, 3, 3)), np.empty((4, 3, 3))
+    _blocks.node_model(block, dinv, nodes, own, 0.02, base, inverse)
+    scale = 0.02 ** 2 * own
+    D = block[nodes][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(4, 3, 3)
+    np.testing.assert_array_equal(base, dinv[nodes] * scale[:, None, None])
+    np.testing.assert_array_equal(inverse, D / np.where(scale > 0, scale, np.inf)[:, None, None])
