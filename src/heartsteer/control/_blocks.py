@@ -102,3 +102,44 @@ def squares_sum_max(x):
         total += s
         most = max(most, s)
     return total, most
+
+
+@njit(**_OPTS)
+def free_step(q, q_prev, v, v_prev, nodes, active, dv_control, a, scheme, out):
+    """The uncontrolled next position of ``nodes`` estimated from the last step (see
+    :func:`heartsteer.control.locally_optimal._free_step`): Δv = v - v_prev -
+    dv_control[active], then ``scheme`` 0: q + a v (first step), 1: BDF2
+    (4 q - q_prev)/3 + a (v + Δv), 2: q + a (v + Δv). Returns out (A, 3)."""
+    for k in range(nodes.shape[0]):
+        i = nodes[k]
+        p = active[k]
+        for c in range(3):
+            if scheme == 0:
+                out[k, c] = q[i, c] + a * v[i, c]
+            else:
+                v1 = v[i, c] + (v[i, c] - v_prev[i, c] - dv_control[p, c])
+                if scheme == 1:
+                    out[k, c] = (4.0 * q[i, c] - q_prev[i, c]) / 3.0 + a * v1
+                else:
+                    out[k, c] = q[i, c] + a * v1
+    return out
+
+
+@njit(**_OPTS)
+def warm_start(v, v_prev, v_prev2, nodes, active, dv_control, dv_control2, moved, a, history, out):
+    """Predicted Δv of ``nodes`` (see :func:`heartsteer.control.locally_optimal._warm_start`):
+    the free part f_j = Δv_j - dv_control_j of the last (``history`` ≥ 1) and the one
+    before (``history`` 2) steps extrapolated, 2 f_1 - f_2, f_1 or 0, plus ``moved / a``.
+    Returns out (A, 3)."""
+    for k in range(nodes.shape[0]):
+        i = nodes[k]
+        p = active[k]
+        for c in range(3):
+            if history == 0:
+                x = 0.0
+            else:
+                x = v[i, c] - v_prev[i, c] - dv_control[p, c]
+                if history == 2:
+                    x = 2.0 * x - (v_prev[i, c] - v_prev2[i, c] - dv_control2[p, c])
+            out[k, c] = x + moved[k, c] / a
+    return out

@@ -585,7 +585,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             if pred is not None:
                 qh = pred.q[nodes]
             else:
-                qh = _free_step(state, nodes, dv_control[active], a, stepper)
+                qh = _free_step(state, active, nodes, dv_control, a, stepper)
             d = ctl.choose(k, active, state.q, qh, response.diag_inverse[active])
             f_all = np.zeros((P, 3))
             f_all[active] = ctl.clamp(active, response.solve(active, d), blocks)
@@ -621,8 +621,8 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             else:
                 # The CG starts the control nodes where the response model puts them.
                 moved = response.apply(active, f_all[active])
-                warm_dv = _warm_start(state, nodes, None if pred is None else pred.v[nodes] - state.v[nodes],
-                                      dv_control[active], dv_control2[active], moved / a)
+                warm_dv = _warm_start(state, active, nodes, None if pred is None else pred.v[nodes] - state.v[nodes],
+                                      dv_control, dv_control2, moved, a)
                 new_state = stepper.step(state, h, forces, warm_nodes=nodes, warm_dv=warm_dv, in_place=True)
                 miss = _norms(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]))
             guard.check(new_state)
@@ -655,46 +655,44 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
 _PREDICT_REPROBE_STEPS = 20
 
 
-def _warm_start(state: State, nodes: NDArray[np.int64], dv_free: _F | None, dv_control: _F,
-                dv_control2: _F, delta: _F) -> _F:
-    """The CG warm start of the controlled step at ``nodes``: their predicted Δv.
+def _warm_start(state: State, active: NDArray[np.int64], nodes: NDArray[np.int64], dv_free: _F | None,
+                dv_control: _F, dv_control2: _F, moved: _F, a: float) -> _F:
+    """The CG warm start of the controlled step at ``nodes`` (of the paths ``active``):
+    their predicted Δv.
 
     The free part of a control node's velocity change (its Δv less what the control
-    force gave it by the response model, ``dv_control`` and ``dv_control2`` for the last
-    two steps) extrapolated linearly from the last two steps, or ``dv_free`` if known
-    (the uncontrolled step was solved),
-    plus ``delta``, what this step's force gives it. On the heart with 300 control nodes
-    this is about 4× closer to the solution than the engine's extrapolation of the
-    whole Δv (the force changes by some per cent from step to step), which takes the
-    engine's CG from 3.5 to 2.9 iterations a step. Only the CG's start depends on it.
+    force gave it by the response model, ``dv_control`` and ``dv_control2`` (P, 3) for the
+    last two steps) extrapolated linearly from the last two steps, or ``dv_free`` if known
+    (the uncontrolled step was solved), plus ``moved / a``, what this step's force gives
+    it. On the heart with 300 control nodes this is about 4× closer to the solution than
+    the engine's extrapolation of the whole Δv (the force changes by some per cent from
+    step to step), which takes the engine's CG from 3.5 to 2.9 iterations a step. Only
+    the CG's start depends on it.
     """
-    if dv_free is None:
-        if state.step >= 2 and state.v_prev2 is not None:
-            dv_free = 2.0 * (state.v[nodes] - state.v_prev[nodes] - dv_control) \
-                - (state.v_prev[nodes] - state.v_prev2[nodes] - dv_control2)
-        elif state.step >= 1:
-            dv_free = state.v[nodes] - state.v_prev[nodes] - dv_control
-        else:
-            dv_free = np.zeros_like(delta)
-    return dv_free + delta
+    if dv_free is not None:
+        return dv_free + moved / a
+    history = 2 if state.step >= 2 and state.v_prev2 is not None else min(state.step, 1)
+    v_prev2 = state.v_prev if state.v_prev2 is None else state.v_prev2
+    return _blocks.warm_start(state.v, state.v_prev, v_prev2, nodes, active, dv_control, dv_control2,
+                              np.asarray(moved, float), float(a), history, np.empty((len(nodes), 3)))
 
 
-def _free_step(state: State, nodes: NDArray[np.int64], dv_control: _F, a: float,
+def _free_step(state: State, active: NDArray[np.int64], nodes: NDArray[np.int64], dv_control: _F, a: float,
                stepper: ResponseStepper) -> _F:
-    """Estimate of the uncontrolled next position of ``nodes`` without solving the step.
+    """Estimate of the uncontrolled next position of ``nodes`` (of the paths ``active``)
+    without solving the step.
 
-    The velocity change of the last step, less the part the last control force
-    gave, is taken to repeat (an error of O(h² × jerk)); then the scheme's own
-    position update: BDF2 ``(4 q_n - q_{n-1})/3 + a v_{n+1}``, otherwise ``q_n + h v_{n+1}``.
+    The velocity change of the last step, less the part the last control force gave
+    (``dv_control``, (P, 3)), is taken to repeat (an error of O(h² × jerk)); then the
+    scheme's own position update: BDF2 ``(4 q_n - q_{n-1})/3 + a v_{n+1}``, otherwise
+    ``q_n + h v_{n+1}``.
     """
-    q, v = state.q[nodes], state.v[nodes]
     if state.step == 0:
-        return q + a * v
-    dv = v - state.v_prev[nodes] - dv_control
-    v1 = v + dv
-    if stepper.implicit and not stepper.integ.first_order:
-        return (4.0 * q - state.q_prev[nodes]) / 3.0 + a * v1
-    return q + a * v1
+        scheme = 0
+    else:
+        scheme = 1 if stepper.implicit and not stepper.integ.first_order else 2
+    return _blocks.free_step(state.q, state.q_prev, state.v, state.v_prev, nodes, active, dv_control, float(a),
+                             scheme, np.empty((len(nodes), 3)))
 
 
 # -- the driver -------------------------------------------------------------------

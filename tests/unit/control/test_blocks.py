@@ -50,3 +50,25 @@ def test_node_model_matches_the_packed_blocks():
     D = block[nodes][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(4, 3, 3)
     np.testing.assert_array_equal(base, dinv[nodes] * scale[:, None, None])
     np.testing.assert_array_equal(inverse, D / np.where(scale > 0, scale, np.inf)[:, None, None])
+
+
+def test_free_step_and_warm_start_match_their_formulas():
+    rng = np.random.default_rng(4)
+    n, P = 20, 6
+    q, q_prev, v, v_prev, v_prev2 = (rng.normal(size=(n, 3)) for _ in range(5))
+    active = np.array([0, 2, 3, 5])
+    nodes = np.array([4, 9, 1, 17])
+    dvc, dvc2, moved = rng.normal(size=(P, 3)), rng.normal(size=(P, 3)), rng.normal(size=(4, 3))
+    a = 2e-3 / 3
+    out = np.empty((4, 3))
+    free = v[nodes] - v_prev[nodes] - dvc[active]
+    np.testing.assert_array_equal(_blocks.free_step(q, q_prev, v, v_prev, nodes, active, dvc, a, 0, out),
+                                  q[nodes] + a * v[nodes])
+    np.testing.assert_array_equal(_blocks.free_step(q, q_prev, v, v_prev, nodes, active, dvc, a, 1, out),
+                                  (4.0 * q[nodes] - q_prev[nodes]) / 3.0 + a * (v[nodes] + free))
+    np.testing.assert_array_equal(_blocks.free_step(q, q_prev, v, v_prev, nodes, active, dvc, a, 2, out),
+                                  q[nodes] + a * (v[nodes] + free))
+    free2 = v_prev[nodes] - v_prev2[nodes] - dvc2[active]
+    for history, expected in ((0, 0.0), (1, free), (2, 2.0 * free - free2)):
+        got = _blocks.warm_start(v, v_prev, v_prev2, nodes, active, dvc, dvc2, moved, a, history, out)
+        np.testing.assert_array_equal(got, expected + moved / a)
