@@ -99,8 +99,14 @@ class CoupledResponse:
         if mode == "diagonal":
             near &= d.row == d.col                         # only each node's own block
         self.pairs = (d.row[near], d.col[near])            # (receiver, source)
-        # Two sources may share a probe if no node is within reach of both.
-        clash = d.data <= pair_reach + 2.0 * float(reach.max())
+        # Two sources may share a probe if no receiver is within reach of both. The
+        # receivers of a source are the control nodes within pair reach of it; in diagonal
+        # mode only the source itself, so sources farther apart than their pair reach may
+        # share (on the heart with 300 control nodes 30 colours instead of 48; the probed
+        # blocks change by at most 4.5e-4 of their size, as much as the probe's rtol of
+        # 1e-3 leaves in them: 4.3e-4 against a solve to 1e-6).
+        margin = 0.0 if mode == "diagonal" else 2.0 * float(reach.max())
+        clash = d.data <= pair_reach + margin
         conflict = sp.csr_matrix((np.ones(int(clash.sum())), (d.row[clash], d.col[clash])), shape=(P, P))
         conflict = conflict - sp.diags(conflict.diagonal())
         # Paths on one node are never active together; they may share a colour only if

@@ -93,6 +93,36 @@ def test_probed_response_predicts_the_displacement():
     np.testing.assert_allclose(resp.solve(np.arange(2), stepper.a * x[nodes]), f, rtol=1e-6, atol=1e-6)
 
 
+def test_diagonal_probe_shares_colours_beyond_the_pair_reach():
+    """Diagonal mode needs each node's own block only: sources farther apart than their pair
+    reach share a probe (fewer colours than the coupled mode's), and the blocks are those of
+    probing each node alone, to what the response beyond its reach leaves."""
+    from heartsteer.control.spread import geodesic_distances
+
+    model = small_sheet(n=13, anchors=())
+    stepper = ResponseStepper(model, "bdf2", SolverOptions(rtol=1e-12, max_iterations=5000))
+    state = stepper.predict(State.at_rest(model), 1e-3)
+    stepper.predict(state, 1e-3)
+    nodes = np.array([r * 13 + c for r in (1, 6, 11) for c in (1, 6, 11)])   # 25 mm apart
+    reach = np.full(len(nodes), 10.0)                   # two spring lengths
+    reach[4] = 14.0
+    W = spread_matrix(model, nodes, radius=None)
+    diagonal = CoupledResponse(model, nodes, W, radius=reach, mode="diagonal")
+    coupled = CoupledResponse(model, nodes, W, radius=reach)
+    assert diagonal.n_probes < coupled.n_probes
+    d = geodesic_distances(model, nodes, 30.0).tocsc()[:, nodes].toarray()
+    d[d == 0.0] = np.inf                                    # beyond the limit
+    same = (diagonal.colour[:, None] == diagonal.colour[None, :]) & ~np.eye(len(nodes), dtype=bool)
+    assert np.all(d[same] > (reach[:, None] + reach[None, :])[same])
+    alone = CoupledResponse(model, nodes, W, radius=reach, mode="diagonal")
+    alone.colour = np.arange(len(nodes))
+    for resp in (diagonal, alone):
+        resp.probe(stepper, rtol=1e-12)
+    change = np.abs(diagonal.blocks - alone.blocks).max() / np.abs(alone.blocks).max()
+    print(f"colours {diagonal.n_probes // 3} against {coupled.n_probes // 3}; largest block change {change:.1e}")
+    assert change <= 5e-3
+
+
 def test_diagonal_response_is_probed_once_then_tracks_the_nodes_own_block():
     """``response: diagonal``: at its probe the blocks are the probed ones; later it follows the
     step's matrix without a solve. Over the next half beat of the sheet (its springs' rest
