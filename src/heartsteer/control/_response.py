@@ -208,15 +208,20 @@ class CoupledResponse:
             hit = self._lu[key] = (sub, splu(sub.tocsc()))
         return hit
 
+    def _rows(self, blocks: _F, active: NDArray[np.int64]) -> _F:
+        """``blocks[active]`` (``active``: increasing path indices), a view if it is every path."""
+        return blocks if len(active) == self.P else blocks[active]
+
     def solve(self, active: NDArray[np.int64], d: _F) -> _F:
-        """Forces (A, 3) on the active paths that move them by ``d`` (A, 3) together."""
+        """Forces (A, 3) on the active paths (increasing) that move them by ``d`` (A, 3) together."""
         if self.uncoupled or len(active) == 1:
-            return _blocks.matvec(self.diag_inverse[active], np.asarray(d, float), np.empty((len(active), 3)))
+            return _blocks.matvec(self._rows(self.diag_inverse, active), np.asarray(d, float),
+                                  np.empty((len(active), 3)))
         lu = self._restricted(active)[1]
         return lu.solve(np.ascontiguousarray(d, float).ravel()).reshape(-1, 3)
 
     def apply(self, active: NDArray[np.int64], f: _F) -> _F:
         """Γ_AA f: the predicted displacements of the active nodes for forces ``f``."""
         if self.uncoupled or len(active) == 1:
-            return _blocks.matvec(self.blocks[active], np.asarray(f, float), np.empty((len(active), 3)))
+            return _blocks.matvec(self._rows(self.blocks, active), np.asarray(f, float), np.empty((len(active), 3)))
         return (self._restricted(active)[0] @ np.ascontiguousarray(f, float).ravel()).reshape(-1, 3)

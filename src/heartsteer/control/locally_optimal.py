@@ -360,7 +360,12 @@ def probe_response(stepper: ResponseStepper, model: Model, group: _Group,
 
 def clamp_forces(f: _F, G: _F, *, max_force: float | None, max_shift: _F | None) -> _F:
     """Scale each force so that ``|f| <= max_force`` and ``|G f| <= max_shift``."""
-    shift = _EMPTY if max_shift is None else np.broadcast_to(np.asarray(max_shift, float), (len(f),))
+    if max_shift is None:
+        shift = _EMPTY
+    elif np.ndim(max_shift) == 0:
+        shift = np.full(len(f), float(max_shift))
+    else:
+        shift = np.asarray(max_shift, float)
     return _blocks.clamp(np.asarray(f, float), np.asarray(G, float), np.nan if max_force is None else float(max_force),
                          shift, np.empty((len(f), 3)))
 
@@ -485,9 +490,10 @@ class LocallyOptimal:
             o.length_ramp, self.chosen, du)
         return du
 
-    def clamp(self, active: NDArray[np.int64], f: _F, G: _F) -> _F:
+    def clamp(self, rows, f: _F, G: _F) -> _F:
+        """``f`` and ``G`` of the paths ``rows`` (indices or a slice) clamped (:func:`clamp_forces`)."""
         o = self.o
-        shift = None if o.max_deviation is None else o.max_deviation * self.g.edge[active]
+        shift = None if o.max_deviation is None else o.max_deviation * self.g.edge[rows]
         return clamp_forces(f, G, max_force=o.max_force, max_shift=shift)
 
 
@@ -555,11 +561,20 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     last_probe = 0
     guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
     diagonal = response.mode == "diagonal"
+    # The active paths change only where one starts or ends: they, their nodes and
+    # (``rows``) how to take their rows of per-path arrays are kept in between.
+    changes = np.zeros(group.n_steps + 2, bool)
+    changes[0] = True
+    changes[np.clip(group.start, 0, group.n_steps + 1)] = True
+    changes[np.clip(group.end, 0, group.n_steps + 1)] = True
     for k in range(group.n_steps):
-        new = np.flatnonzero(group.start == k)
-        if len(new):
-            ctl.start_paths(new, state.q)
-        active = np.flatnonzero((group.start <= k) & (k < group.end) & steering)
+        if changes[k]:
+            new = np.flatnonzero(group.start == k)
+            if len(new):
+                ctl.start_paths(new, state.q)
+            active = np.flatnonzero((group.start <= k) & (k < group.end) & steering)
+            rows = slice(None) if len(active) == P else active    # every path: views, not copies
+            nodes, proj, radius = group.node[active], group.proj[rows], group.radius[rows]
         a = stepper.a_for(state, h)
         if exact or (len(active) and response.needs_probe and not fresh):
             pred = stepper.predict(state, h)        # q̂ and this step's matrix A
@@ -580,18 +595,17 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             if guard_every_step:
                 guard.check(new_state)
         else:
-            nodes = group.node[active]
-            blocks = response.blocks[active]
+            blocks = response.blocks[rows]
             if pred is not None:
                 qh = pred.q[nodes]
             else:
                 qh = _free_step(state, active, nodes, dv_control, a, stepper)
-            d = ctl.choose(k, active, state.q, qh, response.diag_inverse[active])
+            d = ctl.choose(k, active, state.q, qh, response.diag_inverse[rows])
             f_all = np.zeros((P, 3))
-            f_all[active] = ctl.clamp(active, response.solve(active, d), blocks)
+            f_all[rows] = ctl.clamp(rows, response.solve(active, d), blocks)
             forces = np.asarray(group.spread @ f_all)
             d_norm = _norms(d)
-            tol = options.correction_tolerance * d_norm + 1e-2 * group.radius[active]
+            tol = options.correction_tolerance * d_norm + 1e-2 * radius
             if exact:
                 # Warm start: δ extrapolated from the last two steps (forces change smoothly).
                 x_last = x.copy()
@@ -601,35 +615,35 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                 x_prev = x_last
                 extrapolate = True
                 stepper.respond(forces, x)
-                landing = group.end[active] == k + 1
+                landing = group.end[rows] == k + 1
                 rounds = options.step_corrections + (options.landing_corrections if landing.any() else 0)
                 for r in range(rounds):
-                    miss = _mv(group.proj[active], d - a * x[nodes])
+                    miss = _mv(proj, d - a * x[nodes])
                     need = _norms(miss) > tol
                     if r >= options.step_corrections:
                         need |= landing
                     if not need.any():
                         break
                     miss[~need] = 0.0
-                    f_all[active] = ctl.clamp(active, f_all[active] + response.solve(active, miss), blocks)
+                    f_all[rows] = ctl.clamp(rows, f_all[rows] + response.solve(active, miss), blocks)
                     forces = np.asarray(group.spread @ f_all)
                     stepper.respond(forces, x)
-                miss = _norms(_mv(group.proj[active], d - a * x[nodes]))
+                miss = _norms(_mv(proj, d - a * x[nodes]))
                 new_state = stepper.apply(pred, x)
                 stepper.check(new_state)
-                moved = response.apply(active, f_all[active])
+                moved = response.apply(active, f_all[rows])
             else:
                 # The CG starts the control nodes where the response model puts them.
-                moved = response.apply(active, f_all[active])
+                moved = response.apply(active, f_all[rows])
                 warm_dv = _warm_start(state, active, nodes, None if pred is None else pred.v[nodes] - state.v[nodes],
                                       dv_control, dv_control2, moved, a)
                 new_state = stepper.step(state, h, forces, warm_nodes=nodes, warm_dv=warm_dv, in_place=True)
-                miss = _norms(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]))
+                miss = _norms(_mv(proj, ctl.chosen[rows] - new_state.q[nodes]))
             guard.check(new_state)
             dv_control2[:] = dv_control
             dv_control[:] = 0.0
-            dv_control[active] = moved / a
-            if np.any(miss > options.reprobe_tolerance * d_norm + 1e-2 * group.radius[active]) and \
+            dv_control[rows] = moved / a
+            if np.any(miss > options.reprobe_tolerance * d_norm + 1e-2 * radius) and \
                     (exact or k - last_probe >= _PREDICT_REPROBE_STEPS):
                 response.a = None
                 last_probe = k + 1
@@ -639,8 +653,9 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
         state = new_state
         records.add(k0 + k + 1, state, forces, controlled=True, spread=group.spread,
                     path_forces=f_all if forces is not None else None)
-        due = np.flatnonzero(group.end == k + 1)
-        end_q[due] = state.q[group.node[due]]
+        if changes[k + 1]:
+            due = np.flatnonzero(group.end == k + 1)
+            end_q[due] = state.q[group.node[due]]
     if steering.any() and end_margin:
         # This window must not hand the next one a wall that is still collapsing: at its
         # end every tetrahedron keeps a margin over the guard.
