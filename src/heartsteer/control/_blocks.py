@@ -143,3 +143,19 @@ def warm_start(v, v_prev, v_prev2, nodes, active, dv_control, dv_control2, moved
                     x = 2.0 * x - (v_prev[i, c] - v_prev2[i, c] - dv_control2[p, c])
             out[k, c] = x + moved[k, c] / a
     return out
+
+
+@njit(**_OPTS)
+def spread(indptr, indices, data, f, out):
+    """out = W f for W (n, P) in CSC form (``indptr``, ``indices``, ``data``) and f (P, 3),
+    summed column by column as scipy's CSC product does; out (n, 3) is overwritten."""
+    out[:] = 0.0
+    for p in range(f.shape[0]):
+        f0, f1, f2 = f[p, 0], f[p, 1], f[p, 2]
+        for k in range(indptr[p], indptr[p + 1]):
+            i = indices[k]
+            w = data[k]
+            out[i, 0] += w * f0
+            out[i, 1] += w * f1
+            out[i, 2] += w * f2
+    return out

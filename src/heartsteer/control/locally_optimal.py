@@ -70,6 +70,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from heartsteer.control import _blocks, _choose
@@ -328,6 +329,13 @@ def _make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGro
 def _mv(mats: _F, vecs: _F) -> _F:
     """Batched 3×3 matrix-vector products, (P, 3, 3) @ (P, 3)."""
     return _blocks.matvec(mats, np.asarray(vecs, float), np.empty(np.shape(vecs)))
+
+
+def _spread(W, f: _F) -> _F:
+    """The forces ``W f`` (n, 3) of path forces ``f`` (P, 3) spread by ``W`` (sparse (n, P))."""
+    if sp.issparse(W) and W.format == "csc":
+        return _blocks.spread(W.indptr, W.indices, W.data, np.ascontiguousarray(f, float), np.empty((W.shape[0], 3)))
+    return np.asarray(W @ f)
 
 
 def _norms(vecs: _F) -> _F:
@@ -603,7 +611,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             d = ctl.choose(k, active, state.q, qh, response.diag_inverse[rows])
             f_all = np.zeros((P, 3))
             f_all[rows] = ctl.clamp(rows, response.solve(active, d), blocks)
-            forces = np.asarray(group.spread @ f_all)
+            forces = _spread(group.spread, f_all)
             d_norm = _norms(d)
             tol = options.correction_tolerance * d_norm + 1e-2 * radius
             if exact:
@@ -626,7 +634,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                         break
                     miss[~need] = 0.0
                     f_all[rows] = ctl.clamp(rows, f_all[rows] + response.solve(active, miss), blocks)
-                    forces = np.asarray(group.spread @ f_all)
+                    forces = _spread(group.spread, f_all)
                     stepper.respond(forces, x)
                 miss = _norms(_mv(proj, d - a * x[nodes]))
                 new_state = stepper.apply(pred, x)

@@ -72,3 +72,16 @@ def test_free_step_and_warm_start_match_their_formulas():
     for history, expected in ((0, 0.0), (1, free), (2, 2.0 * free - free2)):
         got = _blocks.warm_start(v, v_prev, v_prev2, nodes, active, dvc, dvc2, moved, a, history, out)
         np.testing.assert_array_equal(got, expected + moved / a)
+
+
+def test_spread_kernel_is_scipys_product():
+    import scipy.sparse as sp
+
+    from heartsteer.control.locally_optimal import _spread
+
+    rng = np.random.default_rng(5)
+    rows, cols = rng.integers(0, 30, 80), rng.integers(0, 7, 80)      # repeats included
+    W = sp.csc_matrix((rng.uniform(0.0, 1.0, 80), (rows, cols)), shape=(30, 7))
+    f = rng.normal(size=(7, 3))
+    np.testing.assert_array_equal(_spread(W, f), W @ f)
+    np.testing.assert_array_equal(_spread(W.tocsr(), f), W @ f)
