@@ -342,7 +342,8 @@ class BDF2(Integrator):
         self.last_iterations, self.last_residual = int(it), float(res)
         self.last_preconditioner = self.preconditioner
         if available >= 1:
-            # The degree that would have predicted this step's Δv best is the next one's.
+            # The degree that would have predicted this step's Δv best is the next one's
+            # (judged on the nodes whose warm start the caller did not give).
             errors = self._extrapolation_errors
             K.extrapolation_errors(v, state_in.v_prev, state_in.v_prev2,
                                    state_in.v_prev3 if available >= 2 else v,
