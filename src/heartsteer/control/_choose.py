@@ -67,6 +67,10 @@ def choose(k, active, node, q, qh, ginv, target, proj, plane, normal, rpar, ell,
     own response block. Writes ``chosen[p]`` (q_θ) and ``du_out[a]`` (q_θ - q̂).
     """
     n_cand = base.shape[0] + 1
+    cos_j = np.empty(n_cand)
+    sin_j = np.empty(n_cand)
+    cand = np.empty((3, n_cand))
+    cost = np.empty(n_cand)
     has_factor = factor.shape[0] > 0
     floor_t0 = max(t0, 1e-5)
     for a in range(active.shape[0]):
@@ -148,8 +152,6 @@ def choose(k, active, node, q, qh, ginv, target, proj, plane, normal, rpar, ell,
             scale = (G[0, 0] + G[1, 1] + G[2, 2]) / 3.0
             gam = gamma_relative / max(scale, 1e-300) ** 2
         bw = beta * weight[p]
-        best = np.inf
-        b0 = b1 = b2 = 0.0
         # the samples are evenly spaced (base = linspace(-1, 1, K)): their cosines and sines
         # by rotation from the first, two trigonometric calls per path instead of 2K
         ct = np.cos(base[0] * theta_i)
@@ -164,15 +166,39 @@ def choose(k, active, node, q, qh, ginv, target, proj, plane, normal, rpar, ell,
                 sn = np.sin(theta)
             elif j > 0:
                 ct, sn = ct * cd - sn * sd, sn * cd + ct * sd
+            cos_j[j] = ct
+            sin_j[j] = sn
+        # the candidates and their J, with no dependence between them (vectorized)
+        G00, G01, G02, G10, G11, G12, G20, G21, G22 = (G[0, 0], G[0, 1], G[0, 2], G[1, 0], G[1, 1], G[1, 2],
+                                                       G[2, 0], G[2, 1], G[2, 2])
+        P00, P01, P02, P10, P11, P12, P20, P21, P22 = (P[0, 0], P[0, 1], P[0, 2], P[1, 0], P[1, 1], P[1, 2],
+                                                       P[2, 0], P[2, 1], P[2, 2])
+        t0_, t1_, t2_ = target[p, 0], target[p, 1], target[p, 2]
+        for j in range(n_cand):
+            ct = cos_j[j]
+            sn = sin_j[j]
             c0 = qi0 + R_len * (ct * r0 + sn * s0) + f0
             c1 = qi1 + R_len * (ct * r1 + sn * s1) + f1
             c2 = qi2 + R_len * (ct * r2 + sn * s2) + f2
-            u0, u1, u2 = _mv3(G, c0 - h0, c1 - h1, c2 - h2)
-            m0, m1, m2 = _mv3(P, c0 - target[p, 0], c1 - target[p, 1], c2 - target[p, 2])
-            J = bw * (m0 * m0 + m1 * m1 + m2 * m2) + gam * (u0 * u0 + u1 * u1 + u2 * u2)
-            if j == 0 or J < best:
-                best = J
-                b0, b1, b2 = c0, c1, c2
+            x0, x1, x2 = c0 - h0, c1 - h1, c2 - h2
+            u0 = G00 * x0 + G01 * x1 + G02 * x2
+            u1 = G10 * x0 + G11 * x1 + G12 * x2
+            u2 = G20 * x0 + G21 * x1 + G22 * x2
+            y0, y1, y2 = c0 - t0_, c1 - t1_, c2 - t2_
+            m0 = P00 * y0 + P01 * y1 + P02 * y2
+            m1 = P10 * y0 + P11 * y1 + P12 * y2
+            m2 = P20 * y0 + P21 * y1 + P22 * y2
+            cand[0, j] = c0
+            cand[1, j] = c1
+            cand[2, j] = c2
+            cost[j] = bw * (m0 * m0 + m1 * m1 + m2 * m2) + gam * (u0 * u0 + u1 * u1 + u2 * u2)
+        best = np.inf
+        jb = 0
+        for j in range(n_cand):
+            if j == 0 or cost[j] < best:
+                best = cost[j]
+                jb = j
+        b0, b1, b2 = cand[0, jb], cand[1, jb], cand[2, jb]
         chosen[p, 0] = b0
         chosen[p, 1] = b1
         chosen[p, 2] = b2
