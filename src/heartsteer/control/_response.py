@@ -171,7 +171,7 @@ class CoupledResponse:
                 f = np.zeros((P, 3))
                 f[members, axis] = 1.0
                 x[:] = 0.0
-                stepper.respond(np.asarray(self.spread @ f), x, rtol=rtol, atol=0.0, position_tol=0.0)
+                stepper.respond(np.asarray(self.spread @ f), x, rtol=rtol, atol=0.0, position_tol=0.0, zero_start=True)
                 vals[sel, :, axis] = a * x[self.nodes[recv[sel]]]
         r = (3 * recv[:, None, None] + np.arange(3)[None, :, None]) * np.ones((1, 1, 3), np.int64)
         c = (3 * src[:, None, None] + np.arange(3)[None, None, :]) * np.ones((1, 3, 1), np.int64)

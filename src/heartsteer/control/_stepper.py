@@ -37,6 +37,7 @@ from heartsteer.dynamics.integrators import BDF2, Integrator, SolverOptions, mak
 from heartsteer.dynamics.model import Control, Model, State
 
 _F = NDArray[np.float64]
+_NO_AX = np.zeros((0, 3))
 
 def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work) -> int:
     """The engine's CG (:func:`heartsteer.dynamics._kernels.pcg`) on a stored matrix; returns
@@ -67,6 +68,7 @@ class ResponseStepper:
         self._has_fixed = bool(model.fixed.any())
         self._work = np.zeros((4, n, 3))
         self._b = np.zeros((n, 3))
+        self._ax = np.zeros((n, 3))
         self._inv_mass = 1.0 / model.mass
         #: ``a`` of the last predicted step: q moves by ``a δ``.
         self.a = 0.0
@@ -120,12 +122,13 @@ class ResponseStepper:
         return self._rhs_norm
 
     def respond(self, forces: _F, x: _F, *, rtol: float | None = None, atol: float | None = None,
-                position_tol: float | None = None) -> int:
+                position_tol: float | None = None, zero_start: bool = False) -> int:
         """Solve ``A δ = a u`` for the last predicted step into ``x`` (warm start on entry).
 
         ``forces`` is u, (n, 3) µN; rows of fixed nodes are ignored. The default
         tolerance is the engine's: ``|r| <= max(rtol |a u|, rtol |rhs₀|, atol)``, or
-        its position test (``a max_i |(P r)_i| <= position_tol``). Returns the CG iterations.
+        its position test (``a max_i |(P r)_i| <= position_tol``). ``zero_start``: x is
+        zero on entry, so CG's first residual is b without a product. Returns the CG iterations.
         """
         if not self.implicit:
             np.multiply(forces, (self.dt * self._inv_mass)[:, None], out=x)
@@ -141,7 +144,10 @@ class ResponseStepper:
         if self._has_fixed:
             b[self.model.fixed] = 0.0
             x[self.model.fixed] = 0.0
-        it, _ = self.integ.solve_jacobi(b, x, float(rtol), float(atol), float(ptol) / self.a, self._work)
+        if zero_start:
+            self._ax[:] = 0.0
+        it, _ = self.integ.solve_jacobi(b, x, float(rtol), float(atol), float(ptol) / self.a, self._work,
+                                        self._ax if zero_start else _NO_AX)
         self.response_iterations += int(it)
         self.response_solves += 1
         return int(it)

@@ -66,6 +66,13 @@ def test_prediction_plus_response_is_the_engine_step_with_the_force():
         state = ref
     # q moves by a² A⁻¹ u: a = 2h/3 for BDF2 (c = 4/9), h at the first step.
     assert stepper.a == 2e-3 / 3
+    # From zero, the response solve needs no first product and gives the same numbers.
+    x0, x1 = np.zeros_like(forces), np.zeros_like(forces)
+    stepper.predict(state, 1e-3)
+    it0 = stepper.respond(forces, x0, rtol=1e-3, atol=0.0)
+    it1 = stepper.respond(forces, x1, rtol=1e-3, atol=0.0, zero_start=True)
+    np.testing.assert_array_equal(x0, x1)
+    assert it0 == it1 > 0
     # In place, the step is the same to the bit and leaves the arrays it replaced alone.
     before = state.copy()
     q_old = state.q
