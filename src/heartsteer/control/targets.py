@@ -101,6 +101,8 @@ class PilotMotion:
         Cubic Hermite between the samples around each time (positions and
         velocities), exact at a sample. Times are clamped to the pilot's span.
         """
+        from heartsteer.control._adjoint_kernels import hermite_rows
+
         nodes = np.asarray(nodes, np.int64)
         times = np.atleast_1d(np.asarray(times, float))
         t = self.time
@@ -109,21 +111,11 @@ class PilotMotion:
         s = np.clip((times - t[i]) / span, 0.0, 1.0)
         tol = 1e-9 * self.dt / span
         s = np.where(s < tol, 0.0, np.where(s > 1.0 - tol, 1.0, s))
-        rows, cols = i[:, None], nodes[None, :]          # gather (times, nodes) at once, no full copies
-        p0 = self.positions[rows, cols]
-        p1 = self.positions[rows + 1, cols]
-        v0 = self.velocities[rows, cols]
-        v1 = self.velocities[rows + 1, cols]
         s2, s3 = s * s, s * s * s
-        h00 = (2 * s3 - 3 * s2 + 1)[:, None, None]
-        h10 = ((s3 - 2 * s2 + s) * span)[:, None, None]
-        h01 = (-2 * s3 + 3 * s2)[:, None, None]
-        h11 = ((s3 - s2) * span)[:, None, None]
-        out = h00 * p0 + h10 * v0 + h01 * p1 + h11 * v1
-        exact0 = s == 0.0
-        exact1 = s == 1.0
-        out[exact0] = p0[exact0]
-        out[exact1] = p1[exact1]
+        exact = np.where(s == 0.0, 0, np.where(s == 1.0, 1, -1))
+        out = np.empty((len(times), len(nodes), 3))
+        hermite_rows(self.positions, self.velocities, i, 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span,
+                     -2 * s3 + 3 * s2, (s3 - s2) * span, exact, nodes, out)
         return out
 
     def hermite_at(self, step: int) -> tuple[int, tuple[float, float, float, float] | None]:

@@ -153,3 +153,24 @@ def test_volume_guard_between_samples_matches_the_interpolated_pilot():
         with pytest.raises(DivergenceError) as err:
             _VolumeGuard(model, pilot, np.nextafter(expected[0], np.inf)).check(state)
         assert err.value.node == int(tets[expected[1], 0])
+
+
+def test_at_times_is_the_hermite_formula_to_the_bit():
+    rng = np.random.default_rng(12)
+    T, n, dt = 7, 15, 1e-3
+    pilot = PilotMotion(np.arange(T) * 4 * dt, rng.normal(size=(T, n, 3)), rng.normal(size=(T, n, 3)), dt)
+    nodes = np.array([3, 0, 14, 3])
+    times = np.array([0.0, 1e-3, 4e-3, 5.5e-3, 0.0239, 0.024, 0.03, -1.0])
+    t = pilot.time
+    i = np.clip(np.searchsorted(t, times, side="right") - 1, 0, T - 2)
+    span = t[i + 1] - t[i]
+    s = np.clip((times - t[i]) / span, 0.0, 1.0)
+    s = np.where(s < 1e-9 * dt / span, 0.0, np.where(s > 1.0 - 1e-9 * dt / span, 1.0, s))
+    p0, p1 = pilot.positions[i[:, None], nodes[None]], pilot.positions[i[:, None] + 1, nodes[None]]
+    v0, v1 = pilot.velocities[i[:, None], nodes[None]], pilot.velocities[i[:, None] + 1, nodes[None]]
+    s2, s3 = s * s, s * s * s
+    w = [x[:, None, None] for x in (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span)]
+    expected = w[0] * p0 + w[1] * v0 + w[2] * p1 + w[3] * v1
+    expected[s == 0.0] = p0[s == 0.0]
+    expected[s == 1.0] = p1[s == 1.0]
+    np.testing.assert_array_equal(pilot.at_times(nodes, times), expected)
