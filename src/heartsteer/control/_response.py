@@ -91,7 +91,7 @@ class CoupledResponse:
         reach = np.broadcast_to(np.asarray(radius, float), (P,))
         uniq, first, inv = np.unique(self.nodes, return_index=True, return_inverse=True)
         limit = 2.0 * float(reach.max())
-        d = geodesic_distances(model, uniq, limit).tocsc()[:, uniq].tocsr()   # (U, U)
+        d = geodesic_distances(model, uniq, limit, targets=uniq).tocsc()[:, uniq].tocsr()   # (U, U)
         d = d[inv][:, inv].tocoo()                                            # (P, P)
         same = self.nodes[d.row] == self.nodes[d.col]
         pair_reach = reach[d.row] + reach[d.col]

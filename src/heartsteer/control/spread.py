@@ -8,8 +8,6 @@ so the total force is kept and the pose has no spike at the control node.
 
 from __future__ import annotations
 
-import heapq
-
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
@@ -58,16 +56,32 @@ def median_edge_length(model) -> float:
     return float(np.median(structural if len(structural) else model.rest_length))
 
 
-def geodesic_distances(model, sources: ArrayLike, limit: float) -> sp.csr_matrix:
+def geodesic_distances(model, sources: ArrayLike, limit: float, targets: ArrayLike | None = None) -> sp.csr_matrix:
     """Shortest spring-path distance (rest lengths) from each source to the nodes within
-    ``limit``, as a sparse (len(sources), n) matrix (the source itself at distance 0 is
-    stored explicitly as a tiny positive number)."""
+    ``limit`` (only to ``targets``, if given), as a sparse (len(sources), n) matrix (the
+    source itself at distance 0 is stored explicitly as a tiny positive number).
+
+    The numbers are scipy's ``dijkstra(spring_graph(model), directed=False, limit=limit)``.
+    With a finite limit a search that stops there runs from each source in turn
+    (:func:`_dijkstra_within`): its cost grows with the nodes within reach, not with the
+    (sources × n) table that scipy fills."""
     sources = np.asarray(sources, np.int64)
     graph = spring_graph(model)
+    n = model.n_nodes
+    if np.isfinite(limit):
+        keep = np.ones(n, np.bool_)
+        if targets is not None:
+            keep[:] = False
+            keep[np.asarray(targets, np.int64)] = True
+        rows, cols, vals = _dijkstra_within(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
+                                            graph.data.astype(np.float64), sources, float(limit), keep, False)
+        return sp.csr_matrix((np.maximum(vals, 1e-300), (rows, cols)), shape=(len(sources), n))
     rows, cols, vals = [], [], []
     for lo in range(0, len(sources), 256):
         chunk = sources[lo:lo + 256]
         d = dijkstra(graph, directed=False, indices=chunk, limit=limit)
+        if targets is not None:
+            d[:, np.setdiff1d(np.arange(n), targets)] = np.inf
         r, c = np.nonzero(np.isfinite(d))
         rows.append(r + lo)
         cols.append(c)
@@ -75,52 +89,86 @@ def geodesic_distances(model, sources: ArrayLike, limit: float) -> sp.csr_matrix
     rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
     vals = np.concatenate(vals) if vals else np.zeros(0)
-    return sp.csr_matrix((vals, (rows, cols)), shape=(len(sources), model.n_nodes))
+    return sp.csr_matrix((vals, (rows, cols)), shape=(len(sources), n))
 
 
-def neighbour_limited_radii(model, nodes: ArrayLike, radius: float, fraction: float) -> NDArray[np.float64]:
-    """Per node, ``min(radius, fraction × geodesic distance to the nearest other node of nodes)``."""
-    nodes = np.asarray(nodes, np.int64)
-    uniq, inverse = np.unique(nodes, return_inverse=True)
-    out = np.full(len(uniq), float(radius))
-    if len(uniq) > 1:
-        graph = spring_graph(model)
-        nearest = _nearest_other_source(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                        graph.data.astype(np.float64), uniq, float(radius / fraction))
-        out = np.minimum(out, fraction * nearest)
-    return out[inverse]
+@njit(cache=True, nogil=True, inline="always")
+def _heap_set(keys, items, i, key, item):
+    keys[i] = key
+    items[i] = item
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _heap_push(keys, items, size, key, item):
+    """Push (key, item) onto the binary min-heap held in keys[:size], items[:size]."""
+    i = size
+    while i > 0 and keys[(i - 1) >> 1] > key:       # sift the hole up
+        _heap_set(keys, items, i, keys[(i - 1) >> 1], items[(i - 1) >> 1])
+        i = (i - 1) >> 1
+    _heap_set(keys, items, i, key, item)
+    return size + 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _heap_pop(keys, items, size):
+    """(key, item, size) of the heap's least key, removed."""
+    key, item = keys[0], items[0]
+    size -= 1
+    i = 0
+    child = 1
+    while child < size:                              # sift the hole down
+        if child + 1 < size and keys[child + 1] < keys[child]:
+            child += 1
+        if keys[child] >= keys[size]:
+            break
+        _heap_set(keys, items, i, keys[child], items[child])
+        i, child = child, 2 * child + 1
+    _heap_set(keys, items, i, keys[size], items[size])
+    return key, item, size
 
 
 @njit(cache=True, nogil=True)
-def _nearest_other_source(indptr, indices, weights, sources, limit):
-    """Geodesic distance from each source to the nearest other one (inf beyond ``limit``).
+def _dijkstra_within(indptr, indices, weights, sources, limit, keep, first_only):
+    """(rows, cols, distances) of the nodes flagged in ``keep`` within ``limit`` of each
+    source (row = the source's index; in the order the search settles them). With
+    ``first_only`` each search stops at the first flagged node other than its source.
 
-    Dijkstra from each source in turn on the symmetric CSR graph, stopped at the first
-    other source it settles: its distance is the least ``d(u) + w(u, v)`` over settled
-    neighbours u, the same number scipy's ``dijkstra(..., limit=limit)`` gives (a node at
-    exactly ``limit`` counts, as there), at the cost of the nodes nearer than that source
-    instead of all those within ``limit``."""
+    Dijkstra with a binary heap on the symmetric CSR graph, one source at a time: a
+    node's distance is the least ``d(u) + w(u, v)`` over its settled neighbours u, the
+    number scipy's ``dijkstra(..., limit=limit)`` gives, and a node at exactly ``limit``
+    is kept, as there."""
     n = indptr.shape[0] - 1
-    is_source = np.zeros(n, np.bool_)
-    is_source[sources] = True
     dist = np.full(n, np.inf)
     done = np.zeros(n, np.bool_)
     touched = np.empty(n, np.int64)
-    out = np.full(sources.shape[0], np.inf)
+    keys = np.empty(indices.shape[0] + 1)          # at most one entry per edge, plus the source
+    items = np.empty(indices.shape[0] + 1, np.int64)
+    size = 0
+    rows = np.empty(1024, np.int64)
+    cols = np.empty(1024, np.int64)
+    vals = np.empty(1024)
     for r in range(sources.shape[0]):
         s = sources[r]
         dist[s] = 0.0
         touched[0] = s
         nt = 1
-        heap = [(0.0, s)]
-        while len(heap):
-            d, u = heapq.heappop(heap)
+        heap = _heap_push(keys, items, 0, 0.0, s)
+        while heap:
+            d, u, heap = _heap_pop(keys, items, heap)
             if done[u]:
                 continue
             done[u] = True
-            if u != s and is_source[u]:
-                out[r] = d
-                break
+            if keep[u]:
+                if size == rows.shape[0]:
+                    rows = np.concatenate((rows, np.empty(size, np.int64)))
+                    cols = np.concatenate((cols, np.empty(size, np.int64)))
+                    vals = np.concatenate((vals, np.empty(size)))
+                rows[size] = r
+                cols[size] = u
+                vals[size] = d
+                size += 1
+                if first_only and u != s:
+                    break
             for e in range(indptr[u], indptr[u + 1]):
                 v = indices[e]
                 nd = d + weights[e]
@@ -129,11 +177,31 @@ def _nearest_other_source(indptr, indices, weights, sources, limit):
                         touched[nt] = v
                         nt += 1
                     dist[v] = nd
-                    heapq.heappush(heap, (nd, v))
+                    heap = _heap_push(keys, items, heap, nd, v)
         for k in range(nt):
             dist[touched[k]] = np.inf
             done[touched[k]] = False
-    return out
+    return rows[:size], cols[:size], vals[:size]
+
+
+def neighbour_limited_radii(model, nodes: ArrayLike, radius: float, fraction: float) -> NDArray[np.float64]:
+    """Per node, ``min(radius, fraction × geodesic distance to the nearest other node of nodes)``."""
+    nodes = np.asarray(nodes, np.int64)
+    uniq, inverse = np.unique(nodes, return_inverse=True)
+    out = np.full(len(uniq), float(radius))
+    if len(uniq) > 1:
+        # each search stops at the nearest other node: the first of them it settles
+        graph = spring_graph(model)
+        is_node = np.zeros(model.n_nodes, np.bool_)
+        is_node[uniq] = True
+        rows, cols, vals = _dijkstra_within(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
+                                            graph.data.astype(np.float64), uniq, float(radius / fraction),
+                                            is_node, True)
+        other = cols != uniq[rows]
+        nearest = np.full(len(uniq), np.inf)
+        nearest[rows[other]] = vals[other]
+        out = np.minimum(out, fraction * nearest)
+    return out[inverse]
 
 
 def spread_matrix(model, nodes: ArrayLike, *, radius, falloff: str = "cosine",

@@ -46,6 +46,30 @@ def test_neighbour_limited_radii_equal_the_full_dijkstra_table():
         np.testing.assert_array_equal(got, np.concatenate([expected, expected[:2]]))
 
 
+def test_geodesic_distances_are_scipys_table():
+    """The bounded searches give scipy's distances to the bit, the node at exactly the limit
+    included, and only the targets' columns when asked."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from heartsteer.control.spread import geodesic_distances, spring_graph
+
+    model = small_sheet(n=9, seed=4)
+    rng = np.random.default_rng(6)
+    model.rest_length[:] *= rng.uniform(0.7, 1.3, len(model.rest_length))
+    graph = spring_graph(model)
+    sources = rng.choice(model.n_nodes, 12, replace=False)
+    targets = rng.choice(model.n_nodes, 20, replace=False)
+    full = dijkstra(graph, directed=False, indices=sources)
+    edge = float(np.sort(full[full > 0])[40])                 # a limit some node sits at exactly
+    for limit in (3.0, edge, 17.0, np.inf):
+        table = dijkstra(graph, directed=False, indices=sources, limit=limit)
+        got = geodesic_distances(model, sources, limit).toarray()
+        np.testing.assert_array_equal(got, np.where(np.isfinite(table), np.maximum(table, 1e-300), 0.0))
+        some = geodesic_distances(model, sources, limit, targets=targets).toarray()
+        np.testing.assert_array_equal(some[:, targets], got[:, targets])
+        assert not np.delete(some, targets, axis=1).any()
+
+
 def test_prediction_plus_response_is_the_engine_step_with_the_force():
     model = small_sheet()
     tight = SolverOptions(rtol=1e-13, max_iterations=5000)
