@@ -8,7 +8,9 @@ by W, move the nodes by ``a² A⁻¹ W f``; restricted to the control nodes that
 patches: Γ is sparse. It is probed with graph colouring: nodes closer than twice
 the coupling radius get different colours, and one CG solve per colour and axis
 (all nodes of a colour pushed at once) gives every block Γ_{c'c} with c' within
-the coupling radius of its source c; blocks farther apart are taken as zero.
+the coupling radius of its source c; blocks farther apart are taken as zero. (The
+diagonal mode needs only each node's own block Γ_cc, so there only nodes within
+the coupling radius of each other get different colours.)
 
 Solving ``Γ_AA f_A = d_A`` for the active nodes (a sparse LU, kept while the
 active set is unchanged) gives the forces that move every active node by ``d``

@@ -651,8 +651,8 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             dv_control2[:] = dv_control
             dv_control[:] = 0.0
             dv_control[rows] = moved / a
-            if np.any(miss > options.reprobe_tolerance * d_norm + 1e-2 * radius) and \
-                    (exact or k - last_probe >= _PREDICT_REPROBE_STEPS):
+            if (exact or k - last_probe >= _PREDICT_REPROBE_STEPS) and \
+                    np.any(miss > options.reprobe_tolerance * d_norm + 1e-2 * radius):
                 response.a = None
                 last_probe = k + 1
             effort.add(forces, h)
