@@ -8,7 +8,9 @@ by W, move the nodes by ``a² A⁻¹ W f``; restricted to the control nodes that
 patches: Γ is sparse. It is probed with graph colouring: nodes closer than twice
 the coupling radius get different colours, and one CG solve per colour and axis
 (all nodes of a colour pushed at once) gives every block Γ_{c'c} with c' within
-the coupling radius of its source c; blocks farther apart are taken as zero.
+the coupling radius of its source c; blocks farther apart are taken as zero. (The
+diagonal mode needs only each node's own block Γ_cc, so there only nodes within
+the coupling radius of each other get different colours.)
 
 Solving ``Γ_AA f_A = d_A`` for the active nodes (a sparse LU, kept while the
 active set is unchanged) gives the forces that move every active node by ``d``
@@ -24,6 +26,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.linalg import splu
 
+from heartsteer.control import _blocks
 from heartsteer.control.spread import geodesic_distances
 
 _F = NDArray[np.float64]
@@ -90,7 +93,7 @@ class CoupledResponse:
         reach = np.broadcast_to(np.asarray(radius, float), (P,))
         uniq, first, inv = np.unique(self.nodes, return_index=True, return_inverse=True)
         limit = 2.0 * float(reach.max())
-        d = geodesic_distances(model, uniq, limit).tocsc()[:, uniq].tocsr()   # (U, U)
+        d = geodesic_distances(model, uniq, limit, targets=uniq).tocsc()[:, uniq].tocsr()   # (U, U)
         d = d[inv][:, inv].tocoo()                                            # (P, P)
         same = self.nodes[d.row] == self.nodes[d.col]
         pair_reach = reach[d.row] + reach[d.col]
@@ -98,8 +101,14 @@ class CoupledResponse:
         if mode == "diagonal":
             near &= d.row == d.col                         # only each node's own block
         self.pairs = (d.row[near], d.col[near])            # (receiver, source)
-        # Two sources may share a probe if no node is within reach of both.
-        clash = d.data <= pair_reach + 2.0 * float(reach.max())
+        # Two sources may share a probe if no receiver is within reach of both. The
+        # receivers of a source are the control nodes within pair reach of it; in diagonal
+        # mode only the source itself, so sources farther apart than their pair reach may
+        # share (on the heart with 300 control nodes 30 colours instead of 48; the probed
+        # blocks change by at most 4.5e-4 of their size, as much as the probe's rtol of
+        # 1e-3 leaves in them: 4.3e-4 against a solve to 1e-6).
+        margin = 0.0 if mode == "diagonal" else 2.0 * float(reach.max())
+        clash = d.data <= pair_reach + margin
         conflict = sp.csr_matrix((np.ones(int(clash.sum())), (d.row[clash], d.col[clash])), shape=(P, P))
         conflict = conflict - sp.diags(conflict.diagonal())
         # Paths on one node are never active together; they may share a colour only if
@@ -130,18 +139,16 @@ class CoupledResponse:
     def _node_model(self, stepper, a: float) -> tuple[_F, _F]:
         """``a² W_cc D_c⁻¹`` and its inverse from the workspace's last matrix, (P, 3, 3) each."""
         ws = stepper.integ.ws
-        d = ws.block[self.nodes]                             # packed symmetric (xx, xy, xz, yy, yz, zz)
-        D = d[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(self.P, 3, 3)
-        scale = a * a * self.own
-        inverse = D / np.where(scale > 0, scale, np.inf)[:, None, None]
-        return ws.dinv[self.nodes] * scale[:, None, None], inverse
+        base, inverse = np.empty((self.P, 3, 3)), np.empty((self.P, 3, 3))
+        _blocks.node_model(ws.block, ws.dinv, self.nodes, self.own, float(a), base, inverse)
+        return base, inverse
 
     def track(self, stepper, a: float) -> None:
         """Diagonal mode: Γ's blocks from the workspace's last matrix with the probed
         correction (no solve)."""
         base, base_inv = self._node_model(stepper, a)
-        self.blocks = np.einsum("pij,pjk->pik", self.correction, base)
-        self.diag_inverse = np.einsum("pij,pjk->pik", base_inv, self._correction_inverse)
+        self.blocks = _blocks.matmul(self.correction, base, np.empty_like(base))
+        self.diag_inverse = _blocks.matmul(base_inv, self._correction_inverse, np.empty_like(base_inv))
         self.a = a
 
     def probe(self, stepper, *, rtol: float = 1e-3) -> None:
@@ -166,7 +173,7 @@ class CoupledResponse:
                 f = np.zeros((P, 3))
                 f[members, axis] = 1.0
                 x[:] = 0.0
-                stepper.respond(np.asarray(self.spread @ f), x, rtol=rtol, atol=0.0, position_tol=0.0)
+                stepper.respond(np.asarray(self.spread @ f), x, rtol=rtol, atol=0.0, position_tol=0.0, zero_start=True)
                 vals[sel, :, axis] = a * x[self.nodes[recv[sel]]]
         r = (3 * recv[:, None, None] + np.arange(3)[None, :, None]) * np.ones((1, 1, 3), np.int64)
         c = (3 * src[:, None, None] + np.arange(3)[None, None, :]) * np.ones((1, 3, 1), np.int64)
@@ -177,8 +184,8 @@ class CoupledResponse:
         self.diag_inverse = np.linalg.inv(self.blocks)
         if self.mode == "diagonal":
             base, base_inv = self._node_model(stepper, a)
-            self.correction = np.einsum("pij,pjk->pik", self.blocks, base_inv)
-            self._correction_inverse = np.einsum("pij,pjk->pik", base, self.diag_inverse)   # no inverse of C
+            self.correction = _blocks.matmul(self.blocks, base_inv, np.empty_like(base_inv))
+            self._correction_inverse = _blocks.matmul(base, self.diag_inverse, np.empty_like(base))  # no inverse of C
 
     def rescale(self, a: float) -> None:
         """Scale Γ by (a / a_probe)² when the step's ``a`` changes (first step to BDF2)."""
@@ -203,15 +210,20 @@ class CoupledResponse:
             hit = self._lu[key] = (sub, splu(sub.tocsc()))
         return hit
 
+    def _rows(self, blocks: _F, active: NDArray[np.int64]) -> _F:
+        """``blocks[active]`` (``active``: increasing path indices), a view if it is every path."""
+        return blocks if len(active) == self.P else blocks[active]
+
     def solve(self, active: NDArray[np.int64], d: _F) -> _F:
-        """Forces (A, 3) on the active paths that move them by ``d`` (A, 3) together."""
+        """Forces (A, 3) on the active paths (increasing) that move them by ``d`` (A, 3) together."""
         if self.uncoupled or len(active) == 1:
-            return np.einsum("pij,pj->pi", self.diag_inverse[active], d)
+            return _blocks.matvec(self._rows(self.diag_inverse, active), np.asarray(d, float),
+                                  np.empty((len(active), 3)))
         lu = self._restricted(active)[1]
         return lu.solve(np.ascontiguousarray(d, float).ravel()).reshape(-1, 3)
 
     def apply(self, active: NDArray[np.int64], f: _F) -> _F:
         """Γ_AA f: the predicted displacements of the active nodes for forces ``f``."""
         if self.uncoupled or len(active) == 1:
-            return np.einsum("pij,pj->pi", self.blocks[active], f)
+            return _blocks.matvec(self._rows(self.blocks, active), np.asarray(f, float), np.empty((len(active), 3)))
         return (self._restricted(active)[0] @ np.ascontiguousarray(f, float).ravel()).reshape(-1, 3)

@@ -37,6 +37,7 @@ from heartsteer.dynamics.integrators import BDF2, Integrator, SolverOptions, mak
 from heartsteer.dynamics.model import Control, Model, State
 
 _F = NDArray[np.float64]
+_NO_AX = np.zeros((0, 3))
 
 def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work) -> int:
     """The engine's CG (:func:`heartsteer.dynamics._kernels.pcg`) on a stored matrix; returns
@@ -67,11 +68,12 @@ class ResponseStepper:
         self._has_fixed = bool(model.fixed.any())
         self._work = np.zeros((4, n, 3))
         self._b = np.zeros((n, 3))
+        self._ax = np.zeros((n, 3))
         self._inv_mass = 1.0 / model.mass
         #: ``a`` of the last predicted step: q moves by ``a δ``.
         self.a = 0.0
         self.dt = 0.0
-        self.rhs_norm = 0.0
+        self._rhs_norm: float | None = 0.0
         #: CG iterations of the engine's solves and of the response solves, summed.
         self.engine_iterations = 0
         self.response_iterations = 0
@@ -91,30 +93,42 @@ class ResponseStepper:
         """The uncontrolled step from ``state`` (left unchanged) as a new State."""
         return self.step(state, dt, None)
 
-    def step(self, state: State, dt: float, forces: _F | None = None) -> State:
-        """The engine's step from ``state`` (left unchanged) with control ``forces``, as a new State.
+    def step(self, state: State, dt: float, forces: _F | None = None, *,
+             warm_nodes: NDArray[np.int64] | None = None, warm_dv: _F | None = None,
+             in_place: bool = False) -> State:
+        """The engine's step from ``state`` with control ``forces``, as a new State (or
+        ``state`` itself, advanced, with ``in_place``: no copies of its history).
 
-        Afterwards the workspace holds the step's matrix A (for :meth:`respond`)."""
-        out = State(state.t, state.q, state.v, state.q, state.v, state.step)
-        self.integ.step(self.model, state, out, dt, None if forces is None else Control(forces))
+        ``warm_nodes``/``warm_dv``: the predicted Δv of some nodes, the CG's start there
+        (:class:`~heartsteer.dynamics.model.Control`). Afterwards the workspace holds the
+        step's matrix A (for :meth:`respond`)."""
+        bdf2 = self.implicit and not self.integ.first_order and state.step > 0
+        out = state if in_place else State(state.t, state.q, state.v, state.q, state.v, state.step)
+        control = None if forces is None else Control(forces, warm_nodes, warm_dv)
+        self.integ.step(self.model, state, out, dt, control)
         self.engine_iterations += self.integ.last_iterations
         h = float(dt)
         self.dt = h
-        if self.implicit:
-            bdf2 = not self.integ.first_order and state.step > 0
-            self.a = 2.0 * h / 3.0 if bdf2 else h
-            self.rhs_norm = float(np.sqrt(np.einsum("ij,ij->", self.integ.ws.rhs, self.integ.ws.rhs)))
-        else:
-            self.a = h
+        self.a = 2.0 * h / 3.0 if bdf2 else h
+        self._rhs_norm = None if self.implicit else 0.0
         return out
 
+    @property
+    def rhs_norm(self) -> float:
+        """|rhs₀| of the last step (its right-hand side without the control force)."""
+        if self._rhs_norm is None:
+            rhs = self.integ.ws.rhs
+            self._rhs_norm = float(np.sqrt(np.einsum("ij,ij->", rhs, rhs)))
+        return self._rhs_norm
+
     def respond(self, forces: _F, x: _F, *, rtol: float | None = None, atol: float | None = None,
-                position_tol: float | None = None) -> int:
+                position_tol: float | None = None, zero_start: bool = False) -> int:
         """Solve ``A δ = a u`` for the last predicted step into ``x`` (warm start on entry).
 
         ``forces`` is u, (n, 3) µN; rows of fixed nodes are ignored. The default
         tolerance is the engine's: ``|r| <= max(rtol |a u|, rtol |rhs₀|, atol)``, or
-        its position test (``a max_i |(P r)_i| <= position_tol``). Returns the CG iterations.
+        its position test (``a max_i |(P r)_i| <= position_tol``). ``zero_start``: x is
+        zero on entry, so CG's first residual is b without a product. Returns the CG iterations.
         """
         if not self.implicit:
             np.multiply(forces, (self.dt * self._inv_mass)[:, None], out=x)
@@ -130,7 +144,10 @@ class ResponseStepper:
         if self._has_fixed:
             b[self.model.fixed] = 0.0
             x[self.model.fixed] = 0.0
-        it, _ = self.integ.solve_jacobi(b, x, float(rtol), float(atol), float(ptol) / self.a, self._work)
+        if zero_start:
+            self._ax[:] = 0.0
+        it, _ = self.integ.solve_jacobi(b, x, float(rtol), float(atol), float(ptol) / self.a, self._work,
+                                        self._ax if zero_start else _NO_AX)
         self.response_iterations += int(it)
         self.response_solves += 1
         return int(it)

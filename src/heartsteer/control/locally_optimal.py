@@ -37,7 +37,7 @@ For a path (control node c, target q_d due at step T + N):
    than ``correction_tolerance`` gets up to ``step_corrections`` re-solves (and
    ``landing_corrections`` at its last step). ``step: predict`` estimates q̂ from the
    last step and lets the engine take one step with the force (cheaper, no in-step
-   correction).
+   correction; its CG starts the control nodes where the response model moves them).
 6. **Target set D** (ball, or in-plane cylinder: slice targets only count and only
    steer the in-plane error; the through-plane motion is left to the dynamics). If a
    path misses D, its Θ_max, max_factor and δ are widened and the group is re-run, at
@@ -70,9 +70,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from heartsteer.control import _choose
+from heartsteer.control import _blocks, _choose
 from heartsteer.control._response import CoupledResponse
 from heartsteer.control._stepper import ResponseStepper
 from heartsteer.control.options import ControlOptions
@@ -243,9 +244,9 @@ class _Effort:
     max_u: float = 0.0
 
     def add(self, forces: _F, h: float) -> None:
-        sq = np.einsum("ij,ij->i", forces, forces)
-        self.sum_u2_h += float(sq.sum()) * h
-        self.max_u = max(self.max_u, float(np.sqrt(sq.max())) if len(sq) else 0.0)
+        total, most = _blocks.squares_sum_max(forces)
+        self.sum_u2_h += float(total) * h
+        self.max_u = max(self.max_u, float(np.sqrt(most)))
 
 
 # -- group context ----------------------------------------------------------------
@@ -327,7 +328,19 @@ def _make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGro
 
 def _mv(mats: _F, vecs: _F) -> _F:
     """Batched 3×3 matrix-vector products, (P, 3, 3) @ (P, 3)."""
-    return np.einsum("pij,pj->pi", mats, vecs)
+    return _blocks.matvec(mats, np.asarray(vecs, float), np.empty(np.shape(vecs)))
+
+
+def _spread(W, f: _F) -> _F:
+    """The forces ``W f`` (n, 3) of path forces ``f`` (P, 3) spread by ``W`` (sparse (n, P))."""
+    if sp.issparse(W) and W.format == "csc":
+        return _blocks.spread(W.indptr, W.indices, W.data, np.ascontiguousarray(f, float), np.empty((W.shape[0], 3)))
+    return np.asarray(W @ f)
+
+
+def _norms(vecs: _F) -> _F:
+    """|v| of each row of (P, 3)."""
+    return _blocks.row_norms(vecs, np.empty(len(vecs)))
 
 
 def coupled_response(model: Model, group: _Group, options: ControlOptions) -> CoupledResponse:
@@ -355,14 +368,14 @@ def probe_response(stepper: ResponseStepper, model: Model, group: _Group,
 
 def clamp_forces(f: _F, G: _F, *, max_force: float | None, max_shift: _F | None) -> _F:
     """Scale each force so that ``|f| <= max_force`` and ``|G f| <= max_shift``."""
-    scale = np.ones(len(f))
-    if max_force is not None:
-        norm = np.linalg.norm(f, axis=1)
-        scale = np.minimum(scale, np.where(norm > max_force, max_force / np.maximum(norm, 1e-300), 1.0))
-    if max_shift is not None:
-        shift = np.linalg.norm(_mv(G, f), axis=1)
-        scale = np.minimum(scale, np.where(shift > max_shift, max_shift / np.maximum(shift, 1e-300), 1.0))
-    return f * scale[:, None]
+    if max_shift is None:
+        shift = _EMPTY
+    elif np.ndim(max_shift) == 0:
+        shift = np.full(len(f), float(max_shift))
+    else:
+        shift = np.asarray(max_shift, float)
+    return _blocks.clamp(np.asarray(f, float), np.asarray(G, float), np.nan if max_force is None else float(max_force),
+                         shift, np.empty((len(f), 3)))
 
 
 # -- the locally optimal controller over one group --------------------------------
@@ -485,9 +498,10 @@ class LocallyOptimal:
             o.length_ramp, self.chosen, du)
         return du
 
-    def clamp(self, active: NDArray[np.int64], f: _F, G: _F) -> _F:
+    def clamp(self, rows, f: _F, G: _F) -> _F:
+        """``f`` and ``G`` of the paths ``rows`` (indices or a slice) clamped (:func:`clamp_forces`)."""
         o = self.o
-        shift = None if o.max_deviation is None else o.max_deviation * self.g.edge[active]
+        shift = None if o.max_deviation is None else o.max_deviation * self.g.edge[rows]
         return clamp_forces(f, G, max_force=o.max_force, max_shift=shift)
 
 
@@ -505,15 +519,23 @@ class _VolumeGuard:
         self.on = ratio is not None and pilot is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
         if self.on:
             self.cells, self.ratio, self.pilot = np.ascontiguousarray(cells, np.int64), float(ratio), pilot
+            self._ref = np.empty((model.n_nodes, 3))
 
     def check(self, state: State, margin: float = 0.0) -> None:
-        """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume."""
+        """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume
+        (the pilot interpolated at the step as :meth:`PilotMotion.all_at_step` does it)."""
         if not self.on:
             return
+        from heartsteer.control._adjoint_kernels import hermite_min_volume_ratio
         from heartsteer.dynamics._kernels import min_volume_ratio
 
-        ref = self.pilot.all_at_step(state.step)
-        ratio, worst = min_volume_ratio(np.ascontiguousarray(state.q), np.ascontiguousarray(ref), self.cells)
+        pilot, q = self.pilot, np.ascontiguousarray(state.q)
+        i, weights = pilot.hermite_at(state.step)
+        if weights is None:
+            ratio, worst = min_volume_ratio(q, np.ascontiguousarray(pilot.positions[i]), self.cells)
+        else:
+            ratio, worst = hermite_min_volume_ratio(q, pilot.positions[i], pilot.velocities[i], pilot.positions[i + 1],
+                                                    pilot.velocities[i + 1], *weights, self.cells, self._ref)
         if ratio < self.ratio + margin:
             at_end = f" at the end of its window (below {self.ratio + margin:.2g})" if margin else ""
             raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot{at_end}",
@@ -540,17 +562,27 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     probes = 0
     exact = options.step_mode == "exact"
     dv_control = np.zeros((P, 3))     # velocity the last step's control gave each path's node
+    dv_control2 = np.zeros((P, 3))   # and the step before's
     fresh = False                     # does the workspace hold the previous step's matrix?
     x_prev = np.zeros((n, 3))
     extrapolate = False
     last_probe = 0
     guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
     diagonal = response.mode == "diagonal"
+    # The active paths change only where one starts or ends: they, their nodes and
+    # (``rows``) how to take their rows of per-path arrays are kept in between.
+    changes = np.zeros(group.n_steps + 2, bool)
+    changes[0] = True
+    changes[np.clip(group.start, 0, group.n_steps + 1)] = True
+    changes[np.clip(group.end, 0, group.n_steps + 1)] = True
     for k in range(group.n_steps):
-        new = np.flatnonzero(group.start == k)
-        if len(new):
-            ctl.start_paths(new, state.q)
-        active = np.flatnonzero((group.start <= k) & (k < group.end) & steering)
+        if changes[k]:
+            new = np.flatnonzero(group.start == k)
+            if len(new):
+                ctl.start_paths(new, state.q)
+            active = np.flatnonzero((group.start <= k) & (k < group.end) & steering)
+            rows = slice(None) if len(active) == P else active    # every path: views, not copies
+            nodes, proj, radius = group.node[active], group.proj[rows], group.radius[rows]
         a = stepper.a_for(state, h)
         if exact or (len(active) and response.needs_probe and not fresh):
             pred = stepper.predict(state, h)        # q̂ and this step's matrix A
@@ -565,23 +597,23 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             response.rescale(a)
         forces = None
         if not len(active):
-            new_state = pred if pred is not None else stepper.step(state, h, None)
+            new_state = pred if pred is not None else stepper.step(state, h, None, in_place=True)
+            dv_control2[:] = dv_control
             dv_control[:] = 0.0
             if guard_every_step:
                 guard.check(new_state)
         else:
-            nodes = group.node[active]
-            blocks = response.blocks[active]
+            blocks = response.blocks[rows]
             if pred is not None:
                 qh = pred.q[nodes]
             else:
-                qh = _free_step(state, nodes, dv_control[active], a, stepper)
-            d = ctl.choose(k, active, state.q, qh, response.diag_inverse[active])
+                qh = _free_step(state, active, nodes, dv_control, a, stepper)
+            d = ctl.choose(k, active, state.q, qh, response.diag_inverse[rows])
             f_all = np.zeros((P, 3))
-            f_all[active] = ctl.clamp(active, response.solve(active, d), blocks)
-            forces = np.asarray(group.spread @ f_all)
-            d_norm = np.linalg.norm(d, axis=1)
-            tol = options.correction_tolerance * d_norm + 1e-2 * group.radius[active]
+            f_all[rows] = ctl.clamp(rows, response.solve(active, d), blocks)
+            forces = _spread(group.spread, f_all)
+            d_norm = _norms(d)
+            tol = options.correction_tolerance * d_norm + 1e-2 * radius
             if exact:
                 # Warm start: δ extrapolated from the last two steps (forces change smoothly).
                 x_last = x.copy()
@@ -591,31 +623,36 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                 x_prev = x_last
                 extrapolate = True
                 stepper.respond(forces, x)
-                landing = group.end[active] == k + 1
+                landing = group.end[rows] == k + 1
                 rounds = options.step_corrections + (options.landing_corrections if landing.any() else 0)
                 for r in range(rounds):
-                    miss = _mv(group.proj[active], d - a * x[nodes])
-                    need = np.linalg.norm(miss, axis=1) > tol
+                    miss = _mv(proj, d - a * x[nodes])
+                    need = _norms(miss) > tol
                     if r >= options.step_corrections:
                         need |= landing
                     if not need.any():
                         break
                     miss[~need] = 0.0
-                    f_all[active] = ctl.clamp(active, f_all[active] + response.solve(active, miss), blocks)
-                    forces = np.asarray(group.spread @ f_all)
+                    f_all[rows] = ctl.clamp(rows, f_all[rows] + response.solve(active, miss), blocks)
+                    forces = _spread(group.spread, f_all)
                     stepper.respond(forces, x)
-                miss = np.linalg.norm(_mv(group.proj[active], d - a * x[nodes]), axis=1)
+                miss = _norms(_mv(proj, d - a * x[nodes]))
                 new_state = stepper.apply(pred, x)
                 stepper.check(new_state)
+                moved = response.apply(active, f_all[rows])
             else:
-                new_state = stepper.step(state, h, forces)
-                miss = np.linalg.norm(_mv(group.proj[active], ctl.chosen[active] - new_state.q[nodes]), axis=1)
+                # The CG starts the control nodes where the response model puts them.
+                moved = response.apply(active, f_all[rows])
+                warm_dv = _warm_start(state, active, nodes, None if pred is None else pred.v[nodes] - state.v[nodes],
+                                      dv_control, dv_control2, moved, a)
+                new_state = stepper.step(state, h, forces, warm_nodes=nodes, warm_dv=warm_dv, in_place=True)
+                miss = _norms(_mv(proj, ctl.chosen[rows] - new_state.q[nodes]))
             guard.check(new_state)
-            moved = response.apply(active, f_all[active])
+            dv_control2[:] = dv_control
             dv_control[:] = 0.0
-            dv_control[active] = moved / a
-            if np.any(miss > options.reprobe_tolerance * d_norm + 1e-2 * group.radius[active]) and \
-                    (exact or k - last_probe >= _PREDICT_REPROBE_STEPS):
+            dv_control[rows] = moved / a
+            if (exact or k - last_probe >= _PREDICT_REPROBE_STEPS) and \
+                    np.any(miss > options.reprobe_tolerance * d_norm + 1e-2 * radius):
                 response.a = None
                 last_probe = k + 1
             effort.add(forces, h)
@@ -624,8 +661,9 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
         state = new_state
         records.add(k0 + k + 1, state, forces, controlled=True, spread=group.spread,
                     path_forces=f_all if forces is not None else None)
-        due = np.flatnonzero(group.end == k + 1)
-        end_q[due] = state.q[group.node[due]]
+        if changes[k + 1]:
+            due = np.flatnonzero(group.end == k + 1)
+            end_q[due] = state.q[group.node[due]]
     if steering.any() and end_margin:
         # This window must not hand the next one a wall that is still collapsing: at its
         # end every tetrahedron keeps a margin over the guard.
@@ -640,22 +678,44 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
 _PREDICT_REPROBE_STEPS = 20
 
 
-def _free_step(state: State, nodes: NDArray[np.int64], dv_control: _F, a: float,
-               stepper: ResponseStepper) -> _F:
-    """Estimate of the uncontrolled next position of ``nodes`` without solving the step.
+def _warm_start(state: State, active: NDArray[np.int64], nodes: NDArray[np.int64], dv_free: _F | None,
+                dv_control: _F, dv_control2: _F, moved: _F, a: float) -> _F:
+    """The CG warm start of the controlled step at ``nodes`` (of the paths ``active``):
+    their predicted Δv.
 
-    The velocity change of the last step, less the part the last control force
-    gave, is taken to repeat (an error of O(h² × jerk)); then the scheme's own
-    position update: BDF2 ``(4 q_n - q_{n-1})/3 + a v_{n+1}``, otherwise ``q_n + h v_{n+1}``.
+    The free part of a control node's velocity change (its Δv less what the control
+    force gave it by the response model, ``dv_control`` and ``dv_control2`` (P, 3) for the
+    last two steps) extrapolated linearly from the last two steps, or ``dv_free`` if known
+    (the uncontrolled step was solved), plus ``moved / a``, what this step's force gives
+    it. On the heart with 300 control nodes this is about 4× closer to the solution than
+    the engine's extrapolation of the whole Δv (the force changes by some per cent from
+    step to step), which takes the engine's CG from 3.5 to 2.9 iterations a step. Only
+    the CG's start depends on it.
     """
-    q, v = state.q[nodes], state.v[nodes]
+    if dv_free is not None:
+        return dv_free + moved / a
+    history = 2 if state.step >= 2 and state.v_prev2 is not None else min(state.step, 1)
+    v_prev2 = state.v_prev if state.v_prev2 is None else state.v_prev2
+    return _blocks.warm_start(state.v, state.v_prev, v_prev2, nodes, active, dv_control, dv_control2,
+                              np.asarray(moved, float), float(a), history, np.empty((len(nodes), 3)))
+
+
+def _free_step(state: State, active: NDArray[np.int64], nodes: NDArray[np.int64], dv_control: _F, a: float,
+               stepper: ResponseStepper) -> _F:
+    """Estimate of the uncontrolled next position of ``nodes`` (of the paths ``active``)
+    without solving the step.
+
+    The velocity change of the last step, less the part the last control force gave
+    (``dv_control``, (P, 3)), is taken to repeat (an error of O(h² × jerk)); then the
+    scheme's own position update: BDF2 ``(4 q_n - q_{n-1})/3 + a v_{n+1}``, otherwise
+    ``q_n + h v_{n+1}``.
+    """
     if state.step == 0:
-        return q + a * v
-    dv = v - state.v_prev[nodes] - dv_control
-    v1 = v + dv
-    if stepper.implicit and not stepper.integ.first_order:
-        return (4.0 * q - state.q_prev[nodes]) / 3.0 + a * v1
-    return q + a * v1
+        scheme = 0
+    else:
+        scheme = 1 if stepper.implicit and not stepper.integ.first_order else 2
+    return _blocks.free_step(state.q, state.q_prev, state.v, state.v_prev, nodes, active, dv_control, float(a),
+                             scheme, np.empty((len(nodes), 3)))
 
 
 # -- the driver -------------------------------------------------------------------

@@ -21,6 +21,7 @@ step ``k`` is at ``t0 + k * dt``.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field, replace
 
@@ -100,6 +101,8 @@ class PilotMotion:
         Cubic Hermite between the samples around each time (positions and
         velocities), exact at a sample. Times are clamped to the pilot's span.
         """
+        from heartsteer.control._adjoint_kernels import hermite_rows
+
         nodes = np.asarray(nodes, np.int64)
         times = np.atleast_1d(np.asarray(times, float))
         t = self.time
@@ -108,42 +111,49 @@ class PilotMotion:
         s = np.clip((times - t[i]) / span, 0.0, 1.0)
         tol = 1e-9 * self.dt / span
         s = np.where(s < tol, 0.0, np.where(s > 1.0 - tol, 1.0, s))
-        rows, cols = i[:, None], nodes[None, :]          # gather (times, nodes) at once, no full copies
-        p0 = self.positions[rows, cols]
-        p1 = self.positions[rows + 1, cols]
-        v0 = self.velocities[rows, cols]
-        v1 = self.velocities[rows + 1, cols]
         s2, s3 = s * s, s * s * s
-        h00 = (2 * s3 - 3 * s2 + 1)[:, None, None]
-        h10 = ((s3 - 2 * s2 + s) * span)[:, None, None]
-        h01 = (-2 * s3 + 3 * s2)[:, None, None]
-        h11 = ((s3 - s2) * span)[:, None, None]
-        out = h00 * p0 + h10 * v0 + h01 * p1 + h11 * v1
-        exact0 = s == 0.0
-        exact1 = s == 1.0
-        out[exact0] = p0[exact0]
-        out[exact1] = p1[exact1]
+        exact = np.where(s == 0.0, 0, np.where(s == 1.0, 1, -1))
+        out = np.empty((len(times), len(nodes), 3))
+        hermite_rows(self.positions, self.velocities, i, 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span,
+                     -2 * s3 + 3 * s2, (s3 - s2) * span, exact, nodes, out)
         return out
+
+    def hermite_at(self, step: int) -> tuple[int, tuple[float, float, float, float] | None]:
+        """Where one integration step lies among the samples, as :meth:`at_times` puts it:
+        ``(i, None)`` if it is sample i (to :meth:`at_times`' tolerance), else ``(i, (h00,
+        h10, h01, h11))``, the Hermite weights of positions[i], velocities[i],
+        positions[i + 1] and velocities[i + 1]. Plain floats, the same numbers."""
+        times = self._times
+        time = times[0] + float(step) * self.dt
+        i = min(max(bisect.bisect_right(times, time) - 1, 0), len(times) - 2)
+        span = times[i + 1] - times[i]
+        s = min(max((time - times[i]) / span, 0.0), 1.0)
+        tol = 1e-9 * self.dt / span
+        if s < tol:
+            return i, None
+        if s > 1.0 - tol:
+            return i + 1, None
+        s2, s3 = s * s, s * s * s
+        return i, (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span)
+
+    @property
+    def _times(self) -> list[float]:
+        times = self.__dict__.get("_time_list")
+        if times is None:
+            times = [float(t) for t in self.time]
+            object.__setattr__(self, "_time_list", times)
+        return times
 
     def all_at_step(self, step: int) -> _F:
         """Every node's position at one integration step, (n, 3): :meth:`at_steps` for all
-        nodes, to the bit, without its per-node copies (the volume guard asks every step)."""
+        nodes, to the bit, without its per-node copies."""
         from heartsteer.control._adjoint_kernels import hermite
 
-        t = self.time
-        time = float(self.time_of(step))
-        i = int(np.clip(np.searchsorted(t, time, side="right") - 1, 0, len(t) - 2))
-        span = t[i + 1] - t[i]
-        s = min(max((time - t[i]) / span, 0.0), 1.0)
-        tol = 1e-9 * self.dt / span
-        if s < tol:
+        i, weights = self.hermite_at(step)
+        if weights is None:
             return self.positions[i]
-        if s > 1.0 - tol:
-            return self.positions[i + 1]
-        s2, s3 = s * s, s * s * s
         out = np.empty(self.positions.shape[1:])
-        hermite(self.positions[i], self.velocities[i], self.positions[i + 1], self.velocities[i + 1],
-                2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span, out)
+        hermite(self.positions[i], self.velocities[i], self.positions[i + 1], self.velocities[i + 1], *weights, out)
         return out
 
     def at_steps(self, nodes: ArrayLike, steps: ArrayLike) -> _F:

@@ -26,6 +26,50 @@ def test_spread_keeps_the_total_and_skips_fixed_nodes():
     np.testing.assert_allclose(radii, [5.0, 5.0, 0.5 * (5 * np.sqrt(2) + 10)])
 
 
+def test_neighbour_limited_radii_equal_the_full_dijkstra_table():
+    """The search stopped at the nearest other control node gives the very number the
+    scipy table of all distances within the limit gives (and inf beyond it)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from heartsteer.control.spread import spring_graph
+
+    model = small_sheet(n=9, seed=3)
+    rng = np.random.default_rng(5)
+    model.rest_length[:] *= rng.uniform(0.7, 1.3, len(model.rest_length))   # no ties
+    graph = spring_graph(model)
+    for count, radius, fraction in ((5, 12.0, 0.5), (12, 30.0, 0.5), (3, 4.0, 0.5), (30, 8.0, 0.25)):
+        nodes = rng.choice(model.n_nodes, count, replace=False)
+        d = dijkstra(graph, directed=False, indices=nodes, limit=radius / fraction)[:, nodes]
+        d[np.arange(count), np.arange(count)] = np.inf
+        expected = np.minimum(radius, fraction * d.min(axis=1))
+        got = neighbour_limited_radii(model, np.concatenate([nodes, nodes[:2]]), radius, fraction)
+        np.testing.assert_array_equal(got, np.concatenate([expected, expected[:2]]))
+
+
+def test_geodesic_distances_are_scipys_table():
+    """The bounded searches give scipy's distances to the bit, the node at exactly the limit
+    included, and only the targets' columns when asked."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from heartsteer.control.spread import geodesic_distances, spring_graph
+
+    model = small_sheet(n=9, seed=4)
+    rng = np.random.default_rng(6)
+    model.rest_length[:] *= rng.uniform(0.7, 1.3, len(model.rest_length))
+    graph = spring_graph(model)
+    sources = rng.choice(model.n_nodes, 12, replace=False)
+    targets = rng.choice(model.n_nodes, 20, replace=False)
+    full = dijkstra(graph, directed=False, indices=sources)
+    edge = float(np.sort(full[full > 0])[40])                 # a limit some node sits at exactly
+    for limit in (3.0, edge, 17.0, np.inf):
+        table = dijkstra(graph, directed=False, indices=sources, limit=limit)
+        got = geodesic_distances(model, sources, limit).toarray()
+        np.testing.assert_array_equal(got, np.where(np.isfinite(table), np.maximum(table, 1e-300), 0.0))
+        some = geodesic_distances(model, sources, limit, targets=targets).toarray()
+        np.testing.assert_array_equal(some[:, targets], got[:, targets])
+        assert not np.delete(some, targets, axis=1).any()
+
+
 def test_prediction_plus_response_is_the_engine_step_with_the_force():
     model = small_sheet()
     tight = SolverOptions(rtol=1e-13, max_iterations=5000)
@@ -46,6 +90,21 @@ def test_prediction_plus_response_is_the_engine_step_with_the_force():
         state = ref
     # q moves by a² A⁻¹ u: a = 2h/3 for BDF2 (c = 4/9), h at the first step.
     assert stepper.a == 2e-3 / 3
+    # From zero, the response solve needs no first product and gives the same numbers.
+    x0, x1 = np.zeros_like(forces), np.zeros_like(forces)
+    stepper.predict(state, 1e-3)
+    it0 = stepper.respond(forces, x0, rtol=1e-3, atol=0.0)
+    it1 = stepper.respond(forces, x1, rtol=1e-3, atol=0.0, zero_start=True)
+    np.testing.assert_array_equal(x0, x1)
+    assert it0 == it1 > 0
+    # In place, the step is the same to the bit and leaves the arrays it replaced alone.
+    before = state.copy()
+    q_old = state.q
+    out = stepper.step(state, 1e-3, forces)
+    inplace = stepper.step(before, 1e-3, forces, in_place=True)
+    assert inplace is before and inplace.step == out.step and q_old is state.q
+    for name in ("q", "v", "q_prev", "v_prev", "v_prev2"):
+        np.testing.assert_array_equal(getattr(inplace, name), getattr(out, name))
 
 
 def test_probed_response_predicts_the_displacement():
@@ -63,6 +122,36 @@ def test_probed_response_predicts_the_displacement():
     stepper.respond(np.asarray(W @ f), x, rtol=1e-12, atol=0.0)
     np.testing.assert_allclose(resp.apply(np.arange(2), f), stepper.a * x[nodes], rtol=1e-8, atol=1e-14)
     np.testing.assert_allclose(resp.solve(np.arange(2), stepper.a * x[nodes]), f, rtol=1e-6, atol=1e-6)
+
+
+def test_diagonal_probe_shares_colours_beyond_the_pair_reach():
+    """Diagonal mode needs each node's own block only: sources farther apart than their pair
+    reach share a probe (fewer colours than the coupled mode's), and the blocks are those of
+    probing each node alone, to what the response beyond its reach leaves."""
+    from heartsteer.control.spread import geodesic_distances
+
+    model = small_sheet(n=13, anchors=())
+    stepper = ResponseStepper(model, "bdf2", SolverOptions(rtol=1e-12, max_iterations=5000))
+    state = stepper.predict(State.at_rest(model), 1e-3)
+    stepper.predict(state, 1e-3)
+    nodes = np.array([r * 13 + c for r in (1, 6, 11) for c in (1, 6, 11)])   # 25 mm apart
+    reach = np.full(len(nodes), 10.0)                   # two spring lengths
+    reach[4] = 14.0
+    W = spread_matrix(model, nodes, radius=None)
+    diagonal = CoupledResponse(model, nodes, W, radius=reach, mode="diagonal")
+    coupled = CoupledResponse(model, nodes, W, radius=reach)
+    assert diagonal.n_probes < coupled.n_probes
+    d = geodesic_distances(model, nodes, 30.0).tocsc()[:, nodes].toarray()
+    d[d == 0.0] = np.inf                                    # beyond the limit
+    same = (diagonal.colour[:, None] == diagonal.colour[None, :]) & ~np.eye(len(nodes), dtype=bool)
+    assert np.all(d[same] > (reach[:, None] + reach[None, :])[same])
+    alone = CoupledResponse(model, nodes, W, radius=reach, mode="diagonal")
+    alone.colour = np.arange(len(nodes))
+    for resp in (diagonal, alone):
+        resp.probe(stepper, rtol=1e-12)
+    change = np.abs(diagonal.blocks - alone.blocks).max() / np.abs(alone.blocks).max()
+    print(f"colours {diagonal.n_probes // 3} against {coupled.n_probes // 3}; largest block change {change:.1e}")
+    assert change <= 5e-3
 
 
 def test_diagonal_response_is_probed_once_then_tracks_the_nodes_own_block():

@@ -120,3 +120,57 @@ def test_image_targets_windows_follow_the_frames(sheet):
     bad = dict(table, time=np.array([0.02, 0.5, 0.03]))
     with pytest.raises(InputError, match="outside the pilot's time span"):
         image_targets(bad, pilot, fixed=model.fixed)
+
+
+def test_volume_guard_between_samples_matches_the_interpolated_pilot():
+    """The guard's fused kernel (Hermite pilot + volume ratios in one call) gives the ratio
+    and element of min_volume_ratio against PilotMotion.all_at_step, to the bit, and raises
+    exactly when that ratio is below the threshold."""
+    from types import SimpleNamespace
+
+    from scipy.spatial import Delaunay
+
+    from heartsteer.control.locally_optimal import _VolumeGuard
+    from heartsteer.dynamics import State
+    from heartsteer.dynamics._kernels import min_volume_ratio
+    from heartsteer.errors import DivergenceError
+
+    rng = np.random.default_rng(11)
+    points = rng.uniform(0.0, 10.0, size=(60, 3))
+    tets = Delaunay(points).simplices.astype(np.int64)
+    a = points[tets[:, 0]]
+    vol = np.einsum("ij,ij->i", points[tets[:, 1]] - a, np.cross(points[tets[:, 2]] - a, points[tets[:, 3]] - a))
+    tets[vol < 0] = tets[vol < 0][:, [0, 2, 1, 3]]          # positively oriented
+    T, dt = 6, 1e-3
+    positions = points[None] + 0.05 * rng.normal(size=(T, len(points), 3))
+    pilot = PilotMotion(np.arange(T) * 5 * dt, positions, rng.normal(size=positions.shape), dt)
+    model = SimpleNamespace(cells=tets, n_nodes=len(points))
+    for step in (0, 1, 2, 5, 7, 12, 24, 25):
+        q = pilot.all_at_step(step) + 0.2 * rng.normal(size=points.shape)
+        expected = min_volume_ratio(q, np.ascontiguousarray(pilot.all_at_step(step)), tets)
+        state = State(step * dt, q, q, q, q, step)
+        _VolumeGuard(model, pilot, expected[0]).check(state)      # at the threshold: passes
+        with pytest.raises(DivergenceError) as err:
+            _VolumeGuard(model, pilot, np.nextafter(expected[0], np.inf)).check(state)
+        assert err.value.node == int(tets[expected[1], 0])
+
+
+def test_at_times_is_the_hermite_formula_to_the_bit():
+    rng = np.random.default_rng(12)
+    T, n, dt = 7, 15, 1e-3
+    pilot = PilotMotion(np.arange(T) * 4 * dt, rng.normal(size=(T, n, 3)), rng.normal(size=(T, n, 3)), dt)
+    nodes = np.array([3, 0, 14, 3])
+    times = np.array([0.0, 1e-3, 4e-3, 5.5e-3, 0.0239, 0.024, 0.03, -1.0])
+    t = pilot.time
+    i = np.clip(np.searchsorted(t, times, side="right") - 1, 0, T - 2)
+    span = t[i + 1] - t[i]
+    s = np.clip((times - t[i]) / span, 0.0, 1.0)
+    s = np.where(s < 1e-9 * dt / span, 0.0, np.where(s > 1.0 - 1e-9 * dt / span, 1.0, s))
+    p0, p1 = pilot.positions[i[:, None], nodes[None]], pilot.positions[i[:, None] + 1, nodes[None]]
+    v0, v1 = pilot.velocities[i[:, None], nodes[None]], pilot.velocities[i[:, None] + 1, nodes[None]]
+    s2, s3 = s * s, s * s * s
+    w = [x[:, None, None] for x in (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span)]
+    expected = w[0] * p0 + w[1] * v0 + w[2] * p1 + w[3] * v1
+    expected[s == 0.0] = p0[s == 0.0]
+    expected[s == 1.0] = p1[s == 1.0]
+    np.testing.assert_array_equal(pilot.at_times(nodes, times), expected)
