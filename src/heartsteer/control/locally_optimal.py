@@ -559,7 +559,6 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     due_now = np.flatnonzero(group.end == 0)
     end_q[due_now] = state.q[group.node[due_now]]
     iterations = []
-    probes = 0
     exact = options.step_mode == "exact"
     dv_control = np.zeros((P, 3))     # velocity the last step's control gave each path's node
     dv_control2 = np.zeros((P, 3))   # and the step before's
@@ -590,7 +589,6 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
             pred = None
         if len(active) and response.needs_probe:
             response.probe(stepper)
-            probes += 1
         elif len(active) and diagonal:
             response.track(stepper, a)              # the last step's matrix, no solve
         if response.a is not None:
@@ -668,9 +666,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
         # This window must not hand the next one a wall that is still collapsing: at its
         # end every tetrahedron keeps a margin over the guard.
         guard.check(state, margin=end_margin)
-    attempt = _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
-    attempt.probes = probes
-    return attempt
+    return _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
 
 
 #: In predict mode a step's miss includes the error of the free-step estimate, so a
@@ -842,7 +838,7 @@ def run_control(
             margin = options.min_volume_margin if gi in with_margin else 0.0
             try:
                 best, n_attempts = _run_lo_group(stepper, model, group, options, state, records, h, margin,
-                                                 **({"lenient": True} if gi in lenient else {}))
+                                                 lenient=gi in lenient)
             except DivergenceError as failure:
                 # Not even the window pulled onto the pilot runs: the window before left the wall
                 # collapsing. Run that one again, ending every tetrahedron with a margin
@@ -878,7 +874,7 @@ def run_control(
         iters[window.start:window.end] = best.iterations[:window.end - window.start]
         attempts.append(n_attempts)
         info["group_s"].append(_time.perf_counter() - g0)
-        if getattr(best, "fallback", ""):
+        if best.fallback:
             info["fallbacks"][int(window.start)] = best.fallback
         k = window.end
         if progress is not None:
@@ -928,11 +924,11 @@ def _gentler_attempt(stepper, model, group: _Group, options: ControlOptions, sta
         return attempt
 
     base = options.max_deviation if options.max_deviation is not None else 0.5
-    for scale in GENTLER_DEVIATION:
+    for label, scale in zip(FALLBACK_LABELS, GENTLER_DEVIATION):
         try:
             return labelled(_run_lo_attempt(stepper, model, group, options.replace(max_deviation=base * scale),
                                             state, records.child(), theta_max, delta, factor, h, end_margin),
-                            FALLBACK_LABELS[GENTLER_DEVIATION.index(scale)])
+                            label)
         except DivergenceError:
             continue
     # Back toward the pilot: the same nodes steered onto their pilot positions at the due
@@ -979,9 +975,10 @@ def _run_pilot_pull(stepper: ResponseStepper, model: Model, group: _Group, optio
 
     The force on node ``i`` over step ``k`` is ``PILOT_PULL m_i / a² (p_i - q̂_i)``, with
     ``p`` the pilot's position and ``q̂`` the engine's own uncontrolled result at step
-    ``k + 1`` (``a`` as in :mod:`heartsteer.control._stepper`); the step is then the engine's
-    with that force, so replaying the stored forces gives it back. ``guarded``: the volume
-    guard at every step."""
+    ``k + 1`` (``a`` as in :mod:`heartsteer.control._stepper`); its exact response is then
+    added on that step's matrix (:meth:`ResponseStepper.respond`, as ``step: exact`` does),
+    so replaying the stored forces gives the step back to solver tolerance. ``guarded``:
+    the volume guard at every step."""
     state = state0.copy()
     guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
     free = ~model.fixed
@@ -991,12 +988,15 @@ def _run_pilot_pull(stepper: ResponseStepper, model: Model, group: _Group, optio
     due = group.end == 0
     end_q[due] = state.q[group.node[due]]
     effort, iterations = _Effort(), []
+    x = np.zeros((model.n_nodes, 3))  # the response δ, warm started from the step before
     for k in range(group.n_steps):
         pred = stepper.predict(state, h)
         forces = np.zeros((model.n_nodes, 3))
         pilot = group.motion.all_at_step(k0 + k + 1)
         forces[free] = (PILOT_PULL * mass / stepper.a**2)[:, None] * (pilot[free] - pred.q[free])
-        state = stepper.step(state, h, forces)
+        stepper.respond(forces, x)
+        state = stepper.apply(pred, x)
+        stepper.check(state)
         if guarded:
             guard.check(state)
         effort.add(forces, h)
@@ -1004,9 +1004,7 @@ def _run_pilot_pull(stepper: ResponseStepper, model: Model, group: _Group, optio
         records.add(k0 + k + 1, state, forces, controlled=True)
         due = group.end == k + 1
         end_q[due] = state.q[group.node[due]]
-    attempt = _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
-    attempt.probes = 0
-    return attempt
+    return _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
 
 
 def _unrecoverable(failure: DivergenceError, window, h: float, t0: float, went_back: int) -> DivergenceError:
@@ -1017,7 +1015,7 @@ def _unrecoverable(failure: DivergenceError, window, h: float, t0: float, went_b
     first = "" if last is failure else f"; its controlled attempts failed first: {failure.reason} at t = {failure.time:.4g} s"
     return DivergenceError(
         f"control cannot run the window {span}, not even pulled onto the pilot ({last.reason}), "
-        f"after redoing {max(went_back, 0)} window(s) before it{first}",
+        f"after redoing {went_back} window(s) before it{first}",
         step=last.step, time=last.time, node=last.node)
 
 

@@ -215,12 +215,12 @@ _PROPERTIES = {
                              "collapsing (0.59, 0.49, 0.40 in three steps) at a window's end, and "
                              "the next window squeezed it to 0.09 even uncontrolled.",
                              exclusive_minimum=0, nullable=True),
-    "min_volume_margin": _num(0.1, "When not even the uncontrolled run of a window keeps the volume "
+    "min_volume_margin": _num(0.1, "When not even the pull onto the pilot of a window keeps the volume "
                               "guard (the window before left the wall collapsing: a flattened "
                               "tetrahedron can snap through within a few steps), that window is run "
                               "again requiring every tetrahedron to end at least this much above "
                               "min_volume_ratio, then the failing one (0: redo none; the failing "
-                              "window then runs uncontrolled past the guard as a last resort).",
+                              "window then runs pulled onto the pilot past the guard as a last resort).",
                               minimum=0, maximum=1),
     "backtrack_windows": _num(3, "How many windows back min_volume_margin may reach: if the failing "
                               "window still diverges after the window before it was redone, the one "

@@ -259,13 +259,13 @@ def test_the_pull_onto_the_pilot_takes_out_a_deviation_and_its_momentum(fig3):
     for _ in range(k1 - k0):
         alone = stepper.step(alone, h, None)
     given = []
-    real_step = stepper.step
+    real_respond = stepper.respond
 
-    def step(st, dt, forces=None):
-        given.append(None if forces is None else forces.copy())
-        return real_step(st, dt, forces)
+    def respond(forces, x, **kwargs):                               # the force of each pulled step
+        given.append(forces.copy())
+        return real_respond(forces, x, **kwargs)
 
-    stepper.step = step
+    stepper.respond = respond
     records = lo._Recorder(np.ones(pilot.n_steps + 1, bool), False, np.unique(ts.node))
     pulled = lo._run_pilot_pull(stepper, model, group, options, state, records, h, guarded=True)
     assert deviation(state) > 1.0                                   # mm, at the window start
@@ -273,7 +273,13 @@ def test_the_pull_onto_the_pilot_takes_out_a_deviation_and_its_momentum(fig3):
           f"pulled, {deviation(alone):.2f} mm left alone")
     assert deviation(pulled.state) < 0.2 * deviation(state) < 0.2 * deviation(alone)
     stored = [f for _, _, f in records.applied]
-    applied = [f for f in given if f is not None]                   # (the predictions get none)
+    applied = [f for f in given if f is not None]
     assert len(stored) == len(applied) == k1 - k0
     assert all(np.array_equal(a, b) for a, b in zip(stored, applied))
     assert pulled.effort.sum_u2_h > 0 and pulled.state.step == k1
+    # the engine given the stored forces takes the window the same way (to solver tolerance)
+    replay = state
+    for f in stored:
+        replay = stepper.step(replay, h, f)
+    print(f"replay off by {np.abs(replay.q - pulled.state.q).max():.2e} mm")
+    assert np.abs(replay.q - pulled.state.q).max() < 1e-3
