@@ -73,8 +73,7 @@ def geodesic_distances(model, sources: ArrayLike, limit: float, targets: ArrayLi
         if targets is not None:
             keep[:] = False
             keep[np.asarray(targets, np.int64)] = True
-        rows, cols, vals = _dijkstra_within(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                            graph.data.astype(np.float64), sources, float(limit), keep, False)
+        rows, cols, vals = _dijkstra_within(*_csr_arrays(graph), sources, float(limit), keep, False)
         return sp.csr_matrix((np.maximum(vals, 1e-300), (rows, cols)), shape=(len(sources), n))
     rows, cols, vals = [], [], []
     for lo in range(0, len(sources), 256):
@@ -90,6 +89,11 @@ def geodesic_distances(model, sources: ArrayLike, limit: float, targets: ArrayLi
     cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
     vals = np.concatenate(vals) if vals else np.zeros(0)
     return sp.csr_matrix((vals, (rows, cols)), shape=(len(sources), n))
+
+
+def _csr_arrays(graph: sp.csr_matrix) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """(indptr, indices, data) of a CSR graph in the types :func:`_dijkstra_within` takes."""
+    return graph.indptr.astype(np.int64), graph.indices.astype(np.int64), graph.data.astype(np.float64)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -194,9 +198,7 @@ def neighbour_limited_radii(model, nodes: ArrayLike, radius: float, fraction: fl
         graph = spring_graph(model)
         is_node = np.zeros(model.n_nodes, np.bool_)
         is_node[uniq] = True
-        rows, cols, vals = _dijkstra_within(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                            graph.data.astype(np.float64), uniq, float(radius / fraction),
-                                            is_node, True)
+        rows, cols, vals = _dijkstra_within(*_csr_arrays(graph), uniq, float(radius / fraction), is_node, True)
         other = cols != uniq[rows]
         nearest = np.full(len(uniq), np.inf)
         nearest[rows[other]] = vals[other]

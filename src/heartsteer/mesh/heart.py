@@ -178,10 +178,12 @@ def generic_heart(
     the 1st to the 99th percentile): the lightest are the anchored base rim and the thin
     apex, the heaviest lie under the RV junction, where three walls meet.
     """
+    if rv_arc_apex_deg is None:
+        rv_arc_apex_deg = rv_arc_deg
     _check(resolution=resolution, layers=layers, length=length, lv_radius=lv_radius,
            lv_semi_axis=lv_semi_axis, lv_wall=lv_wall, rv_depth=rv_depth,
            rv_wall=rv_wall, rv_arc_deg=rv_arc_deg, rv_apex_fraction=rv_apex_fraction,
-           rv_arc_apex_deg=rv_arc_deg if rv_arc_apex_deg is None else rv_arc_apex_deg)
+           rv_arc_apex_deg=rv_arc_apex_deg)
     L = int(layers)
     if rv_layers is None:
         L_rv = max(2, min(L, 1 + int(round((L - 1) * rv_wall / lv_wall))))
@@ -191,8 +193,7 @@ def generic_heart(
         L_rv = int(rv_layers)
     h = _SPACING / np.sqrt(float(resolution))
     f_rv = float(rv_apex_fraction)
-    insertion = _InsertionArc(np.deg2rad(rv_arc_deg) / 2,
-                        np.deg2rad(rv_arc_deg if rv_arc_apex_deg is None else rv_arc_apex_deg) / 2, f_rv)
+    insertion = _InsertionArc(np.deg2rad(rv_arc_deg) / 2, np.deg2rad(rv_arc_apex_deg) / 2, f_rv)
 
     # ---------------------------------------------------------------- LV geometry
     t = np.linspace(0.0, 1.0, L)  # transmural fraction of each LV layer
@@ -218,6 +219,7 @@ def generic_heart(
     ])
     s[-1] = 1.0
     fraction = meridian.fraction(s)  # of each layer's base angle
+    half = insertion(s)  # half the angle between the RV insertion lines on each ring (rings >= i_rv)
     rho = mid_a * np.sin(fraction * meridian.mu_base)  # mid-wall ring radius
     ring_theta: list[NDArray[np.float64]] = [np.zeros(1)]
     n_sept = np.zeros(n_ring + 1, np.int64)  # septal-arc intervals of rings >= i_rv
@@ -226,7 +228,7 @@ def generic_heart(
             n = max(5, int(round(2 * np.pi * rho[r] / h)))
             ring_theta.append((np.arange(n) + 0.5 * (r % 2)) * (2 * np.pi / n))
         else:
-            half_arc = float(insertion(s[r]))
+            half_arc = half[r]
             ns = max(2, int(round(2 * half_arc * rho[r] / h)))
             nf = max(2, int(round((2 * np.pi - 2 * half_arc) * rho[r] / h)))
             n_sept[r] = ns
@@ -251,7 +253,6 @@ def generic_heart(
             septal.append(np.zeros(len(tri), bool))
             continue
         ls, us = n_sept[r], n_sept[r + 1]
-        h_lo, h_up = float(insertion(s[r])), float(insertion(s[r + 1]))
         # septal arc (zipped by angle, so where the insertion lines lean each quad is cut
         # along its shorter diagonal); from the RV apex ring (all boundary) no triangle may
         # have only boundary nodes, or the RV cavity would get a hole
@@ -259,8 +260,8 @@ def generic_heart(
                      force_ends=r == i_rv)
         tris.append(tri)
         septal.append(np.ones(len(tri), bool))
-        th_lo = np.r_[ring_theta[r][ls:], 2 * np.pi - h_lo]
-        th_up = np.r_[ring_theta[r + 1][us:], 2 * np.pi - h_up]
+        th_lo = np.r_[ring_theta[r][ls:], 2 * np.pi - half[r]]
+        th_up = np.r_[ring_theta[r + 1][us:], 2 * np.pi - half[r + 1]]
         tri = _strip(np.r_[lo[ls:], lo[0]], th_lo, np.r_[up[us:], up[0]], th_up)
         tris.append(tri)
         septal.append(np.zeros(len(tri), bool))
@@ -298,7 +299,7 @@ def generic_heart(
         x = rv.point(dense, s[r], 0.5)
         arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(x, axis=0), axis=1))]
         if r == i_rv:
-            u = ring_theta[r][: ns + 1] / float(insertion(s[r]))
+            u = ring_theta[r][: ns + 1] / half[r]
             lv_nodes = first[r] + np.arange(ns + 1)
         else:
             m = max(2, int(round(arc[-1] / h)))
