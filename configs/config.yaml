@@ -17,6 +17,7 @@ patients: configs/patients.tsv
 settings:
   # Segmentation (heartsteer.imaging.segment.SegmentOptions). method: opencv segments the
   # images; labels takes given ACDC label maps (NIfTI only); guidepoints takes given GP files.
+  # long_axis: false keeps a DICOM study's long-axis views out (default: segmented too).
   segment: {}
   # Registration and targets (heartsteer.registration.REGISTER_SCHEMA), e.g. ed_frame when
   # end-diastole is not the first frame, band for how far from a slice nodes get targets.

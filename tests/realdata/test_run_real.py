@@ -8,8 +8,10 @@ epicardium ≤ 2.5 and RV ≤ 3.0 mm. From the reference contours all three are 
 measured 1.84, 1.90 and 1.99 mm (pilot 2.08, 2.14, 2.43). Registration picks the generic
 heart whose RV insertion lines close to 50 degrees at the RV apex (this RV narrows from
 127 degrees about the LV at the base to 53 at the apex); with the straight-RV heart of
-earlier versions the run reached 1.86 / 1.86 / 3.42. From our own segmentation the run
-reaches 2.27 / 2.56 / 3.22 mm: not the goals, which the tests here do not claim.
+earlier versions the run reached 1.86 / 1.86 / 3.42. From our own segmentation (short axis and,
+since the long-axis views are segmented too, the 4-, 3- and 2-chamber views) the run reaches
+2.03 / 2.49 / 3.00 mm (short axis alone: 2.27 / 2.56 / 3.22): the LV endocardium's goal is not
+met, and the other two sit at theirs within the run-to-run spread, which the tests here do not claim.
 """
 
 from __future__ import annotations
@@ -95,17 +97,25 @@ def test_real_controlled_mesh_stays_healthy(run_dir):
 
 
 def test_own_segmentation_run_finishes_closer_than_its_pilot_with_a_healthy_mesh(own_run_dir):
-    """From heartsteer's own segmentation (measured 2.27 / 2.56 / 3.22 mm against the reference,
-    pilot 2.33 / 2.63 / 3.19; goals 2.0 / 2.5 / 3.0 not met; the straight-RV heart gave
-    2.30 / 2.52 / 3.98). Its RV ends 0.03 mm farther from the reference than its pilot: it
-    follows our segmentation's RV contours (themselves 2.27 mm from the reference), so the
-    RV is held to the pilot's level, not below it. Three windows that would not run even
-    uncontrolled run pulled onto the pilot instead, so none before them has to be redone."""
+    """From heartsteer's own segmentation (measured 2.03 / 2.49 / 3.00 mm against the reference,
+    pilot 2.23 / 2.64 / 3.20; goals 2.0 / 2.5 / 3.0). The long-axis views are segmented too
+    (guided by the short axis): without them the run reached 2.27 / 2.56 / 3.22, its RV 0.03 mm
+    above its pilot. Three windows that would not run even uncontrolled run pulled onto the pilot
+    instead, so none before them has to be redone."""
     m = json.loads((own_run_dir / "metrics.json").read_text())
     distances = m["contour_distance_mm_truth"]
-    for kind in ("lv_endo", "lv_epi"):
+    for kind in ("lv_endo", "lv_epi", "rv_endo"):
         assert distances["controlled"][kind] < distances["pilot"][kind], (kind, distances)
-    assert distances["controlled"]["rv_endo"] < distances["pilot"]["rv_endo"] + 0.1, distances
+    # the long-axis views' contours reach the registration and the targets
+    from heartsteer.io import gpfile
+
+    records = gpfile.read_gpfiles(own_run_dir / "segment" / "guidepoints")
+    lax = {(r.slice_id, r.kind) for r in records if r.kind.startswith("LAX_")}
+    assert {(sid, "LAX_LV_ENDOCARDIAL") for sid in (7, 8, 9)} <= lax, sorted(lax)
+    assert (8, "LAX_RV_SEPTUM") in lax, sorted(lax)
+    slices = json.loads((own_run_dir / "segment" / "segment.json").read_text())["slices"]
+    assert {s["slice_id"]: s["status"] for s in slices if s["slice_id"] >= 7} == {
+        7: "ok", 8: "ok", 9: "ok", 10: "skipped", 11: "skipped"}
     _assert_healthy(m["mesh"])
     attrs = hdf5.read(own_run_dir / "control" / "controlled.h5").attrs
     fallbacks = json.loads(attrs["control_fallbacks_json"])

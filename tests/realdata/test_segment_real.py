@@ -28,11 +28,16 @@ TARGET_MM = {"lv_endocardium": 2.0, "lv_epicardium": 2.5, "rv_endocardium": 3.0}
 MIN_COVERAGE = 0.90
 
 
-@pytest.fixture(scope="module")
-def study(data_dir):
+def _study_folder(data_dir):
     folder = data_dir / "bivme-patient1"
     if not (folder / "dicom").is_dir() or not (folder / "guidepoints").is_dir():
         pytest.skip(f"{folder} lacks dicom/ or guidepoints/")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def study(data_dir):
+    folder = _study_folder(data_dir)
     from heartsteer.io import dicom, gpfile
 
     stack = dicom.read(folder / "dicom", patient_id="bivme-patient1")
@@ -75,3 +80,47 @@ def test_every_contour_is_closed_and_sampled_per_pixel(result):
     for (sid, f, kind), pts in produced.items():
         steps = np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)
         assert 0.8 < np.median(steps) < 1.2, (sid, f, kind)
+
+
+@pytest.fixture(scope="module")
+def long_axis(data_dir):
+    """Our long-axis contours of the real study (default options) and biv-me's, by (view, frame, type)."""
+    from heartsteer.imaging.segment import segment_long_axis
+    from heartsteer.io import dicom, gpfile
+
+    folder = _study_folder(data_dir)
+    study = dicom.read_study(folder / "dicom", patient_id="bivme-patient1")
+    results = segment_long_axis(study.long_axis, segment_stack(study.short_axis))
+    views = {v.slice_id: v for v in study.long_axis}
+    ref: dict = {}
+    for r in gpfile.read_gpfiles(folder / "guidepoints"):
+        if r.slice_id in views:
+            ref.setdefault((r.slice_id, r.frame, r.kind), []).append(r.points)
+    return views, {r.slice_id: r for r in results}, ref
+
+
+def test_long_axis_lv_contours_lie_on_the_reference(long_axis):
+    """The 4-chamber (id 7), 3-chamber (8) and 2-chamber (9) views: our LV contours stop at the
+    most basal short-axis ring, so only ours → reference is a fair distance (the reference goes on
+    to the valves). Measured, mean over frames: endocardium 0.99 / 0.63 / 1.21 mm, epicardium
+    (where the view's RV septum does not replace it) 2.52 / 1.40 / 1.24 mm."""
+    views, results, ref = long_axis
+    limits = {"lv_endocardium": ("LAX_LV_ENDOCARDIAL", 1.5), "lv_epicardium_free": ("LAX_LV_EPICARDIAL", 3.0)}
+    for sid in (7, 8, 9):
+        assert results[sid].ok, (sid, results[sid].reason)
+        for kind, (gp, limit) in limits.items():
+            d = [metrics.point_to_polyline(views[sid].pixel_to_patient(c[kind]), np.vstack(ref[(sid, f, gp)]),
+                                           closed=False).mean()
+                 for f, c in enumerate(results[sid].contours) if kind in c and (sid, f, gp) in ref]
+            assert len(d) >= 20, (sid, kind, len(d))
+            assert np.mean(d) <= limit, (sid, kind, np.mean(d))
+
+
+def test_long_axis_views_without_an_lv_are_skipped(long_axis):
+    """The RV outflow view (id 11) grazes the LV rings; the second 2-chamber view (id 10) lies
+    outside them. The reference has no LV contours in either."""
+    views, results, ref = long_axis
+    for sid in (10, 11):
+        assert results[sid].status == "skipped", sid
+        assert "short-axis LV rings" in results[sid].reason
+        assert not any(k[0] == sid and "_LV_" in k[2] for k in ref)

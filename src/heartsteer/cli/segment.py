@@ -1,14 +1,16 @@
-"""``heartsteer segment``: contours and label maps of a patient's short-axis cine.
+"""``heartsteer segment``: contours and label maps of a patient's short-axis cine (and long-axis views).
 
 Writes, under ``--out DIR`` (all or nothing: a temporary folder renamed when complete)::
 
     DIR/guidepoints/GPFile_NNN.txt      biv-me guide points, one file per frame
     DIR/guidepoints/SliceInfoFile.txt   slice geometry
-    DIR/labels.nii.gz                   ACDC labels (row, col, slice, frame)
+    DIR/labels.nii.gz                   ACDC labels (row, col, slice, frame) of the short axis
     DIR/overlays/slice_NNN.png          contours drawn on every frame of each slice
     DIR/segment.json                    per-slice status and reasons, method, options
 
-Methods: ``opencv`` segments the images; ``labels`` takes given label maps
+Methods: ``opencv`` segments the images (a DICOM study's long-axis views too, guided by the
+short-axis result, unless ``segment.long_axis: false``: ``LAX_`` contours, and the views in
+SliceInfoFile.txt); ``labels`` takes given label maps
 (ACDC ``{id}_frameNN_gt.nii.gz``, NIfTI input only); ``guidepoints`` takes
 biv-me GP files (``--guidepoints DIR`` or the config's ``segment.guidepoints``, default
 ``PATH/guidepoints``) and
@@ -67,20 +69,24 @@ def _load_config(path: Path | None) -> dict:
     return dict(seg)
 
 
-def _read_stack(args: argparse.Namespace, patient_id: str):
+def _read_stack(args: argparse.Namespace, patient_id: str, *, long_axis: bool = False):
+    """The short-axis stack and, for a DICOM study read with ``long_axis``, its long-axis views."""
     if not args.input.exists():
         raise InputError(f"{args.input}: input not found")
     if args.format == "dicom":
         from heartsteer.io import dicom
 
-        return dicom.read(args.input, patient_id=patient_id)
+        if long_axis:
+            study = dicom.read_study(args.input, patient_id=patient_id)
+            return study.short_axis, study.long_axis
+        return dicom.read(args.input, patient_id=patient_id), []
     if args.format == "nifti":
         from heartsteer.io import nifti
 
-        return nifti.read(args.input, patient_id=patient_id)
+        return nifti.read(args.input, patient_id=patient_id), []
     from heartsteer.io import png
 
-    return png.read(args.input, patient_id=patient_id)
+    return png.read(args.input, patient_id=patient_id), []
 
 
 def _segment(args, stack, method: str, options, progress):
@@ -156,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
 
     from heartsteer.cli._common import Progress
     from heartsteer.config import check_patient_id
-    from heartsteer.imaging.segment import SegmentOptions, guide_point_records
+    from heartsteer.imaging.segment import SegmentOptions, guide_point_records, lax_guide_point_records
     from heartsteer.io import gpfile
     from heartsteer.io._atomic import atomic_dir
 
@@ -176,12 +182,17 @@ def run(args: argparse.Namespace) -> int:
         check_patient_id(patient_id, source="patient id (the input folder's name; give --patient-id)")
 
     t0 = time.perf_counter()
-    stack = _read_stack(args, patient_id)
+    stack, views = _read_stack(args, patient_id, long_axis=method == "opencv" and options.long_axis)
     progress = Progress(f"segment {patient_id}", enabled=not args.quiet, unit="slice")
     try:
         segmentation, passthrough = _segment(args, stack, method, options, progress)
     finally:
         progress.close()
+    long_axis = []
+    if views:
+        from heartsteer.imaging.segment import segment_long_axis
+
+        long_axis = segment_long_axis(views, segmentation, options=options)
     seconds = time.perf_counter() - t0
 
     with atomic_dir(args.out) as tmp:
@@ -191,8 +202,11 @@ def run(args: argparse.Namespace) -> int:
             gpfile.write_gpfiles(gp_dir, records, n_frames=max(stack.n_frames, 1 + max(r.frame for r in records)))
             gpfile.write_slice_info(gp_dir / "SliceInfoFile.txt", infos if infos else stack.slices)
         else:
-            gpfile.write_gpfiles(gp_dir, guide_point_records(segmentation), n_frames=stack.n_frames)
-            gpfile.write_slice_info(gp_dir / "SliceInfoFile.txt", stack.slices)
+            lax_ok = [(v, r) for v, r in zip(views, long_axis) if r.ok]
+            records = guide_point_records(segmentation) + lax_guide_point_records(
+                [v for v, _ in lax_ok], [r for _, r in lax_ok])
+            gpfile.write_gpfiles(gp_dir, sorted(records, key=lambda r: r.frame), n_frames=stack.n_frames)
+            gpfile.write_slice_info(gp_dir / "SliceInfoFile.txt", [*stack.slices, *(v for v, _ in lax_ok)])
         shapes = {s.labels.shape[1:] for s in segmentation.slices}
         if len(shapes) > 1:  # series of different matrix sizes: pad to the largest
             rows = max(r for r, _ in shapes)
@@ -206,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_overlays:
             from heartsteer.report.overlays import write_segmentation_overlays
 
-            write_segmentation_overlays(tmp / "overlays", segmentation)
+            write_segmentation_overlays(tmp / "overlays", segmentation, long_axis=zip(views, long_axis))
         summary = {
             "patient": patient_id,
             "method": method,
@@ -215,12 +229,12 @@ def run(args: argparse.Namespace) -> int:
                 {"slice_id": s.slice_id, "status": s.status, "reason": s.reason,
                  "frames_with_contours": int(sum(1 for c in s.contours if c)),
                  "frame_notes": {str(f): n for f, n in enumerate(s.frame_notes) if n}}
-                for s in segmentation.slices
+                for s in [*segmentation.slices, *long_axis]
             ],
             "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()},
         }
         (tmp / "segment.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    skipped = segmentation.skipped
+    skipped = {**segmentation.skipped, **{r.slice_id: r.reason for r in long_axis if not r.ok}}
     if skipped and not args.quiet:
         for sid, reason in skipped.items():
             print(f"heartsteer segment: slice {sid} skipped: {reason}", file=sys.stderr)

@@ -118,6 +118,7 @@ def epicardium_dp(
     smooth_weight: float,
     falling_edge_weight: float,
     passed_edge_weight: float = 0.0,
+    closed: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Outer edge of the dark myocardial ring by circular dynamic programming.
 
@@ -136,7 +137,8 @@ def epicardium_dp(
     Node cost = -(edge strength) + a quadratic pull toward ``expected``
     (scale ``prior_scale`` px) + a penalty for bright samples inside the
     ring. Returns the radii (A,) and, per ray, whether a real edge (not only
-    the prior) was found there.
+    the prior) was found there. ``closed=False`` treats the rays as an open
+    sequence (normals along an open curve, whose ends are not neighbours).
     """
     n_a, n_r = profile.shape
     dr = radii[1] - radii[0]
@@ -159,7 +161,7 @@ def epicardium_dp(
         k = np.clip(np.searchsorted(radii, inner[bad] + min_thickness), 0, n_r - 1)
         cost[np.nonzero(bad)[0], k] = 0.0
     step = max(1, int(round(1.0 / dr)))
-    path = circular_dp(cost, max_step=step, step_penalty=smooth_weight)
+    path = circular_dp(cost, max_step=step, step_penalty=smooth_weight, closed=closed)
     epi = radii[path]
     found = edge[np.arange(n_a), path] > 0.15
     return epi, found
@@ -194,11 +196,13 @@ def outermost_bright(
 def envelope_dp(
     target: NDArray[np.float64], radii: NDArray[np.float64], *, quantile: float, smoothness: float,
     max_step_px: float, lower: NDArray[np.float64] | None = None, upper: NDArray[np.float64] | None = None,
+    closed: bool = True,
 ) -> NDArray[np.float64]:
     """A smooth closed ``r(θ)`` that follows ``target`` from above (quantile loss), by circular DP.
 
     Being inside the target costs ``quantile``, outside ``1 - quantile`` per px,
     so rays pulled in by papillary muscles count less than the envelope.
+    ``closed=False``: the rays are an open sequence (normals along an open curve).
     """
     dr = radii[1] - radii[0]
     diff = target[:, None] - radii[None, :]
@@ -209,7 +213,8 @@ def envelope_dp(
         cost[radii[None, :] > upper[:, None] + dr] = np.inf
     bad = ~np.isfinite(cost).any(axis=1)
     cost[bad] = np.abs(diff[bad])
-    path = circular_dp(cost, max_step=max(1, int(round(max_step_px / dr))), step_penalty=smoothness * dr * dr)
+    path = circular_dp(cost, max_step=max(1, int(round(max_step_px / dr))), step_penalty=smoothness * dr * dr,
+                       closed=closed)
     return radii[path]
 
 
@@ -357,7 +362,9 @@ def segment_lv_frame(
     return LvFrame(centre, endo, epi, blood, myo, found, float(pool.sum()), width)
 
 
-def _endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width):
+def _endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width, closed=True):
+    """The compact wall's inner edge below the epicardium ``epi``: the smooth upper envelope
+    of how far blood reaches out, at the convention's level; returns (endo, myo, edge width)."""
     # compact myocardium level: the outer part of the wall is compact for sure
     t = epi - rh
     band = (radii[None, :] > (epi - 0.45 * t)[:, None]) & (radii[None, :] < (epi - 1.0)[:, None])
@@ -368,7 +375,7 @@ def _endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width):
     level = myo + opts.endo_level * (blood - myo)
     cand = outermost_bright(prof, radii, rh - 1.0, epi - mn, level)
     endo = envelope_dp(cand, radii, quantile=opts.endo_quantile, smoothness=opts.endo_smoothness,
-                       max_step_px=1.0, lower=rh - 1.0, upper=epi - mn)
+                       max_step_px=1.0, lower=rh - 1.0, upper=epi - mn, closed=closed)
     if width is None:
         # the image's blur, measured where the edges are clean (end-diastole)
         high = myo + (1.0 - opts.endo_level) * (blood - myo)
@@ -377,8 +384,11 @@ def _endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width):
         # the low level sits on the edge's dark foot; a blurred step reaches its
         # half height half an edge width further in (width: low- to high-level crossing)
         endo = endo - opts.endo_blur_correction * 0.5 * width
-    endo = smooth_periodic(endo, opts.angular_smoothing)
-    return np.clip(endo, 1.0, epi - 1.0), myo, width
+    if closed:
+        endo = smooth_periodic(endo, opts.angular_smoothing)
+        return np.clip(endo, 1.0, epi - 1.0), myo, width
+    endo = ndimage.gaussian_filter1d(endo, opts.angular_smoothing, mode="nearest")
+    return np.minimum(endo, epi - 1.0), myo, width
 
 
 def edge_width(profile, radii, foot, high, max_width: float = 4.0) -> float:

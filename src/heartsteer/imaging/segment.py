@@ -35,7 +35,11 @@ Method
    into the septum (the septum's RV side, which the LV epicardium follows
    where the two are close) and the free wall; the junctions are the
    insertion points. Masks are smoothed over time through signed distances.
-5. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
+5. *Long-axis views* (:func:`segment_long_axis`, DICOM studies): where each
+   frame's short-axis contours cross a view, they seed its LV cavity and measure its
+   blood, myocardium and wall; the view adds the apex beyond the last short-axis
+   slice and the walls between slices (:mod:`heartsteer.imaging._segment_lax`).
+6. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
    tract) or whose cavity wandered off gets no contours; a slice with no
    usable end-diastolic LV is skipped with the reason. Too few usable slices
    raise :class:`~heartsteer.errors.InputError` naming them.
@@ -191,6 +195,20 @@ class SegmentOptions:
         at end-diastole. None disables it.
     min_slices : int
         Fewest usable slices before :func:`segment_stack` raises InputError.
+    long_axis : bool
+        Also segment the long-axis views the input has (DICOM studies), guided by the
+        short-axis result (:func:`segment_long_axis`).
+    lax_apex_reach_mm : float
+        How far beyond the most apical short-axis ring a long-axis view's LV (or RV)
+        may reach.
+    lax_agreement_mm : float
+        Largest distance of a short-axis crossing from the long-axis contour found;
+        farther, the frame's contour is dropped (a leak or a wrong edge). The views and
+        the short-axis stack come from different breath-holds: on the real study they
+        disagree by up to about 6 mm where both contours are right.
+    lax_rv_agreement_mm : float
+        The same for the RV, whose long-axis cavity (trabeculated, greyer toward its
+        apex) is found less reliably: a partial region must not pass.
     """
 
     ed_frame: int | None = None
@@ -233,16 +251,21 @@ class SegmentOptions:
     rv_contour_smoothing_px: float = 1.5
     rv_direction_lps: tuple[float, float, float] | None = (-1.0, -1.0, 0.0)
     min_slices: int = 3
+    long_axis: bool = True
+    lax_apex_reach_mm: float = 40.0
+    lax_agreement_mm: float = 8.0
+    lax_rv_agreement_mm: float = 6.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("ed_frame", "rv_direction_lps", "periodic", "contour_convention"):
+            if f.name in ("ed_frame", "rv_direction_lps", "periodic", "contour_convention", "long_axis"):
                 continue
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
                 raise InputError(f"segment option {f.name} must be a number, got {v!r}")
         positive = ("n_angles", "roi_mm", "max_lv_radius_mm", "line_tolerance_mm", "max_wall_mm",
-                    "wall_mm", "epi_prior_px", "max_rv_extent_mm", "septum_contact_mm")
+                    "wall_mm", "epi_prior_px", "max_rv_extent_mm", "septum_contact_mm", "lax_apex_reach_mm",
+                    "lax_agreement_mm", "lax_rv_agreement_mm")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise InputError(f"segment option {name} must be > 0, got {getattr(self, name)!r}")
@@ -260,8 +283,9 @@ class SegmentOptions:
             raise InputError(f"segment option min_slices must be an integer >= 1, got {self.min_slices!r}")
         if self.ed_frame is not None and (not isinstance(self.ed_frame, int) or self.ed_frame < 0):
             raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
-        if not isinstance(self.periodic, bool):
-            raise InputError(f"segment option periodic must be true or false, got {self.periodic!r}")
+        for name in ("periodic", "long_axis"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"segment option {name} must be true or false, got {getattr(self, name)!r}")
         if isinstance(self.ed_frame, bool):
             raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
         if self.contour_convention not in ("edge", "bivme"):
@@ -743,6 +767,104 @@ def segment_stack(
         progress(len(stack), len(stack))
     _check_enough(stack, results, opts.min_slices)
     return Segmentation(stack, results, "opencv")
+
+
+def segment_long_axis(
+    views: Sequence[Slice],
+    segmentation: Segmentation,
+    *,
+    options: SegmentOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[SliceSegmentation]:
+    """Segment long-axis cine views guided by a short-axis segmentation.
+
+    Each view's frame ``f`` is segmented from where the short-axis contours of
+    frame ``f`` cross it (:mod:`heartsteer.imaging._segment_lax`): the LV
+    endocardium and epicardium as open curves round the apex, cut at the most
+    basal short-axis ring, and the RV septum and free wall where the short-axis
+    RV crosses the view on two levels or more.
+
+    Parameters
+    ----------
+    views : sequence of Slice
+        Long-axis slices with the short-axis stack's frame count.
+    segmentation : Segmentation
+        The short-axis result (:func:`segment_stack`).
+
+    Returns
+    -------
+    list of SliceSegmentation
+        One per view, in the order given; a view that no short-axis ring crosses in
+        any frame is ``"skipped"`` with the reason. Contours are pixel curves of
+        the view (kinds ``lv_endocardium``, ``lv_epicardium``, ``lv_epicardium_free``,
+        ``rv_endocardium``, ``rv_freewall``, ``rv_septum``), all open.
+    """
+    from heartsteer.imaging._segment_lax import Crossings, segment_lax_frame
+
+    opts = options or SegmentOptions()
+    stack = segmentation.stack
+    kinds = ("lv_endocardium", "lv_epicardium", "rv_endocardium")
+    out: list[SliceSegmentation] = []
+    for i, view in enumerate(views):
+        if progress is not None:
+            progress(i, len(views))
+        n_f = view.n_frames
+        labels = np.zeros((n_f,) + view.shape, np.uint8)
+        if n_f != stack.n_frames:
+            out.append(SliceSegmentation(view.slice_id, "skipped",
+                                         f"{n_f} frames where the short-axis stack has {stack.n_frames}",
+                                         labels, [{} for _ in range(n_f)], [""] * n_f))
+            continue
+        image = np.asarray(view.images, np.float32) / np.float32(robust_scale(view.images))
+        px = float(np.mean(view.pixel_spacing))
+        contours, notes = [], []
+        for f in range(n_f):
+            rings = [{k: segmentation.contour(s.slice_id, f, k, space="patient") for k in kinds}
+                     for s in segmentation.slices if s.ok]
+            rings = [{k: v for k, v in r.items() if v is not None} for r in rings]
+            c, note = segment_lax_frame(image[f], Crossings.from_rings(view, rings), px_mm=px, opts=opts)
+            contours.append(c)
+            notes.append(note)
+            labels[f] = _lax_labels(view.shape, c)
+        if not any(contours):
+            reasons = sorted({n for n in notes if n})
+            out.append(SliceSegmentation(view.slice_id, "skipped", "; ".join(reasons) or "no contours", labels,
+                                         contours, notes))
+        else:
+            out.append(SliceSegmentation(view.slice_id, "ok", "", labels, contours, notes))
+    if progress is not None:
+        progress(len(views), len(views))
+    return out
+
+
+def _lax_labels(shape: tuple[int, int], c: dict) -> NDArray[np.uint8]:
+    """ACDC labels of a long-axis frame: the cavities closed by their basal cut, the LV wall between."""
+    lab = np.zeros(shape, np.uint8)
+    if "lv_epicardium" in c:
+        lab |= fill_polygon(shape, c["lv_epicardium"]) * np.uint8(LABEL_MYO)
+    if "lv_endocardium" in c:
+        lab[fill_polygon(shape, c["lv_endocardium"]) > 0] = LABEL_LV
+    if "rv_endocardium" in c:
+        lab[(fill_polygon(shape, c["rv_endocardium"]) > 0) & (lab == 0)] = LABEL_RV
+    return lab
+
+
+def lax_guide_point_records(views: Sequence[Slice], results: Sequence[SliceSegmentation]) -> list[SliceContour]:
+    """The long-axis contours as biv-me records (``LAX_`` types, patient mm), by frame, then view."""
+    out: list[SliceContour] = []
+    order = [k for k in GP_CONTOUR_TYPES if k != "rv_inserts"]
+    by_id = {v.slice_id: v for v in views}
+    n_f = max((len(r.contours) for r in results), default=0)
+    for f in range(n_f):
+        for r in results:
+            d = r.contours[f] if f < len(r.contours) else {}
+            for kind in order:
+                pts = d.get(kind)
+                if pts is None or len(pts) == 0:
+                    continue
+                gp = GP_CONTOUR_TYPES[kind].replace("SAX_", "LAX_")
+                out.append(SliceContour(f, r.slice_id, gp, by_id[r.slice_id].pixel_to_patient(pts)))
+    return out
 
 
 def _check_enough(stack: SliceStack, results: Sequence[SliceSegmentation], min_slices: int) -> None:

@@ -142,7 +142,8 @@ def write_png(path: str | os.PathLike[str], image: NDArray[np.uint8]) -> Path:
     return path
 
 
-def write_segmentation_overlays(out_dir: str | os.PathLike[str], segmentation, *, reference=None, frames=None) -> list[Path]:
+def write_segmentation_overlays(out_dir: str | os.PathLike[str], segmentation, *, reference=None, frames=None,
+                                long_axis=()) -> list[Path]:
     """Write ``slice_{id:03d}.png`` for every slice of a :class:`~heartsteer.imaging.segment.Segmentation`.
 
     Parameters
@@ -153,12 +154,14 @@ def write_segmentation_overlays(out_dir: str | os.PathLike[str], segmentation, *
         ``{slice_id: [per-frame mapping kind -> (n, 2) pixel points]}`` drawn as dots.
     frames : sequence of int, optional
         Frames to show (default all).
+    long_axis : iterable of (Slice, SliceSegmentation), optional
+        Long-axis views and their results (:func:`~heartsteer.imaging.segment.segment_long_axis`).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for s in segmentation.slices:
-        sl = segmentation.stack.by_id(s.slice_id)
+    views = [(segmentation.stack.by_id(s.slice_id), s) for s in segmentation.slices] + list(long_axis)
+    for sl, s in views:
         status = "" if s.ok else f"skipped: {s.reason}"
         img = slice_montage(sl.images, s.contours, slice_id=s.slice_id, status=status, frames=frames,
                             reference=None if reference is None else reference.get(s.slice_id))

@@ -11,7 +11,7 @@ from heartsteer.cli.main import main
 from heartsteer.imaging import metrics
 from heartsteer.io import gpfile, nifti, png
 
-from ..imaging._synthetic import ring_stack
+from ..imaging._synthetic import ellipsoid_study, ring_stack
 
 
 def _run(capsys, *argv):
@@ -46,6 +46,42 @@ def test_png_patient_gives_every_output(tmp_path, capsys, tiny):
     assert summary["patient"] == "p01" and summary["method"] == "opencv"
     assert [s["status"] for s in summary["slices"]] == ["ok"] * 3
     assert not list(out.parent.glob(".*part"))  # no temporary folder left behind
+
+
+@pytest.mark.parametrize("long_axis", [True, False])
+def test_dicom_study_with_a_long_axis_view(tmp_path, capsys, long_axis):
+    """A DICOM study with a long-axis view: its LAX_ contours and geometry join the short axis's
+    (``segment.long_axis: false`` leaves the view out)."""
+    from heartsteer.io import dicom
+
+    stack, views, axes = ellipsoid_study(n_frames=4)
+    src = dicom.write(stack, tmp_path / "p02", patient_id="p02", long_axis=views)
+    config = tmp_path / "config.yaml"
+    config.write_text(f"segment:\n  long_axis: {str(long_axis).lower()}\n", encoding="utf-8")
+    out = tmp_path / "segment"
+    code, err = _run(capsys, "segment", "--input", str(src), "--format", "dicom", "--out", str(out),
+                     "--config", str(config), "--patient-id", "p02", "--quiet")
+    assert code == 0, err
+    gp = out / "guidepoints"
+    infos = {i.slice_id: i for i in gpfile.read_slice_info(gp / "SliceInfoFile.txt")}
+    records = gpfile.read_gpfiles(gp)
+    lax = {r.kind for r in records if r.slice_id == 5}
+    summary = json.loads((out / "segment.json").read_text())
+    if not long_axis:
+        assert sorted(infos) == [1, 2, 3, 4] and not lax
+        assert [s["slice_id"] for s in summary["slices"]] == [1, 2, 3, 4]
+        return
+    assert sorted(infos) == [1, 2, 3, 4, 5]
+    np.testing.assert_allclose(infos[5].position, views[0].position, atol=1e-3)
+    assert lax == {"LAX_LV_ENDOCARDIAL", "LAX_LV_EPICARDIAL"}
+    assert {r.frame for r in records if r.slice_id == 5} == set(range(4))
+    assert summary["slices"][-1] == {"slice_id": 5, "status": "ok", "reason": "", "frames_with_contours": 4,
+                                     "frame_notes": {}}
+    assert (out / "overlays" / "slice_005.png").is_file()
+    # the contours lie on the view's plane, round the true apex (c = 50 mm at end-diastole)
+    endo = np.vstack([r.points for r in records if r.slice_id == 5 and r.frame == 0 and r.kind == "LAX_LV_ENDOCARDIAL"])
+    assert np.abs(endo[:, 1]).max() < 1e-3
+    assert endo[:, 2].min() == pytest.approx(-50.0, abs=1.0)
 
 
 def test_labels_method_uses_the_given_label_maps(tmp_path, capsys, tiny):

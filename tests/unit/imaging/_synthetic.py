@@ -111,3 +111,83 @@ def circle(centre, radius, n: int = 256) -> np.ndarray:
     """Points (row, col) of a circle."""
     t = np.linspace(0, 2 * np.pi, n, endpoint=False)
     return np.stack([centre[0] + radius * np.sin(t), centre[1] + radius * np.cos(t)], axis=1)
+
+
+def _ellipsoid_lv(f: int, n_frames: int, *, a: float, c: float, wall: float) -> tuple[float, float, float, float]:
+    """Cavity and epicardial semi-axes (radial, along the axis) of the beating ellipsoid, mm."""
+    phase = 0.5 * (1 - np.cos(2 * np.pi * f / n_frames))
+    a_f, c_f = a * (1 - 0.3 * phase), c * (1 - 0.1 * phase)
+    w_f = wall * (1 + 0.4 * phase)
+    return a_f, c_f, a_f + w_f, c_f + w_f
+
+
+def ellipsoid_study(
+    *,
+    sax_z: tuple[float, ...] = (-4.0, -14.0, -24.0, -34.0),
+    lax_y: tuple[float, ...] = (0.0,),
+    n_frames: int = 8,
+    spacing: float = 1.5,
+    a: float = 20.0,
+    c: float = 50.0,
+    wall: float = 8.0,
+    noise: float = 0.03,
+    seed: int = 0,
+    supersample: int = 4,
+) -> tuple[SliceStack, list[Slice], callable]:
+    """A beating half-ellipsoid LV (axis along -z, base at z = 0) cut by short- and long-axis planes.
+
+    The cavity is ``(x² + y²)/a² + z²/c² < 1`` (z < 0), the epicardium the same with
+    the wall added to both semi-axes; above the base a blood-filled cylinder of the
+    cavity's radius (an atrium) sits in grey tissue, so a long-axis view's cavity is open
+    toward it. Short-axis slices lie at ``z = sax_z`` (base to apex), long-axis views in
+    the planes ``y = lax_y`` (rows run toward the apex). Pixel values are area fractions.
+
+    Returns
+    -------
+    stack, views, axes : SliceStack, list of Slice, callable
+        ``axes(f)`` gives ``(a_f, c_f, a_epi, c_epi)`` mm, the semi-axes at frame ``f``.
+    """
+    rng = np.random.default_rng(seed)
+    s = supersample
+    sub = (np.arange(s) + 0.5) / s - 0.5
+    times = np.arange(n_frames) * (0.8 / n_frames)
+
+    def render(position, x_dir, y_dir, shape):
+        rows, cols = shape
+        rr = (np.arange(rows)[:, None] + sub[None, :]).reshape(-1)
+        cc = (np.arange(cols)[:, None] + sub[None, :]).reshape(-1)
+        R, C = np.meshgrid(rr, cc, indexing="ij")
+        xyz = position + (C[..., None] * spacing) * x_dir + (R[..., None] * spacing) * y_dir
+        x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+        rho2 = x**2 + y**2
+        images = np.empty((n_frames, rows, cols), np.float32)
+        for f in range(n_frames):
+            a_f, c_f, a_e, c_e = _ellipsoid_lv(f, n_frames, a=a, c=c, wall=wall)
+            img = np.full(R.shape, TISSUE)
+            below = z < 0
+            img[below & (rho2 / a_e**2 + z**2 / c_e**2 < 1)] = MYO
+            img[below & (rho2 / a_f**2 + z**2 / c_f**2 < 1)] = BLOOD
+            atrium = (z >= 0) & (z < 30)
+            img[atrium & (rho2 < a_e**2)] = MYO
+            img[atrium & (rho2 < a_f**2)] = BLOOD
+            img = img.reshape(rows, s, cols, s).mean(axis=(1, 3))
+            images[f] = (img + rng.normal(0, noise, img.shape)) * 400.0
+        return images
+
+    n = 96
+    half = n / 2 * spacing
+    sax = []
+    for k, z in enumerate(sax_z):
+        pos = np.array([-half + 3.1, -half + 4.7, z])
+        x_dir, y_dir = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+        sax.append(Slice(k + 1, render(pos, x_dir, y_dir, (n, n)), pos, np.r_[x_dir, y_dir],
+                         np.array([spacing, spacing]), times, source=f"synthetic SAX {k + 1}"))
+    views = []
+    for j, y in enumerate(lax_y):
+        pos = np.array([-half + 2.3, y, 30.0])
+        x_dir, y_dir = np.array([1.0, 0, 0]), np.array([0, 0, -1.0])
+        views.append(Slice(len(sax_z) + j + 1, render(pos, x_dir, y_dir, (64, n)), pos, np.r_[x_dir, y_dir],
+                           np.array([spacing, spacing]), times, source=f"synthetic LAX {j + 1}",
+                           meta={"view": "LAX"}))
+    stack = SliceStack(sax, patient_id="synthetic", ed_frame=0)
+    return stack, views, lambda f: _ellipsoid_lv(f, n_frames, a=a, c=c, wall=wall)
