@@ -100,20 +100,27 @@ def long_axis(data_dir):
 
 
 def test_long_axis_lv_contours_lie_on_the_reference(long_axis):
-    """The 4-chamber (id 7), 3-chamber (8) and 2-chamber (9) views: our LV contours stop at the
-    most basal short-axis ring, so only ours → reference is a fair distance (the reference goes on
-    to the valves). Measured, mean over frames: endocardium 0.99 / 0.63 / 1.21 mm, epicardium
-    (where the view's RV septum does not replace it) 2.52 / 1.40 / 1.24 mm."""
+    """The 4-chamber (id 7), 3-chamber (8) and 2-chamber (9) views, both ways, mean over frames.
+    Measured: endocardium ours → reference 0.96 / 0.85 / 1.07 mm and reference → ours 1.17 / 1.65 /
+    1.08 (the walls followed up to the annulus; stopped at the most basal short-axis ring instead,
+    the reference's basal part was 3.1-3.7 mm from ours); epicardium (where the view's RV septum
+    does not replace it) ours → reference 1.89 / 1.39 / 1.22."""
     views, results, ref = long_axis
-    limits = {"lv_endocardium": ("LAX_LV_ENDOCARDIAL", 1.5), "lv_epicardium_free": ("LAX_LV_EPICARDIAL", 3.0)}
+    limits = {"lv_endocardium": ("LAX_LV_ENDOCARDIAL", 1.5, 2.0), "lv_epicardium_free": ("LAX_LV_EPICARDIAL", 2.5, None)}
     for sid in (7, 8, 9):
         assert results[sid].ok, (sid, results[sid].reason)
-        for kind, (gp, limit) in limits.items():
-            d = [metrics.point_to_polyline(views[sid].pixel_to_patient(c[kind]), np.vstack(ref[(sid, f, gp)]),
-                                           closed=False).mean()
-                 for f, c in enumerate(results[sid].contours) if kind in c and (sid, f, gp) in ref]
+        for kind, (gp, to_ref, from_ref) in limits.items():
+            d, back = [], []
+            for f, c in enumerate(results[sid].contours):
+                if kind not in c or (sid, f, gp) not in ref:
+                    continue
+                ours, theirs = views[sid].pixel_to_patient(c[kind]), np.vstack(ref[(sid, f, gp)])
+                d.append(metrics.point_to_polyline(ours, theirs, closed=False).mean())
+                back.append(metrics.point_to_polyline(theirs, ours, closed=False).mean())
             assert len(d) >= 20, (sid, kind, len(d))
-            assert np.mean(d) <= limit, (sid, kind, np.mean(d))
+            assert np.mean(d) <= to_ref, (sid, kind, np.mean(d))
+            if from_ref is not None:
+                assert np.mean(back) <= from_ref, (sid, kind, np.mean(back))
 
 
 def test_long_axis_views_without_an_lv_are_skipped(long_axis):

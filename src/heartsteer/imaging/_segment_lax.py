@@ -116,17 +116,58 @@ def _hull_mask(shape, points) -> NDArray[np.uint8]:
     return m
 
 
-def _seeded_region(bright, shape, origin, normal, outer, apical_pair, seeds, reach):
+def _seeded_region(bright, shape, origin, normal, outer, apical_pair, seeds, reach, also=None):
     """The bright pixels connected to ``seeds``, on the apical side of the cut through ``origin``
     and inside the corridor: the hull of the ``outer`` crossings and of the most apical pair moved
-    ``reach`` px apically. None when no seed lies in a bright region."""
+    ``reach`` px apically (or in the mask ``also``). None when no seed lies in a bright region."""
     corridor = _hull_mask(shape, np.vstack([outer, apical_pair + reach * normal])).astype(bool)
-    region = bright & _half_plane(shape, origin, normal) & corridor
+    allowed = _half_plane(shape, origin, normal) & corridor
+    region = bright & (allowed | also.astype(bool) if also is not None else allowed)
     region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     _, lab = cv2.connectedComponents(region, connectivity=4)
     rc = np.clip(np.round(seeds).astype(int), 0, np.array(shape) - 1)
     keep = {int(v) for v in lab[rc[:, 0], rc[:, 1]] if v > 0}
     return np.isin(lab, sorted(keep)) if keep else None
+
+
+def _basal_strip(shape, endo_pairs, normal, reach) -> NDArray[np.uint8]:
+    """The band ``reach`` px above the most basal ring between the LV walls' lines (each wall's
+    direction from the next ring's crossing to the basal one): where the cavity goes on to the
+    valves, without the wider atrium beyond them."""
+    (a0, b0), (a1, b1) = endo_pairs[0], endo_pairs[1]
+    if np.linalg.norm(a1 - a0) + np.linalg.norm(b1 - b0) > np.linalg.norm(b1 - a0) + np.linalg.norm(a1 - b0):
+        a1, b1 = b1, a1
+    ends = []
+    for p, q in ((a0, a1), (b0, b1)):
+        d = p - q
+        rise = -float(d @ normal)
+        d = d / rise if rise > 1e-6 else -normal  # per px of height above the ring
+        ends.append(p + reach * d)
+    return _hull_mask(shape, np.vstack([a0, b0, ends[1], ends[0]]))
+
+
+def _to_annulus(prof, offsets, t_endo, below, dark_level, band) -> NDArray[np.bool_]:
+    """Which curve points to keep: every one below the basal ring, and from there up each wall
+    while the band of ``band`` px a pixel outside the endocardium stays darker than ``dark_level``
+    (two brighter points in a row end the wall: the mitral or aortic annulus, beyond which the
+    atrial or aortic wall is too thin to fill the band)."""
+    in_band = (offsets[None] > t_endo[:, None] + 1.0) & (offsets[None] <= t_endo[:, None] + 1.0 + band)
+    n = in_band.sum(axis=1)
+    dark = (n > 0) & ((prof * in_band).sum(axis=1) < dark_level * n)
+    keep = below.copy()
+    idx = np.nonzero(below)[0]
+    if idx.size == 0:
+        return keep
+    for start, step in ((idx[0] - 1, -1), (idx[-1] + 1, 1)):
+        bright_run, i = 0, start
+        while 0 <= i < len(keep):
+            bright_run = 0 if dark[i] else bright_run + 1
+            if bright_run >= 2:
+                keep[i - step] = False  # the first bright point of the pair was kept: drop it
+                break
+            keep[i] = True
+            i += step
+    return keep
 
 
 def _sample(image, pts) -> NDArray[np.float64]:
@@ -197,14 +238,16 @@ def segment_lax_frame(
         return {}, "no blood-to-myocardium contrast at the short-axis crossings"
     thr = myo + opts.blood_level * (blood - myo)
     epi_pts = np.vstack([b for _, b in lv])
+    reach_b = opts.lax_base_reach_mm / px_mm
+    above = _basal_strip(sm.shape, endo_pairs, normal, reach_b) if reach_b > 0 else None
     pool = _seeded_region(sm > thr, sm.shape, p0, normal, epi_pts, lv[-1][1], mids,
-                          opts.lax_apex_reach_mm / px_mm)
+                          opts.lax_apex_reach_mm / px_mm, also=above)
     if pool is None:
         return {}, "no LV blood at the short-axis rings' centres"
     ys, xs = np.nonzero(pool)
     cavity = np.vstack([np.stack([ys, xs], axis=1).astype(float), *endo_pairs])
     hull = cv2.convexHull(cavity[:, ::-1].astype(np.float32)).reshape(-1, 2)[:, ::-1].astype(float)
-    hull_curve = _open_boundary(hull, p0, normal, cut_px=1.0)
+    hull_curve = _open_boundary(hull, p0 - (reach_b if above is not None else 0.0) * normal, normal, cut_px=1.0)
     if hull_curve is None:
         return {}, "the LV cavity does not reach beyond the basal short-axis ring"
     # along the hull's outward normals: the wall's outer edge, then its compact inner edge
@@ -229,6 +272,10 @@ def segment_lax_frame(
     t_epi = refine_rising_edge(prof, offsets, t_epi, level=opts.epi_level, min_rise=0.25 * (blood - myo),
                                window=opts.epi_refine_px)
     t_epi = ndimage.gaussian_filter1d(np.maximum(t_epi, t_endo + mn), opts.angular_smoothing, mode="nearest")
+    if above is not None:
+        # above the basal ring the walls go on to the valves' annulus, where the dark myocardium ends
+        keep = _to_annulus(prof, offsets, t_endo, (hull_curve - p0) @ normal >= 0, myo + 0.25 * (blood - myo), mn)
+        hull_curve, nrm, t_endo, t_epi = hull_curve[keep], nrm[keep], t_endo[keep], t_epi[keep]
     endo = hull_curve + t_endo[:, None] * nrm
     epi = hull_curve + t_epi[:, None] * nrm
     off = _disagreement(endo, endo_pairs) * px_mm
@@ -243,7 +290,7 @@ def segment_lax_frame(
     note = ""
     rv = [p for p in crossings.rv_endo if p is not None]
     if len(rv) >= 2:
-        parts, note = _rv(sm, rv, epi, endo, p0, normal, myo, px_mm, opts)
+        parts, note = _rv(sm, rv, epi, endo, myo, px_mm, opts)
         out.update(parts)
         if "rv_septum" in parts:
             near = point_to_polyline(epi, parts["rv_septum"], closed=False) < opts.septum_contact_mm / px_mm
@@ -264,7 +311,7 @@ def _longest_run(flags: NDArray[np.bool_]) -> slice | None:
     return best if run >= 4 else None
 
 
-def _rv(sm, pairs, epi, endo, p_base_lv, normal_lv, myo, px_mm, opts):
+def _rv(sm, pairs, epi, endo, myo, px_mm, opts):
     """RV septum and free wall of one long-axis frame from its RV crossings (pixel curves)."""
     mids = np.array([p.mean(axis=0) for p in pairs])
     # the RV's apical part is trabeculated and greyer: its blood level is that of its clear part

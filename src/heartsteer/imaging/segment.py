@@ -201,6 +201,10 @@ class SegmentOptions:
     lax_apex_reach_mm : float
         How far beyond the most apical short-axis ring a long-axis view's LV (or RV)
         may reach.
+    lax_base_reach_mm : float
+        How far above the most basal short-axis ring a long-axis view's LV walls are
+        followed toward the valves' annulus, where the dark myocardium ends (0: the
+        contours stop at the ring).
     lax_agreement_mm : float
         Largest distance of a short-axis crossing from the long-axis contour found;
         farther, the frame's contour is dropped (a leak or a wrong edge). The views and
@@ -253,6 +257,7 @@ class SegmentOptions:
     min_slices: int = 3
     long_axis: bool = True
     lax_apex_reach_mm: float = 40.0
+    lax_base_reach_mm: float = 25.0
     lax_agreement_mm: float = 8.0
     lax_rv_agreement_mm: float = 6.0
 
@@ -273,6 +278,8 @@ class SegmentOptions:
                      "min_ring_fraction", "min_blood_contrast"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"segment option {name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.lax_base_reach_mm < 0:
+            raise InputError(f"segment option lax_base_reach_mm must be >= 0, got {self.lax_base_reach_mm!r}")
         if self.min_wall_mm <= 0 or self.min_wall_mm >= self.max_wall_mm:
             raise InputError(
                 f"segment options need 0 < min_wall_mm < max_wall_mm, got {self.min_wall_mm}, {self.max_wall_mm}"

@@ -130,6 +130,7 @@ def ellipsoid_study(
     a: float = 20.0,
     c: float = 50.0,
     wall: float = 8.0,
+    atrial_wall: float = 1.5,
     noise: float = 0.03,
     seed: int = 0,
     supersample: int = 4,
@@ -137,9 +138,9 @@ def ellipsoid_study(
     """A beating half-ellipsoid LV (axis along -z, base at z = 0) cut by short- and long-axis planes.
 
     The cavity is ``(x² + y²)/a² + z²/c² < 1`` (z < 0), the epicardium the same with
-    the wall added to both semi-axes; above the base a blood-filled cylinder of the
-    cavity's radius (an atrium) sits in grey tissue, so a long-axis view's cavity is open
-    toward it. Short-axis slices lie at ``z = sax_z`` (base to apex), long-axis views in
+    the wall added to both semi-axes; above the base (the valves' annulus, z = 0) a
+    blood-filled cylinder of the cavity's radius with an ``atrial_wall`` mm wall (an atrium)
+    sits in grey tissue, so a long-axis view's cavity is open toward it. Short-axis slices lie at ``z = sax_z`` (base to apex), long-axis views in
     the planes ``y = lax_y`` (rows run toward the apex). Pixel values are area fractions.
 
     Returns
@@ -167,8 +168,8 @@ def ellipsoid_study(
             below = z < 0
             img[below & (rho2 / a_e**2 + z**2 / c_e**2 < 1)] = MYO
             img[below & (rho2 / a_f**2 + z**2 / c_f**2 < 1)] = BLOOD
-            atrium = (z >= 0) & (z < 30)
-            img[atrium & (rho2 < a_e**2)] = MYO
+            atrium = (z >= 0) & (z < 30)  # its wall is thin: the myocardium ends at the annulus, z = 0
+            img[atrium & (rho2 < (a_f + atrial_wall) ** 2)] = MYO
             img[atrium & (rho2 < a_f**2)] = BLOOD
             img = img.reshape(rows, s, cols, s).mean(axis=(1, 3))
             images[f] = (img + rng.normal(0, noise, img.shape)) * 400.0

@@ -1,9 +1,9 @@
 """Long-axis views segmented with the short-axis result as their guide, on a phantom with exact truth.
 
 The phantom (:func:`tests.unit.imaging._synthetic.ellipsoid_study`) is a beating half-ellipsoid LV
-whose short-axis slices stop 16 mm short of the cavity's apex: a long-axis view through its axis must
-find the apex from the image, and stop at the most basal short-axis ring although blood (an atrium)
-continues above it.
+whose short-axis slices stop 16 mm short of the cavity's apex and 4 mm short of its base (the valves'
+annulus): a long-axis view through its axis must find the apex from the image, and follow the walls
+up to the annulus, though blood (an atrium with a thin wall) continues above it.
 """
 
 from __future__ import annotations
@@ -67,18 +67,31 @@ def test_lv_contours_follow_the_true_ellipse_and_reach_the_apex(phantom, frame):
                                            ("lv_epicardium", (a_e, c_e), 0.3, 3.0)):
         ours = c[kind]
         true = _ellipse_in_view(view, a, cc)
-        d = point_to_polyline(ours, true, closed=False) * px
+        ventricle = view.pixel_to_patient(ours)[:, 2] <= 0  # the truth: the ellipse below the annulus
+        d = point_to_polyline(ours[ventricle], true, closed=False) * px
         assert d.mean() <= mean_mm and d.max() <= max_mm, (kind, frame, d.mean(), d.max())
         # the apex, 16 mm (or more) beyond the last short-axis ring, comes from the image
         apex_z = -(view.pixel_to_patient(ours[np.argmax(ours[:, 0])])[2])
         assert apex_z == pytest.approx(cc, abs=max_mm), (kind, frame)
-        # the curve stops at the most basal short-axis ring (z = -4), though blood goes on above it:
-        # the endocardium within a pixel and a half (the points on the cut itself are left out), the
-        # epicardium a little lower (it lies along the endocardium's normals, which lean apically there)
+        # above the most basal short-axis ring (z = -4) the walls go on to the annulus (z = 0), where
+        # the myocardium ends and the atrium's thin wall begins: the curve ends there, not in the atrium
         ends_z = view.pixel_to_patient(ours[[0, -1]])[:, 2]
-        below = (1.5 if kind == "lv_endocardium" else 2.5) * px + 0.5
-        assert np.all((ends_z <= -4.0 + 0.5) & (ends_z >= -4.0 - below)), (kind, frame, ends_z)
+        assert np.all(np.abs(ends_z) <= 2.0), (kind, frame, ends_z)
     assert "lv_epicardium_free" in c and "rv_freewall" not in c  # no RV in this phantom
+
+
+def test_without_the_basal_reach_the_curves_stop_at_the_basal_ring():
+    stack, views, axes = ellipsoid_study(n_frames=4)
+    opts = SegmentOptions(lax_base_reach_mm=0)
+    (res,) = segment_long_axis(views, segment_stack(stack, options=opts), options=opts)
+    px = views[0].pixel_spacing[0]
+    for c in res.contours:
+        for kind in ("lv_endocardium", "lv_epicardium"):
+            ends_z = views[0].pixel_to_patient(c[kind][[0, -1]])[:, 2]
+            # within a pixel and a half of the ring (the points on the cut itself are left out;
+            # the epicardium lies along the endocardium's normals, which lean apically there)
+            below = (1.5 if kind == "lv_endocardium" else 2.5) * px + 0.5
+            assert np.all((ends_z <= -4.0 + 0.5) & (ends_z >= -4.0 - below)), (kind, ends_z)
 
 
 def test_gp_records_are_long_axis_types_in_the_views_plane(phantom):
@@ -119,3 +132,5 @@ def test_long_axis_options_are_checked():
         SegmentOptions(lax_agreement_mm=0)
     with pytest.raises(InputError, match="long_axis"):
         SegmentOptions(long_axis="yes")
+    with pytest.raises(InputError, match="lax_base_reach_mm"):
+        SegmentOptions(lax_base_reach_mm=-1)
