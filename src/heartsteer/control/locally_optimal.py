@@ -57,6 +57,17 @@ For a path (control node c, target q_d due at step T + N):
 8. **Exactness**: the force stored is the force applied; in exact mode the step is
    the engine's step plus the exact linear response to the force (to the engine's
    solver tolerance), in predict mode it is the engine's step with the force.
+9. **Feedforward** (``feedforward.enabled``, dragged targets): steps 2-5 follow the
+   pilot's timing, so a drag that grows with the pilot's motion is pushed late, while a
+   body's inertia is moved most cheaply early (the minimum-effort force on a mass
+   decreases linearly to zero at the due step). The steered run's force of each path is
+   replaced by that profile with the same moment about the due step (the same
+   displacement of a free mass); the window is run with this push alone, and steered
+   again off the pushed motion (the pushed run is the pilot of steps 2-4, the push part
+   of the free motion q̂), the push plus the steering force applied. Skipped if the push
+   alone leaves a node farther from its target than the pilot; kept if it misses no
+   target the first run reached and costs less effort. On the Fig. 3 single drag:
+   2.2× the adjoint's effort without it, 1.36× with it.
 
 Everything is vectorized over the paths of a group (numpy arrays over paths ×
 candidates; one sparse product spreads all forces; one sparse LU solve gives all
@@ -390,6 +401,9 @@ class _Attempt:
     error: _F | None = None
     reached: NDArray[np.bool_] | None = None
     fallback: str = ""  # which of _gentler_attempt's runs this is ("" for the window as planned)
+    #: (S, P, 3) each path's force at every local step (zero where it is not steering), µN
+    path_forces: _F | None = None
+    refined: bool = False  # the feedforward second pass (:func:`_refine`)
 
     def score(self):
         return (int(np.sum(~self.reached)), float(np.sum(self.error)))
@@ -544,7 +558,11 @@ class _VolumeGuard:
 
 def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
                     state0: State, records: _Recorder, theta_max: _F, delta: _F, factor: _F | None,
-                    h: float, end_margin: float = 0.0, guard_every_step: bool = False) -> _Attempt:
+                    h: float, end_margin: float = 0.0, guard_every_step: bool = False,
+                    feedforward: _F | None = None) -> _Attempt:
+    """One run of the window steered by :class:`LocallyOptimal`. ``feedforward`` (S, P, 3):
+    a force added to each path's at every local step (:func:`_refine`); the controller then
+    steers off the free motion with it (``group.pilot`` should be that motion)."""
     ctl = LocallyOptimal(model, group, options, theta_max, delta, factor)
     response = group.response
     if not options.reuse_response:
@@ -559,6 +577,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     due_now = np.flatnonzero(group.end == 0)
     end_q[due_now] = state.q[group.node[due_now]]
     iterations = []
+    path_forces = np.zeros((group.n_steps, P, 3))
     exact = options.step_mode == "exact"
     dv_control = np.zeros((P, 3))     # velocity the last step's control gave each path's node
     dv_control2 = np.zeros((P, 3))   # and the step before's
@@ -606,7 +625,12 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                 qh = pred.q[nodes]
             else:
                 qh = _free_step(state, active, nodes, dv_control, a, stepper)
-            d = ctl.choose(k, active, state.q, qh, response.diag_inverse[rows])
+            if feedforward is None:
+                d = ctl.choose(k, active, state.q, qh, response.diag_inverse[rows])
+            else:
+                # the free motion with the feedforward force, by the response model
+                pushed = response.apply(active, feedforward[k][rows])
+                d = ctl.choose(k, active, state.q, qh + pushed, response.diag_inverse[rows]) + pushed
             f_all = np.zeros((P, 3))
             f_all[rows] = ctl.clamp(rows, response.solve(active, d), blocks)
             forces = _spread(group.spread, f_all)
@@ -654,6 +678,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
                 response.a = None
                 last_probe = k + 1
             effort.add(forces, h)
+            path_forces[k] = f_all
         iterations.append(stepper.integ.last_iterations)
         fresh = True
         state = new_state
@@ -666,7 +691,8 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
         # This window must not hand the next one a wall that is still collapsing: at its
         # end every tetrahedron keeps a margin over the guard.
         guard.check(state, margin=end_margin)
-    return _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
+    return _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations,
+                    path_forces=path_forces)
 
 
 #: In predict mode a step's miss includes the error of the free-step estimate, so a
@@ -810,6 +836,7 @@ def run_control(
     info["group_s"] = []
     info["redone_with_margin"] = []
     info["fallbacks"] = {}  # first step of each kept window that fell back -> FALLBACK_LABELS entry
+    info["refined"] = []    # first step of each window whose feedforward second pass was kept
     snapshots: dict[int, tuple] = {}
     with_margin: set[int] = set()
     lenient: set[int] = set()  # windows whose pull onto the pilot may pass the guard (last resort)
@@ -864,6 +891,7 @@ def run_control(
                 del info["group_s"][n_s:]
                 for start in [s for s in info["fallbacks"] if s >= groups[gi].start]:
                     del info["fallbacks"][start]
+                info["refined"] = [s for s in info["refined"] if s < groups[gi].start]
                 continue
         records.extend(best.records)
         state = best.state
@@ -876,6 +904,8 @@ def run_control(
         info["group_s"].append(_time.perf_counter() - g0)
         if best.fallback:
             info["fallbacks"][int(window.start)] = best.fallback
+        if getattr(best, "refined", False):
+            info["refined"].append(int(window.start))
         k = window.end
         if progress is not None:
             progress(k, n_steps)
@@ -1007,6 +1037,85 @@ def _run_pilot_pull(stepper: ResponseStepper, model: Model, group: _Group, optio
     return _Attempt(records=records, state=state, end_q=end_q, effort=effort, iterations=iterations)
 
 
+def feedforward_forces(group: _Group, forces: _F) -> _F:
+    """The minimum-effort push with the same moment as ``forces`` (S, P, 3), path by path.
+
+    For a dragged (ball) path steering over local steps ``start <= k < end`` the force
+    ``f_k`` is replaced by ``w_k m / Σ w_k²``, with ``w_k = end - k - ½`` and the moment
+    ``m = Σ w_k f_k``: of all forces giving a free mass the same displacement at the due
+    step (that displacement is ``a``-independent, ``h² m / mass``), the one of least
+    ``Σ |f_k|²``, decreasing linearly to zero at the due step. Slice targets and paths that
+    do not steer get none."""
+    out = np.zeros_like(forces)
+    k = np.arange(group.n_steps)[:, None]
+    w = np.where((k >= group.start[None]) & (k < group.end[None]), group.end[None] - k - 0.5, 0.0)
+    w[:, group.plane | (group.weight <= 0)] = 0.0
+    moment = np.einsum("kp,kpi->pi", w, forces)
+    norm = np.einsum("kp,kp->p", w, w)
+    scale = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0)
+    np.multiply((w * scale[None])[:, :, None], moment[None], out=out)
+    return out
+
+
+def _feedforward_motion(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
+                        state0: State, forces: _F, h: float) -> _F:
+    """The control nodes' positions (S + 1, P, 3) over the window run with ``forces``
+    (S, P, 3, spread by the group's W) alone, the engine's steps (volume guard at each)."""
+    state = state0.copy()
+    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
+    out = np.empty((group.n_steps + 1, group.n_paths, 3))
+    out[0] = state.q[group.node]
+    for k in range(group.n_steps):
+        f = forces[k]
+        state = stepper.step(state, h, _spread(group.spread, f) if f.any() else None, in_place=True)
+        stepper.check(state)
+        guard.check(state)
+        out[k + 1] = state.q[group.node]
+    return out
+
+
+def _refine(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions, state: State,
+            records: _Recorder, best: _Attempt, theta_max: _F, delta: _F, factor: _F | None, h: float,
+            end_margin: float) -> _Attempt:
+    """The feedforward second pass (``control.feedforward``) of a steered window.
+
+    The locally optimal controller follows the pilot's timing, so it pushes when the node
+    is due to move, late in the window for a drag that grows with the pilot's motion; a
+    body's inertia is moved most cheaply early, with a force decreasing to zero at the due
+    step (the minimum-effort control of a mass). The first pass says how much push each
+    path needs (its moment, :func:`feedforward_forces`); the window is run with that
+    push alone, which re-times the pilot, and steered again off the pushed motion, the
+    locally optimal force added to the push. Kept if it misses no target the first pass
+    reached and costs less effort (Σ|u|²h)."""
+    if best.fallback or best.path_forces is None or not np.any(~group.plane & (group.weight > 0)):
+        return best
+    push = feedforward_forces(group, best.path_forces)
+    if not push.any():
+        return best
+    from dataclasses import replace
+
+    try:
+        motion = _feedforward_motion(stepper, model, group, options, state, push, h)
+        # The push models each node as a free mass; where the structure holds it (springs,
+        # anchors) or the nodes pull at each other, a node may end farther from its target
+        # than with no push at all, and steering off that motion costs more: not tried.
+        pushed = ~group.plane & (group.weight > 0)
+        ends = np.arange(group.n_paths)
+        miss = np.linalg.norm(_mv(group.proj, motion[group.end, ends] - group.target), axis=1)
+        dist = np.linalg.norm(_mv(group.proj, group.pilot[group.end, ends] - group.target), axis=1)
+        if np.any(miss[pushed] >= dist[pushed]):
+            return best
+        second = _run_lo_attempt(stepper, model, replace(group, pilot=motion), options, state, records.child(),
+                                 theta_max, delta, factor, h, end_margin, feedforward=push)
+    except DivergenceError:
+        return best
+    finish_attempt(second, group)
+    if np.any(second.reached < best.reached) or second.effort.sum_u2_h >= best.effort.sum_u2_h:
+        return best
+    second.refined = True
+    return second
+
+
 def _unrecoverable(failure: DivergenceError, window, h: float, t0: float, went_back: int) -> DivergenceError:
     """The error that ends a controlled run: which window, what stopped even its pull onto the pilot,
     how far back the run went, and what its controlled attempts ran into first."""
@@ -1032,6 +1141,7 @@ def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state:
     delta = np.full(group.n_paths, options.delta)
     factor = None if options.seek_max_factor is None else np.full(group.n_paths, options.seek_max_factor)
     best = None
+    best_settings = None
     n = 0
     for attempt in range(options.max_retries + 1):
         try:
@@ -1047,7 +1157,7 @@ def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state:
         n += 1
         finish_attempt(result, group)
         if best is None or result.score() < best.score():
-            best = result
+            best, best_settings = result, (theta_max, delta, factor)
         miss = ~result.reached & (group.weight > 0)
         if not miss.any():
             break
@@ -1055,4 +1165,6 @@ def _run_lo_group(stepper, model, group: _Group, options: ControlOptions, state:
         delta = np.where(miss, delta * options.retry_length_factor, delta)
         if factor is not None:
             factor = np.where(miss, factor * options.retry_factor_increase, factor)
+    if options.feedforward:
+        best = _refine(stepper, model, group, options, state, records, best, *best_settings, h, end_margin)
     return best, n

@@ -159,6 +159,21 @@ _IMAGE = {
                              "step densely costs more than stepping it (187 MB per patient)."},
 }
 
+_FEEDFORWARD = {
+    "enabled": {"type": "boolean", "default": True,
+                "description": "Dragged (ball) targets: after the window is steered, run it a second "
+                               "time pushed early. Each path's force is replaced by the one of least "
+                               "effort Σ|f|² with the same moment Σ (N - k - ½) f_k about its due step "
+                               "(the same displacement of a free mass there): a force decreasing "
+                               "linearly to zero at the due step, the minimum-effort push of a "
+                               "mass, which moves the body while its momentum can still carry it. "
+                               "The window is run with these forces alone (the re-timed pilot) and "
+                               "steered again off that motion, the locally optimal force added to "
+                               "the early push; the second run is kept if it reaches every target "
+                               "the first reached with less effort. Two more runs of the window. "
+                               "Slice (image) targets are not refined."},
+}
+
 _ADJOINT = {
     "objective": {"enum": ["terminal", "running"], "default": "terminal",
                   "description": "terminal: sum over paths of target_weight |e_N|²/r_D² plus "
@@ -268,6 +283,7 @@ _PROPERTIES = {
                     "registration: hundreds of control nodes on a beating heart, each a few mm from its "
                     "target at every frame, where a gentle, cheap step is what keeps the wall intact.",
                     _IMAGE),
+    "feedforward": _group("The minimum-effort second pass of dragged targets.", _FEEDFORWARD),
     "adjoint": _group("The adjoint (L-BFGS-B) baseline, method: adjoint.", _ADJOINT),
     "naive": _group("The naive spring baseline, method: naive.", _NAIVE),
     "store": {"enum": ["every_step", "samples"], "default": "every_step",
@@ -342,6 +358,7 @@ class ControlOptions:
     spread_radius_edges: float = 3.0
     spread_falloff: str = "cosine"
     spread_neighbour_fraction: float = 0.5
+    feedforward: bool = True
     adjoint_objective: str = "terminal"
     adjoint_target_weight: float = 1.0
     adjoint_effort_weight: float = 0.1
@@ -400,6 +417,7 @@ _PATHS = {
     "spread": ("spread", "enabled"), "spread_radius": ("spread", "radius"),
     "spread_radius_edges": ("spread", "radius_edges"), "spread_falloff": ("spread", "falloff"),
     "spread_neighbour_fraction": ("spread", "neighbour_fraction"),
+    "feedforward": ("feedforward", "enabled"),
     "adjoint_objective": ("adjoint", "objective"),
     "adjoint_target_weight": ("adjoint", "target_weight"),
     "adjoint_effort_weight": ("adjoint", "effort_weight"),

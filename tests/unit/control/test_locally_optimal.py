@@ -63,17 +63,14 @@ def test_fig3_rms_jerk_ratio_to_the_pilot_is_at_most_two(fig3, fig3_run):
     assert m["jerk_ratio"] <= 2.0, m
 
 
-def test_replay_reproduces_the_controlled_run(fig3, fig3_run):
-    """Pilot dynamics + the stored forces as external forces give the controlled positions back."""
-    _, run = fig3_run
-    m, h = fig3.model, run.dt
-    n_steps = fig3.pilot.n_steps
-    forces = run.step_forces(n_steps)
-    # Step by step from the controlled states, the engine given the stored force lands on the
-    # controlled state to solver tolerance (rtol 1e-6 of the step's right-hand side).
-    integ = make_integrator("bdf2", m, fig3.solver)
+def _assert_steps_replay(fig, run, steps) -> None:
+    """Step by step from the controlled states, the engine given the stored force lands on the
+    controlled state to solver tolerance (rtol 1e-6 of the step's right-hand side)."""
+    m, h = fig.model, run.dt
+    forces = run.step_forces(fig.pilot.n_steps)
+    integ = make_integrator("bdf2", m, fig.solver)
     worst, scale = 0.0, 0.0
-    for k in range(95, 335, 3):
+    for k in steps:
         st = State(run.time[k], run.positions[k].copy(), run.velocities[k].copy(),
                    run.positions[k - 1].copy(), run.velocities[k - 1].copy(), k,
                    v_prev2=run.velocities[k - 2].copy())
@@ -82,6 +79,14 @@ def test_replay_reproduces_the_controlled_run(fig3, fig3_run):
         worst = max(worst, float(np.abs(out.q - run.positions[k + 1]).max()))
         scale = max(scale, float(np.abs(run.positions[k + 1] - run.positions[k]).max()))
     assert worst <= 1e-4 * scale          # step displacements are ~3 mm: errors < 0.3 µm
+
+
+def test_replay_reproduces_the_controlled_run(fig3, fig3_run):
+    """Pilot dynamics + the stored forces as external forces give the controlled positions back."""
+    _, run = fig3_run
+    m, h = fig3.model, run.dt
+    n_steps = fig3.pilot.n_steps
+    _assert_steps_replay(fig3, run, range(95, 335, 3))
     # With a tight solver, replaying the whole run from its start matches it to 1e-6 mm:
     # the difference is the solver's, and vanishes with its tolerance.
     tight = SolverOptions(rtol=1e-12, max_iterations=5000)
@@ -187,9 +192,11 @@ def test_sampled_storage_keeps_the_run_the_forces_and_the_pattern(fig3):
 def test_length_ratio_eases_in_so_a_drag_starts_without_a_jolt(fig3):
     """With L stepping at once from 1 to its formula (ramp 0) the first steps of the Fig. 3
     single drag (along the pilot's fall) carry an impulse; easing L in over 5 % of the window
-    (the default) cuts it several-fold and lowers the drag's effort, and both end inside D."""
+    (the default) cuts it several-fold and lowers the drag's effort, and both end inside D.
+    (The steered pass alone: the feedforward second pass starts at its largest push by design.)"""
     ts = fig3.targets(edits=fig3.edits[:1])
-    runs = {ramp: run_control(fig3.model, fig3.pilot, ts, fig3.options(length_ratio={"ramp": ramp}),
+    runs = {ramp: run_control(fig3.model, fig3.pilot, ts,
+                              fig3.options(length_ratio={"ramp": ramp}, feedforward={"enabled": False}),
                               solver=fig3.solver) for ramp in (0.0, 0.05)}
     at_once, eased = runs[0.0], runs[0.05]
     assert fig3.options().length_ramp == 0.05
@@ -203,3 +210,50 @@ def test_length_ratio_eases_in_so_a_drag_starts_without_a_jolt(fig3):
     assert first_force(eased) <= 0.2 * first_force(at_once), (first_force(eased), first_force(at_once))
     assert eased.effort["sum_u2_h"] <= 0.85 * at_once.effort["sum_u2_h"], (eased.effort, at_once.effort)
     assert eased.effort["max_u"] < 0.5 * at_once.effort["max_u"]
+
+
+@pytest.fixture(scope="module")
+def fig3_single(fig3):
+    """The Fig. 3 single drag (the bench's case) with and without the feedforward second pass."""
+    ts = fig3.targets(edits=fig3.edits[:1])
+    return ts, {ff: run_control(fig3.model, fig3.pilot, ts, fig3.options(feedforward={"enabled": ff}),
+                                solver=fig3.solver) for ff in (False, True)}
+
+
+def test_feedforward_pushes_early_and_cuts_the_single_drags_effort(fig3, fig3_single):
+    """The steered pass follows the pilot's timing and pushes late (the lift grows with the
+    fall); the second pass pushes the sheet early, with a force decreasing over the window,
+    and steers off that motion: a third less effort, still inside D, and the stored forces
+    still replay step by step."""
+    ts, runs = fig3_single
+    steered, pushed = runs[False], runs[True]
+    assert steered.reached.all() and pushed.reached.all()
+    assert steered.info["refined"] == [] and pushed.info["refined"] == [int(ts.start[0])]
+    assert pushed.effort["sum_u2_h"] <= 0.7 * steered.effort["sum_u2_h"], (pushed.effort, steered.effort)
+    assert pushed.effort["max_u"] < steered.effort["max_u"]
+    a, b = int(ts.start[0]), int(ts.end[0])
+    n = fig3.pilot.n_steps
+
+    def halves(run):
+        u2 = (run.step_forces(n)[a:b] ** 2).sum(axis=(1, 2))
+        return u2[: (b - a) // 2].sum(), u2[(b - a) // 2:].sum()
+
+    first, second = halves(pushed)
+    assert first > 2.0 * second, (first, second)      # pushed early
+    first, second = halves(steered)
+    assert first < second, (first, second)           # the steered pass alone pushes late
+    _assert_steps_replay(fig3, pushed, range(a - 2, b + 3, 3))
+
+
+@pytest.mark.slow
+def test_fig3_single_drag_effort_is_within_twice_the_adjoints(fig3, fig3_single):
+    """Issue 4's goal, as bench/control.py measures it: the gradient-free controller's effort
+    Σ|u|²h on the Fig. 3 single drag at most twice the adjoint baseline's (L-BFGS-B over every
+    force of the window, same engine, same spread), both ending inside D."""
+    ts, runs = fig3_single
+    lo = runs[True]
+    adjoint = run_control(fig3.model, fig3.pilot, ts, fig3.options(method="adjoint"), solver=fig3.solver)
+    assert lo.reached.all() and adjoint.reached.all(), (lo.error_mm, adjoint.error_mm)
+    ratio = lo.effort["sum_u2_h"] / adjoint.effort["sum_u2_h"]
+    print(f"Fig. 3 single drag effort: locally optimal / adjoint = {ratio:.2f}")
+    assert ratio <= 2.0
