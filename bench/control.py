@@ -7,7 +7,9 @@ Prints a few lines of context and, last, one JSON object. Two cases (issue 4 §6
   (L-BFGS-B on the same window, gradient by the discrete adjoint of the same engine
   step) and by the naive spring. ``locally_optimal_s`` and ``adjoint_s`` are the
   seconds each spends on the window (set-up included, the uncontrolled steps before
-  and after excluded); ``ratio`` is their quotient. ``adjoint_iteration_forward_runs``
+  and after excluded; the locally optimal one's with its feedforward second pass, three
+  runs of the window, ``lo_feedforward`` saying whether that pass was kept); ``ratio`` is
+  their quotient. ``adjoint_iteration_forward_runs``
   is the cost of one L-BFGS-B iteration in forward runs of the window (the engine's
   steps with the optimized forces).
 * **Heart, 300 control nodes**: slice-like in-plane targets on 300 surface nodes at six
@@ -88,6 +90,7 @@ def fig3_single_drag() -> dict:
         "effort_ratio": lo.effort["sum_u2_h"] / adj.effort["sum_u2_h"],
         "lo_max_u": lo.effort["max_u"], "adjoint_max_u": adj.effort["max_u"], "naive_max_u": naive.effort["max_u"],
         "both_inside_D": bool(lo.reached[0] and adj.reached[0]),
+        "lo_feedforward": bool(lo.info["refined"]),
         "adjoint_iterations": extra["iterations"],
         "adjoint_evaluations": extra["evaluations"],
         "adjoint_variables": extra["variables"],
