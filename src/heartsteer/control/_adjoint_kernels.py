@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from heartsteer.dynamics._kernels import min_volume_ratio
 
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
@@ -151,12 +150,3 @@ def hermite_rows(positions, velocities, i, h00, h10, h01, h11, exact, nodes, out
                 else:
                     out[t, k, d] = (h00[t] * positions[a, c, d] + h10[t] * velocities[a, c, d]
                                     + h01[t] * positions[a + 1, c, d] + h11[t] * velocities[a + 1, c, d])
-
-
-@njit(**_OPTS)
-def hermite_min_volume_ratio(q, p0, v0, p1, v1, h00, h10, h01, h11, tets, ref):
-    """:func:`heartsteer.dynamics._kernels.min_volume_ratio` of ``q`` against the
-    reference :func:`hermite` interpolates (written to ``ref``, (n, 3) scratch): the
-    volume guard's test against the pilot between two samples in one call."""
-    hermite(p0, v0, p1, v1, h00, h10, h01, h11, ref)
-    return min_volume_ratio(q, ref, tets)

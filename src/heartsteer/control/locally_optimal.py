@@ -520,40 +520,59 @@ class LocallyOptimal:
 
 
 class _VolumeGuard:
-    """Stops a controlled window whose forces crush an element the pilot keeps intact.
+    """Stops a controlled window whose forces crush an element the pilot keeps intact, or
+    that sets a part of the mesh running away from the pilot.
 
     The inversion check of the engine only catches a tetrahedron that has already
     turned inside out; many control nodes pushing in one slice plane can flatten a
     one-element-thick wall (the RV free wall) long before. A controlled step that
     leaves any tetrahedron below ``min_volume_ratio`` of its volume in the pilot at
-    the same time raises a DivergenceError, so the window is run again more gently."""
+    the same time raises a DivergenceError, so the window is run again more gently.
+    So does one that leaves a node more than ``max_pilot_deviation`` mm from its pilot
+    position: the free edge of a warped heart's base can be set flapping by a small
+    deviation (on the real study from our own segmentation, 20-45 mm within a window,
+    its tetrahedra intact), far beyond what any target asks."""
 
-    def __init__(self, model: Model, pilot: PilotMotion, ratio: float | None) -> None:
+    def __init__(self, model: Model, pilot: PilotMotion, ratio: float | None,
+                 max_deviation: float | None = None) -> None:
         cells = np.asarray(model.cells)
-        self.on = ratio is not None and pilot is not None and cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
+        tets = cells.ndim == 2 and cells.shape[1] == 4 and len(cells) > 0
+        self.ratio = float(ratio) if ratio is not None and tets else None
+        self.max_deviation = None if max_deviation is None else float(max_deviation)
+        self.on = pilot is not None and (self.ratio is not None or self.max_deviation is not None)
         if self.on:
-            self.cells, self.ratio, self.pilot = np.ascontiguousarray(cells, np.int64), float(ratio), pilot
+            self.cells, self.pilot = np.ascontiguousarray(cells, np.int64), pilot
             self._ref = np.empty((model.n_nodes, 3))
 
     def check(self, state: State, margin: float = 0.0) -> None:
-        """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume
-        (the pilot interpolated at the step as :meth:`PilotMotion.all_at_step` does it)."""
+        """Raise if a tetrahedron is below ``min_volume_ratio + margin`` of its pilot volume, or a
+        node farther than ``max_pilot_deviation`` from its pilot position (the pilot interpolated at
+        the step as :meth:`PilotMotion.all_at_step` does it)."""
         if not self.on:
             return
-        from heartsteer.control._adjoint_kernels import hermite_min_volume_ratio
+        from heartsteer.control._adjoint_kernels import hermite
         from heartsteer.dynamics._kernels import min_volume_ratio
 
         pilot, q = self.pilot, np.ascontiguousarray(state.q)
         i, weights = pilot.hermite_at(state.step)
         if weights is None:
-            ratio, worst = min_volume_ratio(q, np.ascontiguousarray(pilot.positions[i]), self.cells)
+            ref = np.ascontiguousarray(pilot.positions[i])
         else:
-            ratio, worst = hermite_min_volume_ratio(q, pilot.positions[i], pilot.velocities[i], pilot.positions[i + 1],
-                                                    pilot.velocities[i + 1], *weights, self.cells, self._ref)
-        if ratio < self.ratio + margin:
-            at_end = f" at the end of its window (below {self.ratio + margin:.2g})" if margin else ""
-            raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot{at_end}",
-                                  step=state.step, time=state.t, node=int(self.cells[worst, 0]))
+            ref = self._ref
+            hermite(pilot.positions[i], pilot.velocities[i], pilot.positions[i + 1], pilot.velocities[i + 1],
+                    *weights, ref)
+        if self.ratio is not None:
+            ratio, worst = min_volume_ratio(q, ref, self.cells)
+            if ratio < self.ratio + margin:
+                at_end = f" at the end of its window (below {self.ratio + margin:.2g})" if margin else ""
+                raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot{at_end}",
+                                      step=state.step, time=state.t, node=int(self.cells[worst, 0]))
+        if self.max_deviation is not None:
+            dev = np.einsum("ij,ij->i", q - ref, q - ref)
+            worst = int(np.argmax(dev))
+            if dev[worst] > self.max_deviation**2:
+                raise DivergenceError(f"control moved a node {np.sqrt(dev[worst]):.3g} mm off its pilot position "
+                                      f"(more than {self.max_deviation:g})", step=state.step, time=state.t, node=worst)
 
 
 def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,
@@ -585,7 +604,7 @@ def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, optio
     x_prev = np.zeros((n, 3))
     extrapolate = False
     last_probe = 0
-    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
+    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio, options.max_pilot_deviation)
     diagonal = response.mode == "diagonal"
     # The active paths change only where one starts or ends: they, their nodes and
     # (``rows``) how to take their rows of per-path arrays are kept in between.
@@ -904,7 +923,7 @@ def run_control(
         info["group_s"].append(_time.perf_counter() - g0)
         if best.fallback:
             info["fallbacks"][int(window.start)] = best.fallback
-        if getattr(best, "refined", False):
+        if best.refined:
             info["refined"].append(int(window.start))
         k = window.end
         if progress is not None:
@@ -1010,7 +1029,7 @@ def _run_pilot_pull(stepper: ResponseStepper, model: Model, group: _Group, optio
     so replaying the stored forces gives the step back to solver tolerance. ``guarded``:
     the volume guard at every step."""
     state = state0.copy()
-    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
+    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio, options.max_pilot_deviation)
     free = ~model.fixed
     mass = model.mass[free]
     k0 = group.window.start
@@ -1062,7 +1081,7 @@ def _feedforward_motion(stepper: ResponseStepper, model: Model, group: _Group, o
     """The control nodes' positions (S + 1, P, 3) over the window run with ``forces``
     (S, P, 3, spread by the group's W) alone, the engine's steps (volume guard at each)."""
     state = state0.copy()
-    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio)
+    guard = _VolumeGuard(model, group.motion, options.min_volume_ratio, options.max_pilot_deviation)
     out = np.empty((group.n_steps + 1, group.n_paths, 3))
     out[0] = state.q[group.node]
     for k in range(group.n_steps):

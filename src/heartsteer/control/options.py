@@ -150,6 +150,12 @@ _IMAGE = {
                                       "the control nodes are the same (image targets keep their nodes "
                                       "from frame to frame); it is probed again only when the steps "
                                       "miss (reprobe_tolerance)."},
+    "max_pilot_deviation": _num(15.0, "max_pilot_deviation for image targets (mm): the targets ask a few "
+                                "mm off the pilot (at most 8 on the patients measured), but the free "
+                                "edge of a warped heart's base can be set flapping by a small "
+                                "deviation (20-45 mm within a window on the real study from our own "
+                                "segmentation, no element crushed), which the later windows then "
+                                "inherit.", exclusive_minimum=0, nullable=True),
     "retries": _num(0, "retries.max for image targets: a frame's window is not re-run (the "
                     "next frame's window starts from wherever this one ended).", minimum=0,
                     integer=True),
@@ -230,6 +236,10 @@ _PROPERTIES = {
                              "collapsing (0.59, 0.49, 0.40 in three steps) at a window's end, and "
                              "the next window squeezed it to 0.09 even uncontrolled.",
                              exclusive_minimum=0, nullable=True),
+    "max_pilot_deviation": _num(None, "A controlled step that leaves a node farther than this (mm) from "
+                                "its pilot position counts as a divergence, and the window is run "
+                                "again more gently (null: no limit; image.max_pilot_deviation sets it "
+                                "for image targets).", exclusive_minimum=0, nullable=True),
     "min_volume_margin": _num(0.1, "When not even the pull onto the pilot of a window keeps the volume "
                               "guard (the window before left the wall collapsing: a flattened "
                               "tetrahedron can snap through within a few steps), that window is run "
@@ -341,6 +351,7 @@ class ControlOptions:
     max_force: float | None = None
     max_deviation: float | None = 0.5
     min_volume_ratio: float | None = 0.5
+    max_pilot_deviation: float | None = None
     min_volume_margin: float = 0.1
     backtrack_windows: int = 3
     response: str = "calibrated"
@@ -367,6 +378,7 @@ class ControlOptions:
     adjoint_gtol: float = 1e-05
     adjoint_memory: int = 10
     image_max_deviation: float | None = 0.02
+    image_max_pilot_deviation: float | None = 15.0
     image_step_mode: str = "predict"
     image_response: str = "diagonal"
     image_reprobe_tolerance: float = 0.5
@@ -390,6 +402,7 @@ class ControlOptions:
     def for_image_targets(self) -> "ControlOptions":
         """These options with the ``image:`` settings in place of the general ones."""
         return self.replace(max_deviation=self.image_max_deviation, step_mode=self.image_step_mode,
+                            max_pilot_deviation=self.image_max_pilot_deviation,
                             response=self.image_response,
                             reprobe_tolerance=self.image_reprobe_tolerance, max_retries=self.image_max_retries,
                             reuse_response=self.image_reuse_response, store=self.image_store)
@@ -408,6 +421,7 @@ _PATHS = {
     "seek_max_factor": ("seek_angle", "max_factor"),
     "beta": ("beta",), "gamma": ("gamma",), "gamma_relative": ("gamma_relative",),
     "max_force": ("max_force",), "max_deviation": ("max_deviation",), "min_volume_ratio": ("min_volume_ratio",),
+    "max_pilot_deviation": ("max_pilot_deviation",),
     "min_volume_margin": ("min_volume_margin",), "backtrack_windows": ("backtrack_windows",), "response": ("response",), "step_mode": ("step",),
     "landing_corrections": ("landing_corrections",), "step_corrections": ("step_corrections",),
     "correction_tolerance": ("correction_tolerance",), "reprobe_tolerance": ("reprobe_tolerance",),
@@ -423,7 +437,8 @@ _PATHS = {
     "adjoint_effort_weight": ("adjoint", "effort_weight"),
     "adjoint_max_iterations": ("adjoint", "max_iterations"), "adjoint_ftol": ("adjoint", "ftol"),
     "adjoint_gtol": ("adjoint", "gtol"), "adjoint_memory": ("adjoint", "memory"),
-    "image_max_deviation": ("image", "max_deviation"), "image_step_mode": ("image", "step"),
+    "image_max_deviation": ("image", "max_deviation"),
+    "image_max_pilot_deviation": ("image", "max_pilot_deviation"), "image_step_mode": ("image", "step"),
     "image_response": ("image", "response"),
     "image_reprobe_tolerance": ("image", "reprobe_tolerance"), "image_max_retries": ("image", "retries"),
     "image_anchor_clearance": ("image", "anchor_clearance"), "image_reuse_response": ("image", "reuse_response"),

@@ -20,20 +20,26 @@ def _worst_ratio(model, pilot, run) -> float:
                for k, q in zip(run.steps, run.positions))
 
 
-def test_a_drag_past_the_volume_guard_is_retried_gently_and_reported():
+def _heart_drag(distance_mm: float):
+    """A coarse beating heart, its pilot, and an LV endocardial node dragged outward in 20 ms."""
     config = load_config(scene="heart", overrides={"mesh": {"resolution": 0.3, "layers": 2},
                                                      "simulation": {"duration": 0.06, "dt": 1e-3}})
     scene = build_scene(config)
     model = scene.model
     pilot = PilotMotion.from_trajectory(simulate(model, dt=1e-3, duration=0.06, solver=scene.solver))
-    # An LV endocardial node dragged 25 mm outward in 20 ms: reachable, but only by squeezing
-    # the wall around it well below 0.9 of its volume in the pilot.
     lv = np.flatnonzero(model.node_labels == 1)
     node = int(lv[len(lv) // 2])
     outward = model.rest_points[node] - model.rest_points[lv].mean(axis=0)
     outward[2] = 0.0
-    edits = [{"node": node, "time": 0.02, "offset": (25.0 * outward / np.linalg.norm(outward)).tolist(),
+    edits = [{"node": node, "time": 0.02, "offset": (distance_mm * outward / np.linalg.norm(outward)).tolist(),
               "window": 0.02}]
+    return scene, model, pilot, edits
+
+
+def test_a_drag_past_the_volume_guard_is_retried_gently_and_reported():
+    # An LV endocardial node dragged 25 mm outward in 20 ms: reachable, but only by squeezing
+    # the wall around it well below 0.9 of its volume in the pilot.
+    scene, model, pilot, edits = _heart_drag(25.0)
 
     def run(ratio):
         options = control_options({"max_deviation": None, "retries": {"max": 0}, "min_volume_ratio": ratio})
@@ -47,6 +53,35 @@ def test_a_drag_past_the_volume_guard_is_retried_gently_and_reported():
     guarded = run(0.9)                                     # no DivergenceError: the window is redone
     assert not guarded.reached[0] and guarded.error_mm[0] > free.error_mm[0]
     assert _worst_ratio(model, pilot, guarded) >= 0.9 - 1e-9
+
+
+def test_a_drag_past_the_deviation_guard_is_retried_gently_and_reported():
+    """max_pilot_deviation: a step that leaves a node farther than that from its pilot position
+    counts as a divergence (a flapping base edge, on the patients), so the window runs again more
+    gently and every node keeps within the limit; image targets have it by default (15 mm), other
+    targets (drags of 100 mm and more on the skirt) not."""
+    scene, model, pilot, edits = _heart_drag(12.0)
+    everyone = np.arange(model.n_nodes)
+
+    def run(limit):
+        options = control_options({"max_deviation": None, "retries": {"max": 0}, "min_volume_ratio": None,
+                                   "max_pilot_deviation": limit})
+        targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
+                                radius=options.radius, alpha=options.alpha,
+                                min_window_steps=options.min_window_steps)
+        out = run_control(model, pilot, targets, options, solver=scene.solver)
+        worst = max(float(np.linalg.norm(q - pilot.at_steps(everyone, [k])[0], axis=1).max())
+                    for k, q in zip(out.steps, out.positions))
+        return out, worst
+
+    free, free_worst = run(None)
+    assert free.reached[0] and free_worst > 10.0
+    guarded, guarded_worst = run(6.0)                      # no DivergenceError: the window is redone
+    assert not guarded.reached[0] and guarded_worst <= 6.0 + 1e-9
+    assert guarded.info["fallbacks"], guarded.info
+    assert control_options({}).max_pilot_deviation is None
+    assert control_options({}).for_image_targets().max_pilot_deviation == 15.0
+    assert control_options({"image": {"max_pilot_deviation": None}}).for_image_targets().max_pilot_deviation is None
 
 
 def test_a_window_that_keeps_diverging_is_steered_back_to_the_pilot_before_it_is_let_go(fig3, monkeypatch):
