@@ -2,16 +2,20 @@
 segmentation (issue #5 §3).
 
 The controlled run must finish with a healthy mesh and bring every contour type closer
-to the reference than the pilot (from our own segmentation: the LV types; its RV stays
-at the pilot's level). Issue #5's goals are LV endocardium ≤ 2.0, LV
-epicardium ≤ 2.5 and RV ≤ 3.0 mm. From the reference contours all three are met:
+to the reference than the pilot, within issue #5's goals, from either input. Those goals
+are LV endocardium ≤ 2.0, LV epicardium ≤ 2.5 and RV ≤ 3.0 mm. From the reference contours all three are met:
 measured 1.84, 1.90 and 1.99 mm (pilot 2.08, 2.14, 2.43). Registration picks the generic
 heart whose RV insertion lines close to 50 degrees at the RV apex (this RV narrows from
 127 degrees about the LV at the base to 53 at the apex); with the straight-RV heart of
-earlier versions the run reached 1.86 / 1.86 / 3.42. From our own segmentation (short axis and,
-since the long-axis views are segmented too, the 4-, 3- and 2-chamber views) the run reaches
-2.03 / 2.49 / 3.00 mm (short axis alone: 2.27 / 2.56 / 3.22): the LV endocardium's goal is not
-met, and the other two sit at theirs within the run-to-run spread, which the tests here do not claim.
+earlier versions the run reached 1.86 / 1.86 / 3.42. From our own segmentation (the short axis
+and, guided by it, the 4-, 3- and 2-chamber views) the goals are met too: 1.85 / 2.38 / 2.87 mm
+(pilot 2.04 / 2.53 / 3.13). From the short axis alone it reached 2.27 / 2.56 / 3.22; without the
+deviation guard (control.image.max_pilot_deviation) 1.93 / 2.39 / 2.94, and on neighbouring
+segmentation settings it once ended worse than its pilot (2.55 / 2.80 / 3.67), its base edge set
+flapping 20-45 mm off the pilot. With the guard, eight such settings gave LV endo 1.85-1.97,
+LV epi 2.35-2.42, RV 2.81-3.13 (one above 3.0). The RV mean leaves out the apical slice's 25 RV
+contours, which the model's RV does not reach (its ED fit ends 0.4 mm short of that slice);
+counted at their 4.6 mm from the model's RV nodes, the RV would be about 3.1 mm.
 """
 
 from __future__ import annotations
@@ -24,6 +28,9 @@ from heartsteer.cli.main import main
 from heartsteer.io import hdf5
 
 pytestmark = pytest.mark.realdata
+
+#: Issue #5's goals against the reference contours, mm.
+GOALS_MM = {"lv_endo": 2.0, "lv_epi": 2.5, "rv_endo": 3.0}
 
 
 def _run(data_dir, tmp_path_factory, name: str, reference_as_input: bool):
@@ -68,9 +75,8 @@ def test_controlled_heart_is_closer_to_the_reference_than_the_pilot(run_dir):
     # measured gains over the pilot: 0.24 / 0.24 / 0.44 mm
     for kind in ("lv_endo", "lv_epi", "rv_endo"):
         assert distances["controlled"][kind] < distances["pilot"][kind] - 0.15, (kind, distances)
-    # issue #5's goals
-    assert distances["controlled"]["lv_endo"] <= 2.0 and distances["controlled"]["lv_epi"] <= 2.5
-    assert distances["controlled"]["rv_endo"] <= 3.0
+    for kind, goal in GOALS_MM.items():
+        assert distances["controlled"][kind] <= goal, (kind, distances)
     # the means leave out contours the model does not reach: only the apical slice's LV
     # cavity at end-systole (4 frames of about 190 LV contours), never an RV one
     missed = m["contour_distance_missed_truth"]["controlled"]
@@ -96,16 +102,20 @@ def test_real_controlled_mesh_stays_healthy(run_dir):
     _assert_healthy(json.loads((run_dir / "metrics.json").read_text())["mesh"])
 
 
-def test_own_segmentation_run_finishes_closer_than_its_pilot_with_a_healthy_mesh(own_run_dir):
-    """From heartsteer's own segmentation (measured 2.03 / 2.49 / 3.00 mm against the reference,
-    pilot 2.23 / 2.64 / 3.20; goals 2.0 / 2.5 / 3.0). The long-axis views are segmented too
-    (guided by the short axis): without them the run reached 2.27 / 2.56 / 3.22, its RV 0.03 mm
-    above its pilot. Three windows that would not run even uncontrolled run pulled onto the pilot
+def test_own_segmentation_run_meets_the_goals_closer_than_its_pilot_with_a_healthy_mesh(own_run_dir):
+    """From heartsteer's own segmentation: measured 1.85 / 2.38 / 2.87 mm against the reference
+    (pilot 2.04 / 2.53 / 3.13; goals 2.0 / 2.5 / 3.0). The long-axis views are segmented too,
+    guided by the short axis, up to the valves' annulus: without them the run reached
+    2.27 / 2.56 / 3.22. Windows that would not run even uncontrolled run pulled onto the pilot
     instead, so none before them has to be redone."""
     m = json.loads((own_run_dir / "metrics.json").read_text())
     distances = m["contour_distance_mm_truth"]
-    for kind in ("lv_endo", "lv_epi", "rv_endo"):
+    for kind, goal in GOALS_MM.items():
         assert distances["controlled"][kind] < distances["pilot"][kind], (kind, distances)
+        assert distances["controlled"][kind] <= goal, (kind, distances)
+    # what the means leave out: the apical slice's RV (25 contours), which the model does not reach
+    missed = m["contour_distance_missed_truth"]["controlled"]
+    assert missed["lv_endo"] == 0 and missed["lv_epi"] == 0 and missed["rv_endo"] <= 25, missed
     # the long-axis views' contours reach the registration and the targets
     from heartsteer.io import gpfile
 

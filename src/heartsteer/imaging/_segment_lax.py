@@ -12,23 +12,29 @@ Per frame (:func:`segment_lax_frame`):
 
 1. *Cavity.* The bright region (``blood_level`` of the local blood-to-myocardium
    contrast) connected to the crossings' midpoints, on the apical side of the most
-   basal short-axis ring (the view's cut toward the valves) and inside a corridor: the
-   convex hull of the epicardial crossings, reaching ``lax_apex_reach_mm`` beyond the
-   most apical one. Its convex hull is the cavity (papillary muscles and trabeculae
-   count as cavity, as on the short axis); the endocardium is the hull's boundary
-   without the cut, an open curve from one wall to the other round the apex, moved
-   onto the convention's level of the blood-to-myocardium edge.
-2. *Epicardium.* Along the endocardium's outward normals, the outer edge of the dark
-   wall by dynamic programming (:func:`~heartsteer.imaging._segment_lv.epicardium_dp`,
-   open), pulled toward the wall thickness the short-axis crossings measure, then
-   refined onto the dark-to-bright rise.
-3. *RV* (views the short-axis RV crosses on at least two levels): the bright region
-   connected to the RV crossings' midpoints, outside the LV's wall and on the apical
-   side of the most basal RV ring; its outline without the cut splits into the septum
-   (where it runs along the LV epicardium) and the free wall.
-4. *Checks.* Every short-axis crossing must lie within ``lax_agreement_mm`` of the
-   curve found (a leak into the atrium or a wrong edge moves the curve away from them);
-   otherwise the frame's contour is dropped with the reason.
+   basal short-axis ring and inside a corridor: the convex hull of the epicardial
+   crossings, reaching ``lax_apex_reach_mm`` beyond the most apical one; above the
+   ring, within ``lax_base_reach_mm``, only between the lines of the two walls (the
+   cavity goes on to the valves there, the wider atrium beyond them is left out). Its
+   convex hull is the cavity (papillary muscles and trabeculae count as cavity, as on
+   the short axis); its boundary without the cut is an open curve from one wall round
+   the apex to the other.
+2. *Walls.* Along that curve's outward normals, the outer edge of the dark wall by
+   dynamic programming (:func:`~heartsteer.imaging._segment_lv.epicardium_dp`, open),
+   pulled toward the wall thickness the short-axis crossings measure, and refined onto
+   the dark-to-bright rise; the endocardium is the compact wall's inner edge below it,
+   as on the short axis. Above the basal ring each wall is followed while a
+   myocardium-thick band outside the endocardium stays dark: where it turns bright (the
+   atrial or aortic wall is too thin to fill it) is the annulus, and the curves end there.
+3. *RV* (views the short-axis RV crosses on at least two levels): the region of
+   ``rv_level`` brightness connected to the RV crossings' midpoints, outside the LV's
+   wall and on the apical side of the most basal RV ring, and its convex hull with the
+   crossings (the trabeculated, greyer apex included); its outline without the cut
+   splits into the septum (where it runs along the LV epicardium) and the free wall.
+4. *Checks.* Every short-axis crossing must lie within ``lax_agreement_mm`` (the RV's
+   within ``lax_rv_agreement_mm``) of the curve found (a leak into the atrium or a wrong
+   edge moves the curve away from them); otherwise the frame's contour is dropped with
+   the reason.
 """
 
 from __future__ import annotations
@@ -184,7 +190,7 @@ def _open_boundary(polygon, origin, normal, *, cut_px: float, spacing: float = 0
         return None
     start = int(np.nonzero(~off[:-1] & off[1:])[0][0] + 1) if (~off[:-1] & off[1:]).any() else 0
     ring, off = np.roll(ring, -start, axis=0), np.roll(off, -start)
-    n = int(np.argmin(off)) if not off.all() else len(off)
+    n = int(np.argmin(off))  # the first point back on the cut
     return ring[:n] if n >= 4 else None
 
 
@@ -210,8 +216,8 @@ def segment_lax_frame(
     """Contours of one long-axis frame guided by the short-axis crossings.
 
     Returns ``(contours, note)``: kind -> (n, 2) pixel (row, col) open curves
-    (``lv_endocardium``, ``lv_epicardium``, ``lv_epicardium_free``, ``rv_freewall``,
-    ``rv_septum``), and why a part is missing ('' when none is).
+    (``lv_endocardium``, ``lv_epicardium``, ``lv_epicardium_free``, ``rv_endocardium``,
+    ``rv_freewall``, ``rv_septum``), and why a part is missing ('' when none is).
     """
     lv = [(a, b) for a, b in zip(crossings.lv_endo, crossings.lv_epi) if a is not None and b is not None]
     if len(lv) < 2:
