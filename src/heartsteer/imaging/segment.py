@@ -38,7 +38,8 @@ Method
 5. *Long-axis views* (:func:`segment_long_axis`, DICOM studies): where each
    frame's short-axis contours cross a view, they seed its LV cavity and measure its
    blood, myocardium and wall; the view adds the apex beyond the last short-axis
-   slice and the walls between slices (:mod:`heartsteer.imaging._segment_lax`).
+   slice, the walls between slices and the walls above the most basal one up to
+   the valves' annulus (:mod:`heartsteer.imaging._segment_lax`).
 6. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
    tract) or whose cavity wandered off gets no contours; a slice with no
    usable end-diastolic LV is skipped with the reason. Too few usable slices
@@ -787,9 +788,10 @@ def segment_long_axis(
 
     Each view's frame ``f`` is segmented from where the short-axis contours of
     frame ``f`` cross it (:mod:`heartsteer.imaging._segment_lax`): the LV
-    endocardium and epicardium as open curves round the apex, cut at the most
-    basal short-axis ring, and the RV septum and free wall where the short-axis
-    RV crosses the view on two levels or more.
+    endocardium and epicardium as open curves round the apex, their walls followed
+    above the most basal short-axis ring to the valves' annulus (``lax_base_reach_mm``),
+    and the RV septum and free wall, up to the most basal RV ring, where the
+    short-axis RV crosses the view on two levels or more.
 
     Parameters
     ----------
