@@ -836,9 +836,10 @@ def segment_long_axis(
             notes.append(note)
             labels[f] = _lax_labels(view.shape, c)
         if not any(contours):
+            # the reason says it once (not again for every frame)
             reasons = sorted({n for n in notes if n})
             out.append(SliceSegmentation(view.slice_id, "skipped", "; ".join(reasons) or "no contours", labels,
-                                         contours, notes))
+                                         contours, [""] * n_f))
         else:
             out.append(SliceSegmentation(view.slice_id, "ok", "", labels, contours, notes))
     if progress is not None:
