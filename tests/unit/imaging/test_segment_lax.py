@@ -108,6 +108,7 @@ def test_a_view_that_misses_or_grazes_the_lv_is_skipped_with_the_reason():
     results = segment_long_axis(views, segment_stack(stack))
     assert [r.status for r in results] == ["skipped", "skipped"]
     assert all("fewer than two short-axis LV rings" in r.reason for r in results)
+    assert not any(n for r in results for n in r.frame_notes)  # said once, in the reason
     # the grazing view does meet the rings: they are left out because their centres lie far off its plane
     sax = segment_stack(stack)
     rings = [{"lv_endocardium": sax.contour(s.slice_id, 0, "lv_endocardium", space="patient"),
