@@ -18,6 +18,11 @@ What is computed (see :func:`heartsteer.imaging.metrics.compare_with_reference`)
   angular extent about our LV centre count and the reference is not closed;
 - ``coverage``: fraction of reference contours for which we gave one.
 
+``long_axis``: the study's long-axis views segmented guided by the short axis
+(:func:`heartsteer.imaging.segment.segment_long_axis`), per view and kind the frames
+compared and the mean distances ours → reference and reference → ours (mm; both open
+curves: our LV curves run from annulus to annulus, the RV's to its most basal ring).
+
 The reference LV epicardium is compared with our full LV epicardium (its
 septal part lies outside the reference's angular extent); the reference RV
 endocardium is SAX_RV_FREEWALL joined with SAX_RV_SEPTUM. Both contour
@@ -83,13 +88,48 @@ def phantom_figures(name: str) -> dict:
     }
 
 
-def real_figures(data: Path, convention: str, stack) -> dict:
+#: Long-axis contour kinds and the reference's guide-point types they are compared with.
+_LAX_TYPES = {"lv_endocardium": ("LAX_LV_ENDOCARDIAL",), "lv_epicardium_free": ("LAX_LV_EPICARDIAL",),
+              "rv_endocardium": ("LAX_RV_FREEWALL", "LAX_RV_SEPTUM")}
+
+
+def long_axis_figures(views, results, records) -> dict:
+    """Per long-axis view: status, and per kind the frames compared and the mean distances (mm)
+    ours -> reference and reference -> ours (open curves both)."""
+    ref: dict = {}
+    for r in records:
+        ref.setdefault((r.slice_id, r.frame, r.kind), []).append(r.points)
+    out = {}
+    for view, res in zip(views, results):
+        figs: dict = {"status": res.status if res.ok else f"skipped: {res.reason}"}
+        for kind, gp in _LAX_TYPES.items():
+            to_ref, from_ref = [], []
+            for f, c in enumerate(res.contours):
+                theirs = [p for g in gp for p in ref.get((view.slice_id, f, g), [])]
+                if kind not in c or not theirs:
+                    continue
+                ours, theirs = view.pixel_to_patient(c[kind]), np.vstack(theirs)
+                to_ref.append(metrics.point_to_polyline(ours, theirs, closed=False).mean())
+                from_ref.append(metrics.point_to_polyline(theirs, ours, closed=False).mean())
+            if to_ref:
+                figs[kind] = {"frames": len(to_ref), "ours_to_ref_mm": float(np.mean(to_ref)),
+                              "ref_to_ours_mm": float(np.mean(from_ref))}
+        out[str(view.slice_id)] = figs
+    return out
+
+
+def real_figures(data: Path, convention: str, stack, views=()) -> dict:
+    from heartsteer.imaging.segment import segment_long_axis
     from heartsteer.io import gpfile
 
     records = gpfile.read_gpfiles(data / "guidepoints")
     t0 = time.perf_counter()
-    seg = segment_stack(stack, options=SegmentOptions(contour_convention=convention))
+    options = SegmentOptions(contour_convention=convention)
+    seg = segment_stack(stack, options=options)
     seconds = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    lax = segment_long_axis(views, seg, options=options) if views else []
+    lax_seconds = time.perf_counter() - t1
     ref = reference_from_guidepoints(stack, records)
     produced, centres = produced_contours(seg)
     spacing = {s.slice_id: tuple(s.pixel_spacing) for s in stack.slices}
@@ -103,6 +143,8 @@ def real_figures(data: Path, convention: str, stack) -> dict:
         "slices": {str(s.slice_id): s.status if s.ok else f"skipped: {s.reason}" for s in seg.slices},
         "frames_with_contours_but_no_reference": [list(k) for k in invented],
         "seconds": seconds,
+        "long_axis": long_axis_figures(views, lax, records),
+        "long_axis_seconds": lax_seconds,
     }
 
 
@@ -120,9 +162,10 @@ def main() -> None:
             from heartsteer.io import dicom
 
             t0 = time.perf_counter()
-            stack = dicom.read(data / "dicom", patient_id="bivme-patient1")
+            study = dicom.read_study(data / "dicom", patient_id="bivme-patient1")
+            stack = study.short_axis
             read_s = time.perf_counter() - t0
-            out["real"] = {c: real_figures(data, c, stack) for c in ("edge", "bivme")}
+            out["real"] = {c: real_figures(data, c, stack, study.long_axis) for c in ("edge", "bivme")}
             out["real"]["read_seconds"] = read_s
             out["real"]["frames"] = stack.n_frames
             out["real"]["slices"] = len(stack)
