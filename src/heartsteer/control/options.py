@@ -151,7 +151,7 @@ _IMAGE = {
                                       "from frame to frame); it is probed again only when the steps "
                                       "miss (reprobe_tolerance)."},
     "max_pilot_deviation": _num(15.0, "max_pilot_deviation for image targets (mm): the targets ask a few "
-                                "mm off the pilot (at most 8 on the patients measured), but the free "
+                                "mm off the pilot (5.6-10 mm at most on the patients measured), but the free "
                                 "edge of a warped heart's base can be set flapping by a small "
                                 "deviation (20-45 mm within a window on the real study from our own "
                                 "segmentation, no element crushed), which the later windows then "

@@ -122,10 +122,21 @@ def _hull_mask(shape, points) -> NDArray[np.uint8]:
     return m
 
 
-def _seeded_region(bright, shape, origin, normal, outer, apical_pair, seeds, reach, also=None):
+def _rings_axis(pairs):
+    """The crossing pairs' midpoints (base to apex), the most basal pair's first point, and the
+    unit normal of the basal ring's line that points apically (toward the other midpoints)."""
+    mids = np.array([p.mean(axis=0) for p in pairs])
+    p0, p1 = pairs[0]
+    along = (p1 - p0) / max(np.linalg.norm(p1 - p0), 1e-9)
+    normal = np.array([along[1], -along[0]])
+    return mids, p0, (-normal if ((mids[1:] - p0) @ normal).sum() < 0 else normal)
+
+
+def _seeded_region(bright, origin, normal, outer, apical_pair, seeds, reach, also=None):
     """The bright pixels connected to ``seeds``, on the apical side of the cut through ``origin``
     and inside the corridor: the hull of the ``outer`` crossings and of the most apical pair moved
     ``reach`` px apically (or in the mask ``also``). None when no seed lies in a bright region."""
+    shape = bright.shape
     corridor = _hull_mask(shape, np.vstack([outer, apical_pair + reach * normal])).astype(bool)
     allowed = _half_plane(shape, origin, normal) & corridor
     region = bright & (allowed | also.astype(bool) if also is not None else allowed)
@@ -203,11 +214,9 @@ def _normals(curve: NDArray[np.float64], inside: NDArray[np.float64]) -> NDArray
     return np.where(flip[:, None], -n, n)
 
 
-def _disagreement(curve, pairs, *, closed: bool = False) -> float:
-    pts = [p for p in pairs if p is not None]
-    if not pts:
-        return 0.0
-    return float(point_to_polyline(np.vstack(pts), curve, closed=closed).max())
+def _disagreement(curve, pairs) -> float:
+    """Largest distance (px) of the crossings from an open curve."""
+    return float(point_to_polyline(np.vstack(pairs), curve, closed=False).max())
 
 
 def segment_lax_frame(
@@ -224,12 +233,7 @@ def segment_lax_frame(
         return {}, "fewer than two short-axis LV rings cross this view"
     sm = cv2.GaussianBlur(image, (0, 0), opts.smoothing_px) if opts.smoothing_px > 0 else image
     endo_pairs = [a for a, _ in lv]
-    mids = np.array([p.mean(axis=0) for p in endo_pairs])
-    p0, p1 = endo_pairs[0]
-    along = (p1 - p0) / max(np.linalg.norm(p1 - p0), 1e-9)
-    normal = np.array([along[1], -along[0]])
-    if ((mids[1:] - p0) @ normal).sum() < 0:
-        normal = -normal
+    mids, p0, normal = _rings_axis(endo_pairs)
     # blood at the rings' midpoints, myocardium half-way through each crossed wall
     blood = float(np.median(_sample(sm, mids)))
     walls, thickness = [], []
@@ -246,7 +250,7 @@ def segment_lax_frame(
     epi_pts = np.vstack([b for _, b in lv])
     reach_b = opts.lax_base_reach_mm / px_mm
     above = _basal_strip(sm.shape, endo_pairs, normal, reach_b) if reach_b > 0 else None
-    pool = _seeded_region(sm > thr, sm.shape, p0, normal, epi_pts, lv[-1][1], mids,
+    pool = _seeded_region(sm > thr, p0, normal, epi_pts, lv[-1][1], mids,
                           opts.lax_apex_reach_mm / px_mm, also=above)
     if pool is None:
         return {}, "no LV blood at the short-axis rings' centres"
@@ -319,22 +323,17 @@ def _longest_run(flags: NDArray[np.bool_]) -> slice | None:
 
 def _rv(sm, pairs, epi, endo, myo, px_mm, opts):
     """RV septum and free wall of one long-axis frame from its RV crossings (pixel curves)."""
-    mids = np.array([p.mean(axis=0) for p in pairs])
+    mids, q0, normal = _rings_axis(pairs)
     # the RV's apical part is trabeculated and greyer: its blood level is that of its clear part
     blood = float(np.percentile(_sample(sm, mids), 75))
     if blood - myo < 0.1 * max(abs(blood), 1e-6):
         return {}, "no RV blood-to-wall contrast at the short-axis crossings"
     thr = myo + opts.rv_level * (blood - myo)
-    q0, q1 = pairs[0]
-    along = (q1 - q0) / max(np.linalg.norm(q1 - q0), 1e-9)
-    normal = np.array([along[1], -along[0]])
-    if ((mids[1:] - q0) @ normal).sum() < 0:
-        normal = -normal
     lv_wall = np.zeros(sm.shape, np.uint8)
     cv2.fillPoly(lv_wall, [np.round(np.vstack([epi, endo[::-1]])[:, ::-1]).astype(np.int32)], 1)
     cv2.fillPoly(lv_wall, [np.round(endo[:, ::-1]).astype(np.int32)], 1)
-    pool = _seeded_region((sm > thr) & ~lv_wall.astype(bool), sm.shape, q0, normal, np.vstack(pairs), pairs[-1],
-                          mids, opts.lax_apex_reach_mm / px_mm)
+    pool = _seeded_region((sm > thr) & ~lv_wall.astype(bool), q0, normal, np.vstack(pairs), pairs[-1], mids,
+                          opts.lax_apex_reach_mm / px_mm)
     if pool is None:
         return {}, "no RV blood at the short-axis RV rings' centres"
     # the cavity reaches the crossings (its trabeculated apex included): the hull of both, off the LV

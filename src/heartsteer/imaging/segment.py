@@ -861,20 +861,8 @@ def _lax_labels(shape: tuple[int, int], c: dict) -> NDArray[np.uint8]:
 
 def lax_guide_point_records(views: Sequence[Slice], results: Sequence[SliceSegmentation]) -> list[SliceContour]:
     """The long-axis contours as biv-me records (``LAX_`` types, patient mm), by frame, then view."""
-    out: list[SliceContour] = []
-    order = [k for k in GP_CONTOUR_TYPES if k != "rv_inserts"]
-    by_id = {v.slice_id: v for v in views}
     n_f = max((len(r.contours) for r in results), default=0)
-    for f in range(n_f):
-        for r in results:
-            d = r.contours[f] if f < len(r.contours) else {}
-            for kind in order:
-                pts = d.get(kind)
-                if pts is None or len(pts) == 0:
-                    continue
-                gp = GP_CONTOUR_TYPES[kind].replace("SAX_", "LAX_")
-                out.append(SliceContour(f, r.slice_id, gp, by_id[r.slice_id].pixel_to_patient(pts)))
-    return out
+    return _records(list(zip(views, results)), n_f, [k for k in GP_CONTOUR_TYPES if k != "rv_inserts"], "LAX_")
 
 
 def _check_enough(stack: SliceStack, results: Sequence[SliceSegmentation], min_slices: int) -> None:
@@ -961,18 +949,23 @@ def guide_point_records(segmentation: Segmentation) -> list[SliceContour]:
     list of SliceContour
         Ordered by frame, then slice, then contour type.
     """
+    return _records([(segmentation.stack.by_id(s.slice_id), s) for s in segmentation.slices],
+                    segmentation.stack.n_frames, list(GP_CONTOUR_TYPES), "SAX_")
+
+
+def _records(views, n_frames: int, kinds, prefix: str) -> list[SliceContour]:
+    """Guide-point records of ``(Slice, SliceSegmentation)`` pairs by frame, then slice, then kind;
+    the biv-me type of a kind is :data:`GP_CONTOUR_TYPES`'s with ``prefix`` for its ``SAX_``."""
     out: list[SliceContour] = []
-    order = list(GP_CONTOUR_TYPES)
-    n_f = segmentation.stack.n_frames
-    for f in range(n_f):
-        for s in segmentation.slices:
-            sl = segmentation.stack.by_id(s.slice_id)
-            d = s.contours[f]
-            for kind in order:
+    for f in range(n_frames):
+        for sl, res in views:
+            d = res.contours[f] if f < len(res.contours) else {}
+            for kind in kinds:
                 pts = d.get(kind)
                 if pts is None or len(pts) == 0:
                     continue
-                out.append(SliceContour(f, s.slice_id, GP_CONTOUR_TYPES[kind], sl.pixel_to_patient(pts)))
+                gp = GP_CONTOUR_TYPES[kind].replace("SAX_", prefix)
+                out.append(SliceContour(f, res.slice_id, gp, sl.pixel_to_patient(pts)))
     return out
 
 
