@@ -542,6 +542,7 @@ class _VolumeGuard:
         self.on = pilot is not None and (self.ratio is not None or self.max_deviation is not None)
         if self.on:
             self.cells, self.pilot = np.ascontiguousarray(cells, np.int64), pilot
+            self.tets = self.cells if self.ratio is not None else np.zeros((0, 4), np.int64)
             self._ref = np.empty((model.n_nodes, 3))
 
     def check(self, state: State, margin: float = 0.0) -> None:
@@ -550,29 +551,25 @@ class _VolumeGuard:
         the step as :meth:`PilotMotion.all_at_step` does it)."""
         if not self.on:
             return
-        from heartsteer.control._adjoint_kernels import hermite
-        from heartsteer.dynamics._kernels import min_volume_ratio
+        from heartsteer.dynamics._kernels import pilot_guard
 
-        pilot, q = self.pilot, np.ascontiguousarray(state.q)
+        pilot = self.pilot
         i, weights = pilot.hermite_at(state.step)
-        if weights is None:
-            ref = np.ascontiguousarray(pilot.positions[i])
+        if weights is None:   # a sample itself: the same numbers as its positions
+            p0 = pilot.positions[i]
+            dev, far, ratio, worst = pilot_guard(np.ascontiguousarray(state.q), p0, p0, p0, p0, 1.0, 0.0, 0.0, 0.0,
+                                                 self.tets, self._ref)
         else:
-            ref = self._ref
-            hermite(pilot.positions[i], pilot.velocities[i], pilot.positions[i + 1], pilot.velocities[i + 1],
-                    *weights, ref)
-        if self.ratio is not None:
-            ratio, worst = min_volume_ratio(q, ref, self.cells)
-            if ratio < self.ratio + margin:
-                at_end = f" at the end of its window (below {self.ratio + margin:.2g})" if margin else ""
-                raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot{at_end}",
-                                      step=state.step, time=state.t, node=int(self.cells[worst, 0]))
-        if self.max_deviation is not None:
-            dev = np.einsum("ij,ij->i", q - ref, q - ref)
-            worst = int(np.argmax(dev))
-            if dev[worst] > self.max_deviation**2:
-                raise DivergenceError(f"control moved a node {np.sqrt(dev[worst]):.3g} mm off its pilot position "
-                                      f"(more than {self.max_deviation:g})", step=state.step, time=state.t, node=worst)
+            dev, far, ratio, worst = pilot_guard(np.ascontiguousarray(state.q), pilot.positions[i],
+                                                 pilot.velocities[i], pilot.positions[i + 1],
+                                                 pilot.velocities[i + 1], *weights, self.tets, self._ref)
+        if self.ratio is not None and ratio < self.ratio + margin:
+            at_end = f" at the end of its window (below {self.ratio + margin:.2g})" if margin else ""
+            raise DivergenceError(f"control crushed an element to {ratio:.2g} of its volume in the pilot{at_end}",
+                                  step=state.step, time=state.t, node=int(self.cells[worst, 0]))
+        if self.max_deviation is not None and dev > self.max_deviation**2:
+            raise DivergenceError(f"control moved a node {np.sqrt(dev):.3g} mm off its pilot position "
+                                  f"(more than {self.max_deviation:g})", step=state.step, time=state.t, node=int(far))
 
 
 def _run_lo_attempt(stepper: ResponseStepper, model: Model, group: _Group, options: ControlOptions,

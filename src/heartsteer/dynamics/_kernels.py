@@ -690,6 +690,28 @@ def first_inverted_tet(q, tets, rest_sign):
 
 
 @njit(**_OPTS)
+def pilot_guard(q, p0, v0, p1, v1, h00, h10, h01, h11, tets, ref):
+    """How far ``q`` strays from a reference motion, in one pass over the nodes and one
+    over ``tets``: the reference ``ref = h00 p0 + h10 v0 + h01 p1 + h11 v1`` (in that
+    order, as :func:`heartsteer.control._adjoint_kernels.hermite`) is written into
+    ``ref``; returns (the largest squared distance of a node from it, that node, the
+    smallest signed-volume ratio of a tetrahedron to it and that tetrahedron, as
+    :func:`min_volume_ratio`)."""
+    dev, far = -1.0, -1
+    for i in range(q.shape[0]):
+        d2 = 0.0
+        for c in range(3):
+            r = h00 * p0[i, c] + h10 * v0[i, c] + h01 * p1[i, c] + h11 * v1[i, c]
+            ref[i, c] = r
+            e = q[i, c] - r
+            d2 += e * e
+        if d2 > dev:
+            dev, far = d2, i
+    best, worst = min_volume_ratio(q, ref, tets)
+    return dev, far, best, worst
+
+
+@njit(**_OPTS)
 def min_volume_ratio(q, ref, tets):
     """(smallest signed-volume ratio of ``q`` to ``ref`` over the tetrahedra, its index);
     tetrahedra degenerate or inverted in ``ref`` are skipped."""

@@ -123,9 +123,10 @@ def test_image_targets_windows_follow_the_frames(sheet):
 
 
 def test_volume_guard_between_samples_matches_the_interpolated_pilot():
-    """The guard's fused kernel (Hermite pilot + volume ratios in one call) gives the ratio
-    and element of min_volume_ratio against PilotMotion.all_at_step, to the bit, and raises
-    exactly when that ratio is below the threshold."""
+    """The guard's fused kernel (Hermite pilot, node distances and volume ratios in one call)
+    gives the ratio and element of min_volume_ratio against PilotMotion.all_at_step, to the
+    bit, and raises exactly when that ratio is below the threshold; its deviation test
+    names the node farthest from the interpolated pilot."""
     from types import SimpleNamespace
 
     from scipy.spatial import Delaunay
@@ -153,6 +154,11 @@ def test_volume_guard_between_samples_matches_the_interpolated_pilot():
         with pytest.raises(DivergenceError) as err:
             _VolumeGuard(model, pilot, np.nextafter(expected[0], np.inf)).check(state)
         assert err.value.node == int(tets[expected[1], 0])
+        dist = np.linalg.norm(q - pilot.all_at_step(step), axis=1)
+        _VolumeGuard(model, pilot, None, dist.max() * (1 + 1e-9)).check(state)
+        with pytest.raises(DivergenceError, match="off its pilot position") as err:
+            _VolumeGuard(model, pilot, None, dist.max() * (1 - 1e-9)).check(state)
+        assert err.value.node == int(np.argmax(dist))
 
 
 def test_at_times_is_the_hermite_formula_to_the_bit():
