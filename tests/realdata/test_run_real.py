@@ -95,6 +95,8 @@ def test_registration_backs_the_warp_off_only_where_the_pilot_failed(run_dir):
     assert template["rv_arc_apex_deg"] == 50.0, template
     assert [c["rv_endo_mm"] for c in template["candidates"]] == sorted(
         (c["rv_endo_mm"] for c in template["candidates"]), reverse=True)
+    # its pilot reaches every RV contour with the generic RV apex: no lower one is tried
+    assert [t["rv_apex_fraction"] for t in template["rv_apex_fraction_tried"]] == [0.2], template
 
 
 def test_real_controlled_mesh_stays_healthy(run_dir):
@@ -103,19 +105,24 @@ def test_real_controlled_mesh_stays_healthy(run_dir):
 
 
 def test_own_segmentation_run_meets_the_goals_closer_than_its_pilot_with_a_healthy_mesh(own_run_dir):
-    """From heartsteer's own segmentation: measured 1.85 / 2.38 / 2.87 mm against the reference
-    (pilot 2.04 / 2.53 / 3.13; goals 2.0 / 2.5 / 3.0). The long-axis views are segmented too,
-    guided by the short axis, up to the valves' annulus: without them the run reached
-    2.27 / 2.56 / 3.22. Windows that would not run even uncontrolled run pulled onto the pilot
-    instead, so none before them has to be redone."""
+    """From heartsteer's own segmentation: measured 1.83 / 2.22 / 2.53 mm against the reference
+    (pilot 2.02 / 2.39 / 2.85; goals 2.0 / 2.5 / 3.0), every reference contour reached. The
+    long-axis views are segmented too, guided by the short axis, up to the valves' annulus:
+    without them the run reached 2.27 / 2.56 / 3.22. With the generic heart's RV apex the
+    pilot does not reach the apical slice's RV (this segmentation's heart is the smaller), so
+    registration tries the lower one. Windows that would not run even uncontrolled run
+    pulled onto the pilot instead, so none before them has to be redone."""
     m = json.loads((own_run_dir / "metrics.json").read_text())
     distances = m["contour_distance_mm_truth"]
     for kind, goal in GOALS_MM.items():
         assert distances["controlled"][kind] < distances["pilot"][kind], (kind, distances)
         assert distances["controlled"][kind] <= goal, (kind, distances)
-    # what the means leave out: the apical slice's RV (25 contours), which the model does not reach
+    # the means leave nothing out: the lower RV apex reaches the apical slice's RV (25 contours)
     missed = m["contour_distance_missed_truth"]["controlled"]
-    assert missed["lv_endo"] == 0 and missed["lv_epi"] == 0 and missed["rv_endo"] <= 25, missed
+    assert missed == {"lv_endo": 0, "lv_epi": 0, "rv_endo": 0}, missed
+    tried = json.loads((own_run_dir / "register" / "registration.json").read_text())["template"][
+        "rv_apex_fraction_tried"]
+    assert [t["rv_apex_fraction"] for t in tried] == [0.2, 0.14] and tried[0]["pilot_rv_endo_missed"] > 0, tried
     # the long-axis views' contours reach the registration and the targets
     from heartsteer.io import gpfile
 

@@ -27,6 +27,12 @@ smallest and mean value and how many nodes were backed off, ``pilot_attempts``) 
 ``ed_contour_distance_mm`` measures the mesh written. With ``--pilot``, the pilot must
 have been simulated on this adapted mesh (same nodes and rest positions: ``mesh_ed.vtu``
 of a run without ``--pilot``, whatever warp that run settled on).
+Should the pilot leave RV contours unreached at some frame (an apical slice whose RV
+the generic heart's does not reach: that slice gets no RV targets there), the heart is
+registered again, pilot and all, with the next (lower) RV apex of
+``register.template_rv_apex_fraction`` (0.2, then 0.14 of the LV's apex-to-base length),
+and the try whose pilot misses the fewest RV contours is kept (``registration.json`` →
+``template.rv_apex_fraction_tried``; ``seconds.rv_apex_retries``).
 The config file's ``register:`` section sets the options of
 :data:`heartsteer.registration.REGISTER_SCHEMA`.
 """
@@ -67,23 +73,41 @@ def _register_section(path: Path | None) -> dict:
     return section
 
 
-def _generic_heart(config: dict, contours, options):
+def _generic_heart(config: dict, contours, options, rv_apex_fraction: float | None = None):
     """The generic heart to register, and how it was chosen (for registration.json): the
     config's, or (scene heart, ``mesh.rv_arc_apex_deg`` not set) the candidate of
-    ``register.template_rv_arc_apex_deg`` whose similarity fit meets the RV best."""
+    ``register.template_rv_arc_apex_deg`` whose similarity fit meets the RV best (the
+    fewest RV contours missed, then the smallest distance). ``rv_apex_fraction``: build
+    it with that RV apex height."""
     from heartsteer.config import deep_merge
     from heartsteer.registration import rank_templates
     from heartsteer.scenes import build_mesh
 
+    if rv_apex_fraction is not None:
+        config = deep_merge(config, {"mesh": {"rv_apex_fraction": float(rv_apex_fraction)}})
     mesh_keys = config.get("mesh") or {}
+    height = {"rv_apex_fraction": mesh_keys["rv_apex_fraction"]} if "rv_apex_fraction" in mesh_keys else {}
     candidates = options.template_rv_arc_apex_deg
     if config["scene"] != "heart" or mesh_keys.get("file") or "rv_arc_apex_deg" in mesh_keys or not candidates:
-        return build_mesh(config), {"chosen_by": "config", "rv_arc_apex_deg": mesh_keys.get("rv_arc_apex_deg")}
+        return build_mesh(config), {"chosen_by": "config", "rv_arc_apex_deg": mesh_keys.get("rv_arc_apex_deg"),
+                                    **height}
     meshes = [build_mesh(deep_merge(config, {"mesh": {"rv_arc_apex_deg": a}})) for a in candidates]
     scores = rank_templates(meshes, contours, options)
     best = min(range(len(meshes)), key=lambda i: (scores[i]["missed"], scores[i]["rv_endo_mm"]))
-    return meshes[best], {"chosen_by": "similarity fit of the RV", "rv_arc_apex_deg": candidates[best],
+    return meshes[best], {"chosen_by": "similarity fit of the RV", "rv_arc_apex_deg": candidates[best], **height,
                           "candidates": [{"rv_arc_apex_deg": a, **sc} for a, sc in zip(candidates, scores)]}
+
+
+def _rv_apex_heights(config: dict, options, pilot_given: bool) -> list[float | None]:
+    """The RV apex heights to try in turn (None: the configured heart as it is): those of
+    ``register.template_rv_apex_fraction`` for the scene heart whose ``mesh.rv_apex_fraction``
+    the config leaves open, without ``--pilot`` (a given pilot fixes the mesh); the first
+    only with it."""
+    mesh_keys = config.get("mesh") or {}
+    heights = list(options.template_rv_apex_fraction)
+    if "rv_apex_fraction" in mesh_keys or config["scene"] != "heart" or mesh_keys.get("file") or not heights:
+        return [None]
+    return heights[:1] if pilot_given else heights
 
 
 def _pilot_from_file(path: Path, fit, config: dict):
@@ -144,6 +168,7 @@ def _simulate_pilot(mesh, config: dict, quiet: bool, min_volume_ratio: float | N
 def run(args: argparse.Namespace) -> int:
     import sys
     import time
+    from types import SimpleNamespace
 
     import numpy as np
 
@@ -169,43 +194,75 @@ def run(args: argparse.Namespace) -> int:
     contours = contour_set(gpfile.read_gpfiles(folder), gpfile.read_slice_info(info))
     seconds["read"] = time.perf_counter() - t0
 
-    t_template = time.perf_counter()
-    generic, template = _generic_heart(config, contours, options)
-    seconds["template"] = time.perf_counter() - t_template
-    fit = register_mesh(generic, contours, options)
-    seconds.update({f"fit_{k}": v for k, v in fit.seconds.items()})
-
     with atomic_dir(args.out) as tmp:
-        t1 = time.perf_counter()
-
         def written(candidate):  # the mesh as every later stage will read it
             return meshvtu.read(meshvtu.write(tmp / "mesh_ed.vtu", candidate), name="heart")
 
-        if args.pilot is not None:
-            candidate, weights, pilot, period = _pilot_from_file(args.pilot, fit, config)
-            mesh, attempts = written(candidate), []
-        else:
-            def run_pilot(candidate):
-                mesh = written(candidate)
-                return mesh, _simulate_pilot(mesh, config, args.quiet, options.pilot_min_volume_ratio)
+        def register_with(height):
+            """The generic heart with this RV apex height, fitted, its pilot and its targets."""
+            t = time.perf_counter()
+            generic, template = _generic_heart(config, contours, options, height)
+            spent = {"template": time.perf_counter() - t}
+            fit = register_mesh(generic, contours, options)
+            spent.update({f"fit_{k}": v for k, v in fit.seconds.items()})
+            t1 = time.perf_counter()
+            if args.pilot is not None:
+                candidate, weights, pilot, period = _pilot_from_file(args.pilot, fit, config)
+                mesh, attempts = written(candidate), []
+            else:
+                def run_pilot(candidate):
+                    mesh = written(candidate)
+                    return mesh, _simulate_pilot(mesh, config, args.quiet, options.pilot_min_volume_ratio)
 
-            def warn(failed, exc, following):
-                print(f"heartsteer register: the pilot diverged on the adapted mesh with {failed} "
-                      f"({exc}); trying {following}", file=sys.stderr)
+                def warn(failed, exc, following):
+                    print(f"heartsteer register: the pilot diverged on the adapted mesh with {failed} "
+                          f"({exc}); trying {following}", file=sys.stderr)
 
-            mesh, (pilot, period), weights, attempts = first_stable(fit, run_pilot, on_retry=warn,
-                                                                    local_tries=options.local_backoffs)
-        seconds["pilot"] = time.perf_counter() - t1
+                mesh, (pilot, period), weights, attempts = first_stable(fit, run_pilot, on_retry=warn,
+                                                                        local_tries=options.local_backoffs)
+            spent["pilot"] = time.perf_counter() - t1
+            t2 = time.perf_counter()
+            targets = image_targets(pilot, contour_surfaces(mesh), contours, period=period, options=options,
+                                    fixed=mesh.fixed)
+            spent["targets"] = time.perf_counter() - t2
+            rv = targets.pilot_distances.get("rv_endo", {})
+            score = (int(rv.get("missed", 0)), float(rv.get("symmetric_mm", np.inf)))
+            return SimpleNamespace(generic=generic, template=template, fit=fit, mesh=mesh, weights=weights,
+                                   attempts=attempts, period=period, targets=targets, seconds=spent, score=score)
+
+        # While the pilot leaves RV contours unreached in some frame (their slice gets no
+        # targets there), the next, lower RV apex is tried; the try missing the fewest is kept.
+        heights = _rv_apex_heights(config, options, args.pilot is not None)
+        tries, best = [], None
+        for i, height in enumerate(heights):
+            attempt = register_with(height)
+            tries.append(attempt)
+            if best is None or attempt.score < best.score:
+                best = attempt
+            if attempt.score[0] == 0:
+                break
+            if i + 1 < len(heights):
+                print(f"heartsteer register: the pilot leaves {attempt.score[0]} RV contours unreached with the "
+                      f"RV apex at {height:g} of the LV's length; trying {heights[i + 1]:g}", file=sys.stderr)
+        if best is not tries[-1]:
+            written(best.mesh)
+        generic, template, fit, mesh, targets, period = (best.generic, best.template, best.fit, best.mesh,
+                                                          best.targets, best.period)
+        weights, attempts = best.weights, best.attempts
+        for key, value in best.seconds.items():
+            seconds[key] = value
+        if len(tries) > 1:
+            seconds["rv_apex_retries"] = sum(sum(t.seconds.values()) for t in tries if t is not best)
+        if heights != [None]:
+            template["rv_apex_fraction_tried"] = [
+                {"rv_apex_fraction": h, "pilot_rv_endo_missed": t.score[0], "pilot_rv_endo_mm": t.score[1]}
+                for h, t in zip(heights, tries)]
         final = summarize_distances(compare_frame(mesh.points, contour_surfaces(mesh), contours, options.ed_frame))
         written_quality = tet_quality(generic.points, mesh.points, mesh.cells)
-        t2 = time.perf_counter()
-        targets = image_targets(pilot, contour_surfaces(mesh), contours, period=period, options=options,
-                                fixed=mesh.fixed)
         if len(targets) == 0:
             raise InputError(f"{folder}: no image target could be derived (the pilot meets no contour)")
         write_targets(tmp / "targets.h5", targets.table(), frame_times=targets.frame_times, period=period,
                       ed_frame=options.ed_frame)
-        seconds["targets"] = time.perf_counter() - t2
         summary = {
             "contours": str(folder),
             "pilot": str(args.pilot) if args.pilot is not None else "simulated (heart scene config)",

@@ -40,6 +40,16 @@ REGISTER_SCHEMA: dict[str, Any] = {
                            "is registered (RVs narrow toward the apex by different amounts: the real study's "
                            "from 127 to 53 degrees, our phantoms' from 156 to 74). Empty, or mesh.rv_arc_apex_deg "
                            "set in the config: the configured heart."},
+        "template_rv_apex_fraction": {
+            "type": "array", "items": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1},
+            "default": [0.2, 0.14],
+            "description": "Heights of the generic heart's RV apex (mesh.rv_apex_fraction, a fraction of the "
+                           "LV's apex-to-base length; 0.2 is the generic heart's), tried in turn: the heart is "
+                           "registered with the first, and while the fitted heart leaves RV contours of "
+                           "end-diastole unreached (an apical short-axis slice whose RV it does not reach: RVs "
+                           "reach toward the apex by different amounts), again with the next; the fit that "
+                           "misses the fewest, then lies nearest, is kept. Empty, or mesh.rv_apex_fraction set "
+                           "in the config: the configured height."},
         "min_slices": {"type": "integer", "minimum": 2, "default": 3,
                        "description": "Fewest short-axis slices with a closed LV endocardium at end-diastole."},
         "base_margin": {"type": "number", "minimum": 0, "maximum": 2, "default": 0.5,
@@ -148,6 +158,7 @@ class RegisterOptions:
 
     ed_frame: int = 0
     template_rv_arc_apex_deg: tuple[float, ...] = (150.0, 100.0, 50.0)
+    template_rv_apex_fraction: tuple[float, ...] = (0.2, 0.14)
     min_slices: int = 3
     base_margin: float = 0.5
     use_valves: bool = True
@@ -185,6 +196,7 @@ class RegisterOptions:
         d["target_types"] = list(self.target_types)
         d["phase_levels"] = list(self.phase_levels)
         d["template_rv_arc_apex_deg"] = list(self.template_rv_arc_apex_deg)
+        d["template_rv_apex_fraction"] = list(self.template_rv_apex_fraction)
         return d
 
 
@@ -227,4 +239,5 @@ def register_options(config: dict | None = None, **overrides) -> RegisterOptions
     values["target_types"] = tuple(values["target_types"])
     values["phase_levels"] = tuple(float(x) for x in values["phase_levels"])
     values["template_rv_arc_apex_deg"] = tuple(float(x) for x in values["template_rv_arc_apex_deg"])
+    values["template_rv_apex_fraction"] = tuple(float(x) for x in values["template_rv_apex_fraction"])
     return RegisterOptions(**values)

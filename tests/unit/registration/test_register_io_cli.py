@@ -91,6 +91,10 @@ def test_register_writes_the_mesh_targets_and_summary(registered):
     assert template["chosen_by"] == "similarity fit of the RV" and template["rv_arc_apex_deg"] == 150.0
     assert [c["rv_arc_apex_deg"] for c in template["candidates"]] == [150.0, 100.0, 50.0]
     assert min(template["candidates"], key=lambda c: c["rv_endo_mm"])["rv_arc_apex_deg"] == 150.0
+    # its RV reaches every ED contour at the generic heart's RV apex height: no other is tried
+    assert [t["rv_apex_fraction"] for t in template["rv_apex_fraction_tried"]] == [0.2]
+    assert template["rv_apex_fraction_tried"][0]["pilot_rv_endo_missed"] == 0
+    assert "rv_apex_retries" not in summary["seconds"]
     assert "template" in summary["seconds"]
 
 
@@ -227,3 +231,62 @@ def test_a_pilot_that_squeezes_the_wall_backs_the_warp_off(tmp_path, capsys):
     assert "diverged on every adapted mesh" in err and "after local back-offs" in err
     assert "of its rest volume" in err and "halved around nodes" in err
     assert not (tmp_path / "out").exists()
+
+
+def _with_an_apical_rv_slice(tmp_path):
+    """phantom01's true contours plus a slice 4 mm beyond its most apical one that shows RV
+    (slice 7's, projected onto it) at every frame: a patient whose RV reaches further toward
+    the apex than the generic heart's."""
+    import dataclasses
+
+    from heartsteer.imaging.stack import SliceContour
+
+    folder = truth_folder("phantom01")
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    records = gpfile.read_gpfiles(folder)
+    slices = gpfile.read_slice_info(folder / "SliceInfoFile.txt")
+    info = {s.slice_id: s for s in slices}
+    last = max(info)
+    normal = np.cross(info[last].orientation[:3], info[last].orientation[3:])
+    extra = dataclasses.replace(info[last], slice_id=last + 1,
+                                position=info[last].position + 0.4 * (info[last].position - info[last - 1].position))
+    for r in [r for r in records if r.slice_id == last - 1 and r.kind in ("SAX_RV_FREEWALL", "SAX_RV_SEPTUM")]:
+        pts = r.points - np.outer((r.points - extra.position) @ normal, normal)
+        records.append(SliceContour(frame=r.frame, slice_id=extra.slice_id, kind=r.kind, points=pts,
+                                    weights=np.ones(len(pts))))
+    out = tmp_path / "contours"
+    gpfile.write_gpfiles(out, records)
+    gpfile.write_slice_info(out / "SliceInfoFile.txt", [*slices, extra])
+    return out
+
+
+def test_a_pilot_that_leaves_rv_contours_unreached_is_registered_again_with_a_lower_rv_apex(tmp_path, capsys):
+    contours = _with_an_apical_rv_slice(tmp_path)
+    config = tmp_path / "config.yaml"
+    config.write_text(QUICK)
+    out = tmp_path / "out"
+    assert main(["register", "--contours", str(contours), "--config", str(config), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "registration.json").read_text())
+    tried = summary["template"]["rv_apex_fraction_tried"]
+    assert [t["rv_apex_fraction"] for t in tried] == [0.2, 0.14], tried
+    assert tried[0]["pilot_rv_endo_missed"] > 0 and tried[1]["pilot_rv_endo_missed"] == 0
+    assert summary["template"]["rv_apex_fraction"] == 0.14
+    assert summary["targets"]["pilot_contour_distance_mm"]["rv_endo"]["missed"] == 0
+    assert summary["seconds"]["rv_apex_retries"] > 0
+    assert "RV contours unreached with the RV apex at 0.2" in capsys.readouterr().err
+    # the kept heart's targets reach the added slice (9)
+    assert np.any(edits.read_targets(out / "targets.h5")["slice"] == 9)
+
+
+def test_rv_apex_heights_tried():
+    from heartsteer.cli.register import _rv_apex_heights
+    from heartsteer.config import load_config
+    from heartsteer.registration import register_options
+
+    heart = load_config(None, scene="heart")
+    assert _rv_apex_heights(heart, register_options(), False) == [0.2, 0.14]
+    assert _rv_apex_heights(heart, register_options(), True) == [0.2]          # --pilot fixes the mesh
+    assert _rv_apex_heights(heart, register_options({"template_rv_apex_fraction": []}), False) == [None]
+    fixed = load_config(None, scene="heart", overrides={"mesh": {"rv_apex_fraction": 0.1}})
+    assert _rv_apex_heights(fixed, register_options(), False) == [None]         # configured: as it is
