@@ -45,10 +45,11 @@ REGISTER_SCHEMA: dict[str, Any] = {
             "default": [0.2, 0.14],
             "description": "Heights of the generic heart's RV apex (mesh.rv_apex_fraction, a fraction of the "
                            "LV's apex-to-base length; 0.2 is the generic heart's), tried in turn: the heart is "
-                           "registered with the first, and while the fitted heart leaves RV contours of "
-                           "end-diastole unreached (an apical short-axis slice whose RV it does not reach: RVs "
-                           "reach toward the apex by different amounts), again with the next; the fit that "
-                           "misses the fewest, then lies nearest, is kept. Empty, or mesh.rv_apex_fraction set "
+                           "registered with the first, and while its pilot leaves RV contours unreached at some "
+                           "frame (an apical short-axis slice whose RV it does not reach gets no RV targets "
+                           "there: RVs reach toward the apex by different amounts), registered again (fit, "
+                           "pilot, targets) with the next; the try whose pilot misses the fewest, then lies "
+                           "nearest, is kept. Only the first with --pilot. Empty, or mesh.rv_apex_fraction set "
                            "in the config: the configured height."},
         "min_slices": {"type": "integer", "minimum": 2, "default": 3,
                        "description": "Fewest short-axis slices with a closed LV endocardium at end-diastole."},
