@@ -109,8 +109,8 @@ def test_own_segmentation_run_meets_the_goals_closer_than_its_pilot_with_a_healt
     (pilot 2.02 / 2.39 / 2.85; goals 2.0 / 2.5 / 3.0), every reference contour reached. The
     long-axis views are segmented too, guided by the short axis, up to the valves' annulus:
     without them the run reached 2.27 / 2.56 / 3.22. With the generic heart's RV apex the
-    pilot does not reach the apical slice's RV (this segmentation's heart is the smaller), so
-    registration tries the lower one. Windows that would not run even uncontrolled run
+    pilot does not reach the apical slice's RV (the fitted RV ends 0.4 mm short of it at ED),
+    so registration tries the lower one. Windows that would not run even uncontrolled run
     pulled onto the pilot instead, so none before them has to be redone."""
     m = json.loads((own_run_dir / "metrics.json").read_text())
     distances = m["contour_distance_mm_truth"]
