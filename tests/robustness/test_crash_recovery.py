@@ -51,12 +51,15 @@ def crashed_and_recovered(tmp_path_factory):
     deadline = time.monotonic() + 400
     while time.monotonic() < deadline and proc.poll() is None:
         if log.is_file() and log.stat().st_size > 0:   # the controlled run is stepping
-            time.sleep(2.0)
+            # its first progress line comes a few steps in; the whole beat takes about 3 s
+            # at this resolution on an idle 2-core machine, so the kill comes well within it
+            time.sleep(0.5)
             break
-        time.sleep(0.5)
+        time.sleep(0.1)
     assert proc.poll() is None, "the workflow ended before the control stage could be killed"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    assert "100%" not in log.read_text(), "the control stage ended before the kill: the test tests nothing"
     controlled = wf / "results" / "phantom01" / "control" / "controlled.h5"
     killed_state = controlled.exists()
     # A killed snakemake leaves its lock: a user unlocks, then reruns what was incomplete.
