@@ -73,6 +73,11 @@ def _register_section(path: Path | None) -> dict:
     return section
 
 
+def _shaped_here(config: dict) -> bool:
+    """Whether registration may choose the heart's shape: the scene heart, not a mesh file."""
+    return config["scene"] == "heart" and not (config.get("mesh") or {}).get("file")
+
+
 def _generic_heart(config: dict, contours, options, rv_apex_fraction: float | None = None):
     """The generic heart to register, and how it was chosen (for registration.json): the
     config's, or (scene heart, ``mesh.rv_arc_apex_deg`` not set) the candidate of
@@ -88,7 +93,7 @@ def _generic_heart(config: dict, contours, options, rv_apex_fraction: float | No
     mesh_keys = config.get("mesh") or {}
     height = {"rv_apex_fraction": mesh_keys["rv_apex_fraction"]} if "rv_apex_fraction" in mesh_keys else {}
     candidates = options.template_rv_arc_apex_deg
-    if config["scene"] != "heart" or mesh_keys.get("file") or "rv_arc_apex_deg" in mesh_keys or not candidates:
+    if not _shaped_here(config) or "rv_arc_apex_deg" in mesh_keys or not candidates:
         return build_mesh(config), {"chosen_by": "config", "rv_arc_apex_deg": mesh_keys.get("rv_arc_apex_deg"),
                                     **height}
     meshes = [build_mesh(deep_merge(config, {"mesh": {"rv_arc_apex_deg": a}})) for a in candidates]
@@ -103,9 +108,8 @@ def _rv_apex_heights(config: dict, options, pilot_given: bool) -> list[float | N
     ``register.template_rv_apex_fraction`` for the scene heart whose ``mesh.rv_apex_fraction``
     the config leaves open, without ``--pilot`` (a given pilot fixes the mesh); the first
     only with it."""
-    mesh_keys = config.get("mesh") or {}
     heights = list(options.template_rv_apex_fraction)
-    if "rv_apex_fraction" in mesh_keys or config["scene"] != "heart" or mesh_keys.get("file") or not heights:
+    if not _shaped_here(config) or "rv_apex_fraction" in (config.get("mesh") or {}) or not heights:
         return [None]
     return heights[:1] if pilot_given else heights
 
@@ -198,6 +202,14 @@ def run(args: argparse.Namespace) -> int:
         def written(candidate):  # the mesh as every later stage will read it
             return meshvtu.read(meshvtu.write(tmp / "mesh_ed.vtu", candidate), name="heart")
 
+        def run_pilot(candidate):
+            mesh = written(candidate)
+            return mesh, _simulate_pilot(mesh, config, args.quiet, options.pilot_min_volume_ratio)
+
+        def warn(failed, exc, following):
+            print(f"heartsteer register: the pilot diverged on the adapted mesh with {failed} "
+                  f"({exc}); trying {following}", file=sys.stderr)
+
         def register_with(height):
             """The generic heart with this RV apex height, fitted, its pilot and its targets."""
             t = time.perf_counter()
@@ -210,14 +222,6 @@ def run(args: argparse.Namespace) -> int:
                 candidate, weights, pilot, period = _pilot_from_file(args.pilot, fit, config)
                 mesh, attempts = written(candidate), []
             else:
-                def run_pilot(candidate):
-                    mesh = written(candidate)
-                    return mesh, _simulate_pilot(mesh, config, args.quiet, options.pilot_min_volume_ratio)
-
-                def warn(failed, exc, following):
-                    print(f"heartsteer register: the pilot diverged on the adapted mesh with {failed} "
-                          f"({exc}); trying {following}", file=sys.stderr)
-
                 mesh, (pilot, period), weights, attempts = first_stable(fit, run_pilot, on_retry=warn,
                                                                         local_tries=options.local_backoffs)
             spent["pilot"] = time.perf_counter() - t1
@@ -249,8 +253,7 @@ def run(args: argparse.Namespace) -> int:
         generic, template, fit, mesh, targets, period = (best.generic, best.template, best.fit, best.mesh,
                                                           best.targets, best.period)
         weights, attempts = best.weights, best.attempts
-        for key, value in best.seconds.items():
-            seconds[key] = value
+        seconds.update(best.seconds)
         if len(tries) > 1:
             seconds["rv_apex_retries"] = sum(sum(t.seconds.values()) for t in tries if t is not best)
         if heights != [None]:

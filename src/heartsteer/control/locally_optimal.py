@@ -1103,7 +1103,8 @@ def _refine(stepper: ResponseStepper, model: Model, group: _Group, options: Cont
     push alone, which re-times the pilot, and steered again off the pushed motion, the
     locally optimal force added to the push. Kept if it misses no target the first pass
     reached and costs less effort (Σ|u|²h)."""
-    if best.fallback or best.path_forces is None or not np.any(~group.plane & (group.weight > 0)):
+    pushed = ~group.plane & (group.weight > 0)      # the dragged paths that steer
+    if best.fallback or best.path_forces is None or not pushed.any():
         return best
     push = feedforward_forces(group, best.path_forces)
     if not push.any():
@@ -1115,7 +1116,6 @@ def _refine(stepper: ResponseStepper, model: Model, group: _Group, options: Cont
         # The push models each node as a free mass; where the structure holds it (springs,
         # anchors) or the nodes pull at each other, a node may end farther from its target
         # than with no push at all, and steering off that motion costs more: not tried.
-        pushed = ~group.plane & (group.weight > 0)
         ends = np.arange(group.n_paths)
         miss = np.linalg.norm(_mv(group.proj, motion[group.end, ends] - group.target), axis=1)
         dist = np.linalg.norm(_mv(group.proj, group.pilot[group.end, ends] - group.target), axis=1)
