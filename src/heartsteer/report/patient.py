@@ -88,6 +88,11 @@ def summary_rows(metrics: dict | None) -> tuple[list[dict], list[dict]]:
             for name, v in values.items():
                 if isinstance(v, (dict, list)):
                     continue
+                if group == "timing_s" and name == "report" and not v:
+                    # this page is the report stage: its time is known only once the page is
+                    # written, and heartsteer run / report put it into metrics.json then
+                    rows.append({"group": group, "name": name, "value": "this page", "unit": "(metrics.json)"})
+                    continue
                 unit = "s" if group == "timing_s" else _UNITS.get(name, "mm" if name.endswith("_mm") else "")
                 shown = fmt(v)
                 if name == "reached_fraction" and isinstance(v, (int, float)):

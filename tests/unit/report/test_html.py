@@ -63,6 +63,20 @@ def test_page_summary_shows_the_metrics(page):
     assert "1234" in html and "µN²·s" in html and "from metrics.json" in html
 
 
+def test_the_report_stage_time_is_not_shown_as_zero_on_its_own_page():
+    """The page is written within the report stage, before that stage's time is known
+    (``heartsteer run`` records it in metrics.json afterwards): it says so rather than 0 s."""
+    metrics = fixture_metrics("p")
+    metrics["timing_s"]["report"] = 0.0
+    _, rows = summary_rows(metrics)
+    shown = {r["name"]: (r["value"], r["unit"]) for r in rows if r["group"] == "timing_s"}
+    assert shown["report"] == ("this page", "(metrics.json)")
+    assert shown["control"] == ("4", "s")
+    metrics["timing_s"]["report"] = 5.0              # a page written again later shows it
+    _, rows = summary_rows(metrics)
+    assert next(r for r in rows if r["name"] == "report")["value"] == "5"
+
+
 def test_viewer_data_is_json_in_the_page(page):
     import json
 
