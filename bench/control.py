@@ -114,7 +114,8 @@ def uncontrolled_forward(model, scene, sim, ts) -> float:
     return time.perf_counter() - t0
 
 
-def heart_300(duration: float, step_mode: str, amplitude: float = 0.5, seed: int = 0) -> dict:
+def heart_300_case(duration: float, amplitude: float = 0.5, seed: int = 0):
+    """The heart case's (model, pilot trajectory, PilotMotion, TargetSet, scene)."""
     config = load_config(scene="heart", overrides={"simulation": {"duration": duration}})
     scene = build_scene(config)
     model = scene.model
@@ -146,9 +147,18 @@ def heart_300(duration: float, step_mode: str, amplitude: float = 0.5, seed: int
         rows["slice"] += list(sl)
         rows["weight"] += [1.0] * 300
     ts = image_targets({k: np.asarray(v) for k, v in rows.items()}, pilot, fixed=model.fixed)
+    return model, traj, pilot, ts, scene
+
+
+def heart_options(step_mode: str):
+    """``control.image`` settings for ``image``, else the general ones with that step mode."""
+    return control_options().for_image_targets() if step_mode == "image" else control_options({"step": step_mode})
+
+
+def heart_300(duration: float, step_mode: str, amplitude: float = 0.5, seed: int = 0) -> dict:
+    model, traj, pilot, ts, scene = heart_300_case(duration, amplitude, seed)
     # "image": what `heartsteer control --targets` uses (the control.image settings)
-    options = control_options().for_image_targets() if step_mode == "image" else control_options({"step": step_mode})
-    run = run_control(model, pilot, ts, options, solver=scene.solver)
+    run = run_control(model, pilot, ts, heart_options(step_mode), solver=scene.solver)
     return {"nodes": model.n_nodes, "control_nodes": 300, "targets": len(ts), "pilot_s": traj.wall_time_s,
             "controlled_s": run.wall_time_s, "overhead_ratio": run.wall_time_s / traj.wall_time_s,
             "reached_fraction": float(run.reached.mean()), "error_mm_max": float(run.error_mm.max()),
