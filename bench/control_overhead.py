@@ -17,7 +17,8 @@ targets get (``control.image``). Prints a few lines of context and, last, one JS
   position (``a |Δv_solution - Δv_start|``, µm), by graph distance from the control
   nodes (``control``, ``ring1``, ``ring2``, ``ring3``, ``farther``): the median over
   steps of the largest over those nodes, for the pilot and the controlled run; the CG
-  stops once every node's estimated error is below ``position_tol_um``.
+  stops once every node's estimated error is below ``position_tol_um``. ``ring_sizes``:
+  how many nodes are at each graph distance (0 = the control nodes, 4 = farther).
 * ``cg_if_exact_start``: the controlled run's CG iterations per step when each step is
   solved again with the exact solution as the start at the control nodes (``control``)
   and at them and their 1-ring (``control_and_ring1``): what a perfect response model
