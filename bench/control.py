@@ -114,14 +114,22 @@ def uncontrolled_forward(model, scene, sim, ts) -> float:
     return time.perf_counter() - t0
 
 
+#: The heart case's step, s.
+HEART_DT = 1e-3
+
+
+def heart_pilot(scene, duration: float):
+    """The heart case's pilot, stored as ``heartsteer run`` stores it: every output_dt
+    (10 ms), not every step."""
+    every = output_stride(HEART_DT, load_config(scene="heart")["simulation"].get("output_dt"))
+    return simulate(scene.model, dt=HEART_DT, duration=duration, solver=scene.solver, output_every=every)
+
+
 def heart_300_case(duration: float, amplitude: float = 0.5, seed: int = 0):
     """The heart case's (model, pilot trajectory, PilotMotion, TargetSet, scene)."""
-    config = load_config(scene="heart", overrides={"simulation": {"duration": duration}})
-    scene = build_scene(config)
+    scene = build_scene(load_config(scene="heart", overrides={"simulation": {"duration": duration}}))
     model = scene.model
-    # The pilot stored as `heartsteer run` stores it: every output_dt (10 ms), not every step.
-    every = output_stride(1e-3, config["simulation"].get("output_dt"))
-    traj = simulate(model, dt=1e-3, duration=duration, solver=scene.solver, output_every=every)
+    traj = heart_pilot(scene, duration)
     pilot = PilotMotion.from_trajectory(traj)
     P, lab = model.rest_points, model.node_labels
     rng = np.random.default_rng(seed)

@@ -42,12 +42,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 sys.path.insert(0, str(REPO / "bench"))
 
-from control import heart_300_case, heart_options  # noqa: E402
+from control import HEART_DT, heart_300_case, heart_options, heart_pilot  # noqa: E402
 
 from heartsteer.control import _response, _stepper, run_control  # noqa: E402
 from heartsteer.control import locally_optimal as lo  # noqa: E402
-from heartsteer.dynamics import integrators, simulate  # noqa: E402
-from heartsteer.dynamics.simulate import output_stride  # noqa: E402
+from heartsteer.dynamics import integrators  # noqa: E402
 
 DURATION = 0.8
 
@@ -93,9 +92,7 @@ def rings(model, nodes, depth: int = 3) -> np.ndarray:
 
 
 def pilot_run(case):
-    model, _, _, _, scene = case
-    every = output_stride(1e-3, 0.01)
-    return simulate(model, dt=1e-3, duration=DURATION, solver=scene.solver, output_every=every)
+    return heart_pilot(case[4], DURATION)
 
 
 def controlled_run(case):
@@ -116,7 +113,7 @@ def warm_start_errors(case, level) -> dict:
         return out
 
     names = {0: "control", 1: "ring1", 2: "ring2", 3: "ring3", 4: "farther"}
-    a_um = 2e-3 / 3 * 1e3                          # BDF2's a at 1 ms, times mm -> µm
+    a_um = 2.0 * HEART_DT / 3.0 * 1e3              # BDF2's a, times mm -> µm
     out = {}
     integrators.BDF2.solve_jacobi = recorded
     try:
