@@ -34,6 +34,7 @@ import json
 import platform
 import sys
 import time
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -51,31 +52,38 @@ from heartsteer.dynamics import integrators  # noqa: E402
 DURATION = 0.8
 
 
-class Timers:
-    """Seconds spent in some methods, while installed (the originals are put back after)."""
+@contextmanager
+def patched(owner, name: str, make):
+    """``owner.name`` replaced by ``make(original)`` within the block, then put back."""
+    original = getattr(owner, name)
+    setattr(owner, name, make(original))
+    try:
+        yield
+    finally:
+        setattr(owner, name, original)
 
-    def __init__(self, targets: dict[str, tuple[object, str]]) -> None:
-        self.targets, self.seconds, self._saved = targets, {k: 0.0 for k in targets}, []
 
-    def __enter__(self) -> "Timers":
-        for key, (owner, name) in self.targets.items():
-            original = getattr(owner, name)
-            self._saved.append((owner, name, original))
-            setattr(owner, name, self._timed(key, original))
-        return self
+@contextmanager
+def timers(targets: dict[str, tuple[object, str]]):
+    """Yields {key: seconds spent in ``owner.name``} for each ``targets[key] = (owner, name)``,
+    filled in while the block runs."""
+    seconds = {key: 0.0 for key in targets}
 
-    def _timed(self, key, original):
-        def timed(*args, **kwargs):
-            t0 = time.perf_counter()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                self.seconds[key] += time.perf_counter() - t0
-        return timed
+    def timing(key):
+        def make(original):
+            def timed(*args, **kwargs):
+                t0 = time.perf_counter()
+                try:
+                    return original(*args, **kwargs)
+                finally:
+                    seconds[key] += time.perf_counter() - t0
+            return timed
+        return make
 
-    def __exit__(self, *exc) -> None:
-        for owner, name, original in reversed(self._saved):
-            setattr(owner, name, original)
+    with ExitStack() as stack:
+        for key, (owner, name) in targets.items():
+            stack.enter_context(patched(owner, name, timing(key)))
+        yield seconds
 
 
 def rings(model, nodes, depth: int = 3) -> np.ndarray:
@@ -103,28 +111,26 @@ def controlled_run(case):
 def warm_start_errors(case, level) -> dict:
     """Median over steps of the largest warm-start error (µm) per ring, pilot and controlled."""
     solves = []
-    original = integrators.BDF2.solve_jacobi
 
-    def recorded(self, b, x, *args, **kwargs):
-        start = x.copy()
-        out = original(self, b, x, *args, **kwargs)
-        if b is self.ws.rhs:                       # the engine's own step (not a probe solve)
-            solves.append(np.linalg.norm(x - start, axis=1))
-        return out
+    def make(original):
+        def recorded(self, b, x, *args, **kwargs):
+            start = x.copy()
+            out = original(self, b, x, *args, **kwargs)
+            if b is self.ws.rhs:                       # the engine's own step (not a probe solve)
+                solves.append(np.linalg.norm(x - start, axis=1))
+            return out
+        return recorded
 
     names = {0: "control", 1: "ring1", 2: "ring2", 3: "ring3", 4: "farther"}
     a_um = 2.0 * HEART_DT / 3.0 * 1e3              # BDF2's a, times mm -> µm
     out = {}
-    integrators.BDF2.solve_jacobi = recorded
-    try:
+    with patched(integrators.BDF2, "solve_jacobi", make):
         for label, run in (("pilot", pilot_run), ("controlled", controlled_run)):
             solves.clear()
             run(case)
             err = np.array(solves[5:]) * a_um
             out[label] = {names[r]: round(float(np.median(err[:, level == r].max(axis=1))), 4)
                           for r in names if np.any(level == r)}
-    finally:
-        integrators.BDF2.solve_jacobi = original
     return out
 
 
@@ -132,27 +138,25 @@ def cg_if_exact_start(case, control_nodes, ring1_and_control) -> dict:
     """Mean CG iterations per controlled step as run, and when solved again from the exact
     solution at the control nodes (and their 1-ring); the run itself goes on as it was."""
     counts = {"as_run": [], "control": [], "control_and_ring1": []}
-    original = _stepper.ResponseStepper.step
 
-    def step(self, state, dt, forces=None, *, warm_nodes=None, warm_dv=None, in_place=False):
-        if forces is None or warm_nodes is None:
-            return original(self, state, dt, forces, warm_nodes=warm_nodes, warm_dv=warm_dv, in_place=in_place)
-        order = self.integ.extrapolation_order
-        solved = original(self, state.copy(), dt, forces, warm_nodes=warm_nodes, warm_dv=warm_dv)
-        counts["as_run"].append(self.integ.last_iterations)
-        exact = solved.v - state.v
-        for key, nodes in (("control", control_nodes), ("control_and_ring1", ring1_and_control)):
+    def make(original):
+        def step(self, state, dt, forces=None, *, warm_nodes=None, warm_dv=None, in_place=False):
+            if forces is None or warm_nodes is None:
+                return original(self, state, dt, forces, warm_nodes=warm_nodes, warm_dv=warm_dv, in_place=in_place)
+            order = self.integ.extrapolation_order
+            solved = original(self, state.copy(), dt, forces, warm_nodes=warm_nodes, warm_dv=warm_dv)
+            counts["as_run"].append(self.integ.last_iterations)
+            exact = solved.v - state.v
+            for key, nodes in (("control", control_nodes), ("control_and_ring1", ring1_and_control)):
+                self.integ.extrapolation_order = order
+                original(self, state.copy(), dt, forces, warm_nodes=nodes, warm_dv=exact[nodes])
+                counts[key].append(self.integ.last_iterations)
             self.integ.extrapolation_order = order
-            original(self, state.copy(), dt, forces, warm_nodes=nodes, warm_dv=exact[nodes])
-            counts[key].append(self.integ.last_iterations)
-        self.integ.extrapolation_order = order
-        return original(self, state, dt, forces, warm_nodes=warm_nodes, warm_dv=warm_dv, in_place=in_place)
+            return original(self, state, dt, forces, warm_nodes=warm_nodes, warm_dv=warm_dv, in_place=in_place)
+        return step
 
-    _stepper.ResponseStepper.step = step
-    try:
+    with patched(_stepper.ResponseStepper, "step", make):
         controlled_run(case)
-    finally:
-        _stepper.ResponseStepper.step = original
     return {k: round(float(np.mean(v)), 3) for k, v in counts.items()}
 
 
@@ -173,16 +177,16 @@ def main() -> None:
     controlled_s = float(np.median([c.wall_time_s for c in controls]))
     run, traj = controls[0], pilots[0]
 
-    with Timers({"cg": (integrators.BDF2, "solve_jacobi")}) as t_pilot:
+    with timers({"cg": (integrators.BDF2, "solve_jacobi")}) as t_pilot:
         pilot_run(case)
-    with Timers({"guard": (lo._VolumeGuard, "check"), "choose": (lo.LocallyOptimal, "choose"),
+    with timers({"guard": (lo._VolumeGuard, "check"), "choose": (lo.LocallyOptimal, "choose"),
                  "response_setup_colouring": (_response.CoupledResponse, "__init__"),
                  "response_setup_probe": (_response.CoupledResponse, "probe"),
                  "cg": (integrators.BDF2, "solve_jacobi")}) as t_control:
         timed = controlled_run(case)
-    parts = {k: round(v, 4) for k, v in t_control.seconds.items()}
+    parts = {k: round(v, 4) for k, v in t_control.items()}
     parts["response_setup"] = round(parts.pop("response_setup_colouring") + parts.pop("response_setup_probe"), 4)
-    parts["pilot_cg"] = round(t_pilot.seconds["cg"], 4)
+    parts["pilot_cg"] = round(t_pilot["cg"], 4)
     parts["timed_run_s"] = round(timed.wall_time_s, 4)
 
     starts = np.unique(ts.start)
