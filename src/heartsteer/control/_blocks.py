@@ -159,3 +159,160 @@ def spread(indptr, indices, data, f, out):
             out[i, 1] += w * f1
             out[i, 2] += w * f2
     return out
+
+
+def node_springs(index, n):
+    """Each node's springs as CSR arrays (ptr (n + 1,), spring, other end), for
+    :func:`neumann_own_blocks`: node i's are ``spring[ptr[i]:ptr[i + 1]]``, in spring order."""
+    ends = np.concatenate([index[:, 0], index[:, 1]])
+    others = np.concatenate([index[:, 1], index[:, 0]])
+    ids = np.concatenate([np.arange(len(index)), np.arange(len(index))])
+    order = np.argsort(ends, kind="stable")
+    ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(ends, minlength=n), out=ptr[1:])
+    return ptr, ids[order].astype(np.int64), others[order].astype(np.int64)
+
+
+@njit(**_OPTS)
+def _mm_into(a, b, out):
+    """out = a @ b for 3×3 blocks (out not a or b)."""
+    for i in range(3):
+        for k in range(3):
+            out[i, k] = a[i, 0] * b[0, k] + a[i, 1] * b[1, k] + a[i, 2] * b[2, k]
+
+
+@njit(**_OPTS)
+def _add_tm(a, b, out):
+    """out += aᵀ @ b for 3×3 blocks."""
+    for i in range(3):
+        for k in range(3):
+            out[i, k] += a[0, i] * b[0, k] + a[1, i] * b[1, k] + a[2, i] * b[2, k]
+
+
+@njit(**_OPTS)
+def _spring_times(springs, s, m, out, j, scale):
+    """out[j] += scale · S_s m for spring s's block ``S = beta I + alpha n nᵀ`` and a 3×3 m."""
+    be, al = springs[s, 0], springs[s, 1]
+    n0, n1, n2 = springs[s, 2], springs[s, 3], springs[s, 4]
+    for c in range(3):
+        t = al * (n0 * m[0, c] + n1 * m[1, c] + n2 * m[2, c])
+        out[j, 0, c] += scale * (be * m[0, c] + t * n0)
+        out[j, 1, c] += scale * (be * m[1, c] + t * n1)
+        out[j, 2, c] += scale * (be * m[2, c] + t * n2)
+
+
+@njit(**_OPTS)
+def _touch(j, arr, support, count, mark, stamp):
+    """Node j into a sparse (n, 3, 3) array's support (listed in ``support[:count]``, marked
+    with ``stamp``), zeroed on first touch; returns the new count."""
+    if mark[j] != stamp:
+        mark[j] = stamp
+        support[count] = j
+        count += 1
+        for r in range(3):
+            for c in range(3):
+                arr[j, r, c] = 0.0
+    return count
+
+
+@njit(**_OPTS)
+def _spread_once(ptr, spring, other, springs, free, src, src_nodes, n_src, dst, dst_nodes, mark, stamp):
+    """dst = N src on the support ``src_nodes[:n_src]`` (N: the springs' blocks off the
+    diagonal, with A = D - N); returns the size of dst's support, listed in dst_nodes."""
+    n_dst = 0
+    for k in range(n_src):
+        i = src_nodes[k]
+        for e in range(ptr[i], ptr[i + 1]):
+            j = other[e]
+            if not free[j]:
+                continue
+            if mark[j] != stamp:
+                mark[j] = stamp
+                dst_nodes[n_dst] = j
+                n_dst += 1
+                dst[j] = 0.0
+            _spring_times(springs, spring[e], src[i], dst, j, 1.0)
+    return n_dst
+
+
+@njit(**_OPTS)
+def neumann_own_blocks(ptr, spring, other, springs, dinv, free, w_ptr, w_idx, w_val, nodes, m, a, out, tail):
+    """Each path's own block of the step's response, ``a² [A⁻¹ W]_cc``, from the Neumann
+    series ``A⁻¹ = Σ_k (D⁻¹N)^k D⁻¹`` of the block-Jacobi splitting ``A = D - N`` summed to
+    k = 2m, without a solve.
+
+    Per path p (node c = nodes[p], spread column ``w_idx/w_val[w_ptr[p]:w_ptr[p + 1]]``): the
+    terms ``e_cᵀ (D⁻¹N)^k D⁻¹ W e_p`` for k ≤ m from ``Y_k = (D⁻¹N)^k D⁻¹ W e_p`` at c, and for
+    k = m + t from ``Z_tᵀ Y_m`` with ``Z_t = (N D⁻¹)^t e_c`` (N and D are symmetric), so
+    only the m-ring around the patch and around c is visited. ``ptr/spring/other``: each
+    node's springs and their other ends; ``springs``, ``dinv``, ``free`` as the engine's
+    workspace holds them. Writes out (P, 3, 3) and tail (P,): the size of the last two
+    terms over the sum's (the series' remainder is of that order)."""
+    n = free.shape[0]
+    y0 = np.zeros((n, 3, 3))
+    y1 = np.zeros((n, 3, 3))
+    z0 = np.zeros((n, 3, 3))
+    z1 = np.zeros((n, 3, 3))
+    tmp = np.zeros((n, 3, 3))
+    y_nodes = np.empty(n, np.int64)
+    y1_nodes = np.empty(n, np.int64)
+    z_nodes = np.empty(n, np.int64)
+    z1_nodes = np.empty(n, np.int64)
+    y_in = np.zeros(n, np.bool_)
+    mark = np.zeros(n, np.int64)
+    stamp = 0
+    terms = np.zeros((2 * m + 1, 3, 3))
+    for p in range(nodes.shape[0]):
+        c = nodes[p]
+        terms[:] = 0.0
+        # Y_0 = D⁻¹ W e_p on the patch (a column lists each of its nodes once)
+        ny = 0
+        for e in range(w_ptr[p], w_ptr[p + 1]):
+            j = w_idx[e]
+            if free[j]:
+                y_nodes[ny] = j
+                ny += 1
+                y0[j] = w_val[e] * dinv[j]
+        for k in range(m + 1):
+            if k > 0:
+                stamp += 1
+                nn = _spread_once(ptr, spring, other, springs, free, y0, y_nodes, ny, tmp, y1_nodes, mark, stamp)
+                for q in range(nn):
+                    j = y1_nodes[q]
+                    _mm_into(dinv[j], tmp[j], y1[j])
+                y0, y1 = y1, y0
+                y_nodes, y1_nodes = y1_nodes, y_nodes
+                ny = nn
+            for q in range(ny):
+                if y_nodes[q] == c:
+                    terms[k] = y0[c]
+        # Y_m's support, for the dot products with Z_t
+        for q in range(ny):
+            y_in[y_nodes[q]] = True
+        nz = 1
+        z_nodes[0] = c
+        z0[c] = 0.0
+        for r in range(3):
+            z0[c, r, r] = 1.0
+        for t in range(1, m + 1):
+            for q in range(nz):
+                j = z_nodes[q]
+                _mm_into(dinv[j], z0[j], tmp[j])
+            stamp += 1
+            nn = _spread_once(ptr, spring, other, springs, free, tmp, z_nodes, nz, z1, z1_nodes, mark, stamp)
+            z0, z1 = z1, z0
+            z_nodes, z1_nodes = z1_nodes, z_nodes
+            nz = nn
+            for q in range(nz):
+                j = z_nodes[q]
+                if y_in[j]:
+                    _add_tm(z0[j], y0[j], terms[m + t])
+        for q in range(ny):
+            y_in[y_nodes[q]] = False
+        total = np.zeros((3, 3))
+        for k in range(2 * m + 1):
+            total += terms[k]
+        last = terms[2 * m] + terms[2 * m - 1] if m > 0 else terms[0]
+        tail[p] = np.sqrt(np.sum(last * last) / max(np.sum(total * total), 1e-300))
+        out[p] = a * a * total
+    return out

@@ -32,6 +32,10 @@ from heartsteer.control.spread import geodesic_distances
 _F = NDArray[np.float64]
 
 
+#: Diagonal mode's series: half the highest power of (D⁻¹N) summed, tried in turn.
+SERIES_HALF_ORDERS = (2, 3, 4)
+
+
 def greedy_colouring(conflict: sp.csr_matrix) -> NDArray[np.int64]:
     """Colours of the vertices of a graph so that no edge joins two of one colour."""
     n = conflict.shape[0]
@@ -70,12 +74,23 @@ class CoupledResponse:
         damping and the springs' stiffness at the node, read from the last step) and
         C_c the 3×3 correction that makes it equal the probed block at the first
         probe (the part of the node's motion its spread patch and its neighbours
-        add). It is probed once; on the beating heart with 300 control nodes the probed
-        blocks are 1.03-1.07 times ``a² D_c⁻¹`` (the patches are single nodes there).
+        add). It is measured once, by the Neumann series when ``series_tol`` is given
+        (:meth:`probe`); on the beating heart with 300 control nodes the blocks are
+        1.03-1.07 times ``a² D_c⁻¹`` (the patches are single nodes there).
+    series_tol : float, optional
+        Diagonal mode: the largest remainder of the Neumann series, relative to each block,
+        at which its sum is taken instead of CG solves (none: always the solves). The
+        geodesic colouring of the solves is then made only if they are needed.
     """
 
-    def __init__(self, model, nodes: NDArray[np.int64], spread, radius: float, mode: str = "calibrated") -> None:
+    def __init__(self, model, nodes: NDArray[np.int64], spread, radius: float, mode: str = "calibrated",
+                 series_tol: float | None = None) -> None:
         self.model, self.nodes, self.spread, self.mode = model, np.asarray(nodes, np.int64), spread, mode
+        #: Diagonal mode: measure the own blocks by the Neumann series (:meth:`probe`) when its
+        #: remainder is below this (relative); None: by CG solves only.
+        self.series_tol = series_tol if mode == "diagonal" else None
+        #: How the last :meth:`probe` measured the blocks: "series", "cg" or "" (not yet).
+        self.probed_by = ""
         P = len(self.nodes)
         self.P = P
         self.blocks: _F | None = None      # (P, 3, 3) diagonal blocks
@@ -85,12 +100,25 @@ class CoupledResponse:
         self._lu = {}
         self.correction: _F | None = None     # diagonal mode: C (P, 3, 3) and its inverse
         self._correction_inverse: _F | None = None
+        self._adjacency = None                 # each node's springs, for the series
+        self.series_remainder = float("nan")   # the last series' largest relative remainder
         self.own = np.asarray(spread[self.nodes, np.arange(P)], float).reshape(P) if P else np.zeros(0)
         if mode == "mass" or P == 0:
             self.pairs = (np.arange(P), np.arange(P))
             self.colour = np.zeros(P, np.int64)
             return
-        reach = np.broadcast_to(np.asarray(radius, float), (P,))
+        self._reach = np.broadcast_to(np.asarray(radius, float), (P,))
+        if self.series_tol is None:
+            self._probe_structure()
+        else:                       # the pairs are each node's own; colours only if CG is needed
+            self.pairs = (np.arange(P), np.arange(P))
+            self.colour = None
+
+    def _probe_structure(self) -> None:
+        """The probed pairs (receiver, source) and the colours of the sources, from the
+        geodesic distances between the control nodes."""
+        model, P, mode = self.model, self.P, self.mode
+        reach = self._reach
         uniq, first, inv = np.unique(self.nodes, return_index=True, return_inverse=True)
         limit = 2.0 * float(reach.max())
         d = geodesic_distances(model, uniq, limit, targets=uniq).tocsc()[:, uniq].tocsr()   # (U, U)
@@ -117,7 +145,12 @@ class CoupledResponse:
 
     @property
     def n_probes(self) -> int:
-        return 0 if self.mode == "mass" else 3 * (int(self.colour.max()) + 1 if self.P else 0)
+        """CG solves of a probe by solves (three per colour)."""
+        if self.mode == "mass" or not self.P:
+            return 0
+        if self.colour is None:
+            self._probe_structure()
+        return 3 * (int(self.colour.max()) + 1)
 
     @property
     def needs_probe(self) -> bool:
@@ -152,10 +185,25 @@ class CoupledResponse:
         self.a = a
 
     def probe(self, stepper, *, rtol: float = 1e-3) -> None:
-        """Measure Γ on the stepper's last predicted step (3 solves per colour)."""
+        """Measure Γ on the stepper's last predicted step (3 solves per colour).
+
+        Diagonal mode with ``series_tol``: each node's own block ``a² [A⁻¹ W]_cc`` is first
+        summed from the Neumann series of the block-Jacobi splitting of A
+        (:func:`heartsteer.control._blocks.neumann_own_blocks`), to the 4-, 6- and at most
+        8-th power, until the last terms are below ``series_tol`` of every block; only if
+        they never are does it solve. On the beating heart with 300 control nodes the
+        6-th power does (remainders up to 0.8 %): the blocks are within 0.07 % (median) and
+        0.3 % (largest) of the solves' at ``rtol`` 1e-3, in 22 ms instead of 90 solves and
+        the geodesic colouring (0.15 s)."""
         P, a = self.P, stepper.a
         self.a = a
         self._lu = {}
+        if self.series_tol is not None and P and self._series(stepper, a):
+            self.probed_by = "series"
+            return
+        if self.colour is None and self.mode != "mass":
+            self._probe_structure()
+        self.probed_by = "cg"
         if self.mode == "mass":
             g = a * a / self.model.mass[self.nodes]
             self.blocks = g[:, None, None] * np.eye(3)[None]
@@ -183,9 +231,38 @@ class CoupledResponse:
         self.blocks[recv[diag]] = vals[diag]
         self.diag_inverse = np.linalg.inv(self.blocks)
         if self.mode == "diagonal":
-            base, base_inv = self._node_model(stepper, a)
-            self.correction = _blocks.matmul(self.blocks, base_inv, np.empty_like(base_inv))
-            self._correction_inverse = _blocks.matmul(base, self.diag_inverse, np.empty_like(base))  # no inverse of C
+            self._calibrate(stepper, a)
+
+    def _calibrate(self, stepper, a: float) -> None:
+        """Diagonal mode: the correction C (and the inverse of the model it makes) that takes
+        the node model ``a² W_cc D_c⁻¹`` of this step onto the measured blocks."""
+        base, base_inv = self._node_model(stepper, a)
+        self.correction = _blocks.matmul(self.blocks, base_inv, np.empty_like(base_inv))
+        self._correction_inverse = _blocks.matmul(base, self.diag_inverse, np.empty_like(base))  # no inverse of C
+
+    def _series(self, stepper, a: float) -> bool:
+        """Diagonal mode's own blocks from the Neumann series, if it converges within
+        ``series_tol``; sets blocks, their inverses and the correction. Returns whether it did."""
+        ws, model = stepper.integ.ws, self.model
+        if self._adjacency is None:
+            self._adjacency = _blocks.node_springs(model.spring_index, model.n_nodes)
+        ptr, spring, other = self._adjacency
+        W = sp.csc_matrix(self.spread)
+        blocks, tail = np.empty((self.P, 3, 3)), np.empty(self.P)
+        free = ~model.fixed
+        for m in SERIES_HALF_ORDERS:
+            _blocks.neumann_own_blocks(ptr, spring, other, ws.springs, ws.dinv, free, W.indptr.astype(np.int64),
+                                       W.indices.astype(np.int64), W.data.astype(float), self.nodes, m, float(a),
+                                       blocks, tail)
+            if tail.max() <= self.series_tol:
+                break
+        else:
+            return False
+        self.blocks = blocks
+        self.diag_inverse = np.linalg.inv(blocks)
+        self._calibrate(stepper, a)
+        self.series_remainder = float(tail.max())
+        return True
 
     def rescale(self, a: float) -> None:
         """Scale Γ by (a / a_probe)² when the step's ``a`` changes (first step to BDF2)."""

@@ -130,7 +130,8 @@ _IMAGE = {
     "step": {"enum": ["predict", "exact"], "default": "predict",
              "description": "step for image targets: predict is one solve per step."},
     "response": {"enum": ["calibrated", "diagonal", "mass"], "default": "diagonal",
-                 "description": "response for image targets. diagonal needs no probes and follows "
+                 "description": "response for image targets. diagonal is measured once, on the heart "
+                                "without a solve, and follows "
                                 "the contours as closely as calibrated (phantom01 and the real study "
                                 "to 0.01 mm) in a third of the control time; with hundreds of "
                                 "control nodes their spread patches shrink to single nodes, so the "
@@ -259,10 +260,11 @@ _PROPERTIES = {
                                 "mass: the node mass, as in the paper. calibrated: G from the "
                                 "step's own matrix (a² A⁻¹ among the control nodes, probed by CG "
                                 "solves at each window start and again when steps miss). "
-                                "diagonal: one block-Jacobi sweep of the step's own matrix, "
-                                "a² W_cc D_c⁻¹ (D_c the node's diagonal block: mass, damping and "
-                                "spring stiffness), no coupling between control nodes; no solve, "
-                                "taken afresh every step."},
+                                "diagonal: each control node's own block of a² A⁻¹ W, no coupling "
+                                "between control nodes, measured once (by the Neumann series of the "
+                                "step's block-Jacobi splitting to 1 %, or CG solves if it does not get "
+                                "there) and then followed every step without a solve from the node's "
+                                "diagonal block D_c (mass, damping and spring stiffness)."},
     "step": {"enum": ["predict", "exact"], "default": "exact",
              "description": "How a controlled step is taken. predict: the force is chosen from an "
                             "estimate of the uncontrolled step (the last step's velocity change, "

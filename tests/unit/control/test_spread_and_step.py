@@ -154,6 +154,91 @@ def test_diagonal_probe_shares_colours_beyond_the_pair_reach():
     assert change <= 5e-3
 
 
+def test_diagonal_response_by_the_neumann_series_matches_the_solves():
+    """``series_tol``: diagonal mode sums each node's own block from the Neumann series of
+    the step's block-Jacobi splitting instead of solving. Each block is within the series'
+    own remainder estimate of the solved one (to 1e-12), patches of several nodes and a
+    node next to the fixed one included, with no geodesic colouring and no CG iteration;
+    asked for more than the series gives, it solves."""
+    from heartsteer.control import _response
+
+    model = small_sheet(n=9)
+    stepper = ResponseStepper(model, "bdf2", SolverOptions(rtol=1e-12, max_iterations=5000))
+    state = stepper.predict(State.at_rest(model), 1e-3)
+    stepper.predict(state, 1e-3)
+    nodes = np.array([1, 20, 40, 58, 76])                 # 1 is next to the fixed node 0
+    W = spread_matrix(model, nodes, radius=7.5)           # patches of several nodes
+    assert np.all(np.asarray(W[nodes, np.arange(5)]).ravel() < 1.0)
+    solved = CoupledResponse(model, nodes, W, radius=15.0, mode="diagonal")
+    solved.probe(stepper, rtol=1e-12)
+    assert solved.probed_by == "cg"
+    iterations = stepper.response_iterations
+    series = CoupledResponse(model, nodes, W, radius=15.0, mode="diagonal", series_tol=1e-2)
+    assert series.colour is None                          # nothing measured yet, nothing coloured
+    series.probe(stepper)
+    assert series.probed_by == "series" and series.colour is None
+    assert stepper.response_iterations == iterations      # no solve
+    error = np.linalg.norm(series.blocks - solved.blocks, axis=(1, 2)) / np.linalg.norm(solved.blocks, axis=(1, 2))
+    print(f"series: remainder {series.series_remainder:.1e}, error {error.max():.1e}")
+    assert series.series_remainder <= 1e-2
+    assert np.all(error <= series.series_remainder)
+    assert error.max() > 1e-9                             # a sum, not the solve
+    np.testing.assert_allclose(np.einsum("pij,pjk->pik", series.blocks, series.diag_inverse),
+                               np.broadcast_to(np.eye(3), (5, 3, 3)), atol=1e-9)
+    # the correction is what the tracked blocks start from, as after a solve: on the same
+    # matrix tracking gives the series' blocks back
+    summed = series.blocks.copy()
+    series.track(stepper, stepper.a)
+    np.testing.assert_allclose(series.blocks, summed, rtol=1e-9, atol=1e-18)
+    # more than the highest power gives: the solves, coloured then
+    strict = CoupledResponse(model, nodes, W, radius=15.0, mode="diagonal", series_tol=1e-12)
+    strict.probe(stepper, rtol=1e-12)
+    assert strict.probed_by == "cg" and strict.colour is not None
+    np.testing.assert_allclose(strict.blocks, solved.blocks, rtol=1e-12)
+    assert _response.SERIES_HALF_ORDERS[-1] >= 3
+
+
+def test_neumann_own_blocks_sum_the_series_exactly():
+    """The kernel's k-th partial sums are those of ``Σ_k (D⁻¹N)^k D⁻¹`` formed densely."""
+    from heartsteer.control import _blocks
+
+    model = small_sheet(n=5)
+    stepper = ResponseStepper(model, "bdf2", SolverOptions(rtol=1e-12, max_iterations=5000))
+    stepper.predict(State.at_rest(model), 1e-3)
+    ws, n, free = stepper.integ.ws, model.n_nodes, ~model.fixed
+    A = np.zeros((3 * n, 3 * n))
+    for i in range(n):
+        b = ws.block[i]
+        A[3 * i:3 * i + 3, 3 * i:3 * i + 3] = [[b[0], b[1], b[2]], [b[1], b[3], b[4]], [b[2], b[4], b[5]]]
+    for s, (i, j) in enumerate(model.spring_index):
+        be, al, nv = ws.springs[s, 0], ws.springs[s, 1], ws.springs[s, 2:5]
+        S = be * np.eye(3) + al * np.outer(nv, nv)
+        A[3 * i:3 * i + 3, 3 * j:3 * j + 3] -= S
+        A[3 * j:3 * j + 3, 3 * i:3 * i + 3] -= S
+    keep = np.repeat(free, 3)
+    A = A[keep][:, keep]
+    D = np.zeros_like(A)
+    for k in range(0, len(A), 3):
+        D[k:k + 3, k:k + 3] = A[k:k + 3, k:k + 3]
+    Dinv = np.linalg.inv(D)
+    B = Dinv @ (D - A)
+    nodes = np.array([6, 12, 13])
+    W = spread_matrix(model, nodes, radius=5.5).tocsc()
+    Wf = np.kron(W.toarray(), np.eye(3))[keep]
+    pos = np.cumsum(free) - 1                                  # row of each free node in A
+    a = stepper.a
+    ptr, spring, other = _blocks.node_springs(model.spring_index, n)
+    for m in (1, 2, 3):
+        out, tail = np.zeros((3, 3, 3)), np.zeros(3)
+        _blocks.neumann_own_blocks(ptr, spring, other, ws.springs, ws.dinv, free, W.indptr.astype(np.int64),
+                                   W.indices.astype(np.int64), W.data, nodes, m, a, out, tail)
+        total = sum(np.linalg.matrix_power(B, k) for k in range(2 * m + 1)) @ Dinv @ Wf
+        for p, c in enumerate(nodes):
+            r = 3 * pos[c]
+            np.testing.assert_allclose(out[p], a * a * total[r:r + 3, 3 * p:3 * p + 3], rtol=1e-10, atol=1e-20)
+        assert np.all(tail > 0) and np.all(tail < 1)
+
+
 def test_diagonal_response_is_probed_once_then_tracks_the_nodes_own_block():
     """``response: diagonal``: at its probe the blocks are the probed ones; later it follows the
     step's matrix without a solve. Over the next half beat of the sheet (its springs' rest
