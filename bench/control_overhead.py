@@ -6,10 +6,11 @@ targets get (``control.image``). Prints a few lines of context and, last, one JS
 * ``pilot_s``, ``controlled_s``, ``overhead_ratio``: as ``bench/control.py`` measures them
   (medians of ``--runs`` uninstrumented runs).
 * ``parts_s``: seconds of the controlled run in the volume guard (``guard``), the
-  candidate search (``choose``), the response's set-up (``response_setup``: the geodesic
-  colouring and the probe solves) and the engine's CG (``cg``, the pilot's beside it as
-  ``pilot_cg``; ``cg`` includes the probe's solves, which ``response_setup`` counts
-  too), from one run timed part by part (the timers add a little).
+  candidate search (``choose``), the response's set-up (``response_setup``: the diagonal
+  blocks' Neumann series, or the geodesic colouring and the probe solves when it falls
+  back to them) and the engine's CG (``cg``, the pilot's beside it as ``pilot_cg``;
+  ``cg`` includes any probe solves, which ``response_setup`` counts too), from one run
+  timed part by part (the timers add a little).
 * ``cg_iterations``: the pilot's and the controlled run's, and the controlled run's mean
   per step by steps since the last path start (``by_phase``: its ringing after a path
   opens costs more than the steady part).
