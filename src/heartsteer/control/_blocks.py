@@ -190,29 +190,15 @@ def _add_tm(a, b, out):
 
 
 @njit(**_OPTS)
-def _spring_times(springs, s, m, out, j, scale):
-    """out[j] += scale · S_s m for spring s's block ``S = beta I + alpha n nᵀ`` and a 3×3 m."""
+def _spring_times(springs, s, m, out, j):
+    """out[j] += S_s m for spring s's block ``S = beta I + alpha n nᵀ`` and a 3×3 m."""
     be, al = springs[s, 0], springs[s, 1]
     n0, n1, n2 = springs[s, 2], springs[s, 3], springs[s, 4]
     for c in range(3):
         t = al * (n0 * m[0, c] + n1 * m[1, c] + n2 * m[2, c])
-        out[j, 0, c] += scale * (be * m[0, c] + t * n0)
-        out[j, 1, c] += scale * (be * m[1, c] + t * n1)
-        out[j, 2, c] += scale * (be * m[2, c] + t * n2)
-
-
-@njit(**_OPTS)
-def _touch(j, arr, support, count, mark, stamp):
-    """Node j into a sparse (n, 3, 3) array's support (listed in ``support[:count]``, marked
-    with ``stamp``), zeroed on first touch; returns the new count."""
-    if mark[j] != stamp:
-        mark[j] = stamp
-        support[count] = j
-        count += 1
-        for r in range(3):
-            for c in range(3):
-                arr[j, r, c] = 0.0
-    return count
+        out[j, 0, c] += be * m[0, c] + t * n0
+        out[j, 1, c] += be * m[1, c] + t * n1
+        out[j, 2, c] += be * m[2, c] + t * n2
 
 
 @njit(**_OPTS)
@@ -231,7 +217,7 @@ def _spread_once(ptr, spring, other, springs, free, src, src_nodes, n_src, dst, 
                 dst_nodes[n_dst] = j
                 n_dst += 1
                 dst[j] = 0.0
-            _spring_times(springs, spring[e], src[i], dst, j, 1.0)
+            _spring_times(springs, spring[e], src[i], dst, j)
     return n_dst
 
 
