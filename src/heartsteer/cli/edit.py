@@ -63,6 +63,12 @@ def run(args: argparse.Namespace) -> int:
     if args.method:
         control = deep_merge(control, {"method": args.method})
     options = control_options(control)
+    inline = edits_user if edits_user is not None else edits_scene
+    if args.edits is None and inline is None:
+        # before the pilot runs: it may take minutes
+        beside = None if scene_file is None else scene_file.with_name(scene_file.stem + ".edits.yaml")
+        hint = f" ({beside} is beside the scene)" if beside is not None and beside.is_file() else ""
+        raise InputError(f"no edits: give --edits FILE{hint}, or an edits: list in the scene or --config file")
     scene = build_scene(config)
     model, sim = scene.model, config["simulation"]
     progress = Progress(f"pilot {model.name}", enabled=not args.quiet)
@@ -82,7 +88,6 @@ def run(args: argparse.Namespace) -> int:
                    integrator=traj.integrator, wall_time_s=traj.wall_time_s, config=config,
                    extra={"cg_iterations": traj.cg_iterations})
     pilot = PilotMotion.from_trajectory(traj)
-    inline = edits_user if edits_user is not None else edits_scene
     targets = load_targets(args.edits, None, inline, pilot, model, options)
     progress = Progress(f"control {model.name}", enabled=not args.quiet)
     try:

@@ -76,6 +76,17 @@ def test_edit_runs_pilot_and_controlled_for_a_scene_file(tmp_path, capsys):
     assert hdf5.read(pilot).positions.shape[0] == 41     # the pilot at its output_dt
 
 
+def test_edit_without_edits_names_the_file_beside_the_scene_before_the_pilot_runs(tmp_path, capsys):
+    out, pilot = tmp_path / "fig3.h5", tmp_path / "fig3_pilot.h5"
+    code, err = _run(capsys, "edit", "--scene", SCENES / "fig3_drag.yaml", "--quiet", "--out", out,
+                     "--pilot-out", pilot)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "no edits" in err and str(SCENES / "fig3_drag.edits.yaml") in err
+    assert not pilot.exists() and not out.exists()      # it stopped before simulating anything
+    code, err = _run(capsys, "edit", "--scene", "thin_shell", "--quiet", "--out", out)
+    assert code == 2 and "no edits: give --edits FILE," in err and "beside" not in err
+
+
 @pytest.mark.parametrize("edit,needle", [
     ({"node": 5000, "time": 0.05, "offset": [0, 0, 1]}, "unknown node id 5000"),
     ({"node": 10, "time": 0.05, "target": [0, ".nan", 1]}, "non-finite"),
