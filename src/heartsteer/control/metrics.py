@@ -66,12 +66,11 @@ def minimum_jerk_rms(q_start: _F, q_end: _F, v_start: _F, v_end: _F, a_start: _F
                   [0, 0, 2, 6 * T, 12 * T ** 2, 20 * T ** 3]], float)
     rhs = np.stack([q_start, v_start, a_start, q_end, v_end, a_end])
     c = np.linalg.solve(M, rhs)
-    # jerk(t) = 6 c3 + 24 c4 t + 60 c5 t² per axis: integrate its square exactly.
-    total = 0.0
-    for axis in range(c.shape[1]):
-        jerk = np.polynomial.Polynomial([6 * c[3, axis], 24 * c[4, axis], 60 * c[5, axis]])
-        sq = (jerk * jerk).integ()
-        total += sq(T) - sq(0.0)
+    # jerk(t) = A + B t + C t² per axis (A = 6 c3, B = 24 c4, C = 60 c5): its square
+    # integrated over [0, T] exactly.
+    A, B, C = 6.0 * c[3], 24.0 * c[4], 60.0 * c[5]
+    total = np.sum(A * A * T + A * B * T ** 2 + (B * B + 2.0 * A * C) * T ** 3 / 3.0
+                   + B * C * T ** 4 / 2.0 + C * C * T ** 5 / 5.0)
     return float(np.sqrt(total / T))
 
 

@@ -206,17 +206,13 @@ def tet_quality(reference: _F, points: _F, tets: NDArray[np.int64]) -> dict:
         deformation gradient over all tetrahedra), ``min_tet_volume_mm3`` (signed, of
         ``points``).
     """
-    D0 = _tet_matrices(reference, tets)
-    D1 = _tet_matrices(points, tets)
-    v0 = np.linalg.det(D0)
-    v1 = np.linalg.det(D1)
-    ratio = v1 / v0
-    F = D1 @ np.linalg.inv(D0)
-    sv = np.linalg.svd(F, compute_uv=False)
-    with np.errstate(divide="ignore"):
-        stretch = np.maximum(sv[:, 0], 1.0 / np.maximum(sv[:, 2], 1e-12))
-    return {"inverted": int((ratio <= 0).sum()), "min_volume_ratio": float(ratio.min()),
-            "max_stretch": float(stretch.max()), "min_tet_volume_mm3": float(v1.min() / 6.0)}
+    from heartsteer.registration._kernels import tet_quality_stats
+
+    inverted, ratio, stretch, volume = tet_quality_stats(np.ascontiguousarray(reference, float),
+                                                         np.ascontiguousarray(points, float),
+                                                         np.ascontiguousarray(tets, np.int64))
+    return {"inverted": int(inverted), "min_volume_ratio": float(ratio), "max_stretch": float(stretch),
+            "min_tet_volume_mm3": float(volume)}
 
 
 def smallest_volume_ratio(positions, reference: _F, tets: NDArray[np.int64]) -> tuple[float, int, int]:

@@ -42,7 +42,24 @@ def test_minimum_jerk_of_a_rest_to_rest_move():
     # q = d (10 s^3 - 15 s^4 + 6 s^5): RMS jerk sqrt(720) d / T^3.
     d, T = np.array([2.0, 0.0, 0.0]), 0.5
     z = np.zeros(3)
-    assert minimum_jerk_rms(z, d, z, z, z, z, T) == pytest.approx(np.sqrt(720) * 2.0 / T ** 3, rel=1e-3)
+    assert minimum_jerk_rms(z, d, z, z, z, z, T) == pytest.approx(np.sqrt(720) * 2.0 / T ** 3, rel=1e-12)
+
+
+def test_minimum_jerk_with_moving_ends_against_quadrature():
+    # The quintic through the end states, its jerk from the sampled path by finite
+    # differences and the RMS by the trapezoid rule on a fine grid.
+    rng = np.random.default_rng(3)
+    q0, q1, v0, v1, a0, a1 = rng.normal(size=(6, 3)) * [[1], [1], [5], [5], [40], [40]]
+    T = 0.3
+    M = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 2, 0, 0, 0],
+                  [1, T, T ** 2, T ** 3, T ** 4, T ** 5], [0, 1, 2 * T, 3 * T ** 2, 4 * T ** 3, 5 * T ** 4],
+                  [0, 0, 2, 6 * T, 12 * T ** 2, 20 * T ** 3]])
+    c = np.linalg.solve(M, np.stack([q0, v0, a0, q1, v1, a1]))
+    t = np.linspace(0.0, T, 20001)
+    jerk = 6 * c[3] + 24 * c[4] * t[:, None] + 60 * c[5] * t[:, None] ** 2
+    sq = np.sum(jerk ** 2, axis=1)
+    rms = np.sqrt(np.sum((sq[1:] + sq[:-1]) / 2 * np.diff(t)) / T)
+    assert minimum_jerk_rms(q0, q1, v0, v1, a0, a1, T) == pytest.approx(rms, rel=1e-7)
 
 
 def test_locality_bins_by_geodesic_distance():

@@ -90,6 +90,27 @@ def test_warp_directions_of_a_rotation_is_the_rotation():
     assert np.allclose(f, f0 @ R.T, atol=1e-9)
 
 
+def test_tet_quality_matches_the_deformation_gradients_svd():
+    # Random affine-plus-noise maps of the generic heart, one nearly flattening some
+    # tetrahedra and one inverting a few: the kernel against numpy's batched SVD.
+    mesh = generic_mesh()
+    X, tets = mesh.points, np.asarray(mesh.cells, np.int64)
+    rng = np.random.default_rng(11)
+    for noise in (0.05, 0.6, 1.5):
+        Y = X @ (np.eye(3) + 0.2 * rng.normal(size=(3, 3))).T + noise * rng.normal(size=X.shape)
+        D0 = np.stack([X[tets[:, k]] - X[tets[:, 0]] for k in (1, 2, 3)], axis=-1)
+        D1 = np.stack([Y[tets[:, k]] - Y[tets[:, 0]] for k in (1, 2, 3)], axis=-1)
+        v0, v1 = np.linalg.det(D0), np.linalg.det(D1)
+        sv = np.linalg.svd(D1 @ np.linalg.inv(D0), compute_uv=False)
+        stretch = np.maximum(sv[:, 0], 1.0 / np.maximum(sv[:, 2], 1e-12))
+        q = tet_quality(X, Y, tets)
+        assert q["inverted"] == int(((v1 / v0) <= 0).sum())
+        assert q["min_volume_ratio"] == pytest.approx((v1 / v0).min(), rel=1e-10)
+        assert q["max_stretch"] == pytest.approx(stretch.max(), rel=1e-8)
+        assert q["min_tet_volume_mm3"] == pytest.approx(v1.min() / 6.0, rel=1e-10)
+    assert q["inverted"] > 0     # the roughest map did invert some
+
+
 def test_tet_quality_of_simple_maps():
     mesh = generic_mesh()
     q = tet_quality(mesh.points, mesh.points, mesh.cells)
