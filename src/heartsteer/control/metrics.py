@@ -8,6 +8,9 @@
   controlled over pilot. Also the RMS jerk over the minimum-jerk drag with the
   same end points (a scale that exists when the pilot's jerk is zero, as in a
   rigid free fall).
+* :func:`sampled_jerk_ratio`: the same RMS jerk ratio at a coarser, uniform sampling
+  (a patient run's 10 ms output), per node over the whole run: what the motion shows at
+  the rate it is looked at, without the micrometre ringing of single steps.
 * :func:`locality_metrics`: deviation from the pilot against geodesic distance from
   the nearest control node (in spread radii), at the window ends, and the largest
   deviation at samples before the first window.
@@ -125,6 +128,35 @@ def pattern_metrics(controlled: ArrayLike, pilot: ArrayLike, dt: float, nodes: A
             "per_path": {"step_length_correlation": corr, "jerk_ratio": ratio,
                          "jerk_ratio_min_jerk": ratio_mj, "rms_jerk_controlled": jc_all,
                          "rms_jerk_pilot": jp_all}}
+
+
+def sampled_jerk_ratio(t_controlled: ArrayLike, q_controlled: ArrayLike, t_pilot: ArrayLike,
+                       q_pilot: ArrayLike, nodes: ArrayLike) -> dict | None:
+    """RMS jerk of ``nodes`` at the pilot's sample times, controlled over pilot, per node.
+
+    ``t_pilot`` must be uniform (the pilot's output_dt); the controlled run is taken at
+    those times (it stores them among its samples, within 1e-9 s). Returns ``{median,
+    max, nodes, dt}`` of the per-node ratios (nodes whose pilot jerk is zero left out), or
+    None when the pilot has fewer than four samples, is not uniform, or the controlled
+    run lacks one of its times."""
+    tp, tc = np.asarray(t_pilot, float), np.asarray(t_controlled, float)
+    if len(tp) < 4:
+        return None
+    h = float(np.median(np.diff(tp)))
+    if h <= 0 or np.max(np.abs(np.diff(tp) - h)) > 1e-6 * h:
+        return None
+    at = np.clip(np.searchsorted(tc, tp - 1e-9), 0, len(tc) - 1)
+    if np.max(np.abs(tc[at] - tp)) > 1e-9:
+        return None
+    sel = np.asarray(nodes, np.int64)
+    qc = np.asarray(q_controlled, float)[at][:, sel]
+    qp = np.asarray(q_pilot, float)[:, sel]
+    jc = np.sqrt(np.mean(np.sum(np.diff(qc, 3, axis=0) ** 2, axis=2), axis=0)) / h ** 3
+    jp = np.sqrt(np.mean(np.sum(np.diff(qp, 3, axis=0) ** 2, axis=2), axis=0)) / h ** 3
+    ratio = jc[jp > 0] / jp[jp > 0]
+    if not len(ratio):
+        return None
+    return {"median": float(np.median(ratio)), "max": float(ratio.max()), "nodes": int(len(ratio)), "dt": h}
 
 
 def locality_metrics(model, controlled_q: ArrayLike, pilot_q: ArrayLike, nodes: ArrayLike,

@@ -100,9 +100,11 @@ def _mesh_health(traj, pilot) -> dict:
 
 def _pattern(controlled, pilot, table, dt: float) -> dict:
     """Pattern preservation over each target's window, from the control nodes' positions at
-    every step (``/control_track``), or from the steps the controlled file stores."""
+    every step (``/control_track``), or from the steps the controlled file stores; and the
+    jerk ratio at the pilot's output samples over the whole run (``jerk_ratio_sampled``,
+    the median over the control nodes, and its largest)."""
     from heartsteer.control import PilotMotion
-    from heartsteer.control.metrics import pattern_metrics
+    from heartsteer.control.metrics import pattern_metrics, sampled_jerk_ratio
 
     extra = controlled.extra
     none = {"step_length_correlation": None, "jerk_ratio": None}
@@ -133,11 +135,17 @@ def _pattern(controlled, pilot, table, dt: float) -> dict:
     corr = np.asarray(pm["per_path"]["step_length_correlation"], float)
     ratio = np.asarray(pm["per_path"]["jerk_ratio"], float)
     ratio = ratio[np.isfinite(ratio)]
-    return {"step_length_correlation": float(np.median(corr)) if len(corr) else 1.0,
-            "jerk_ratio": float(np.median(ratio)) if len(ratio) else 1.0,
-            "step_length_correlation_min": float(corr.min()) if len(corr) else 1.0,
-            "jerk_ratio_max": float(ratio.max()) if len(ratio) else 1.0,
-            "paths": int(good.sum())}
+    out = {"step_length_correlation": float(np.median(corr)) if len(corr) else 1.0,
+           "jerk_ratio": float(np.median(ratio)) if len(ratio) else 1.0,
+           "step_length_correlation_min": float(corr.min()) if len(corr) else 1.0,
+           "jerk_ratio_max": float(ratio.max()) if len(ratio) else 1.0,
+           "paths": int(good.sum())}
+    # the same at the pilot's output samples, over the whole run
+    sampled = sampled_jerk_ratio(controlled.time, controlled.positions, pilot.time, pilot.positions, np.unique(nodes))
+    if sampled is not None:
+        out.update(jerk_ratio_sampled=sampled["median"], jerk_ratio_sampled_max=sampled["max"],
+                   sampled_dt_s=sampled["dt"])
+    return out
 
 
 def _slice_smoothness(controlled, pilot_at, contours, frame_times, *, near: float = 1.5, far: float = 3.0) -> dict:

@@ -33,7 +33,7 @@ __all__ = ["build_context", "build_patient_page", "write_patient_report"]
 STAGES = ("summary", "segmentation", "registration", "contours", "paths", "effort", "snapshots", "viewer")
 
 _UNITS = {"error_mm_median": "mm", "error_mm_max": "mm", "sum_u2_h": "µN²·s", "max_u": "µN",
-          "reached_fraction": "", "count": ""}
+          "reached_fraction": "", "count": "", "sampled_dt_s": "s"}
 
 
 def _number(value) -> float | None:

@@ -70,6 +70,12 @@ def test_metrics_have_the_contract_keys(run_dir):
     assert {"step_length_correlation", "jerk_ratio"} <= set(m["pattern"])
     # from the control nodes' positions at every step (the file stores only the samples)
     assert -1.0 <= m["pattern"]["step_length_correlation"] <= 1.0 and m["pattern"]["paths"] > 1000
+    # at the 10 ms output the controlled motion is jerkier than the pilot's (it turns toward
+    # each frame's targets: 8.4x measured), far less than step by step, where micrometre
+    # ringing after each path opens dominates (182x)
+    p = m["pattern"]
+    assert p["sampled_dt_s"] == pytest.approx(0.01)
+    assert 1.0 < p["jerk_ratio_sampled"] < 0.25 * p["jerk_ratio"] and p["jerk_ratio_sampled_max"] >= p["jerk_ratio_sampled"], p
     assert set(m["timing_s"]) == {"segment", "register", "simulate", "control", "report"}
     assert all(m["timing_s"][k] > 0 for k in ("segment", "register", "simulate", "control"))
     # how the windows ran: each one as planned or by one fallback, all of phantom01's 19 counted

@@ -10,6 +10,7 @@ from heartsteer.control.metrics import (
     locality_metrics,
     minimum_jerk_rms,
     pattern_metrics,
+    sampled_jerk_ratio,
     target_metrics,
 )
 
@@ -36,6 +37,32 @@ def test_pattern_of_a_scaled_copy_of_the_pilot():
     m = pattern_metrics(ctrl, pilot, h, [0], [[0, 200]])
     assert m["step_length_correlation"] == pytest.approx(1.0, abs=1e-12)
     assert m["jerk_ratio"] == pytest.approx(1.5, rel=1e-6)
+
+
+def test_sampled_jerk_ratio_at_the_pilots_output_samples():
+    # The pilot every 10 ms; the controlled run every 1 ms, so it holds those times too.
+    tp = np.arange(81) * 0.01
+    tc = np.arange(801) * 0.001
+    def motion(t):
+        q = np.zeros((len(t), 2, 3))
+        q[:, 0, 0] = np.sin(7 * t)
+        q[:, 1, 2] = t ** 3 + 0.2 * np.cos(3 * t)
+        return q
+    pilot = motion(tp)
+    m = sampled_jerk_ratio(tc, 1.5 * motion(tc), tp, pilot, [0, 1])
+    assert m["median"] == pytest.approx(1.5, rel=1e-9) and m["max"] == pytest.approx(1.5, rel=1e-9)
+    assert m["nodes"] == 2 and m["dt"] == pytest.approx(0.01)
+    # a kink (a 0.5 mm/s velocity step at 0.4 s) in node 0 alone: three third differences
+    # of 5000 mm/s³ against the pilot's RMS 243 raise its ratio to 3.6; node 1's stays 1
+    kinked = motion(tc)
+    kinked[:, 0, 1] += 0.5 * np.maximum(tc - 0.4, 0.0)
+    m = sampled_jerk_ratio(tc, kinked, tp, pilot, [0, 1])
+    assert 3.0 < m["max"] < 4.0 and m["median"] == pytest.approx((m["max"] + 1.0) / 2, rel=1e-9)
+    assert sampled_jerk_ratio(tc, kinked, tp, pilot, [1])["max"] == pytest.approx(1.0, rel=1e-9)
+    # not measurable: a pilot time the controlled run lacks, a non-uniform pilot, too few samples
+    assert sampled_jerk_ratio(tc[tc != 0.5], motion(tc[tc != 0.5]), tp, pilot, [0]) is None
+    assert sampled_jerk_ratio(tc, motion(tc), np.r_[tp[:40], tp[41:]], np.delete(pilot, 40, axis=0), [0]) is None
+    assert sampled_jerk_ratio(tc, motion(tc), tp[:3], pilot[:3], [0]) is None
 
 
 def test_minimum_jerk_of_a_rest_to_rest_move():
