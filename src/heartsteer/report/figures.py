@@ -114,14 +114,21 @@ def contour_overlays(
         shape = plane.images.shape[1:] if plane is not None else (256, 256)
         r0, r1, c0, c1 = _crop(px, shape, margin)
         if plane is not None:
+            # only the crop and a pixel round it (for the bilinear interpolation at the
+            # tile's edge) are drawn, at their place: the same picture, pixel for pixel,
+            # without resampling the whole image for every tile (0.3 s a report)
+            ra, rb = max(int(r0) - 1, 0), min(int(r1) + 2, shape[0])
+            ca, cb = max(int(c0) - 1, 0), min(int(c1) + 2, shape[1])
             block = plane.images[:, max(int(r0), 0):int(r1) + 1, max(int(c0), 0):int(c1) + 1]
             lo, hi = (0.0, 3.0) if image_kind == "label" else np.percentile(block, [0.5, 99.5]) if block.size else (0, 1)
         for i, f in enumerate(frames):
             ax = axes[i, j]
             ax.set_facecolor("black")
             if plane is not None and f < plane.images.shape[0]:
-                ax.imshow(plane.images[f], cmap="gray", vmin=lo, vmax=hi if hi > lo else lo + 1,
-                          interpolation="bilinear", origin="upper")
+                if rb > ra and cb > ca:
+                    ax.imshow(plane.images[f, ra:rb, ca:cb], cmap="gray", vmin=lo, vmax=hi if hi > lo else lo + 1,
+                              interpolation="bilinear", origin="upper",
+                              extent=(ca - 0.5, cb - 0.5, rb - 0.5, ra - 0.5))
             for typ, polys in image_arcs.get((f, sid), {}).items():
                 for p in polys:
                     ax.plot(p[:, 1], p[:, 0], color="white", linewidth=2.4, alpha=0.55, solid_capstyle="round")
