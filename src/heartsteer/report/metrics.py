@@ -140,8 +140,10 @@ def _pattern(controlled, pilot, table, dt: float) -> dict:
            "step_length_correlation_min": float(corr.min()) if len(corr) else 1.0,
            "jerk_ratio_max": float(ratio.max()) if len(ratio) else 1.0,
            "paths": int(good.sum())}
-    # the same at the pilot's output samples, over the whole run
-    sampled = sampled_jerk_ratio(controlled.time, controlled.positions, pilot.time, pilot.positions, np.unique(nodes))
+    # the same at the pilot's output samples over the whole run, for the steered nodes
+    steered = nodes[np.asarray(table["weight"]) > 0] if "weight" in table.dtype.names else nodes
+    sampled = sampled_jerk_ratio(controlled.time, controlled.positions, pilot.time, pilot.positions,
+                                 np.unique(steered))
     if sampled is not None:
         out.update(jerk_ratio_sampled=sampled["median"], jerk_ratio_sampled_max=sampled["max"],
                    sampled_dt_s=sampled["dt"])

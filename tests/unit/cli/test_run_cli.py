@@ -71,7 +71,7 @@ def test_metrics_have_the_contract_keys(run_dir):
     # from the control nodes' positions at every step (the file stores only the samples)
     assert -1.0 <= m["pattern"]["step_length_correlation"] <= 1.0 and m["pattern"]["paths"] > 1000
     # at the 10 ms output the controlled motion is jerkier than the pilot's (it turns toward
-    # each frame's targets: 8.4x measured), far less than step by step, where micrometre
+    # each frame's targets: 7.8x measured), far less than step by step, where micrometre
     # ringing after each path opens dominates (182x)
     p = m["pattern"]
     assert p["sampled_dt_s"] == pytest.approx(0.01)
