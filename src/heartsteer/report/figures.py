@@ -364,7 +364,8 @@ def study_bars(
     Parameters
     ----------
     labels : run labels (x axis)
-    panels : sequence of (panel title, y label, {series name: value per run, None where missing})
+    panels : sequence of (panel title, y label, {series name: value per run, None where missing}),
+        optionally with a fourth item, True for a logarithmic y axis
     """
     panels = [p for p in panels if any(v is not None for s in p[2].values() for v in s)]
     if not panels or not labels:
@@ -376,8 +377,10 @@ def study_bars(
     axes = np.atleast_1d(fig.subplots(rows, columns, squeeze=False)).reshape(-1)
     x = np.arange(len(labels))
     cmap = ["#1c7ed6", "#d9480f", "#37b24d", "#ae3ec9", "#f59f00", "#0ca678", "#e03131"]
-    for ax, (name, ylabel, series) in zip(axes, panels):
+    for ax, (name, ylabel, series, *log) in zip(axes, panels):
         k = len(series)
+        if log and log[0]:
+            ax.set_yscale("log")
         w = 0.8 / max(k, 1)
         for i, (sname, values) in enumerate(series.items()):
             y = np.array([np.nan if v is None else float(v) for v in values])
@@ -388,6 +391,10 @@ def study_bars(
         ax.set_ylabel(ylabel, fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3, axis="y")
+        if log and log[0]:
+            # bars grow from 1 (a ratio of 1: like the pilot), or from below the smallest value
+            values = [float(v) for vals in series.values() for v in vals if v is not None and v > 0]
+            ax.set_ylim(bottom=min([1.0] + [0.8 * v for v in values]))
         if k > 1:
             ax.legend(fontsize=7)
     for ax in axes[len(panels):]:

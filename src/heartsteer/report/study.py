@@ -93,7 +93,8 @@ def study_columns() -> list[tuple[str, str, str, str | None, str]]:
              ("error median", "targets", "error_mm_median", None, "mm"), ("error max", "targets", "error_mm_max", None, "mm"),
              ("Σ|u|²h", "effort", "sum_u2_h", None, "µN²·s"), ("max |u|", "effort", "max_u", None, "µN"),
              ("step-length correlation", "pattern", "step_length_correlation", None, ""),
-             ("jerk ratio", "pattern", "jerk_ratio", None, "")]
+             ("jerk ratio", "pattern", "jerk_ratio", None, ""),
+             ("jerk ratio, 10 ms", "pattern", "jerk_ratio_sampled", None, "")]
     cols += [(f"time {s}", "timing_s", s, None, "s") for s in TIMING_STAGES]
     return cols
 
@@ -115,7 +116,7 @@ def _table(runs: list[StudyRun], out_dir: Path) -> tuple[list[dict], list[dict]]
     return head, rows
 
 
-def _panels(runs: list[StudyRun]) -> list[tuple[str, str, dict]]:
+def _panels(runs: list[StudyRun]) -> list[tuple]:
     def series(group, key, run=None, scale=1.0):
         return [None if (v := r.get(group, key, run)) is None else v * scale for r in runs]
 
@@ -127,8 +128,11 @@ def _panels(runs: list[StudyRun]) -> list[tuple[str, str, dict]]:
         ("Target error", "mm", {"median": series("targets", "error_mm_median"), "max": series("targets", "error_mm_max")}),
         ("Control effort Σ|u|²h", "µN²·s", {"Σ|u|²h": series("effort", "sum_u2_h")}),
         ("Largest control force", "µN", {"max |u|": series("effort", "max_u")}),
-        ("Pattern preservation", "", {"step-length correlation": series("pattern", "step_length_correlation"),
-                                      "jerk ratio": series("pattern", "jerk_ratio")}),
+        # a correlation (at most 1) and jerk ratios (tens to hundreds) on axes of their own
+        ("Step-length correlation with the pilot", "", {"correlation": series("pattern", "step_length_correlation")}),
+        ("RMS jerk, controlled / pilot", "", {"step by step": series("pattern", "jerk_ratio"),
+                                              "at the output samples": series("pattern", "jerk_ratio_sampled")},
+         True),
         ("Wall time", "s", {s: series("timing_s", s) for s in TIMING_STAGES}),
     ]
     return panels

@@ -38,7 +38,7 @@ def fixture_metrics(patient_id: str, n_slices: int = 8, n_frames: int = 20) -> d
         "contour_distance_mm_per_frame": per_frame,
         "targets": {"count": 12, "reached_fraction": 0.75, "error_mm_median": 0.25, "error_mm_max": 1.5},
         "effort": {"sum_u2_h": 1234.5, "max_u": 67.0},
-        "pattern": {"step_length_correlation": 0.95, "jerk_ratio": 1.25},
+        "pattern": {"step_length_correlation": 0.95, "jerk_ratio": 1.25, "jerk_ratio_sampled": 1.125},
         "timing_s": {"segment": 1.0, "register": 2.0, "simulate": 3.0, "control": 4.0, "report": 5.0},
     }
 

@@ -69,6 +69,23 @@ def test_study_bars_skip_empty_panels():
     assert figures.study_bars(["a"], [("empty", "", {"s": [None]})]) is None
 
 
+def test_study_bars_log_axis_where_a_panel_asks(monkeypatch):
+    from matplotlib.axes import Axes
+
+    scales = []
+    original = Axes.set_yscale
+
+    def record(ax, value, **kw):
+        scales.append(value)
+        return original(ax, value, **kw)
+
+    monkeypatch.setattr(Axes, "set_yscale", record)
+    pic = figures.study_bars(["a", "b"], [("linear", "", {"s": [0.5, 0.9]}),
+                                          ("ratios", "", {"s": [180.0, 310.0], "t": [7.8, 33.0]}, True)])
+    assert pic is not None and (pic.width, pic.height) == (720, 340)     # two panels side by side
+    assert scales == ["log"]                                             # the second panel's only
+
+
 def test_viewer_payload_round_trips_the_surface_nodes():
     rng = np.random.default_rng(0)
     q = rng.normal(size=(3, 10, 3))

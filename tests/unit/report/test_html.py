@@ -112,6 +112,7 @@ def test_study_page(results, tmp_path):
     assert EVIL not in html and "b &amp; c" in html
     assert html.count("&lt;script&gt;alert(1)&lt;/script&gt;") >= 2   # label and patient id
     assert ">75<" in html.replace(" ", "")       # reached fraction as %
+    assert ">1.125<" in html.replace(" ", "") and "jerk ratio, 10 ms" in html   # the jerk ratio at the output
     run = load_page(out)
     assert run.console == []
 
