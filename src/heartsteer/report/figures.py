@@ -377,9 +377,10 @@ def study_bars(
     axes = np.atleast_1d(fig.subplots(rows, columns, squeeze=False)).reshape(-1)
     x = np.arange(len(labels))
     cmap = ["#1c7ed6", "#d9480f", "#37b24d", "#ae3ec9", "#f59f00", "#0ca678", "#e03131"]
-    for ax, (name, ylabel, series, *log) in zip(axes, panels):
+    for ax, (name, ylabel, series, *flag) in zip(axes, panels):
         k = len(series)
-        if log and log[0]:
+        log = bool(flag and flag[0])
+        if log:
             ax.set_yscale("log")
         w = 0.8 / max(k, 1)
         for i, (sname, values) in enumerate(series.items()):
@@ -391,7 +392,7 @@ def study_bars(
         ax.set_ylabel(ylabel, fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3, axis="y")
-        if log and log[0]:
+        if log:
             # bars grow from 1 (a ratio of 1: like the pilot), or from below the smallest value
             values = [float(v) for vals in series.values() for v in vals if v is not None and v > 0]
             ax.set_ylim(bottom=min([1.0] + [0.8 * v for v in values]))

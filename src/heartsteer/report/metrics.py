@@ -141,9 +141,8 @@ def _pattern(controlled, pilot, table, dt: float) -> dict:
            "jerk_ratio_max": float(ratio.max()) if len(ratio) else 1.0,
            "paths": int(good.sum())}
     # the same at the pilot's output samples over the whole run, for the steered nodes
-    steered = nodes[np.asarray(table["weight"]) > 0] if "weight" in table.dtype.names else nodes
-    sampled = sampled_jerk_ratio(controlled.time, controlled.positions, pilot.time, pilot.positions,
-                                 np.unique(steered))
+    steered = np.unique(nodes[np.asarray(table["weight"]) > 0])
+    sampled = sampled_jerk_ratio(controlled.time, controlled.positions, pilot.time, pilot.positions, steered)
     if sampled is not None:
         out.update(jerk_ratio_sampled=sampled["median"], jerk_ratio_sampled_max=sampled["max"],
                    sampled_dt_s=sampled["dt"])
