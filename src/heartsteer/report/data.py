@@ -89,7 +89,7 @@ def load_metrics(results_dir: str | os.PathLike[str]) -> tuple[dict | None, str]
     from heartsteer.report.metrics import write_metrics
 
     try:
-        return write_metrics(root), "computed now (metrics.json was missing) and written"
+        return write_metrics(root), "computed by this report from the stages' outputs and written to metrics.json"
     except InputError as exc:
         return None, f"metrics.json is missing and could not be computed: {exc}"
 

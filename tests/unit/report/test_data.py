@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from heartsteer.errors import InputError
-from heartsteer.report.data import contour_distance_per_frame, control_nodes, load_results, positions_at
+from heartsteer.report.data import contour_distance_per_frame, control_nodes, load_metrics, load_results, positions_at
 
 
 def test_positions_at_is_exact_at_samples_and_linear_between():
@@ -77,3 +77,20 @@ def test_missing_results_folder_is_an_input_error(tmp_path):
         load_results(tmp_path / "nope")
     res = load_results(tmp_path)          # an empty folder: nothing to show, but no crash
     assert res.contours is None and res.pilot is None and res.metrics is None
+
+
+def test_metrics_missing_are_computed_written_and_said_so(results):
+    # as under snakemake, whose report rule makes metrics.json (it is removed before the rule runs)
+    root, _ = results
+    path = root / "metrics.json"
+    kept = path.read_bytes() if path.exists() else None     # another test's report may have written it
+    path.unlink(missing_ok=True)
+    try:
+        metrics, note = load_metrics(root)
+        assert path.is_file() and json.loads(path.read_text())["targets"] == metrics["targets"]
+        assert note == "computed by this report from the stages' outputs and written to metrics.json"
+        assert load_metrics(root) == (metrics, "")          # read back as it is the next time
+    finally:
+        path.unlink(missing_ok=True)
+        if kept is not None:
+            path.write_bytes(kept)
