@@ -100,7 +100,7 @@ class CoupledResponse:
         self._lu = {}
         self.correction: _F | None = None     # diagonal mode: C (P, 3, 3) and its inverse
         self._correction_inverse: _F | None = None
-        self._adjacency = None                 # each node's springs, for the series
+        self._series_structure = None          # each node's springs and W's columns, for the series
         self.series_remainder = float("nan")   # the last series' largest relative remainder
         self.own = np.asarray(spread[self.nodes, np.arange(P)], float).reshape(P) if P else np.zeros(0)
         if mode == "mass" or P == 0:
@@ -244,16 +244,15 @@ class CoupledResponse:
         """Diagonal mode's own blocks from the Neumann series, if it converges within
         ``series_tol``; sets blocks, their inverses and the correction. Returns whether it did."""
         ws, model = stepper.integ.ws, self.model
-        if self._adjacency is None:
-            self._adjacency = _blocks.node_springs(model.spring_index, model.n_nodes)
-        ptr, spring, other = self._adjacency
-        W = sp.csc_matrix(self.spread)
+        if self._series_structure is None:   # fixed for the response: made at its first series
+            W = sp.csc_matrix(self.spread)
+            self._series_structure = (*_blocks.node_springs(model.spring_index, model.n_nodes), ~model.fixed,
+                                      W.indptr.astype(np.int64), W.indices.astype(np.int64), W.data.astype(float))
+        ptr, spring, other, free, w_ptr, w_idx, w_val = self._series_structure
         blocks, tail = np.empty((self.P, 3, 3)), np.empty(self.P)
-        free = ~model.fixed
         for m in SERIES_HALF_ORDERS:
-            _blocks.neumann_own_blocks(ptr, spring, other, ws.springs, ws.dinv, free, W.indptr.astype(np.int64),
-                                       W.indices.astype(np.int64), W.data.astype(float), self.nodes, m, float(a),
-                                       blocks, tail)
+            _blocks.neumann_own_blocks(ptr, spring, other, ws.springs, ws.dinv, free, w_ptr, w_idx, w_val,
+                                       self.nodes, m, float(a), blocks, tail)
             if tail.max() <= self.series_tol:
                 break
         else:

@@ -354,6 +354,13 @@ def _norms(vecs: _F) -> _F:
     return _blocks.row_norms(vecs, np.empty(len(vecs)))
 
 
+#: ``response: diagonal`` measures each control node's own block by the Neumann series
+#: when its remainder is below this (:meth:`CoupledResponse.probe`): the diagonal model
+#: leaves out the coupling between control nodes, some per cent of their motion, so a
+#: block to 1 % is as good as the solves' (0.05 %).
+DIAGONAL_SERIES_TOL = 1e-2
+
+
 def coupled_response(model: Model, group: _Group, options: ControlOptions) -> CoupledResponse:
     """The group's Γ (not yet probed). Each node's reach is its spread patch plus two of its
     spring lengths (a step's response decays within a few springs)."""
@@ -368,13 +375,6 @@ def coupled_response(model: Model, group: _Group, options: ControlOptions) -> Co
             if len(members) else 0.0
     reach = patch + 2.0 * group.edge
     return CoupledResponse(model, group.node, group.spread, reach, mode=options.response, series_tol=series_tol)
-
-
-#: ``response: diagonal`` measures each control node's own block by the Neumann series
-#: when its remainder is below this (:meth:`CoupledResponse.probe`): the diagonal model
-#: leaves out the coupling between control nodes, some per cent of their motion, so a
-#: block to 1 % is as good as the solves' (0.05 %).
-DIAGONAL_SERIES_TOL = 1e-2
 
 
 def probe_response(stepper: ResponseStepper, model: Model, group: _Group,

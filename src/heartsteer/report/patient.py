@@ -33,7 +33,7 @@ __all__ = ["build_context", "build_patient_page", "write_patient_report"]
 STAGES = ("summary", "segmentation", "registration", "contours", "paths", "effort", "snapshots", "viewer")
 
 _UNITS = {"error_mm_median": "mm", "error_mm_max": "mm", "sum_u2_h": "µN²·s", "max_u": "µN",
-          "reached_fraction": "", "count": "", "sampled_dt_s": "s"}
+          "reached_fraction": "", "count": ""}
 
 
 def _number(value) -> float | None:
@@ -93,7 +93,8 @@ def summary_rows(metrics: dict | None) -> tuple[list[dict], list[dict]]:
                     # written, and heartsteer run / report put it into metrics.json then
                     rows.append({"group": group, "name": name, "value": "this page", "unit": "(metrics.json)"})
                     continue
-                unit = "s" if group == "timing_s" else _UNITS.get(name, "mm" if name.endswith("_mm") else "")
+                unit = "s" if group == "timing_s" or name.endswith("_s") else \
+                    _UNITS.get(name, "mm" if name.endswith("_mm") else "")
                 shown = fmt(v)
                 if name == "reached_fraction" and isinstance(v, (int, float)):
                     shown, unit = f"{100 * v:.1f}", "%"
