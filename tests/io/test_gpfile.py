@@ -157,8 +157,9 @@ def test_slice_info_variants(tmp_path):
 def test_slice_info_errors(tmp_path):
     p = tmp_path / "SliceInfoFile.txt"
     good = "a\tsliceID: \t1\tImagePositionPatient\t1\t2\t3\tImageOrientationPatient\t1\t0\t0\t0\t1\t0\tPixelSpacing\t1\t1"
-    p.write_text(good + "\n" + good + "\n")
-    with pytest.raises(InputError, match="line 2: slice id 1 already given"):
+    moved = good.replace("\t1\t2\t3\t", "\t1\t2.5\t3\t")
+    p.write_text(good + "\n" + moved + "\n")
+    with pytest.raises(InputError, match=r"line 2: slice id 1 given on line 1 with another position \(0\.5 apart"):
         read_slice_info(p)
     p.write_text(good.replace("PixelSpacing\t1\t1", "PixelSpacing\t1") + "\n")
     with pytest.raises(InputError, match="SliceInfoFile.txt line 1"):
@@ -168,3 +169,31 @@ def test_slice_info_errors(tmp_path):
         read_slice_info(p)
     with pytest.raises(InputError, match="cannot read"):
         read_slice_info(tmp_path / "absent.txt")
+
+
+def test_slice_info_as_bivme_ships_it_repeats_each_slice_per_frame(tmp_path):
+    """biv-me writes a slice once per frame (each line naming that frame's image): the
+    repeats are the same slice; one whose geometry differs is refused naming both lines."""
+    slices = [_slice(sid) for sid in range(1, 10)]
+    single = write_slice_info(tmp_path / "single.txt", slices).read_text().splitlines()
+    lines = []
+    for frame in range(2):  # 9 slices x 2 frames = 18 lines, as in biv-me's example output
+        lines += [line.replace(f"IM_{sid}.dcm", f"IM_{sid}_{frame:02d}.dcm")
+                  for sid, line in zip(range(1, 10), single)]
+    p = tmp_path / "SliceInfoFile.txt"
+    p.write_text("\n".join(lines) + "\n")
+    back = read_slice_info(p)
+    assert [b.slice_id for b in back] == list(range(1, 10))
+    assert [b.image_file for b in back] == [f"IM_{sid}_00.dcm" for sid in range(1, 10)]
+    for b, s in zip(back, slices):
+        np.testing.assert_allclose(b.position, s.position, atol=1e-9)
+    # a repeat that moves the slice by 1 µm in its own plane is still the same slice
+    jitter = lines[15].replace("-77.5046", "-77.5056")
+    assert jitter != lines[15]
+    p.write_text("\n".join(lines[:15] + [jitter] + lines[16:]) + "\n")
+    assert [b.slice_id for b in read_slice_info(p)] == list(range(1, 10))
+    # a conflicting repeat (another orientation) is refused, naming both line numbers
+    tilted = lines[13].replace("0.792067", "0.795")
+    p.write_text("\n".join(lines[:13] + [tilted] + lines[14:]) + "\n")
+    with pytest.raises(InputError, match=r"line 14: slice id 5 given on line 5 with another orientation"):
+        read_slice_info(p)

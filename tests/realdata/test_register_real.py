@@ -64,3 +64,28 @@ def test_frame_and_mesh(fit):
     assert fr.spacing == pytest.approx(17.7, abs=0.1)
     assert result.quality["inverted"] == 0 and result.quality["nonrigid_max_stretch"] <= 2.5
     assert np.all(np.isfinite(result.mesh.points))
+
+
+def test_slice_info_repeated_per_frame_as_bivme_writes_it_gives_the_same_contours(data_dir, tmp_path):
+    """biv-me's own SliceInfoFile.txt may list every slice once per frame: the study's
+    contours read from such a file are the ones read from the file that lists each once."""
+    folder = data_dir / "bivme-patient1" / "guidepoints"
+    if not (folder / "SliceInfoFile.txt").is_file():
+        pytest.skip(f"{folder} lacks the guide points")
+    lines = (folder / "SliceInfoFile.txt").read_text().splitlines()
+    frames = sorted(folder.glob("GPFile_*.txt"))
+    repeated = tmp_path / "SliceInfoFile.txt"
+    repeated.write_text("\n".join(f"frame{f:02d}_{line}" for f in range(len(frames)) for line in lines) + "\n")
+    assert len(repeated.read_text().splitlines()) == len(frames) * len(lines)
+    contours = gpfile.read_gpfiles(folder)
+    once = contour_set(contours, gpfile.read_slice_info(folder / "SliceInfoFile.txt"))
+    again = contour_set(contours, gpfile.read_slice_info(repeated))
+    assert sorted(once.planes) == sorted(again.planes)
+    assert once.views == again.views
+    for sid, plane in once.planes.items():
+        for name in ("position", "orientation", "pixel_spacing"):
+            np.testing.assert_array_equal(getattr(plane, name), getattr(again.planes[sid], name))
+    assert sorted(once.arcs) == sorted(again.arcs)
+    for key, arcs in once.arcs.items():
+        for a, b in zip(arcs, again.arcs[key], strict=True):
+            np.testing.assert_array_equal(a.points, b.points)

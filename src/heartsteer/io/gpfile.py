@@ -400,6 +400,21 @@ def _parse_slice_info_line(path: Path, lineno: int, raw: str) -> SliceInfo:
     )
 
 
+#: Two SliceInfoFile lines of one slice id describe the same slice when their positions
+#: and pixel spacings agree to this (mm) and their orientations to this over a 1 mm pixel:
+#: twice the last digit biv-me prints (6 significant digits, 1 µm at 100 mm).
+SAME_GEOMETRY_MM = 2e-3
+
+
+def _geometry_difference(a: SliceInfo, b: SliceInfo) -> str:
+    """'' when ``a`` and ``b`` have the same geometry, else what differs and by how much."""
+    for name in ("position", "orientation", "pixel_spacing"):
+        gap = float(np.max(np.abs(getattr(a, name) - getattr(b, name))))
+        if gap > SAME_GEOMETRY_MM:
+            return f"{name} ({gap:.4g} apart: {getattr(a, name).tolist()} against {getattr(b, name).tolist()})"
+    return ""
+
+
 def read_slice_info(path: str | os.PathLike[str]) -> list[SliceInfo]:
     """Read SliceInfoFile.txt.
 
@@ -415,7 +430,14 @@ def read_slice_info(path: str | os.PathLike[str]) -> list[SliceInfo]:
     Raises
     ------
     InputError
-        Unreadable file, malformed line or a repeated slice id.
+        Unreadable file, malformed line, or a slice id given again with another geometry.
+
+    Notes
+    -----
+    biv-me's own files may list every slice once per frame, each line naming that
+    frame's image file: a repeated id with the same position, orientation and pixel
+    spacing (to :data:`SAME_GEOMETRY_MM` mm, and that over the pixel's length for the
+    orientation) is the same slice, and its first line is kept (ARCHITECTURE §5).
     """
     path = Path(path)
     try:
@@ -423,14 +445,19 @@ def read_slice_info(path: str | os.PathLike[str]) -> list[SliceInfo]:
     except OSError as exc:
         raise InputError(f"{path}: cannot read slice info file ({exc.strerror or exc})") from None
     out: list[SliceInfo] = []
-    seen: dict[int, int] = {}
+    seen: dict[int, tuple[int, SliceInfo]] = {}
     for lineno, raw in enumerate(text.splitlines(), start=1):
         if not raw.strip():
             continue
         info = _parse_slice_info_line(path, lineno, raw)
         if info.slice_id in seen:
-            raise InputError(f"{path} line {lineno}: slice id {info.slice_id} already given on line {seen[info.slice_id]}")
-        seen[info.slice_id] = lineno
+            first_line, first = seen[info.slice_id]
+            differs = _geometry_difference(first, info)
+            if differs:
+                raise InputError(f"{path} line {lineno}: slice id {info.slice_id} given on line {first_line} "
+                                 f"with another {differs}")
+            continue
+        seen[info.slice_id] = (lineno, info)
         out.append(info)
     if not out:
         raise InputError(f"{path}: no slices")
