@@ -1,8 +1,11 @@
 """Helpers of the workflow tests: run snakemake, copy the workflow to a scratch folder.
 
-The runs happen in a copy (Snakefile, workflow/, configs/ and the cluster test profile)
-whose patients table points at the repository's sample_data/ by absolute path, so the
-repository's own results/ and logs/ are never touched.
+Every run, dry runs and lint included, happens in a copy (Snakefile, workflow/, configs/
+and the cluster test profile), so the checkout's own results/, logs/ and .snakemake/ are
+neither read nor written: the tests pass the same before and after ``make demo``.
+:func:`checkout_copy` keeps the repository's patients table as it is (relative paths,
+sample_data/ linked beside it); :func:`copy_workflow` points a table of chosen patients
+at the repository's sample_data/ by absolute path.
 """
 
 from __future__ import annotations
@@ -32,8 +35,12 @@ SAMPLE_PATIENTS = {
 FAST_SETTINGS = {"settings": {"mesh": {"resolution": 0.5}}}
 
 
-def snakemake(*args: str, cwd: Path = REPO, timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run this environment's snakemake with its bin/ first on PATH (the rules call heartsteer)."""
+def snakemake(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run this environment's snakemake in ``cwd`` (a copy, never the checkout) with its
+    bin/ first on PATH (the rules call heartsteer)."""
+    if Path(cwd).resolve() == REPO:
+        raise AssertionError("workflow tests run snakemake in a copy (checkout_copy, copy_workflow), "
+                             "never in the checkout, whose results/ and .snakemake/ are the user's")
     exe = BIN / "snakemake"
     if not exe.exists():
         pytest.fail(f"snakemake is not installed beside {sys.executable}")
@@ -50,16 +57,31 @@ def output(result: subprocess.CompletedProcess) -> str:
     return result.stdout + result.stderr
 
 
-def copy_workflow(dest: Path, patients=("phantom01",), settings: dict | None = None) -> Path:
-    """A runnable copy of the workflow in ``dest`` for ``patients`` of sample_data/.
-
-    ``settings`` (a config mapping) is written to ``dest/test.yaml`` for ``--configfile``.
-    """
+def checkout_copy(dest: Path) -> Path:
+    """The workflow as the checkout has it (its own patients table, sample_data/ linked
+    beside it), in ``dest``, with none of the checkout's results/, logs/ or .snakemake/."""
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy(REPO / "Snakefile", dest / "Snakefile")
     shutil.copytree(REPO / "workflow", dest / "workflow")
     shutil.copytree(REPO / "configs", dest / "configs")
     shutil.copytree(REPO / "tests" / "workflow" / "cluster", dest / "tests" / "workflow" / "cluster")
+    (dest / "sample_data").symlink_to(SAMPLE_DATA, target_is_directory=True)
+    return dest
+
+
+@pytest.fixture(scope="module")
+def checkout(tmp_path_factory) -> Path:
+    """One :func:`checkout_copy` for a module's dry runs."""
+    return checkout_copy(tmp_path_factory.mktemp("checkout"))
+
+
+def copy_workflow(dest: Path, patients=("phantom01",), settings: dict | None = None) -> Path:
+    """A runnable copy of the workflow in ``dest`` for ``patients`` of sample_data/.
+
+    ``settings`` (a config mapping) is written to ``dest/test.yaml`` for ``--configfile``.
+    """
+    checkout_copy(dest)
+    (dest / "sample_data").unlink()
     rows = ["patient\tpath\tformat"]
     for patient in patients:
         folder, fmt = SAMPLE_PATIENTS[patient]

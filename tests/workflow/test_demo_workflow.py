@@ -6,8 +6,8 @@ from __future__ import annotations
 from .conftest import copy_workflow, job_counts, output, snakemake
 
 
-def test_dry_run_plans_every_scene():
-    r = snakemake("-n", "demo_scenes")
+def test_dry_run_plans_every_scene(checkout):
+    r = snakemake("-n", "demo_scenes", cwd=checkout)
     assert r.returncode == 0, output(r)
     counts = job_counts(r.stdout)
     assert counts["simulate_scene"] == 3 and counts["export_scene"] == 3

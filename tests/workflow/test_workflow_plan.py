@@ -27,14 +27,14 @@ def _option(argv, name):
     return argv[argv.index(name) + 1]
 
 
-def test_lint():
-    r = snakemake("--lint")
+def test_lint(checkout):
+    r = snakemake("--lint", cwd=checkout)
     assert r.returncode == 0, output(r)
     assert "Congratulations" in output(r)
 
 
-def test_dry_run_plans_every_patient_through_every_stage():
-    r = snakemake("-n", "-p")
+def test_dry_run_plans_every_patient_through_every_stage(checkout):
+    r = snakemake("-n", "-p", cwd=checkout)
     assert r.returncode == 0, output(r)
     patients = _patients()
     assert len(patients) == 2
@@ -66,10 +66,10 @@ def test_dry_run_plans_every_patient_through_every_stage():
             assert f"logs/{stage}/{patient}.log" in r.stdout
 
 
-def test_study_dry_run_runs_every_patient_under_every_run():
+def test_study_dry_run_runs_every_patient_under_every_run(checkout):
     study = yaml.safe_load((REPO / "configs/studies/control_sweep.yaml").read_text())["study"]
     runs, patients = list(study["runs"]), [p for p, _, _ in _patients()]
-    r = snakemake("-n", "-p", "--configfile", "configs/studies/control_sweep.yaml")
+    r = snakemake("-n", "-p", "--configfile", "configs/studies/control_sweep.yaml", cwd=checkout)
     assert r.returncode == 0, output(r)
     counts = job_counts(r.stdout)
     n = len(runs) * len(patients)
@@ -94,8 +94,8 @@ def test_study_dry_run_runs_every_patient_under_every_run():
     assert gamma_low[gamma_low.index("--set") + 3] == '{"control":{"gamma_relative":0.01}}'
 
 
-def test_rule_all_wants_reports_metrics_and_paraview_series():
-    r = snakemake("-n", "--summary")
+def test_rule_all_wants_reports_metrics_and_paraview_series(checkout):
+    r = snakemake("-n", "--summary", cwd=checkout)
     assert r.returncode == 0, output(r)
     for patient, _, _ in _patients():
         for name in ("report.html", "metrics.json", "simulate/pilot.pvd", "control/controlled.pvd"):
@@ -169,19 +169,19 @@ def test_changed_settings_rerun_the_patient(tmp_path):
     assert "params have changed" in output(r).lower()
 
 
-def test_local_profile_plans_the_patients():
-    r = snakemake("-n", "--profile", "workflow/profiles/local")
+def test_local_profile_plans_the_patients(checkout):
+    r = snakemake("-n", "--profile", "workflow/profiles/local", cwd=checkout)
     assert r.returncode == 0, output(r)
     assert job_counts(r.stdout)["control"] == 2
 
 
-def test_slurm_profile_sets_executor_and_per_rule_resources():
+def test_slurm_profile_sets_executor_and_per_rule_resources(checkout):
     profile = yaml.safe_load((REPO / "workflow/profiles/slurm/config.yaml").read_text())
     assert profile["executor"] == "slurm"
     assert profile["default-resources"]["mem_mb"] > 0
     for rule in ("segment", "register", "simulate", "control", "patient_report"):
         assert rule in profile["set-threads"]
-    r = snakemake("-n", "-p", "--profile", "workflow/profiles/slurm")
+    r = snakemake("-n", "-p", "--profile", "workflow/profiles/slurm", cwd=checkout)
     assert r.returncode == 0, output(r)
     text = r.stdout
     control_block = text[text.index("rule control:"):]
