@@ -92,12 +92,6 @@ class Pairs:
         return csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=(P, 3 * n_nodes))
 
 
-def _face_normals(X: NDArray[np.float64], tri: NDArray[np.int64]) -> NDArray[np.float64]:
-    p = X[tri]
-    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
 def _vertex_normals(X: NDArray[np.float64], tri: NDArray[np.int64]) -> NDArray[np.float64]:
     p = X[tri]
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
@@ -128,7 +122,7 @@ def build_pairs(X: NDArray[np.float64], surfaces: dict[str, NDArray[np.int64]], 
         out["inverse"].append(np.full(len(r0), inverse, bool))
 
     trees: dict[str, tuple] = {}
-    face_normals: dict[str, NDArray[np.float64]] = {}
+    vertex_normals: dict[str, NDArray[np.float64]] = {}
     for g, tg in enumerate(targets):
         tri = surfaces[tg.type]
         nu = tg.plane.normal
@@ -148,9 +142,9 @@ def build_pairs(X: NDArray[np.float64], surfaces: dict[str, NDArray[np.int64]], 
             add(np.repeat(k[:, None], 4, axis=1), np.tile([1.0, 0, 0, 0], (P, 1)), n, np.ones(P), r0,
                 np.full(P, tg.weight * step), g, False)
             continue
-        if tg.type not in face_normals:
-            face_normals[tg.type] = _face_normals(X, tri)
-        fn = face_normals[tg.type]
+        if tg.type not in vertex_normals:
+            vertex_normals[tg.type] = _vertex_normals(X, tri)
+        vn = vertex_normals[tg.type]
         lines = [c.polyline for c in cuts]
         # image -> model
         _, which, seg, ts, p = closest_on_polylines(d_img, lines)
@@ -166,13 +160,14 @@ def build_pairs(X: NDArray[np.float64], surfaces: dict[str, NDArray[np.int64]], 
             t = ts[m]
             nodes[m] = np.c_[cut.edges[s], cut.edges[s1]]
             w[m] = np.c_[(1 - t) * (1 - cut.t[s]), (1 - t) * cut.t[s], t * (1 - cut.t[s1]), t * cut.t[s1]]
-            normal[m] = fn[cut.faces[s]]
+        normal = _interpolated_normals(vn, nodes, w)
         scale = _in_plane_scale(normal, nu)
         r0 = np.einsum("ij,ij->i", normal, d_img - p) * scale
-        add(nodes, w, normal, scale, r0, np.full(len(r0), tg.weight * step), g, False)
+        omega = np.full(len(r0), tg.weight * step) * _beyond_end_weight(d_img, p, which, seg, ts, cuts, step)
+        add(nodes, w, normal, scale, r0, omega, g, False)
         if not tg.symmetric or symmetric_weight <= 0:
             continue
-        _add_inverse(add, cuts, fn, tg, g, symmetric_weight, restrict=not tg.closed)
+        _add_inverse(add, cuts, vn, tg, g, symmetric_weight, restrict=not tg.closed)
     if not out["r0"]:
         z = np.zeros(0)
         return Pairs(np.zeros((0, 4), np.int64), np.zeros((0, 4)), np.zeros((0, 3)), z, z, z,
@@ -181,7 +176,40 @@ def build_pairs(X: NDArray[np.float64], surfaces: dict[str, NDArray[np.int64]], 
                                                         "inverse")))
 
 
-def _add_inverse(add, cuts, fn, tg: Target, g: int, symmetric_weight: float, *, restrict: bool) -> None:
+def _beyond_end_weight(d_img, p, which, seg, ts, cuts, step: float) -> NDArray[np.float64]:
+    """Weights of image points whose closest model point is an open cut's end.
+
+    Such a point lies beyond where the model surface ends (its base rim): its distance
+    runs along the cut, not across the surface, so the point-to-plane pull along the end
+    face's normal cannot close it and only swings the rim back and forth. Its weight
+    falls off smoothly with how far beyond the end it lies, ``exp(-(τ / step)²)``, 1 at
+    the end itself, so a point's weight does not jump as the end moves past it.
+    """
+    weight = np.ones(len(d_img))
+    for ci, cut in enumerate(cuts):
+        if cut.closed or len(cut.points) < 2:
+            continue
+        last = len(cut.points) - 2
+        for end, at_end, inward in ((0, (seg == 0) & (ts <= 0.0), 1), (-1, (seg == last) & (ts >= 1.0), -2)):
+            m = (which == ci) & at_end
+            if not m.any():
+                continue
+            tangent = cut.points[end] - cut.points[inward]
+            tangent /= max(float(np.linalg.norm(tangent)), 1e-12)
+            beyond = np.maximum((d_img[m] - p[m]) @ tangent, 0.0)
+            weight[m] = np.exp(-((beyond / max(step, 1e-6)) ** 2))
+    return weight
+
+
+def _interpolated_normals(vn: NDArray[np.float64], nodes: NDArray[np.int64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit normals at surface points ``Σ w_k x[nodes_k]``: the vertex normals blended with
+    the same weights (Phong), so a point's normal moves continuously as it slides from one
+    face to the next, and with it its in-plane distance and its pull."""
+    n = np.einsum("pk,pkd->pd", w, vn[nodes])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def _add_inverse(add, cuts, vn, tg: Target, g: int, symmetric_weight: float, *, restrict: bool) -> None:
     """Model -> image pairs of every cut point (within an open reference's extent if ``restrict``)."""
     nu = tg.plane.normal
     d_img = tg.points
@@ -190,20 +218,15 @@ def _add_inverse(add, cuts, fn, tg: Target, g: int, symmetric_weight: float, *, 
         v = cut.points
         k = len(v)
         nseg = len(cut.faces)
-        segn = fn[cut.faces]
         if cut.closed:
-            vn = segn + np.roll(segn, 1, axis=0)
             seglen = np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1)
             arc = 0.5 * (seglen + np.roll(seglen, 1))
         else:
-            vn = np.zeros((k, 3))
-            vn[:nseg] += segn
-            vn[1:] += segn
             seglen = np.linalg.norm(np.diff(v, axis=0), axis=1)
             arc = np.zeros(k)
             arc[:nseg] += 0.5 * seglen
             arc[1:] += 0.5 * seglen
-        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+        vn_cut = _interpolated_normals(vn, cut.edges, np.c_[1 - cut.t, cut.t])
         keep = np.ones(k, bool)
         if restrict:
             ref2 = tg.plane.to_plane(d_img)
@@ -212,7 +235,7 @@ def _add_inverse(add, cuts, fn, tg: Target, g: int, symmetric_weight: float, *, 
         if not keep.any():
             continue
         _, _, _, _, q = closest_on_polylines(v[keep], ref)
-        nrm = vn[keep]
+        nrm = vn_cut[keep]
         sc = _in_plane_scale(nrm, nu)
         r0 = np.einsum("ij,ij->i", nrm, q - v[keep]) * sc
         e = cut.edges[keep]
