@@ -150,3 +150,38 @@ def tet_quality_stats(reference, points, tets):
         s_min = abs(ratio) / top if top > 0.0 else 0.0
         max_stretch = max(max_stretch, s_max, 1.0 / max(s_min, 1e-12))
     return inverted, min_ratio, max_stretch, min_volume
+
+
+@njit(**_OPTS)
+def tet_log_stretches(points, tets, inv_rest):
+    """(m, 3): log J, log σ_max and log σ_min of each tetrahedron's deformation gradient
+    ``F = D(points) · inv_rest[t]`` (``-inf`` where J ≤ 0): the measures of the nonrigid
+    fit's barrier, without an SVD (as :func:`tet_quality_stats`)."""
+    m = tets.shape[0]
+    out = np.empty((m, 3))
+    d1 = np.empty((3, 3))
+    f = np.empty((3, 3))
+    c = np.empty((3, 3))
+    for t in range(m):
+        _edges(points, tets, t, d1)
+        for i in range(3):
+            for j in range(3):
+                f[i, j] = d1[i, 0] * inv_rest[t, 0, j] + d1[i, 1] * inv_rest[t, 1, j] + d1[i, 2] * inv_rest[t, 2, j]
+        det = _det(f)
+        if det <= 0.0:
+            out[t, 0] = -np.inf
+            out[t, 1] = -np.inf
+            out[t, 2] = -np.inf
+            continue
+        for i in range(3):
+            for j in range(i, 3):
+                c[i, j] = f[0, i] * f[0, j] + f[1, i] * f[1, j] + f[2, i] * f[2, j]
+                c[j, i] = c[i, j]
+        e1, e2 = _two_largest_eigenvalues(c)
+        log_j = np.log(det)
+        log_max = 0.5 * np.log(max(e1, 1e-300))
+        log_mid = 0.5 * np.log(max(e2, 1e-300))
+        out[t, 0] = log_j
+        out[t, 1] = log_max
+        out[t, 2] = log_j - log_max - log_mid
+    return out

@@ -2,7 +2,7 @@
 
 Two stages, both Gauss-Newton iterations on the in-plane distances of
 :mod:`._pairs` (correspondences found again at every iteration, an ICP) with Huber
-weights:
+weights, each then run to convergence with its last correspondences kept:
 
 1. **Similarity**: rotation, translation and separate radial and axial scales,
    ``x_patient = origin + τ + Rot · A · S · (x_generic - pivot)``, started from the
@@ -12,19 +12,26 @@ weights:
    frame's base level (σ = ``base_sigma_mm``) and the axial scale near the radial one
    (σ = ``anisotropy_sigma`` in log scale).
 2. **Nonrigid**: a displacement of every node (:func:`fit_nonrigid`), regularized by the
-   discrete bending energy ``α Σ_i κ_i V_i |(L U)_i / ℓ_i²|²`` (``L`` the graph Laplacian
+   discrete bending energy ``α Σ_i V_i |(L U)_i / ℓ_i²|²`` (``L`` the graph Laplacian
    of the tetrahedron edges, ``V_i`` the node's volume, ``ℓ_i`` its mean edge length, so
    the energy approximates ``∫ |∇²u|²`` whatever the mesh resolution), a weak membrane
-   energy ``γ Σ_e κ_e ℓ_e |U_i - U_j|²`` (≈ ``∫ |∇u|²``: it resists local stretch) and a
-   small ``Σ V_i |U_i|²``; ``α`` starts eight times stronger and relaxes to
-   ``smoothness · smoothing_length⁴ · (data weight per volume)``, ``γ = membrane ·
-   smoothing_length² · (data weight per volume)``. Each pair asks its surface point to
-   move along the surface normal by what closes its in-plane distance; the tangential
-   part is held still too, which keeps the coordinates apart (one sparse scalar system
-   for three right-hand sides). Where a step would shrink a tetrahedron below
-   ``min_volume_ratio`` or stretch it beyond ``max_stretch`` (relative to the
-   similarity-aligned mesh), the stiffness ``κ`` of its nodes and their neighbours grows
-   tenfold and the step is solved again.
+   energy ``γ Σ_e ℓ_e |U_i - U_j|²`` (≈ ``∫ |∇u|²``: it resists local stretch), a
+   small ``Σ V_i |U_i|²`` and a barrier on every tetrahedron's volume ratio and
+   principal stretches (:class:`_TetBarrier`: zero for a healthy tetrahedron, without
+   bound at ``min_volume_ratio`` and ``max_stretch`` relative to the similarity-aligned
+   mesh); ``α`` starts eight times stronger and relaxes to ``smoothness ·
+   smoothing_length⁴ · (data weight per volume)``, ``γ = membrane · smoothing_length² ·
+   (data weight per volume)``. Each pair asks its surface point to move along the
+   surface normal by what closes its in-plane distance; the tangential part is held
+   still too, which keeps the coordinates apart (one sparse scalar system for three
+   right-hand sides, the barrier's rank-one terms added by conjugate gradients).
+
+Both fits are continuous functions of the contours: a micrometre's move of every guide
+point moves the fitted mesh by about a micrometre (``bench/rounding.py``). What made
+them jump before were the pairs' face normals, which switched from face to face as a
+point slid along the model's cut, ICP stopped wherever its iterations ran out while a
+node near the base swung back and forth, and tetrahedra stiffened tenfold once a step
+crossed a quality threshold.
 
 The interior follows the surfaces through the same smooth field, so the walls keep
 their layers. Fibres are pushed forward with the deformation gradient (``F f``),
@@ -63,6 +70,10 @@ __all__ = ["WARP_FRACTIONS", "FitResult", "Similarity", "fit_similarity", "fit_n
 
 #: Fractions of the nonrigid warp :func:`first_stable` tries in turn (0: the similarity-aligned heart).
 WARP_FRACTIONS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.25, 0.0)
+#: Where the nonrigid fit's barrier starts, as a fraction of the way (in log space) from the
+#: rest shape to the limit (``min_volume_ratio``, ``max_stretch``): 0.5 lets a tetrahedron
+#: shrink freely to 0.5 of its volume when the limit is 0.25, and stretch to 1.58 when it is 2.5.
+BARRIER_ONSET = 0.5
 #: Radius (mm, on the generic mesh) of :func:`first_stable`'s local back-offs of the warp.
 LOCAL_RADIUS_MM = 25.0
 
@@ -318,33 +329,33 @@ def fit_similarity(mesh: Mesh, surfaces: dict, targets: list[Target], frame: Pat
                    options: RegisterOptions) -> tuple[Similarity, dict]:
     """Gauss-Newton fit of the similarity (rotation, translation, radial and axial scale).
 
+    ``similarity_iterations`` ICP iterations (the pairs found again at each, steps bounded
+    by 5°, 5 mm and 5 % of scale), then the last pairs are kept and the same energy (the
+    pairs' Huber loss and the two priors), now smooth in the eight parameters, is
+    minimized to convergence: Gauss-Newton steps halved until it decreases, stopping when
+    a step is below 10⁻⁶ of those bounds. ICP alone ends wherever it is after its
+    iterations: on the real study, its slices grazing the base, 30 and 160 iterations for
+    inputs a micrometre apart, their scales 3·10⁻⁴ apart.
+
     Returns
     -------
     Similarity, dict
-        The transform and ``{"iterations", "scale0"}``.
+        The transform and ``{"iterations", "refinements", "scale0"}``.
     """
     n = mesh.n_nodes
     pivot = _generic_pivot(mesh)
     A = frame.axes
     base_nodes = np.flatnonzero(np.asarray(mesh.node_labels) == NodeLabel.BASE)
     s0 = _initial_scale(mesh, surfaces, frame, pivot)
-    R = np.eye(3)
-    tau = np.zeros(3)
-    lsr = lsa = float(np.log(s0))
     x_rel = np.asarray(mesh.points, float) - pivot
     z_axis = A[:, 2]
+    lim = np.r_[np.full(3, np.radians(5.0)), np.full(3, 5.0), 0.05, 0.05]   # 5°, 5 mm, 5 % per step
 
-    it_done = 0
-    for it in range(options.similarity_iterations):
+    def place(R, tau, lsr, lsa):
+        """Node positions and dX/dθ (n, 3, 8), θ = (rotation vector, translation, log s_r, log s_a)."""
         sc = np.exp([lsr, lsr, lsa])
         M = R @ A
         Y = (x_rel * sc) @ M.T
-        X = frame.origin + tau + Y
-        pairs = build_pairs(X, surfaces, targets, symmetric_weight=options.symmetric_weight)
-        if len(pairs) == 0:
-            raise InputError("registration: no contour point could be paired with the model")
-        J = pairs.jacobian(n)
-        # dX/dθ for θ = (rotation vector (3), translation (3), log s_r, log s_a)
         D = np.zeros((n, 3, 8))
         for i in range(3):
             e = np.zeros(3)
@@ -353,37 +364,83 @@ def fit_similarity(mesh: Mesh, surfaces: dict, targets: list[Target], frame: Pat
             D[:, i, 3 + i] = 1.0
         D[:, :, 6] = (x_rel * np.array([sc[0], sc[0], 0.0])) @ M.T
         D[:, :, 7] = (x_rel * np.array([0.0, 0.0, sc[2]])) @ M.T
-        G = J @ D.reshape(3 * n, 8)
-        w = pairs.omega * huber(pairs.r0, options.huber_mm)
-        H = G.T @ (w[:, None] * G)
-        g = G.T @ (w * pairs.r0)
-        # priors, each worth 2 % of the data weight at one sigma
-        wp = 0.02 * float(w.sum())
+        return frame.origin + tau + Y, D
+
+    def priors(X, D, lsr, lsa, wp):
+        """Energy, gradient and Gauss-Newton Hessian of the base-level and anisotropy priors."""
+        e, g, H = 0.0, np.zeros(8), np.zeros((8, 8))
         if len(base_nodes):
             b = float(np.mean((X[base_nodes] - frame.origin) @ z_axis)) / options.base_sigma_mm
             db = np.einsum("nkp,k->p", D[base_nodes], z_axis) / len(base_nodes) / options.base_sigma_mm
-            H += wp * np.outer(db, db)
-            g += wp * b * db
+            e, g, H = e + wp * b * b, g + wp * b * db, H + wp * np.outer(db, db)
         da = np.zeros(8)
         da[6], da[7] = -1.0 / options.anisotropy_sigma, 1.0 / options.anisotropy_sigma
         a = (lsa - lsr) / options.anisotropy_sigma
-        H += wp * np.outer(da, da)
-        g += wp * a * da
+        return e + wp * a * a, g + wp * a * da, H + wp * np.outer(da, da)
+
+    def gauss_newton(G, r, omega, X, D, lsr, lsa, wp):
+        w = omega * huber(r, options.huber_mm)
+        e_p, g_p, H_p = priors(X, D, lsr, lsa, wp)
+        H = G.T @ (w[:, None] * G) + H_p
         H += 1e-6 * np.trace(H) / 8 * np.eye(8)
-        step = -np.linalg.solve(H, g)
-        # bounded steps: 5°, 5 mm, 5 % per iteration
-        lim = np.r_[np.full(3, np.radians(5.0)), np.full(3, 5.0), 0.05, 0.05]
-        step *= min(1.0, float(np.min(lim / np.maximum(np.abs(step), 1e-15))))
-        R = _rot(step[:3]) @ R
-        tau = tau + step[3:6]
-        lsr += step[6]
-        lsa += step[7]
+        step = -np.linalg.solve(H, G.T @ (w * r) + g_p)
+        return step * min(1.0, float(np.min(lim / np.maximum(np.abs(step), 1e-15))))
+
+    def moved(state, step):
+        R, tau, lsr, lsa = state
+        return _rot(step[:3]) @ R, tau + step[3:6], lsr + step[6], lsa + step[7]
+
+    state = (np.eye(3), np.zeros(3), float(np.log(s0)), float(np.log(s0)))
+    it_done = 0
+    for it in range(options.similarity_iterations):
+        X, D = place(*state)
+        pairs = build_pairs(X, surfaces, targets, symmetric_weight=options.symmetric_weight)
+        if len(pairs) == 0:
+            raise InputError("registration: no contour point could be paired with the model")
+        J = pairs.jacobian(n)
+        wp = 0.02 * float((pairs.omega * huber(pairs.r0, options.huber_mm)).sum())  # priors: 2 % of the data at 1σ
+        step = gauss_newton(J @ D.reshape(3 * n, 8), pairs.r0, pairs.omega, X, D, state[2], state[3], wp)
+        state = moved(state, step)
         it_done = it + 1
-        if np.all(np.abs(step) < 1e-3 * lim):
+    # the last pairs kept: r(θ) = r0 + J (X(θ) - X_pairs), a smooth energy of θ
+    X_pairs, _ = place(*state)
+    pairs = build_pairs(X_pairs, surfaces, targets, symmetric_weight=options.symmetric_weight)
+    if len(pairs) == 0:
+        raise InputError("registration: no contour point could be paired with the model")
+    J = pairs.jacobian(n)
+    wp = 0.02 * float((pairs.omega * huber(pairs.r0, options.huber_mm)).sum())
+
+    def residual(X):
+        return pairs.r0 + J @ (X - X_pairs).ravel()
+
+    def energy(st):
+        X, D = place(*st)
+        r = np.abs(residual(X))
+        data = float(pairs.omega @ np.where(r <= options.huber_mm, r * r, 2 * options.huber_mm * r - options.huber_mm**2))
+        return data + priors(X, D, st[2], st[3], wp)[0]
+
+    refinements = 0
+    e0 = energy(state)
+    for _ in range(100):
+        X, D = place(*state)
+        step = gauss_newton(J @ D.reshape(3 * n, 8), residual(X), pairs.omega, X, D, state[2], state[3], wp)
+        if np.all(np.abs(step) < 1e-6 * lim):
             break
+        t = 1.0
+        while t > 1e-4:
+            trial = moved(state, t * step)
+            e1 = energy(trial)
+            if e1 <= e0:
+                break
+            t *= 0.5
+        else:
+            break   # no decrease along the step: at the minimum to round-off
+        state, e0 = trial, e1
+        refinements += 1
+    R, tau, lsr, lsa = state
     sim = Similarity(rotation=R @ A, translation=frame.origin + tau, pivot=pivot,
                      radial_scale=float(np.exp(lsr)), axial_scale=float(np.exp(lsa)))
-    return sim, {"iterations": it_done, "scale0": s0}
+    return sim, {"iterations": it_done, "refinements": refinements, "scale0": s0}
 
 
 # --------------------------------------------------------------------------- nonrigid
@@ -395,13 +452,12 @@ def _edges(tets: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 class _Regularizer:
-    """Bending and membrane energies of the node displacement (per coordinate), with
-    per-node stiffening factors ``kappa``.
+    """Bending and membrane energies of the node displacement (per coordinate).
 
-    * bending ``Σ_i κ_i V_i |(L U)_i / ℓ_i²|²``: ``L`` the uniform graph Laplacian of the
+    * bending ``Σ_i V_i |(L U)_i / ℓ_i²|²``: ``L`` the uniform graph Laplacian of the
       tetrahedron edges, ``ℓ_i²`` the node's mean squared edge length, ``V_i`` its volume
       (≈ ``∫ |∇²u|² / 36``);
-    * membrane ``Σ_e max(κ_i, κ_j) ℓ_e |U_i - U_j|²`` (≈ ``∫ |∇u|²`` up to a constant);
+    * membrane ``Σ_e ℓ_e |U_i - U_j|²`` (≈ ``∫ |∇u|²`` up to a constant);
     * mass ``Σ_i V_i |U_i|²``.
     """
 
@@ -426,147 +482,307 @@ class _Regularizer:
             np.add.at(V, tets[:, k], vol / 4.0)
         self.V = V
 
-    def bending(self, kappa: _F):
-        return (self.R.T @ diags(self.V * kappa) @ self.R).tocsr()
+    def bending(self):
+        return (self.R.T @ diags(self.V) @ self.R).tocsr()
 
-    def membrane(self, kappa: _F):
+    def membrane(self):
         e, n = self.e, self.n
-        w = self.edge_length * np.maximum(kappa[e[:, 0]], kappa[e[:, 1]])
+        w = self.edge_length
         i, j = e[:, 0], e[:, 1]
         return coo_matrix((np.r_[w, w, -w, -w], (np.r_[i, j, i, j], np.r_[i, j, j, i])), shape=(n, n)).tocsr()
 
 
-def _pcg(matvec, solve, b: _F, x0: _F, *, rtol: float = 1e-6, maxiter: int = 60) -> tuple[_F, int]:
-    """Preconditioned conjugate gradients for the columns of ``b`` at once."""
+class _TetBarrier:
+    """A smooth barrier that keeps the nonrigid fit's tetrahedra healthy.
+
+    Of each tetrahedron's deformation gradient ``F`` relative to ``X0`` (singular values
+    σ₁ ≥ σ₂ ≥ σ₃) three measures, each in log space against its limit: the volume ratio
+    ``J = σ₁σ₂σ₃`` against ``min_volume_ratio``, and the stretches ``σ₁`` and ``1/σ₃``
+    against ``max_stretch``. With ``x`` the measure's log over its limit's (0 at rest, 1
+    at the limit), each contributes
+
+        ``μ V s² / (1 - s)``,  ``s = (x - x_on) / (1 - x_on)`` for ``x > x_on``, else 0,
+
+    ``V`` the tetrahedron's volume in ``X0``: zero and flat up to the onset ``x_on``
+    (:data:`BARRIER_ONSET`), growing without bound at the limit, so a fit that starts
+    healthy never crosses it. Unlike stiffening the tetrahedra that crossed a threshold,
+    this is a smooth function of the node positions (where the singular values are
+    distinct), so the fitted mesh moves continuously with the contours.
+
+    :meth:`linearize` gives the gradient and the Gauss-Newton curvature, one rank-one
+    term ``c (g · u)²`` per measure and tetrahedron.
+    """
+
+    def __init__(self, X0: _F, tets: NDArray[np.int64], options: RegisterOptions, weight: float) -> None:
+        D0 = _tet_matrices(X0, tets)
+        vol = np.linalg.det(D0) / 6.0
+        keep = vol > 1e-9 * max(float(np.abs(vol).max()), 1e-30)
+        self.tets, self.vol0 = tets[keep], vol[keep]
+        self.B = np.ascontiguousarray(np.linalg.inv(D0[keep]))   # F = D(X) B
+        self.tets = np.ascontiguousarray(self.tets, np.int64)
+        self.log_limit = np.array([np.log(options.min_volume_ratio), np.log(options.max_stretch),
+                                   -np.log(options.max_stretch)])   # of log J, log σ₁, log σ₃
+        self.mu = float(weight)
+        self.n = len(X0)
+
+    @staticmethod
+    def _profile(x: _F) -> tuple[_F, _F, _F]:
+        """``φ(x)``, ``φ'(x)``, ``φ''(x)`` of the unit barrier (inf at and past the limit)."""
+        s = np.clip((x - BARRIER_ONSET) / (1.0 - BARRIER_ONSET), 0.0, None)
+        inside = s < 1.0
+        q = np.where(inside, 1.0 - s, 1.0)
+        phi = np.where(inside, s * s / q, np.inf)
+        d1 = np.where(inside, s * (2.0 - s) / q**2, np.inf) / (1.0 - BARRIER_ONSET)
+        d2 = np.where(inside & (s > 0), 2.0 / q**3, 0.0) / (1.0 - BARRIER_ONSET) ** 2
+        return phi, d1, d2
+
+    def _measures(self, X: _F):
+        """``x`` (m, 3) of log J, log σ₁, log σ₃ over their limits; F's SVD; whether inverted."""
+        F = _tet_matrices(X, self.tets) @ self.B
+        u, sv, vt = np.linalg.svd(F)
+        det = np.linalg.det(F)
+        inverted = det <= 0
+        logs = np.log(np.maximum(sv, 1e-300))
+        x = np.stack([logs.sum(axis=1), logs[:, 0], logs[:, 2]], axis=1) / self.log_limit
+        return x, (u, sv, vt, det), inverted
+
+    def energy(self, X: _F) -> float:
+        """The barrier's energy at node positions ``X``; inf past a limit or inverted."""
+        from heartsteer.registration._kernels import tet_log_stretches
+
+        logs = tet_log_stretches(np.ascontiguousarray(X, float), self.tets, self.B)
+        if not np.all(np.isfinite(logs)):
+            return np.inf
+        phi, _, _ = self._profile(logs / self.log_limit)
+        return self.mu * float(self.vol0 @ phi.sum(axis=1))
+
+    def step_to_limit(self, X: _F, step: _F) -> float:
+        """The largest ``t`` ≤ 1 with every tetrahedron inside its limits at ``X + t step``
+        (by bisection, to 2⁻³⁰: a continuous function of ``X`` and ``step``)."""
+        if np.isfinite(self.energy(X + step)):
+            return 1.0
+        lo, hi = 0.0, 1.0
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if np.isfinite(self.energy(X + mid * step)):
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+    def linearize(self, X: _F) -> tuple[_F, "_RankOnes"]:
+        """The energy's gradient (n, 3) and half its Gauss-Newton Hessian (the normal
+        equations of the fit take ``∇²/2``, as they take its quadratic terms whole)."""
+        x, (u, sv, vt, det), _ = self._measures(X)
+        _, d1, d2 = self._profile(x)
+        # dx/dF of each measure: d log σ_i / dF = u_i v_iᵀ / σ_i, d log J / dF = F⁻ᵀ
+        dlog = [u[:, :, i, None] * vt[:, None, i, :] / sv[:, i, None, None] for i in range(3)]
+        dxdF = np.stack([dlog[0] + dlog[1] + dlog[2], dlog[0], dlog[2]], axis=1) / self.log_limit[None, :, None, None]
+        # to node gradients: dF/dD · Bᵀ gives columns for nodes 1..3, node 0 the negative sum
+        dD = dxdF @ np.swapaxes(self.B, 1, 2)[:, None]                     # (m, 3 measures, 3, 3)
+        g_nodes = np.concatenate([-dD.sum(axis=3, keepdims=True), dD], axis=3)  # (m, 3, 3 xyz, 4 nodes)
+        g_nodes = np.swapaxes(g_nodes, 2, 3)                                 # (m, 3, 4, 3)
+        w = self.mu * self.vol0[:, None]
+        grad = np.zeros((self.n, 3))
+        contrib = np.einsum("tm,tmkd->tkd", w * np.where(np.isfinite(d1), d1, 0.0), g_nodes)
+        for k in range(4):
+            np.add.at(grad, self.tets[:, k], contrib[:, k])
+        return grad, _RankOnes(self.tets, g_nodes, 0.5 * w * d2, self.n)
+
+
+class _RankOnes:
+    """``Σ_t Σ_m c_tm (g_tm · u_t)² `` as an operator on node displacements (n, 3)."""
+
+    def __init__(self, tets, g, c, n: int) -> None:
+        active = (c > 0).any(axis=1)
+        self.tets, self.g, self.c, self.n = tets[active], g[active], c[active], n
+        diag = np.zeros(n)
+        d = np.einsum("tm,tmkd->tk", self.c, self.g**2)
+        for k in range(4):
+            np.add.at(diag, self.tets[:, k], d[:, k])
+        self.diagonal = diag / 3.0   # per node, the mean over x, y, z of the exact diagonal
+
+    def __matmul__(self, U: _F) -> _F:
+        if len(self.tets) == 0:
+            return np.zeros_like(U)
+        ut = U[self.tets]                                            # (t, 4, 3)
+        dots = np.einsum("tmkd,tkd->tm", self.g, ut) * self.c
+        back = np.einsum("tm,tmkd->tkd", dots, self.g)
+        out = np.zeros_like(U)
+        for k in range(4):
+            np.add.at(out, self.tets[:, k], back[:, k])
+        return out
+
+
+def _pcg_coupled(matvec, solve, b: _F, x0: _F, *, rtol: float = 1e-6, maxiter: int = 200) -> tuple[_F, int]:
+    """Preconditioned conjugate gradients on (n, 3) arrays with one global inner product
+    (the barrier couples the coordinates)."""
     x = x0.copy()
     r = b - matvec(x)
-    bnorm = np.maximum(np.linalg.norm(b, axis=0), 1e-30)
+    bnorm = max(float(np.linalg.norm(b)), 1e-30)
     z = solve(r)
     p = z.copy()
-    rz = np.einsum("ij,ij->j", r, z)
+    rz = float(np.sum(r * z))
     for k in range(maxiter):
-        if np.all(np.linalg.norm(r, axis=0) <= rtol * bnorm):
+        if np.linalg.norm(r) <= rtol * bnorm:
             return x, k
         Ap = matvec(p)
-        pap = np.einsum("ij,ij->j", p, Ap)
-        if np.any(pap <= 0) or np.any(rz <= 0):  # lost to round-off: let the caller refactor
+        pap = float(np.sum(p * Ap))
+        if pap <= 0 or rz <= 0:  # lost to round-off: let the caller refactor
             return x, maxiter
         a = rz / pap
         x += a * p
         r -= a * Ap
         z = solve(r)
-        rz_new = np.einsum("ij,ij->j", r, z)
-        p = z + (rz_new / np.maximum(rz, 1e-300)) * p
+        rz_new = float(np.sum(r * z))
+        p = z + (rz_new / max(rz, 1e-300)) * p
         rz = rz_new
     return x, maxiter
 
 
-def _tet_bad(X0: _F, X: _F, tets: NDArray[np.int64], options: RegisterOptions) -> NDArray[np.bool_]:
-    D0 = _tet_matrices(X0, tets)
-    F = _tet_matrices(X, tets) @ np.linalg.inv(D0)
-    ratio = np.linalg.det(F)
-    sv = np.linalg.svd(F, compute_uv=False)
-    stretch = np.maximum(sv[:, 0], 1.0 / np.maximum(sv[:, 2], 1e-12))
-    return (ratio < options.min_volume_ratio) | (stretch > options.max_stretch)
+class _DataTerm:
+    """The pairs' squared in-plane distances as a quadratic in the displacement step:
+    ``Σ w |u_p - δ_p|²`` with ``w = ω h s²`` (``h`` the Huber IRLS weight) and ``δ_p`` the
+    smallest displacement of the pair's surface point that closes its distance (along the
+    surface normal, the tangential part held still): ``A`` (n, n) and ``b`` (n, 3) of its
+    normal equations, one scalar system for the three coordinates."""
+
+    def __init__(self, pairs, n: int, huber_mm: float) -> None:
+        w = pairs.omega * huber(pairs.r0, huber_mm) * pairs.scale**2
+        delta_p = pairs.normal * (pairs.r0 / pairs.scale)[:, None]
+        rows = np.repeat(pairs.nodes, 4, axis=1).ravel()
+        cols = np.tile(pairs.nodes, (1, 4)).ravel()
+        vals = (w[:, None, None] * pairs.w[:, :, None] * pairs.w[:, None, :]).ravel()
+        self.A = coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
+        self.b = np.zeros((n, 3))
+        for k in range(4):
+            np.add.at(self.b, pairs.nodes[:, k], (w * pairs.w[:, k])[:, None] * delta_p)
+        self.c = float(np.sum(w * np.einsum("ij,ij->i", delta_p, delta_p)))
+
+    def energy(self, step: _F) -> float:
+        return float(np.sum(step * (self.A @ step)) - 2.0 * np.sum(step * self.b)) + self.c
 
 
 def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
                  options: RegisterOptions) -> tuple[_F, dict]:
     """Smooth displacement of every node from ``X0`` (n, 3) toward the contours.
 
-    Each iteration turns every pair into the smallest displacement of its surface point
-    that closes its in-plane distance (``δ = n r |P n|``, along the surface normal) and
-    solves ``min Σ ω s² |u_p - δ|² + α E_bend(U) + γ E_membrane(U) + β Σ V_i |U_i|²`` for
-    the total displacement ``U``: the point-to-plane fit with its tangential part held
-    still, which keeps the three coordinates apart (one scalar system, three right-hand
-    sides) and lets the surfaces slide only as the correspondences move. It is solved by
-    conjugate gradients preconditioned with a factorization that is renewed only when
-    they are slow.
+    Minimizes the pairs' squared in-plane distances plus ``α E_bend(U) + γ E_membrane(U)
+    + β Σ V_i |U_i|² + B(U)`` over the total displacement ``U``, ``B`` the barrier of
+    :class:`_TetBarrier`, which keeps every tetrahedron above ``min_volume_ratio`` and
+    every edge within ``max_stretch`` of ``X0``. Each pair asks its surface point to move
+    along the surface normal by what closes its in-plane distance (``δ = n r |P n|``, with
+    Huber weights), the tangential part held still (:class:`_DataTerm`).
 
-    Where a step would shrink a tetrahedron below ``min_volume_ratio`` or stretch it
-    beyond ``max_stretch`` (relative to ``X0``), the regularization of its nodes and
-    their neighbours is stiffened tenfold and the step solved again (at most four
-    times, then the step is halved): the rest of the mesh keeps fitting while the
-    offending region (typically a thin apex pulled by a grazing apical slice) holds.
+    Two phases:
+
+    1. ``nonrigid_iterations`` ICP iterations: the pairs found again at each, ``α``
+       relaxing from eight times its final value over the first three, each step solved
+       once and taken up to 0.9 of the way to the barrier's limit.
+    2. The pairs then stay as they are and the same energy, now a smooth function of
+       ``U`` (a quadratic plus the barrier), is minimized to convergence: steps halved
+       until the energy decreases, stopping when no node moves by more than
+       ``nonrigid_tolerance_mm`` (at most 100 steps).
+
+    ICP alone does not converge on a heart: where a slice grazes the base, a node that
+    crosses the plane changes the cut and with it its own pairs, and swings back and
+    forth by half a millimetre for as long as it runs, so where it stopped moved the fit
+    by up to a millimetre for a micrometre's change of a contour. Phase 2 ends at a
+    minimum, which moves continuously with the contours. Every linear system is solved by
+    conjugate gradients preconditioned with a factorization renewed only when they are slow.
 
     Returns
     -------
     ndarray of shape (n, 3), dict
-        Node positions and ``{"iterations", "halvings", "stiffened_nodes", "inverted",
-        "min_volume_ratio", "max_stretch", ...}`` of the accepted result relative to ``X0``.
+        Node positions and ``{"iterations" (ICP), "refinements", "converged",
+        "last_step_mm", "halvings", "factorizations", "inverted", "min_volume_ratio",
+        "max_stretch", ...}`` of the result relative to ``X0``.
     """
     n = len(X0)
     tets = np.asarray(mesh.cells, np.int64)
     quality = tet_quality(X0, X0, tets)
     if options.nonrigid_iterations == 0:
-        return X0.copy(), {"iterations": 0, "halvings": 0, "stiffened_nodes": 0, "factorizations": 0, **quality}
+        return X0.copy(), {"iterations": 0, "refinements": 0, "converged": True, "last_step_mm": 0.0,
+                           "halvings": 0, "factorizations": 0, **quality}
     reg = _Regularizer(X0, tets)
     V = reg.V
-    kappa = np.ones(n)
-    bend, memb = reg.bending(kappa), reg.membrane(kappa)
+    bend, memb = reg.bending(), reg.membrane()
     U = np.zeros((n, 3))
-    halvings = factorizations = 0
-    done = 0
-    lu = None
-    for it in range(options.nonrigid_iterations):
-        X = X0 + U
-        pairs = build_pairs(X, surfaces, targets, symmetric_weight=options.symmetric_weight)
-        if len(pairs) == 0:
-            break
-        w = pairs.omega * huber(pairs.r0, options.huber_mm) * pairs.scale**2
-        delta_p = pairs.normal * (pairs.r0 / pairs.scale)[:, None]  # wanted displacement of each point
-        rows = np.repeat(pairs.nodes, 4, axis=1).ravel()
-        cols = np.tile(pairs.nodes, (1, 4)).ravel()
-        vals = (w[:, None, None] * pairs.w[:, :, None] * pairs.w[:, None, :]).ravel()
-        A_d = coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
-        b = np.zeros((n, 3))
-        for k in range(4):
-            np.add.at(b, pairs.nodes[:, k], (w * pairs.w[:, k])[:, None] * delta_p)
-        density = float(pairs.omega.sum()) / float(V.sum())
+    counts = {"halvings": 0, "factorizations": 0}
+    state: dict = {"lu": None}
+
+    def solve(H, curvature, rhs, rtol):
+        """``(H ⊗ I₃ + curvature) x = rhs``, preconditioned by a factorization of
+        ``H + diag(curvature)``, renewed when it has gone stale."""
+        def matvec(x):
+            return H @ x + curvature @ x
+        if state["lu"] is None:
+            state["lu"] = splu((H + diags(curvature.diagonal)).tocsc(), permc_spec="MMD_ATA")
+            counts["factorizations"] += 1
+        step, k_cg = _pcg_coupled(matvec, state["lu"].solve, rhs, np.zeros((n, 3)), rtol=rtol)
+        if k_cg >= 30:  # the factorization is stale: renew it
+            state["lu"] = splu((H + diags(curvature.diagonal)).tocsc(), permc_spec="MMD_ATA")
+            counts["factorizations"] += 1
+            step, _ = _pcg_coupled(matvec, state["lu"].solve, rhs, step, rtol=rtol)
+        return step
+
+    pairs = build_pairs(X0, surfaces, targets, symmetric_weight=options.symmetric_weight)
+    if len(pairs) == 0:
+        return X0.copy(), {"iterations": 0, "refinements": 0, "converged": True, "last_step_mm": 0.0,
+                           **counts, **quality}
+    density = float(pairs.omega.sum()) / float(V.sum())
+    barrier = _TetBarrier(X0, tets, options, weight=options.barrier * density)
+    gamma = options.membrane * options.smoothing_length_mm**2 * density
+    beta = 1e-3 * density
+
+    def regularizer(it: int):
         alpha = options.smoothness * options.smoothing_length_mm**4 * density * max(1.0, 8.0 * 0.5**it)
-        gamma = options.membrane * options.smoothing_length_mm**2 * density
-        beta = 1e-3 * density
-        accepted = False
-        for attempt in range(5):
-            regm = (alpha * bend + gamma * memb + diags(beta * V)).tocsr()
-            H = (A_d + regm).tocsr()
-            rhs = b - regm @ U
-            if lu is None or attempt > 0:  # no factorization yet, or the stiffening changed the matrix
-                lu = splu(H.tocsc(), permc_spec="MMD_ATA")
-                factorizations += 1
-            step, k_cg = _pcg(lambda x: H @ x, lu.solve, rhs, np.zeros((n, 3)))
-            if k_cg >= 30:  # the factorization is stale: renew it
-                lu = splu(H.tocsc(), permc_spec="MMD_ATA")
-                factorizations += 1
-                step, _ = _pcg(lambda x: H @ x, lu.solve, rhs, step)
-            bad = _tet_bad(X0, X0 + U + step, tets, options)
-            if not bad.any():
-                accepted = True
-                break
-            if attempt == 4:
-                break
-            hot = np.zeros(n, bool)
-            hot[tets[bad].ravel()] = True
-            hot[reg.e[hot[reg.e[:, 0]], 1]] = True
-            hot[reg.e[hot[reg.e[:, 1]], 0]] = True
-            kappa[hot] = np.minimum(kappa[hot] * 10.0, 1e4)
-            bend, memb = reg.bending(kappa), reg.membrane(kappa)
-        if not accepted:
-            for _ in range(6):
-                step *= 0.5
-                halvings += 1
-                if not _tet_bad(X0, X0 + U + step, tets, options).any():
-                    accepted = True
-                    break
-        if not accepted:
-            break
-        U = U + step
+        return (alpha * bend + gamma * memb + diags(beta * V)).tocsr()
+
+    def newton_step(data: _DataTerm, regm, U_, pull, rtol):
+        """The step of the data term ``data`` (its pull measured from ``pull``), solved to ``rtol``."""
+        g_b, curvature = barrier.linearize(X0 + U_)
+        return solve((data.A + regm).tocsr(), curvature, data.b - data.A @ (U_ - pull) - regm @ U_ - 0.5 * g_b, rtol)
+
+    done = 0
+    for it in range(options.nonrigid_iterations):
+        regm = regularizer(it)
+        step = newton_step(_DataTerm(pairs, n, options.huber_mm), regm, U, U, 1e-4)  # the pairs move: no need for more
+        U = U + min(1.0, 0.9 * barrier.step_to_limit(X0 + U, step)) * step
         done = it + 1
-        if np.sqrt(np.mean(step**2)) < 0.005:
+        trial = build_pairs(X0 + U, surfaces, targets, symmetric_weight=options.symmetric_weight)
+        if len(trial) == 0:
+            break
+        pairs = trial
+    # phase 2: the last pairs, fixed; the energy of the step from where they were found
+    data, regm, pull = _DataTerm(pairs, n, options.huber_mm), regularizer(options.nonrigid_iterations), U.copy()
+
+    def energy(U_):
+        return data.energy(U_ - pull) + float(np.sum(U_ * (regm @ U_))) + barrier.energy(X0 + U_)
+
+    converged, last_step, refinements = False, np.inf, 0
+    e0 = energy(U)
+    for _ in range(100):
+        step = newton_step(data, regm, U, pull, 1e-6)
+        t = min(1.0, 0.9 * barrier.step_to_limit(X0 + U, step))
+        while t > 1e-6:
+            e1 = energy(U + t * step)
+            if e1 <= e0:
+                break
+            t *= 0.5
+            counts["halvings"] += 1
+        else:
+            converged, last_step = True, 0.0   # no decrease along the step: at the minimum to round-off
+            break
+        last_step = float(t * np.max(np.linalg.norm(step, axis=1)))
+        U, e0 = U + t * step, e1
+        refinements += 1
+        if last_step < options.nonrigid_tolerance_mm:
+            converged = True
             break
     quality = tet_quality(X0, X0 + U, tets)
-    return X0 + U, {"iterations": done, "halvings": halvings, "stiffened_nodes": int((kappa > 1).sum()),
-                    "factorizations": factorizations, **quality}
+    return X0 + U, {"iterations": done, "refinements": refinements, "converged": converged,
+                    "last_step_mm": last_step, **counts, **quality}
 
 
 # --------------------------------------------------------------------------- driver
@@ -624,12 +840,16 @@ def register_mesh(mesh: Mesh, contours: ContourSet, options: RegisterOptions | N
         residuals["long_axis"] = summarize_distances(compare_frame(X, surfaces, contours, ed, view="LAX"))
     quality = tet_quality(mesh.points, X, np.asarray(mesh.cells, np.int64))
     quality.update(nonrigid_min_volume_ratio=nr_info["min_volume_ratio"],
-                   nonrigid_max_stretch=nr_info["max_stretch"], stiffened_nodes=nr_info["stiffened_nodes"])
+                   nonrigid_max_stretch=nr_info["max_stretch"])
     t4 = time.perf_counter()
     return FitResult(mesh=adapted, frame=frame, similarity=sim, residuals=residuals, quality=quality, generic=mesh,
                      seconds={"frame": t1 - t0, "similarity": t2 - t1, "nonrigid": t3 - t2, "report": t4 - t3},
                      iterations={"similarity": sim_info["iterations"], "nonrigid": nr_info["iterations"],
+                                 "nonrigid_refinements": nr_info["refinements"],
+                                 "nonrigid_converged": nr_info["converged"],
+                                 "nonrigid_last_step_mm": nr_info["last_step_mm"],
                                  "halvings": nr_info["halvings"], "factorizations": nr_info["factorizations"],
+                                 "similarity_refinements": sim_info["refinements"],
                                  "initial_scale": sim_info["scale0"]})
 
 

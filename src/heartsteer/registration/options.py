@@ -76,9 +76,20 @@ REGISTER_SCHEMA: dict[str, Any] = {
         "anisotropy_sigma": {"type": "number", "exclusiveMinimum": 0, "default": 0.15,
                              "description": "Uncertainty of log(axial scale / radial scale) in the similarity fit."},
         "similarity_iterations": {"type": "integer", "minimum": 1, "default": 20,
-                                  "description": "Gauss-Newton (ICP) iterations of the similarity fit."},
+                                  "description": "Gauss-Newton (ICP) iterations of the similarity fit, each with its pairs "
+                                                 "found again; then the last pairs are kept and the fit runs to "
+                                                 "convergence."},
         "nonrigid_iterations": {"type": "integer", "minimum": 0, "default": 12,
-                                "description": "Gauss-Newton (ICP) iterations of the smooth nonrigid fit (0: similarity only)."},
+                                "description": "Gauss-Newton (ICP) iterations of the smooth nonrigid fit, each with "
+                                               "its pairs found again (0: similarity only); then the last pairs are "
+                                               "kept and the fit runs to convergence (nonrigid_tolerance_mm)."},
+        "nonrigid_tolerance_mm": {"type": "number", "exclusiveMinimum": 0, "default": 1.0e-4,
+                                  "description": "The nonrigid fit has converged when a step with its last pairs "
+                                                 "moves no node by more than this (mm)."},
+        "barrier": {"type": "number", "exclusiveMinimum": 0, "default": 1.0,
+                    "description": "Weight of the nonrigid fit's barrier that keeps every tetrahedron above "
+                                   "min_volume_ratio and its principal stretches within max_stretch (per mm³ of "
+                                   "tetrahedron, relative to the data weight per volume)."},
         "smoothness": {"type": "number", "exclusiveMinimum": 0, "default": 1.0,
                        "description": "Weight of the bending energy (squared Laplacian of the node displacements) in "
                                       "the nonrigid fit; larger is smoother and less exact."},
@@ -89,11 +100,12 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                 "description": "Length (mm) over which the nonrigid displacement may bend freely: the "
                                                "bending energy is scaled by its fourth power."},
         "min_volume_ratio": {"type": "number", "exclusiveMinimum": 0, "maximum": 1, "default": 0.25,
-                             "description": "Smallest tetrahedron volume after / before the nonrigid fit; a step that "
-                                            "goes below is shortened."},
+                             "description": "Smallest tetrahedron volume after / before the nonrigid fit: its "
+                                            "barrier grows without bound there."},
         "max_stretch": {"type": "number", "minimum": 1, "default": 2.5,
                         "description": "Largest principal stretch (and 1/smallest) of any tetrahedron in the nonrigid "
-                                       "fit, relative to the similarity-aligned mesh; a step that exceeds it is shortened."},
+                                       "fit, relative to the similarity-aligned mesh: its barrier grows without bound "
+                                       "there."},
         "pilot_min_volume_ratio": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": 1, "default": 0.35,
                                    "description": "The pilot on the adapted mesh must keep every tetrahedron above this "
                                                   "fraction of its rest volume, or the warp is backed off as when the "
@@ -172,6 +184,8 @@ class RegisterOptions:
     anisotropy_sigma: float = 0.15
     similarity_iterations: int = 20
     nonrigid_iterations: int = 12
+    nonrigid_tolerance_mm: float = 1.0e-4
+    barrier: float = 1.0
     smoothness: float = 1.0
     membrane: float = 0.005
     smoothing_length_mm: float = 12.0
