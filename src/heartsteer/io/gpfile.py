@@ -48,6 +48,7 @@ __all__ = [
     "read_gpfile",
     "read_gpfiles",
     "read_slice_info",
+    "translate_gpfiles",
     "write_gpfile",
     "write_gpfiles",
     "write_slice_info",
@@ -364,6 +365,28 @@ def write_gpfiles(
         if p.is_file() and _frame_of_name(p) is not None and p.name not in keep:
             p.unlink()
     return written
+
+
+def translate_gpfiles(source: str | os.PathLike[str], dest: str | os.PathLike[str], offset_mm) -> Path:
+    """Copy a guide-point folder with every contour point moved by ``offset_mm`` (3,).
+
+    The slices' geometry (SliceInfoFile.txt) is copied as it is. Points are written with
+    six decimals (1 nm), so a micrometre's move survives the text: this is how the
+    figures' sensitivity to their inputs is measured (``bench/rounding.py``).
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
+    source, dest = Path(source), Path(dest)
+    offset = np.asarray(offset_mm, float).reshape(3)
+    records = read_gpfiles(source)
+    moved = [SliceContour(r.frame, r.slice_id, r.kind, r.points + offset, r.weights) for r in records]
+    write_gpfiles(dest, moved, n_frames=max(r.frame for r in records) + 1, decimals=6)
+    info = source / "SliceInfoFile.txt"
+    (dest / info.name).write_bytes(info.read_bytes())
+    return dest
 
 
 # ---------------------------------------------------------------- SliceInfoFile
