@@ -20,6 +20,7 @@ include: "workflow/rules/register.smk"
 include: "workflow/rules/simulate.smk"
 include: "workflow/rules/control.smk"
 include: "workflow/rules/report.smk"
+include: "workflow/rules/indices.smk"
 include: "workflow/rules/study.smk"
 include: "workflow/rules/demo.smk"
 

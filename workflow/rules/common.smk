@@ -63,7 +63,11 @@ def patient_outputs(patients):
             "results/{patient}/images/images.pvd",
         ],
         patient=patients,
-    )
+    ) + ["results/indices.csv"]
+
+
+def patient_indices(wildcards):
+    return expand("results/{patient}/indices.csv", patient=list(PATIENTS))
 
 
 # Studies ------------------------------------------------------------------------------

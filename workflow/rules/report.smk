@@ -46,6 +46,7 @@ rule patient_report:
             category="Patients",
             subcategory="{patient}",
         ),
+        indices="results/{patient}/indices.csv",
     log:
         "logs/report/{patient}.log",
     params:

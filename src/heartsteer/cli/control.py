@@ -34,7 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, help="YAML with a control: section (and simulation overrides)")
     p.add_argument("--method", choices=("locally_optimal", "adjoint", "naive"),
                    help="controller (overrides control.method)")
-    p.add_argument("--vtk", type=Path, metavar="DIR", help="also write a ParaView series to DIR")
+    p.add_argument("--vtk", type=Path, metavar="DIR",
+                   help="also write a ParaView series to DIR (with image targets from a register folder, its "
+                        "mesh_ed.vtu adds the AHA segments and strains as point data)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", type=Path, required=True, help="controlled trajectory, .h5")
     p.set_defaults(func=run)
@@ -155,7 +157,9 @@ def run(args: argparse.Namespace) -> int:
     if args.vtk is not None:
         from heartsteer.cli.export import export_trajectory
 
-        export_trajectory(args.out, args.vtk, pilot=args.pilot, at_pilot_samples=True)
+        heart_mesh = args.targets.parent / "mesh_ed.vtu" if args.targets is not None else None
+        export_trajectory(args.out, args.vtk, pilot=args.pilot, at_pilot_samples=True,
+                          heart_mesh=heart_mesh if heart_mesh is not None and heart_mesh.is_file() else None)
     reached = int(result.reached.sum())
     print(f"{args.out}: {reached}/{len(result.reached)} targets reached")
     return 0

@@ -47,12 +47,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def export_trajectory(path: Path, out: Path, *, pilot: Path | None = None, every: int = 1,
-                      name: str | None = None, at_pilot_samples: bool = False) -> Path:
+                      name: str | None = None, at_pilot_samples: bool = False, heart_mesh: Path | None = None) -> Path:
     """Write ``out/{name}.pvd`` for a trajectory file; returns its path.
 
     ``at_pilot_samples`` keeps only the samples at the pilot's sample times (a
     controlled run stores every controlled step; its series then steps with the
-    pilot's in ParaView and stays a tenth of the size)."""
+    pilot's in ParaView and stays a tenth of the size). ``heart_mesh`` (the run's
+    ``register/mesh_ed.vtu``, whose layers the trajectory file lacks) adds the clinical
+    point data: ``aha_segment`` (0 outside the LV wall) and ``strain_circumferential``,
+    ``strain_radial``, ``strain_longitudinal`` (Green-Lagrange, percent, against the first
+    sample, end-diastole; NaN outside the LV wall)."""
     from heartsteer.errors import InputError
     from heartsteer.io import hdf5, vtk
     from heartsteer.report.data import positions_at
@@ -78,6 +82,20 @@ def export_trajectory(path: Path, out: Path, *, pilot: Path | None = None, every
             point_data = {key: v[k] for key, v in point_data.items()}
     static = {"node_labels": traj.mesh["node_labels"].astype(np.int32), "mass": traj.mesh["mass"],
               "fixed": traj.mesh["fixed"].astype(np.int32)}
+    if heart_mesh is not None:
+        from heartsteer.clinical import COMPONENTS, heart_parts, strain_field
+        from heartsteer.io import meshvtu
+
+        mesh = meshvtu.read(heart_mesh, name="heart")
+        if mesh.n_nodes != traj.positions.shape[1]:
+            raise InputError(f"{heart_mesh}: {mesh.n_nodes} nodes, {path} has {traj.positions.shape[1]}")
+        chosen = sorted(set(range(0, len(traj.time), max(1, every))) | {len(traj.time) - 1})
+        field = strain_field(heart_parts(mesh), traj.positions[0], traj.positions[chosen])
+        static["aha_segment"] = field.node_segments.astype(np.int32)
+        for i, c in enumerate(COMPONENTS):
+            series = np.full(traj.positions.shape[:2], np.nan, np.float32)  # percent: float32 is plenty
+            series[chosen] = field.per_node[:, :, i] * 100.0
+            point_data[f"strain_{c}"] = series
     return vtk.write_series(out, name=name or Path(path).stem, rest_points=traj.mesh["points"],
                             cells=traj.mesh["cells"], time=traj.time, positions=traj.positions,
                             point_data=point_data, static_point_data=static, every=every)

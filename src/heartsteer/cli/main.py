@@ -17,8 +17,8 @@ from heartsteer import __version__
 from heartsteer.errors import HeartsteerError
 
 #: Subcommand modules, in the order ``heartsteer --help`` lists them.
-SUBCOMMANDS = ("simulate", "export", "phantom", "segment", "register", "control", "run", "report", "study", "edit",
-               "config")
+SUBCOMMANDS = ("simulate", "export", "phantom", "segment", "register", "control", "run", "report", "study", "indices",
+               "edit", "config")
 
 
 def build_parser() -> argparse.ArgumentParser:

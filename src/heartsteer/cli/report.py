@@ -3,7 +3,8 @@
     heartsteer report --results R [--images PATH [--image-format F]] [--config FILE] [--out R/report.html]
 
 Reads the results folder of ARCHITECTURE §1 (whatever stages have run) and
-``R/metrics.json`` (computed and written when missing: the report stage's output). The
+``R/metrics.json`` (computed and written when missing: the report stage's output) and
+``R/indices.csv`` (its clinical indices as one row). The
 page inlines every picture and its data and makes no network request. ``--images``
 gives the patient's MR images (else the label maps of ``R/segment/labels.nii.gz``
 stand in). ``--paraview DIR`` also writes the ParaView series of the pilot, the
@@ -49,7 +50,9 @@ def write_paraview(results: Path, out: Path, *, images: Path | None, image_forma
     if pilot.is_file():
         written.append(export_trajectory(pilot, out, name="pilot"))
     if controlled.is_file():
-        written.append(export_trajectory(controlled, out, pilot=pilot if pilot.is_file() else None, name="controlled"))
+        mesh = results / "register" / "mesh_ed.vtu"
+        written.append(export_trajectory(controlled, out, pilot=pilot if pilot.is_file() else None, name="controlled",
+                                         heart_mesh=mesh if mesh.is_file() else None))
     source = images if images is not None else (results / "segment" if (results / "segment").is_dir() else None)
     if source is not None:
         targets = results / "register" / "targets.h5"
@@ -79,8 +82,25 @@ def run(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     _record_report_time(args.results / "metrics.json", time.perf_counter() - t0)
+    _ensure_indices(args.results)
     print(page)
     return 0
+
+
+def _ensure_indices(results: Path) -> None:
+    """``indices.csv`` beside ``metrics.json`` (a report stage output): from the metrics' ``clinical``
+    block, computing the metrics again when an older ``metrics.json`` lacks it."""
+    import json
+
+    from heartsteer.report.metrics import write_indices, write_metrics
+
+    if (results / "indices.csv").is_file() or not (results / "metrics.json").is_file():
+        return
+    metrics = json.loads((results / "metrics.json").read_text(encoding="utf-8"))
+    if "clinical" not in metrics:
+        timing = metrics.get("timing_s")
+        metrics = write_metrics(results, timing=timing)
+    write_indices(results, metrics)
 
 
 def _record_report_time(path: Path, seconds: float) -> None:

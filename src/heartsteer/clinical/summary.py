@@ -17,7 +17,8 @@ from heartsteer.clinical.volumes import (MYOCARDIAL_DENSITY_G_PER_ML, HeartParts
                                          wall_mass_g)
 from heartsteer.errors import InputError
 
-__all__ = ["CONVENTIONS", "StrainField", "clinical_indices", "image_indices", "model_indices", "strain_field"]
+__all__ = ["CONVENTIONS", "INDEX_KEYS", "StrainField", "clinical_indices", "image_indices", "indices_row",
+           "model_indices", "strain_field"]
 
 CONVENTIONS = {
     "cavity_closure": "each cavity is bounded by its endocardial surface and closed at the base by a fan of "
@@ -259,3 +260,35 @@ def clinical_indices(parts: HeartParts, controlled: ArrayLike, pilot: ArrayLike,
              "pilot_regional": {k: pilot_out[k] for k in ("strain_percent", "thickness_mm", "twist_deg",
                                                           "torsion_deg_per_cm")}}
     return _round(block)
+
+
+#: The per-ventricle keys of §12 that are one number (``ml_per_frame`` is a curve).
+INDEX_KEYS = {"lv": ("edv_ml", "esv_ml", "sv_ml", "ef_percent", "ed_frame", "es_frame", "mass_g",
+                     "peak_ejection_ml_s", "peak_filling_ml_s"),
+              "rv": ("edv_ml", "esv_ml", "sv_ml", "ef_percent", "ed_frame", "es_frame", "mass_g")}
+
+
+def indices_row(clinical: dict) -> dict:
+    """The §12 block as one flat row: key paths joined by ``_`` (``lv_ef_percent``,
+    ``pilot_rv_edv_ml``, ``images_lv_mass_g``, ``strain_percent_aha_4_radial``,
+    ``thickness_mm_aha_4_thickening_percent``, ``twist_deg``, ...), always the same columns in the
+    same order; a value the block lacks is None. Curves and conventions are left out."""
+    row: dict = {}
+    for prefix, block in (("", clinical), ("pilot_", clinical.get("pilot", {})),
+                          ("images_", clinical.get("images", {}))):
+        for v, keys in INDEX_KEYS.items():
+            for k in keys:
+                row[f"{prefix}{v}_{k}"] = (block.get(v) or {}).get(k)
+    strain = clinical.get("strain_percent", {})
+    for c in COMPONENTS:
+        row[f"strain_percent_global_{c}"] = strain.get("global", {}).get(c)
+    for s in range(1, 18):
+        for c in COMPONENTS:
+            row[f"strain_percent_aha_{s}_{c}"] = strain.get("aha", {}).get(str(s), {}).get(c)
+    thick = clinical.get("thickness_mm", {}).get("aha", {})
+    for s in range(1, 18):
+        for k in ("ed", "es", "thickening_percent"):
+            row[f"thickness_mm_aha_{s}_{k}"] = thick.get(str(s), {}).get(k)
+    row["twist_deg"] = clinical.get("twist_deg")
+    row["torsion_deg_per_cm"] = clinical.get("torsion_deg_per_cm")
+    return row

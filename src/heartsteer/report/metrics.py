@@ -31,7 +31,11 @@ and returns::
                                    pulled_onto_the_pilot_past_the_volume_guard) how many ran it;
                                    redone_with_margin} (from the controlled file's attributes)
     timing_s                       {segment, register, simulate, control, report}
+    clinical                       ARCHITECTURE §12: volumes, EF, mass, strain, thickness, twist of the
+                                   controlled heart, the pilot and the images (heartsteer.clinical)
     frame_times_s
+
+:func:`write_metrics` also writes ``indices.csv``: the clinical indices as one row.
 
 Contour distances are in-plane symmetric mean distances (mm) between the model's cut
 and the image contour of each slice at every image frame
@@ -48,7 +52,7 @@ import numpy as np
 
 from heartsteer.errors import InputError
 
-__all__ = ["patient_metrics", "write_metrics"]
+__all__ = ["patient_metrics", "write_indices", "write_metrics"]
 
 _TYPES = ("lv_endo", "lv_epi", "rv_endo")
 
@@ -263,6 +267,8 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
         out["contour_distance_missed_truth"] = {name: {t: int(v[t]["missed"]) for t in _TYPES if t in v}
                                                 for name, v in truth_summary.items()}
 
+    out["clinical"] = _clinical(mesh, samplers, frame_times, contours, _read_json(R / "segment" / "segment.json"))
+
     table = controlled.targets
     if table is None or len(table) == 0:
         out["targets"] = target_metrics([], [])
@@ -302,6 +308,21 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
     return out
 
 
+def _clinical(mesh, samplers, frame_times, contours, segment: dict) -> dict:
+    """The §12 ``clinical`` block: the controlled and pilot hearts at the image frames, and the
+    images' contours; ED and ES from the images when they give them (``segment.json``'s ``cycle``)."""
+    from heartsteer.clinical import clinical_indices, heart_parts
+
+    cycle = segment.get("cycle") or {}
+    ed, es = cycle.get("ed_frame"), cycle.get("es_frame")
+    n = len(frame_times)
+    if ed is None or es is None or not (0 <= int(ed) < n and 0 <= int(es) < n):
+        ed = es = None
+    at = {k: np.stack([s(float(t)) for t in frame_times]) for k, s in samplers.items()}
+    return clinical_indices(heart_parts(mesh), at["controlled"], at["pilot"], np.asarray(frame_times, float),
+                            contours=contours, ed_frame=ed, es_frame=es)
+
+
 def _windows(attrs) -> dict:
     """How the control windows ran, from the controlled file's attributes."""
     from heartsteer.control.locally_optimal import FALLBACK_LABELS
@@ -323,4 +344,16 @@ def write_metrics(results: str | os.PathLike[str], **kwargs) -> dict:
     path = Path(results) / "metrics.json"
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(metrics, indent=2, allow_nan=False, default=float) + "\n", encoding="utf-8")
+    write_indices(results, metrics)
     return metrics
+
+
+def write_indices(results: str | os.PathLike[str], metrics: dict) -> Path | None:
+    """``results/indices.csv``: the §12 clinical indices of ``metrics`` as one row (None without them)."""
+    from heartsteer.clinical import indices_row
+    from heartsteer.io import indices
+
+    if "clinical" not in metrics:
+        return None
+    row = {"patient": metrics.get("patient_id") or Path(results).name, **indices_row(metrics["clinical"])}
+    return indices.write(Path(results) / "indices.csv", [row])
