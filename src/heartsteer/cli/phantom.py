@@ -22,6 +22,8 @@ Layout written (``DIR/<id>/`` is replaced as a whole, atomically)::
         guidepoints/SliceInfoFile.txt
         labels.nii.gz             all label maps, (x, y, slice, frame) uint8, same affine as the image
         truth.json                anatomy, frame times, phase, exact LV/RV volumes (mL), EF, ED/ES frames
+        indices.json              the true clinical indices (ARCHITECTURE §12 keys where known):
+                                  volumes, EF, rates, mass, thickness per AHA segment, mid-ventricular strain
 
 Slice ids are 1 ... n from base to apex in every format, so contours from any
 of them compare with ``truth/guidepoints`` by slice id. ``--format`` takes one
@@ -39,7 +41,7 @@ import numpy as np
 from heartsteer import __version__
 from heartsteer.config import check_patient_id
 from heartsteer.errors import InputError
-from heartsteer.imaging.phantom import PRESETS, make_phantom
+from heartsteer.imaging.phantom import PRESETS, make_phantom, phantom_indices
 
 FORMATS = ("nifti", "dicom", "png")
 
@@ -115,6 +117,11 @@ def run(args: argparse.Namespace) -> int:
             **stack.extra["truth"],
         }
         (truth / "truth.json").write_text(json.dumps(record, indent=1, default=_json_default) + "\n", encoding="utf-8")
+        indices = {"patient": pid, "preset": args.preset, "units": {"length": "mm", "time": "s", "volume": "mL",
+                                                                    "mass": "g", "strain": "percent"},
+                   **phantom_indices(args.preset, n_frames=args.frames)}
+        (truth / "indices.json").write_text(json.dumps(indices, indent=1, default=_json_default) + "\n",
+                                            encoding="utf-8")
     print(f"wrote {target} ({', '.join(formats)} + truth)")
     return 0
 

@@ -51,7 +51,7 @@ from scipy import ndimage, optimize
 
 from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
 
-__all__ = ["PRESETS", "PhantomAnatomy", "make_phantom", "phantom_phase", "phantom_volumes", "preset"]
+__all__ = ["PRESETS", "PhantomAnatomy", "make_phantom", "phantom_indices", "phantom_phase", "phantom_volumes", "preset"]
 
 # ACDC label codes
 BACKGROUND, RV_CAVITY, LV_MYOCARDIUM, LV_CAVITY = 0, 1, 2, 3
@@ -924,3 +924,140 @@ def make_phantom(
     stack = SliceStack(slices, patient_id=patient_id, ed_frame=0, es_frame=es_frame,
                        extra={"format": "phantom", "truth": truth})
     return stack, labels, contours
+
+
+# ---------------------------------------------------------------- true clinical indices
+
+
+def _ellipsoid_cup(ell: _Ellipsoid, z_top: float, *, rings: int = 90, around: int = 180):
+    """A triangulated ellipsoid below ``z = z_top`` (nodes, triangles, node area weights)."""
+    a, c, zc = float(ell.semi[0]), float(ell.semi[2]), float(ell.center[2])
+    mu_top = math.acos(max(-1.0, min(1.0, (z_top - zc) / c)))
+    mu = np.linspace(math.pi, mu_top, rings + 1)[1:]
+    th = np.arange(around) * 2 * math.pi / around
+    pts = [np.array([[0.0, 0.0, zc - c]])]
+    for m in mu:
+        pts.append(np.column_stack([a * math.sin(m) * np.cos(th), a * math.sin(m) * np.sin(th),
+                                    np.full(around, zc + c * math.cos(m))]))
+    pts = np.vstack(pts)
+    tri = [[0, 1 + (j + 1) % around, 1 + j] for j in range(around)]
+    for r in range(rings - 1):
+        lo, hi = 1 + r * around, 1 + (r + 1) * around
+        for j in range(around):
+            j1 = (j + 1) % around
+            tri += [[lo + j, lo + j1, hi + j1], [lo + j, hi + j1, hi + j]]
+    tri = np.array(tri)
+    p = pts[tri]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    w = np.zeros(len(pts))
+    for k in range(3):
+        np.add.at(w, tri[:, k], area / 3)
+    return pts, tri, w
+
+
+def _distance_to_spheroid(points: NDArray, ell: _Ellipsoid, z_top: float, samples: int = 200_000) -> NDArray:
+    """Distance (mm) from points to a spheroid's surface below ``z_top``: in each point's meridian
+    plane, to a dense sampling of the meridian ellipse (spacing about 1 µm)."""
+    from scipy.spatial import cKDTree
+
+    a, c, zc = float(ell.semi[0]), float(ell.semi[2]), float(ell.center[2])
+    mu_top = math.acos(max(-1.0, min(1.0, (z_top - zc) / c)))
+    mu = np.linspace(0.0, math.pi - mu_top, samples)
+    meridian = np.column_stack([a * np.sin(mu), zc - c * np.cos(mu)])
+    rz = np.column_stack([np.hypot(points[:, 0], points[:, 1]), points[:, 2]])
+    return cKDTree(meridian).query(rz)[0]
+
+
+def _rv_wall_ml(shape: _Shape, step: float = 0.5) -> float:
+    """Volume (mL) of the RV free wall: inside the RV epicardium, outside the RV cavity and the LV, below the base."""
+    lo = shape.rv_epi.center - shape.rv_epi.semi
+    hi = shape.rv_epi.center + shape.rv_epi.semi
+    xs = np.arange(lo[0] + step / 2, hi[0], step)
+    ys = np.arange(lo[1] + step / 2, hi[1], step)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    total = 0
+    for z in np.arange(lo[2] + step / 2, min(hi[2], shape.base_z), step):
+        h = np.stack([X, Y, np.full_like(X, z)], axis=-1)
+        inside = (shape.rv_epi.value(h) <= 0) & (shape.rv_endo.value(h) > 0) & (shape.lv_epi.value(h) > 0)
+        total += int(inside.sum())
+    return total * step**3 / 1000.0
+
+
+def phantom_indices(anatomy: PhantomAnatomy | str = "default", *, n_frames: int = 20) -> dict:
+    """The true clinical indices of a phantom (ARCHITECTURE §12 keys where the truth is known).
+
+    * ``lv``, ``rv``: volumes per frame from the analytic shapes (the LV cavity with its
+      papillary muscles), ED frame 0 and ES at φ = 1, rates from the frame times; ``mass_g`` of the LV
+      (its myocardium, septum included) and of the RV free wall (inside the RV epicardium, outside the RV
+      cavity and the LV) at ED, × 1.05 g/mL.
+    * ``thickness_mm``: per AHA segment, the area-weighted mean over the LV endocardium of the
+      distance to the LV epicardium at ED and ES, the endocardium moving as the phantom moves it
+      (``(x, y, z) → (ρ x, ρ y, λ z)``), the segments of :func:`heartsteer.clinical.aha_segments`
+      in the heart frame (apex at the endocardial tip, base centre on the base plane, the anterior
+      insertion the most anterior point of the septum in the mid-ventricular third).
+    * ``strain_percent``: where the motion is analytic: ``mid_ventricular`` Green-Lagrange strains at
+      ES: circumferential of the mid-wall circle, radial of the wall thickness, longitudinal of the
+      apex-to-base distance (the phantom scales the axis uniformly). The phantom does not define the
+      motion inside the wall, so no per-segment strain; it does not twist (``twist_deg`` 0).
+    """
+    from heartsteer.clinical import LVFrame, aha_segments, volume_indices
+
+    an = preset(anatomy) if isinstance(anatomy, str) else anatomy
+    heart = _Heart.build(an)
+    times = np.arange(n_frames) * (an.period / n_frames)
+    phases = np.atleast_1d(phantom_phase(an, times, n_frames=n_frames))
+    es = int(np.argmax(phases))
+    vols = phantom_volumes(an, times, n_frames=n_frames)
+    out = {
+        "lv": volume_indices(vols["lv_cavity_ml"], times, ed_frame=0, es_frame=es),
+        "rv": volume_indices(vols["rv_cavity_ml"], times, ed_frame=0, es_frame=es, rates=False),
+    }
+    ed_shape, es_shape = heart.shape(0.0), heart.shape(1.0)
+    out["lv"]["mass_g"] = vols["lv_myocardium_ml"][0] * 1.05
+    out["rv"]["mass_g"] = _rv_wall_ml(ed_shape) * 1.05
+
+    # the AHA frame of the ED heart
+    endo_apex = np.array([0.0, 0.0, heart.zc - heart.c_endo])
+    base = np.array([0.0, 0.0, heart.L])
+    length = heart.L - endo_apex[2]
+    zs = endo_apex[2] + length * np.linspace(1 / 3, 2 / 3, 41)[:-1]
+    th = np.radians(np.linspace(0.0, 179.9, 3600))
+    best = -np.inf
+    for z in zs:
+        r = heart.a_epi * math.sqrt(max(0.0, 1 - ((z - heart.zc) / heart.c_epi) ** 2))
+        p = np.column_stack([r * np.cos(th), r * np.sin(th), np.full_like(th, z)])
+        inside = np.flatnonzero(ed_shape.rv_endo.value(p) < 0)
+        if len(inside):
+            best = max(best, float(np.degrees(th[inside.max()])))
+    frame = LVFrame(apex=endo_apex, base=base, axis=np.array([0.0, 0.0, 1.0]), septal=np.array([1.0, 0.0, 0.0]),
+                    anterior=np.array([0.0, 1.0, 0.0]), anterior_insertion_deg=best)
+    endo, _, w = _ellipsoid_cup(ed_shape.lv_endo, heart.L)
+    lam, rho_i, _, _ = heart.scales(1.0)
+    endo_es = endo * np.array([rho_i, rho_i, lam])
+    seg = aha_segments(endo, frame)
+    thick = []
+    for shape, pts in ((ed_shape, endo), (es_shape, endo_es)):
+        thick.append(_distance_to_spheroid(pts, shape.lv_epi, shape.base_z))
+    aha = {}
+    for s in range(1, 18):
+        m = seg == s
+        t_ed = float(w[m] @ thick[0][m] / w[m].sum())
+        t_es = float(w[m] @ thick[1][m] / w[m].sum())
+        aha[str(s)] = {"ed": t_ed, "es": t_es, "thickening_percent": 100.0 * (t_es / t_ed - 1.0)}
+    out["thickness_mm"] = {"aha": aha}
+    lam_, rho_i_, rho_e_, _ = heart.scales(1.0)
+    r_mid0 = 0.5 * (heart.r_endo_mid + heart.r_epi_mid)
+    r_mid1 = 0.5 * (rho_i_ * heart.r_endo_mid + rho_e_ * heart.r_epi_mid)
+    t0, t1 = heart.mid_wall(0.0), heart.mid_wall(1.0)
+    out["strain_percent"] = {"mid_ventricular": {
+        "circumferential": 50.0 * ((r_mid1 / r_mid0) ** 2 - 1),
+        "radial": 50.0 * ((t1 / t0) ** 2 - 1),
+        "longitudinal": 50.0 * (lam_**2 - 1)}}
+    out["twist_deg"] = 0.0
+    out["torsion_deg_per_cm"] = 0.0
+    out["frame"] = {"anterior_insertion_deg": best, "lv_length_mm": float(length)}
+    out["conventions"] = {"thickness": "area-weighted over the analytic endocardium; see phantom_indices",
+                          "strain": "mid-ventricular analytic strains at ES only (the wall's interior motion is "
+                                    "not defined by the phantom)",
+                          "ed_es": "ED frame 0 (phase 0), ES the frame of phase 1"}
+    return out

@@ -130,3 +130,26 @@ def test_summation_of_discs_over_the_true_contours(patient):
         # crosses a slice: up to 11 % off mid-systole, and at ES +4.8 % / +5.9 % (phantom01 LV / RV)
         # with no long-axis view to place the base; measured, not asserted.)
         assert v[0] == pytest.approx(true[0], rel=0.03), typ
+
+
+@pytest.mark.parametrize("patient", ["phantom01", "phantom02"])
+def test_phantom_true_indices_agree_with_its_truth(patient):
+    """truth/indices.json (written by heartsteer phantom) holds the analytic volumes of truth.json,
+    the anatomy's EFs, and thicknesses that thicken in systole."""
+    truth = json.loads((REPO / "sample_data" / patient / "truth" / "truth.json").read_text())
+    idx = json.loads((REPO / "sample_data" / patient / "truth" / "indices.json").read_text())
+    assert idx["lv"]["ml_per_frame"] == pytest.approx(truth["lv_cavity_ml"], rel=1e-12)
+    assert idx["rv"]["ml_per_frame"] == pytest.approx(truth["rv_cavity_ml"], rel=1e-12)
+    assert idx["lv"]["ef_percent"] == pytest.approx(100 * truth["anatomy"]["ejection_fraction"], abs=1e-6)
+    assert idx["rv"]["ef_percent"] == pytest.approx(100 * truth["anatomy"]["rv_ejection_fraction"], abs=1e-6)
+    assert idx["lv"]["es_frame"] == truth["es_frame"]
+    assert idx["lv"]["mass_g"] == pytest.approx(1.05 * truth["lv_myocardium_ml"][0], rel=1e-12)
+    aha = idx["thickness_mm"]["aha"]
+    assert set(aha) == {str(s) for s in range(1, 18)}
+    # an axisymmetric wall: every segment of a ring has the same thickness; the mid ring's is the
+    # configured mid-ventricular wall (10 mm, 11 mm x 1.1) within the ring's spread of levels
+    for ring in (range(1, 7), range(7, 13), range(13, 17)):
+        assert len({round(aha[str(s)]["ed"], 6) for s in ring}) == 1
+    wall = truth["anatomy"]["lv_wall"] * truth["anatomy"]["scale"]
+    assert aha["9"]["ed"] == pytest.approx(wall, rel=0.1)
+    assert all(aha[str(s)]["thickening_percent"] > 20 for s in range(1, 17))
