@@ -314,6 +314,9 @@ def build_context(res: PatientResults, options: ReportOptions | None = None, *,
                  "ed_frame": res.ed_frame}
     # 1. summary
     ctx["distance_rows"], ctx["summary_rows"] = summary_rows(res.metrics)
+    from heartsteer.report.clinical import clinical_context
+
+    ctx["clinical"] = clinical_context(res.metrics)
     step()
     # 2. segmentation
     seg = res.segment or {}
