@@ -23,6 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--title", default="Study", help="page title")
     p.add_argument("--out", type=Path, required=True, metavar="FILE.html", help="output page")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--reference-indices", type=Path, metavar="CSV",
+                   help="reference clinical indices (indices.csv columns, rows matched by patient): "
+                        "Bland-Altman and correlation plots with bias, limits of agreement and r")
     p.set_defaults(func=run)
 
 
@@ -31,7 +34,13 @@ def run(args: argparse.Namespace) -> int:
 
     progress = Progress("study", enabled=not args.quiet, unit="stage")
     try:
-        page = write_study_report(args.runs, args.out, labels=args.labels, title=args.title, progress=progress)
+        reference = None
+        if args.reference_indices is not None:
+            from heartsteer.io import indices
+
+            reference = indices.read(args.reference_indices)
+        page = write_study_report(args.runs, args.out, labels=args.labels, title=args.title, progress=progress,
+                                  reference_indices=reference)
     finally:
         progress.close()
     print(page)

@@ -2,8 +2,11 @@
 
 A study is a sweep over patients × parameter values; each run is a patient results
 folder (ARCHITECTURE §1) with its ``metrics.json``. The page has one table of the §8
-metrics per run (with a link to the run's own ``report.html`` when it exists) and
-grouped bar charts of contour distance, targets, effort, pattern and wall time.
+metrics per run (with a link to the run's own ``report.html`` when it exists),
+grouped bar charts of contour distance, targets, effort, pattern and wall time, and the
+clinical indices (§12) per run; given reference indices (an ``indices.csv`` with the same
+columns, rows matched by ``patient``), Bland-Altman and correlation plots with the bias,
+95 % limits of agreement and Pearson r.
 """
 
 from __future__ import annotations
@@ -138,9 +141,56 @@ def _panels(runs: list[StudyRun]) -> list[tuple]:
     return panels
 
 
+#: Columns of indices.csv the study page shows per run and compares with a reference: (column, unit).
+CLINICAL_COLUMNS = [("lv_edv_ml", "mL"), ("lv_esv_ml", "mL"), ("lv_ef_percent", "%"), ("lv_mass_g", "g"),
+                    ("rv_edv_ml", "mL"), ("rv_esv_ml", "mL"), ("rv_ef_percent", "%"),
+                    ("images_lv_ef_percent", "%"), ("images_rv_ef_percent", "%"),
+                    ("strain_percent_global_circumferential", "%"), ("twist_deg", "°")]
+
+
+def _clinical(runs: list[StudyRun], reference: list[dict] | None) -> dict | None:
+    """The clinical table per run and, with reference rows (matched by ``patient``), the agreement."""
+    from heartsteer.clinical import indices_row
+    from heartsteer.report.clinical import agreement, bland_altman
+
+    rows = []
+    for r in runs:
+        c = (r.metrics or {}).get("clinical")
+        if c:
+            rows.append((r, indices_row(c)))
+    if not rows:
+        return None
+    table = [{"label": r.label, "patient": r.patient_id, "cells": [fmt(row.get(k), 4) for k, _ in CLINICAL_COLUMNS]}
+             for r, row in rows]
+    out = {"head": [{"name": k, "unit": u} for k, u in CLINICAL_COLUMNS], "rows": table, "agreement": None,
+           "plots": None}
+    if reference:
+        by_patient = {str(x.get("patient")): x for x in reference}
+        pairs, stats = {}, []
+        for k, u in CLINICAL_COLUMNS:
+            if k.startswith("images_"):
+                continue
+            a, b = [], []
+            for r, row in rows:
+                ref = by_patient.get(r.patient_id)
+                if ref is not None and _number(row.get(k)) is not None and _number(ref.get(k)) is not None:
+                    a.append(float(row[k]))
+                    b.append(float(ref[k]))
+            if a:
+                pairs[k] = (a, b)
+                st = agreement(a, b)
+                stats.append({"name": k, "unit": u, "n": st["n"], "bias": fmt(st["bias"], 4),
+                              "loa": f"{fmt(st['loa_low'], 4)} … {fmt(st['loa_high'], 4)}", "r": fmt(st["r"], 3)})
+        out["agreement"] = stats
+        out["plots"] = bland_altman(pairs, dict(CLINICAL_COLUMNS)) if pairs else None
+    return out
+
+
 def build_study_page(runs: list[StudyRun], *, out_dir: str | os.PathLike[str] = ".", title: str = "Study",
-                     progress: Callable[[int, int], None] | None = None) -> str:
-    """The study page's HTML."""
+                     progress: Callable[[int, int], None] | None = None,
+                     reference_indices: list[dict] | None = None) -> str:
+    """The study page's HTML; ``reference_indices`` (rows of an indices CSV) adds the agreement of
+    the runs' clinical indices with them."""
     from heartsteer.report.html import render
 
     head, rows = _table(runs, Path(out_dir))
@@ -152,15 +202,17 @@ def build_study_page(runs: list[StudyRun], *, out_dir: str | os.PathLike[str] = 
         progress(2, 2)
     notes = [f"{r.label}: {r.note}" for r in runs if r.note and r.metrics is None]
     return render("study.html.j2", title=title, head=head, rows=rows, comparison=picture, notes=notes,
-                  n_runs=len(runs))
+                  n_runs=len(runs), clinical=_clinical(runs, reference_indices))
 
 
 def write_study_report(roots: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], *,
                        labels: Sequence[str] | None = None, title: str = "Study",
-                       progress: Callable[[int, int], None] | None = None) -> Path:
+                       progress: Callable[[int, int], None] | None = None,
+                       reference_indices: list[dict] | None = None) -> Path:
     """Read the runs and write the study page to ``out``."""
     from heartsteer.report.html import write_page
 
     out = Path(out)
     runs = load_runs(roots, labels)
-    return write_page(out, build_study_page(runs, out_dir=out.parent, title=title, progress=progress))
+    return write_page(out, build_study_page(runs, out_dir=out.parent, title=title, progress=progress,
+                                            reference_indices=reference_indices))
