@@ -6,8 +6,9 @@ Writes, under ``--out DIR`` (all or nothing: a temporary folder renamed when com
     DIR/guidepoints/SliceInfoFile.txt   slice geometry
     DIR/labels.nii.gz                   ACDC labels (row, col, slice, frame) of the short axis
     DIR/overlays/slice_NNN.png          contours drawn on every frame of each slice
-    DIR/segment.json                    per-slice status and reasons, method, options; ``cycle``
-                                        (ED and ES frames) when the images give them (Info.cfg)
+    DIR/segment.json                    per-slice status and reasons, method, options; ``cycle``:
+                                        the images' frame times (s), and the ED and ES frames when
+                                        the images give them (Info.cfg)
 
 Methods: ``opencv`` segments the images (a DICOM study's long-axis views too, guided by the
 short-axis result, unless ``segment.long_axis: false``: ``LAX_`` contours, and the views in
@@ -234,10 +235,13 @@ def run(args: argparse.Namespace) -> int:
             ],
             "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()},
         }
+        # the images' own frame times: the clinical indices' ejection and filling rates are in the
+        # patient's time, not the simulation's (whose beat has its own period)
+        summary["cycle"] = {"frame_times_s": [float(t) for t in stack.slices[0].frame_times]}
         if stack.extra.get("format") == "nifti" and stack.es_frame is not None:
             # ACDC Info.cfg names the ED and ES frames: the clinical indices use them (ARCHITECTURE §12)
-            summary["cycle"] = {"ed_frame": int(stack.ed_frame or 0), "es_frame": int(stack.es_frame),
-                                "source": "Info.cfg"}
+            summary["cycle"].update(ed_frame=int(stack.ed_frame or 0), es_frame=int(stack.es_frame),
+                                    source="Info.cfg")
         (tmp / "segment.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     skipped = {**segmentation.skipped, **{r.slice_id: r.reason for r in long_axis if not r.ok}}
     if skipped and not args.quiet:

@@ -319,7 +319,10 @@ def _clinical(mesh, samplers, frame_times, contours, segment: dict) -> dict:
     if ed is None or es is None or not (0 <= int(ed) < n and 0 <= int(es) < n):
         ed = es = None
     at = {k: np.stack([s(float(t)) for t in frame_times]) for k, s in samplers.items()}
-    return clinical_indices(heart_parts(mesh), at["controlled"], at["pilot"], np.asarray(frame_times, float),
+    # rates in the patient's time: the images' frame times when segment.json gives one per frame
+    image_times = cycle.get("frame_times_s")
+    times = np.asarray(image_times if image_times is not None and len(image_times) == n else frame_times, float)
+    return clinical_indices(heart_parts(mesh), at["controlled"], at["pilot"], times,
                             contours=contours, ed_frame=ed, es_frame=es)
 
 

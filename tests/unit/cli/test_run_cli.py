@@ -125,3 +125,16 @@ def test_run_refuses_bad_input_with_one_line(tmp_path, capsys):
                  "--truth", str(tmp_path)]) == 2
     assert "SliceInfoFile.txt" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_clinical_rates_are_in_the_patients_time(run_dir):
+    """The pilot beats with the scene's own period (0.8 s); phantom01's images span 20 frames of
+    45 ms (0.9 s): the ejection and filling rates use the images' frame times."""
+    m = json.loads((run_dir / "metrics.json").read_text())
+    times = np.asarray(json.loads((run_dir / "segment" / "segment.json").read_text())["cycle"]["frame_times_s"])
+    assert len(times) == 20 and np.allclose(np.diff(times), 0.045)
+    lv = m["clinical"]["lv"]
+    v = np.asarray(lv["ml_per_frame"], float)
+    dvdt = (np.roll(v, -1) - np.roll(v, 1)) / (2 * 0.045)   # periodic central differences, patient time
+    assert lv["peak_ejection_ml_s"] == pytest.approx(float(np.max(-dvdt)), rel=1e-9)
+    assert lv["peak_filling_ml_s"] == pytest.approx(float(np.max(dvdt)), rel=1e-9)
