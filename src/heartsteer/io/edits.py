@@ -194,11 +194,13 @@ def write_targets(path: str | os.PathLike[str], *, node: ArrayLike, time: ArrayL
     }
     if radius is not None:
         cols["radius"] = np.asarray(radius, float).reshape(P)
+    from heartsteer.io.hdf5 import create_dataset
+
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             g = f.create_group("targets")
             for key, value in cols.items():
-                g.create_dataset(key, data=value)
+                create_dataset(g, key, value)  # chunked, shuffled, gzip: lossless
             f.attrs["units"] = json.dumps({"length": "mm", "time": "s"})
             f.attrs["complete"] = True
     return Path(path)

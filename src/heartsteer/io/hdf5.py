@@ -3,6 +3,14 @@
 The mesh and springs are stored once, the motion per sample. Files are
 written to a temporary name and renamed when complete; the root attribute
 ``complete`` is set last, and :func:`read` refuses a file without it.
+
+Storage (issue #19): every dataset of more than :data:`COMPRESS_MIN_BYTES` is chunked
+and compressed losslessly with HDF5's own filters, byte shuffle then gzip
+(:func:`dataset_options`), which every HDF5 reader decodes (h5py, h5dump, MATLAB,
+HDFView) with no plugin; the values read back are bit for bit the ones written, with
+the dtypes and shapes of the contract. The motion (``/positions``, ``/velocities``,
+``/control/forces``, shape (T, n, 3)) is chunked by sample, so reading one frame
+inflates one chunk and reading the whole file streams the chunks in order.
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ from typing import Any
 
 import h5py
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from heartsteer import __version__
 from heartsteer.errors import InputError
@@ -24,6 +32,47 @@ from heartsteer.io._atomic import atomic_path
 from heartsteer.io._tables import TARGET_DTYPE
 
 UNITS = {"length": "mm", "time": "s", "mass": "g", "force": "g*mm/s^2"}
+
+#: Datasets smaller than this (bytes) are stored contiguous: a chunk index and filter
+#: header would cost more than compression saves.
+COMPRESS_MIN_BYTES = 4096
+#: gzip level: 4 keeps nearly all of level 9's ratio on these arrays at a third of its time.
+GZIP_LEVEL = 4
+#: Aim of a chunk's size (bytes): large enough for gzip, small enough that reading a few
+#: samples does not inflate the whole file.
+CHUNK_BYTES = 1 << 16
+
+
+def _chunks(shape: tuple[int, ...], itemsize: int, chunk_bytes: int = CHUNK_BYTES) -> tuple[int, ...]:
+    """Chunk shape: whole rows along the first axis (one sample of a (T, n, 3) motion per
+    chunk once a sample is ``chunk_bytes`` or more), splitting a row only when one row
+    alone exceeds 16 × ``chunk_bytes``."""
+    if len(shape) == 0:
+        return ()
+    row = int(np.prod(shape[1:], dtype=np.int64)) * itemsize if len(shape) > 1 else itemsize
+    if row <= 0:
+        return tuple(max(1, d) for d in shape)
+    if row > 16 * chunk_bytes and len(shape) > 1:
+        inner = int(np.prod(shape[2:], dtype=np.int64)) * itemsize
+        return (1, max(1, min(shape[1], (16 * chunk_bytes) // max(1, inner))), *shape[2:])
+    k = max(1, min(shape[0], chunk_bytes // row))
+    return (k, *shape[1:])
+
+
+def dataset_options(data: NDArray) -> dict[str, Any]:
+    """Keyword arguments for ``h5py.Group.create_dataset`` that store ``data`` chunked,
+    shuffled and gzip-compressed (lossless), or ``{}`` for a small or empty array."""
+    data = np.asarray(data)
+    if data.nbytes < COMPRESS_MIN_BYTES or data.size == 0 or data.dtype.kind in "OUS":
+        return {}
+    return {"chunks": _chunks(data.shape, data.dtype.itemsize), "shuffle": True,
+            "compression": "gzip", "compression_opts": GZIP_LEVEL}
+
+
+def create_dataset(group: h5py.Group, name: str, data: ArrayLike) -> h5py.Dataset:
+    """``group.create_dataset(name, data=data)`` with :func:`dataset_options`."""
+    data = np.asarray(data)
+    return group.create_dataset(name, data=data, **dataset_options(data))
 
 
 
@@ -105,29 +154,28 @@ def write(
             g = f.create_group("mesh")
             for key, dtype in (("points", np.float64), ("cells", np.int64), ("node_labels", np.int8),
                                ("mass", np.float64), ("fixed", np.bool_)):
-                g.create_dataset(key, data=np.asarray(mesh[key], dtype))
+                create_dataset(g, key, np.asarray(mesh[key], dtype))
             for key, value in mesh.items():
                 if key not in g:
-                    g.create_dataset(key, data=np.asarray(value))
+                    create_dataset(g, key, value)
             g = f.create_group("springs")
             for key, dtype in (("index", np.int64), ("rest_length", np.float64),
                                ("stiffness", np.float64), ("damping", np.float64), ("kind", np.int8)):
-                g.create_dataset(key, data=np.asarray(springs[key], dtype))
+                create_dataset(g, key, np.asarray(springs[key], dtype))
             for key, value in springs.items():
                 if key not in g:
-                    g.create_dataset(key, data=np.asarray(value))
-            f.create_dataset("time", data=time)
-            chunks = (1, n, 3) if len(time) > 1 else None
-            f.create_dataset("positions", data=positions, chunks=chunks)
-            f.create_dataset("velocities", data=velocities, chunks=chunks)
+                    create_dataset(g, key, value)
+            create_dataset(f, "time", time)
+            create_dataset(f, "positions", positions)
+            create_dataset(f, "velocities", velocities)
             if control_forces is not None or targets is not None:
                 c = f.create_group("control")
                 if control_forces is not None:
-                    c.create_dataset("forces", data=np.asarray(control_forces, float), chunks=chunks)
+                    create_dataset(c, "forces", np.asarray(control_forces, float))
                 if targets is not None:
-                    c.create_dataset("targets", data=np.asarray(targets, TARGET_DTYPE))
+                    create_dataset(c, "targets", np.asarray(targets, TARGET_DTYPE))
             for key, value in (extra or {}).items():
-                f.create_dataset(key, data=np.asarray(value))
+                create_dataset(f, key, value)
             f.attrs["units"] = json.dumps(UNITS)
             f.attrs["dt"] = float(dt)
             f.attrs["integrator"] = str(integrator)
