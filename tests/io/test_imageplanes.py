@@ -101,3 +101,27 @@ def test_nifti_patient_and_segment_folder_agree(tmp_path):
     for a, b in zip(images, labels):
         np.testing.assert_allclose(plane_corners(a), plane_corners(b), atol=1e-4)   # SliceInfoFile precision
         assert b.kind == "label" and set(np.unique(b.images)) <= {0, 1, 2, 3}
+
+
+def test_integer_images_are_stored_as_16_bit_and_read_back_exactly(tmp_path):
+    """Issue #19: DICOM-like integer intensities go as uint16 (int16 with negatives), other
+    values stay float32; appended raw zlib; the reader gives back the very same values."""
+    import pyvista as pv
+
+    planes = _oblique_planes()
+    rng = np.random.default_rng(2)
+    ints = ImagePlane(9, planes[0].position, planes[0].orientation, (1.5, 2.0),
+                      rng.integers(0, 4000, (3, 4, 6)).astype(np.float32), planes[0].frame_times)
+    neg = ImagePlane(11, planes[1].position, planes[1].orientation, (1.5, 2.0),
+                     rng.integers(-1024, 3000, (3, 4, 6)).astype(np.float32), planes[0].frame_times)
+    pvd = imageplanes.write(tmp_path, [planes[0], ints, neg])
+    piece = sorted((tmp_path / "images" / "images_0000").glob("*.vti"))
+    text = [p.read_bytes() for p in piece]
+    assert all(b'<AppendedData encoding="raw">' in t and b"vtkZLibDataCompressor" in t for t in text)
+    block = pv.read(tmp_path / "images" / "images_0001.vtm")
+    kinds = [np.asarray(g.cell_data["intensity"]).dtype for g in block]
+    assert kinds == [np.float32, np.uint16, np.int16]
+    back = {p.slice_id: p for p in imageplanes.read(pvd)}
+    for p in (planes[0], ints, neg):
+        assert back[p.slice_id].images.dtype == np.float32
+        np.testing.assert_array_equal(back[p.slice_id].images, p.images)

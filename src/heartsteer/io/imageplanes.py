@@ -13,7 +13,9 @@ column direction ``Y`` and the normal ``N = X × Y``. One cell per pixel: pixel
 (row r, col c) is the cell whose centre is ``P + c Δc X + r Δr Y``, so the plane's
 corners are the outer corners of the corner pixels, ``P - ½Δc X - ½Δr Y`` and so on.
 Cell data: the pixel values (``intensity`` for images, ``label`` for label maps) and
-``slice_id``. ParaView 5.10 or later honours the direction matrix.
+``slice_id``; a slice whose intensities are all integers of 16 bits (DICOM's stored
+values) keeps them as uint16/int16, else float32. Files are VTK XML, appended raw zlib
+(:mod:`heartsteer.io._vtkxml`). ParaView 5.10 or later honours the direction matrix.
 
 :func:`read_planes` takes either a patient folder (DICOM, NIfTI or PNG, read with the
 image readers) or a ``heartsteer segment`` output folder (geometry from
@@ -34,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from heartsteer.errors import InputError
 from heartsteer.imaging.stack import check_slice_geometry
 from heartsteer.io._atomic import atomic_dir, atomic_path
+from heartsteer.io._vtkxml import write_xml
 
 __all__ = ["ImagePlane", "detect_format", "plane_corners", "planes_from_segment", "planes_from_stack",
            "read", "read_planes", "write"]
@@ -207,7 +210,22 @@ def read_planes(path: str | os.PathLike[str], *, format: str | None = None,
     return planes_from_stack(stack)
 
 
-def _image_data(plane: ImagePlane, frame: int):
+def _pixel_dtype(images: NDArray) -> np.dtype:
+    """uint16 or int16 when every pixel of every frame is such an integer (DICOM's and most
+    NIfTI's stored values): the same numbers in half the bytes of float32, which compress
+    better too; else the images' own dtype. One dtype per slice, so that ParaView sees the
+    same array type in every frame."""
+    v = np.asarray(images)
+    if v.size and np.issubdtype(v.dtype, np.floating) and np.all(np.isfinite(v)) and np.all(v == np.round(v)):
+        lo, hi = float(v.min()), float(v.max())
+        for dtype in (np.uint16, np.int16):
+            info = np.iinfo(dtype)
+            if info.min <= lo and hi <= info.max:
+                return np.dtype(dtype)
+    return v.dtype
+
+
+def _image_data(plane: ImagePlane, frame: int, dtype=None):
     import pyvista as pv
 
     rows, cols = plane.shape
@@ -219,7 +237,7 @@ def _image_data(plane: ImagePlane, frame: int):
     grid.origin = plane.position - 0.5 * dc * axes[:, 0] - 0.5 * dr * axes[:, 1]
     # cells run with the column index fastest: exactly images[frame] in C order
     values = plane.images[frame].reshape(-1)
-    grid.cell_data[plane.kind] = values.astype(np.int32) if plane.kind == "label" else values
+    grid.cell_data[plane.kind] = values.astype(np.int32) if plane.kind == "label" else values.astype(dtype or values.dtype)
     grid.cell_data["slice_id"] = np.full(rows * cols, plane.slice_id, np.int32)
     return grid
 
@@ -272,13 +290,14 @@ def write(
     folder.mkdir(parents=True, exist_ok=True)
     frames = sorted(set(range(0, n_f, every)) | {n_f - 1})
     entries = []
+    dtypes = [_pixel_dtype(p.images) for p in planes]
     with atomic_dir(folder / name) as tmp:
         for out_index, f in enumerate(frames):
             block = pv.MultiBlock()
-            for p in planes:
-                block.append(_image_data(p, f), f"slice_{p.slice_id}")
+            for p, dtype in zip(planes, dtypes):
+                block.append(_image_data(p, f, dtype), f"slice_{p.slice_id}")
             fname = f"{name}_{out_index:04d}.vtm"
-            block.save(tmp / fname)
+            write_xml(tmp / fname, block)  # appended raw zlib: lossless, no base64
             entries.append((float(t[f]), f"{name}/{fname}"))
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     coll = ET.SubElement(root, "Collection")

@@ -14,7 +14,8 @@ One VTK unstructured grid of tetrahedra, in patient mm, with point data
 (each present when the mesh has it). Springs are not stored: :func:`read` makes
 them again with :func:`heartsteer.mesh.springs_from_cells` from the tetrahedra, the
 layers and the wall normals, as the generic heart does, so every stage that reads
-the file builds the same model. ParaView opens the file as it is.
+the file builds the same model. ParaView opens the file as it is (VTK XML, appended
+raw zlib data, :mod:`heartsteer.io._vtkxml`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import numpy as np
 
 from heartsteer.errors import InputError
 from heartsteer.io._atomic import atomic_path
+from heartsteer.io._vtkxml import unstructured_grid, write_xml
 from heartsteer.mesh import Mesh
 from heartsteer.mesh.springs import springs_from_cells
 
@@ -63,7 +65,7 @@ def write(path: str | os.PathLike[str], mesh: Mesh) -> Path:
     pd["fixed"] = np.asarray(mesh.fixed, np.uint8)
     path = Path(path)
     with atomic_path(path) as tmp:
-        meshio.Mesh(pts, [("tetra", cells)], point_data=pd).write(tmp, file_format="vtu")
+        write_xml(tmp, unstructured_grid(pts, cells, pd))  # appended raw zlib, 32-bit connectivity
     return path
 
 

@@ -4,6 +4,11 @@ Each frame stores the current positions as its points and point data such as
 ``displacement`` (from the rest mesh), ``velocity``, ``control_force`` and
 ``deviation_from_pilot``. The series goes to a temporary folder that is
 renamed when complete.
+
+Frames are VTK XML with the data appended as raw zlib-compressed binary and 32-bit
+connectivity (:mod:`heartsteer.io._vtkxml`): lossless, every value in its own dtype
+(float64 stays float64), about a third of meshio's inline-base64 files, and read by
+ParaView, pyvista and meshio alike.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.io._atomic import atomic_dir, atomic_path
+from heartsteer.io._vtkxml import unstructured_grid, write_xml
 
 
 def _cell_block(cells: NDArray[np.int64]) -> list[tuple[str, NDArray]]:
@@ -68,7 +74,8 @@ def write_series(
     if positions.ndim != 3 or positions.shape[0] != len(time):
         raise InputError(f"positions of shape {positions.shape} do not match {len(time)} times")
     frames = sorted(set(range(0, len(time), max(1, every))) | {len(time) - 1})
-    blocks = _cell_block(cells)
+    blocks = _cell_block(cells)  # checks the cells' node count
+    cells = blocks[0][1]
     point_data = dict(point_data or {})
     static = {k: np.asarray(v) for k, v in (static_point_data or {}).items()}
     folder.mkdir(parents=True, exist_ok=True)
@@ -80,8 +87,7 @@ def write_series(
                 data[key] = np.asarray(series[k])
             data.update(static)
             fname = f"{name}_{out_index:04d}.vtu"
-            meshio.Mesh(positions[k], blocks, point_data=data).write(
-                tmp / fname, file_format="vtu", binary=True, compression="zlib")
+            write_xml(tmp / fname, unstructured_grid(positions[k], cells, data))
             entries.append((float(time[k]), f"{name}/{fname}"))
     pvd = folder / f"{name}.pvd"
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
