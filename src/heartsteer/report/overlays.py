@@ -5,6 +5,11 @@ enlarged, with the contours drawn on it and the slice id and frame in each
 tile's title. Colours: LV endocardium red, LV epicardium green, RV free wall
 cyan, RV septum magenta, RV insertion points yellow; reference contours (if
 given) as small white dots.
+
+Tiles are enlarged by pixel replication (nearest neighbour), so every image pixel shows
+as the square it is, with no interpolation halo, while the contours are drawn on the
+enlarged tile at sub-pixel precision. Replicated pixels also compress: the PNG of a real
+study's slice is a tenth of the bicubic one's size (issue #19).
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ COLOURS = {
     "rv_septum": (255, 80, 255),
 }
 _CLOSED = {"lv_endocardium", "lv_epicardium"}
+#: zlib level of the overlay PNGs: 6 is within a percent of 9 on them at a third of the time.
+PNG_LEVEL = 6
 
 
 def _crop_box(contours: Sequence[Mapping[str, NDArray]], shape: tuple[int, int], margin: int) -> tuple[int, int, int, int]:
@@ -100,7 +107,7 @@ def slice_montage(
     tiles = []
     for f in frames:
         im = np.clip((images[f, r0:r1, c0:c1] - lo) / (hi - lo) * 255, 0, 255).astype(np.uint8)
-        im = cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+        im = cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
         im = cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
         if reference:
             for pts in reference[f].values():
@@ -132,10 +139,10 @@ def slice_montage(
 
 
 def write_png(path: str | os.PathLike[str], image: NDArray[np.uint8]) -> Path:
-    """Write a BGR image as PNG atomically."""
+    """Write a BGR image as PNG atomically (zlib level 6: lossless)."""
     path = Path(path)
     with atomic_path(path) as tmp:
-        ok, buf = cv2.imencode(".png", image)
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
         if not ok:
             raise OSError(f"cannot encode {path.name} as PNG")
         tmp.write_bytes(buf.tobytes())
