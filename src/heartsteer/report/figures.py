@@ -3,6 +3,13 @@
 Each function returns a :class:`Picture` (PNG bytes, size, alt text) or None when there
 is nothing to draw. Colours: LV endocardium red, LV epicardium green, RV endocardium
 blue; image contours white, the pilot dashed, the controlled run solid.
+
+Size (issue #19): a picture is stored as small as looks the same. Plots (lines, text,
+flat colours) become palette PNGs of at most 256 colours, exact for flat colours and
+within a shade on anti-aliased edges; pictures with photographic content (the MRI
+images under the contour overlays, rendered 3D surfaces, segmentation montages) become
+WebP at quality :data:`PHOTO_QUALITY`, which every current browser shows. Each is kept
+only when it is smaller than the PNG it replaces (:func:`compact`).
 """
 
 from __future__ import annotations
@@ -16,11 +23,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["Picture", "TYPE_COLOURS", "contour_overlays", "distance_per_slice", "error_effort",
-           "node_paths", "picture_from_png", "study_bars"]
+           "compact", "encode_photo", "node_paths", "picture_from_png", "study_bars"]
 
 TYPE_COLOURS = {"lv_endo": "#e8413c", "lv_epi": "#37b24d", "rv_endo": "#1c7ed6", "rv_epi": "#ae3ec9"}
 TYPE_NAMES = {"lv_endo": "LV endocardium", "lv_epi": "LV epicardium", "rv_endo": "RV endocardium",
               "rv_epi": "RV epicardium"}
+#: WebP quality of photographic pictures: at 80 the contour lines stay sharp and a
+#: segmentation montage takes a tenth of its PNG.
+PHOTO_QUALITY = 80
+#: Palette size of plots.
+PLOT_COLOURS = 256
+
 RUN_STYLES = {"pilot": {"linestyle": (0, (4, 2)), "linewidth": 1.3},
               "controlled": {"linestyle": "-", "linewidth": 1.5},
               "adapted mesh": {"linestyle": "-", "linewidth": 1.5}}
@@ -28,12 +41,14 @@ RUN_STYLES = {"pilot": {"linestyle": (0, (4, 2)), "linewidth": 1.3},
 
 @dataclass(frozen=True)
 class Picture:
-    """A PNG picture for the page."""
+    """A picture for the page: its encoded bytes (``png``: PNG, or WebP when ``mime`` is
+    ``image/webp``), size in pixels and alt text."""
 
     png: bytes
     width: int
     height: int
     alt: str
+    mime: str = "image/png"
 
     @property
     def base64(self) -> str:
@@ -55,10 +70,49 @@ def _figure(width_in: float, height_in: float):
     return Figure(figsize=(width_in, height_in), dpi=100, layout="constrained")
 
 
-def _save(fig, alt: str, dpi: int = 100) -> Picture:
+def encode_photo(bgr: NDArray[np.uint8], alt: str) -> Picture:
+    """A BGR (or grey) uint8 image as a WebP :class:`Picture` of quality :data:`PHOTO_QUALITY`."""
+    import cv2
+
+    img = np.ascontiguousarray(bgr, np.uint8)
+    ok, buf = cv2.imencode(".webp", img, [cv2.IMWRITE_WEBP_QUALITY, PHOTO_QUALITY])
+    if not ok:  # pragma: no cover - cv2 encodes any uint8 image
+        raise OSError(f"{alt}: cannot encode as WebP")
+    return Picture(buf.tobytes(), int(img.shape[1]), int(img.shape[0]), alt, "image/webp")
+
+
+def _palette_png(png: bytes) -> bytes:
+    from PIL import Image
+
+    with Image.open(io.BytesIO(png)) as im:
+        rgb = im.convert("RGB")
+    q = rgb.quantize(PLOT_COLOURS, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    out = io.BytesIO()
+    q.save(out, format="PNG", optimize=True)
+    return out.getvalue()
+
+
+def compact(pic: Picture, *, photo: bool = False) -> Picture:
+    """``pic`` re-encoded smaller: WebP when ``photo``, else a palette PNG; ``pic`` itself
+    when that is not smaller (or it is not a PNG)."""
+    if pic.mime != "image/png":
+        return pic
+    if photo:
+        import cv2
+
+        img = cv2.imdecode(np.frombuffer(pic.png, np.uint8), cv2.IMREAD_COLOR)
+        smaller = encode_photo(img, pic.alt)
+    else:
+        smaller = Picture(_palette_png(pic.png), pic.width, pic.height, pic.alt)
+    return smaller if len(smaller.png) < len(pic.png) else pic
+
+
+def _save(fig, alt: str, dpi: int = 100, *, photo: bool = False) -> Picture:
+    """The figure as a :class:`Picture`, compacted (:func:`compact`); ``photo`` for figures
+    that show images."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, facecolor=fig.get_facecolor())
-    return picture_from_png(buf.getvalue(), alt)
+    return compact(picture_from_png(buf.getvalue(), alt), photo=photo)
 
 
 # ------------------------------------------------------------------ contour overlays
@@ -145,7 +199,7 @@ def contour_overlays(
                 s.set_visible(False)
             ax.set_title(f"slice {sid}, frame {f}", color="#ddd", fontsize=7, pad=2)
     fig.suptitle(title, color="white", fontsize=10)
-    return _save(fig, title)
+    return _save(fig, title, photo=True)
 
 
 # ------------------------------------------------------------------ distances over time

@@ -113,9 +113,9 @@ def _downscaled_png(path: Path, width: int) -> Picture | None:
     if img.shape[1] > width:
         f = width / img.shape[1]
         img = cv2.resize(img, (width, max(1, round(img.shape[0] * f))), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 4])
     name = path.stem.replace("_", " ")
-    return figures.picture_from_png(buf.tobytes(), f"segmentation overlay, {name}") if ok else None
+    # photographs of MRI with thin contours: WebP, a tenth of the PNG (issue #19)
+    return figures.encode_photo(img, f"segmentation overlay, {name}")
 
 
 def _grouped_notes(frame_notes: dict) -> list[str]:

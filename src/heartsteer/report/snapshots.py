@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from heartsteer.report.figures import Picture, picture_from_png
+from heartsteer.report.figures import Picture, encode_photo
 
 __all__ = ["heart_snapshot", "surface_polydata"]
 
@@ -156,7 +156,5 @@ def heart_snapshot(
     pl.close()
     import cv2
 
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.asarray(png, np.uint8), cv2.COLOR_RGB2BGR))
-    if not ok:  # pragma: no cover - cv2 encodes any uint8 RGB image
-        raise OSError("cannot encode the snapshot as PNG")
-    return picture_from_png(buf.tobytes(), title or "3D snapshot")
+    # a rendered surface is a photograph for the encoder: WebP (issue #19)
+    return encode_photo(cv2.cvtColor(np.asarray(png, np.uint8)[..., :3], cv2.COLOR_RGB2BGR), title or "3D snapshot")

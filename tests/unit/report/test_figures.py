@@ -7,7 +7,7 @@ import pytest
 
 from heartsteer.io.imageplanes import ImagePlane
 from heartsteer.report import figures
-from heartsteer.report.viewer import decode, viewer_payload
+from heartsteer.report.viewer import decode, decode_array, viewer_payload
 from tests.unit.report._results import fixture_metrics
 
 
@@ -94,10 +94,17 @@ def test_viewer_payload_round_trips_the_surface_nodes():
     p = viewer_payload(tri, {"pilot": q, "controlled": q + 1}, times=[0, 0.1, 0.2], deviation=dev,
                        contours=[[np.zeros((5, 3))], [], [np.ones((2, 3))]], contour_step=2)
     assert p["n_nodes"] == 4 and p["run_names"] == ["pilot", "controlled"]
-    np.testing.assert_array_equal(decode(p["triangles"], "uint32").reshape(-1, 3), [[0, 1, 2], [1, 2, 3]])
-    np.testing.assert_allclose(decode(p["runs"]["controlled"], "float32").reshape(3, 4, 3), q[:, [2, 5, 7, 9]] + 1,
-                               rtol=1e-6)
-    np.testing.assert_allclose(decode(p["deviation"], "float32").reshape(3, 4), dev[:, [2, 5, 7, 9]], rtol=1e-6)
+    assert p["triangles"]["dtype"] == "uint16"
+    np.testing.assert_array_equal(decode_array(p["triangles"]).reshape(-1, 3), [[0, 1, 2], [1, 2, 3]])
+    # uint16 steps over each coordinate's range: within half a step of the truth
+    want = q[:, [2, 5, 7, 9]] + 1
+    step = np.ptp(want.reshape(-1, 3), axis=0) / 65535
+    got = decode_array(p["runs"]["controlled"]).reshape(3, 4, 3)
+    assert np.all(np.abs(got - want) <= 0.5 * step + 1e-12)
+    assert decode(p["runs"]["controlled"]["b64"], "uint16").size == want.size   # 2 bytes a coordinate
+    want = dev[:, [2, 5, 7, 9]]
+    np.testing.assert_allclose(decode_array(p["deviation"]).reshape(3, 4), want, atol=0.5 * np.ptp(want) / 65535 + 1e-12)
+    np.testing.assert_allclose(decode_array(p["contours"]["points"]).reshape(-1, 3)[-1], [1, 1, 1])
     assert p["contours"]["lengths"] == [[3], [], [2]]     # points 0, 2, 4 of five; both of two
     with pytest.raises(ValueError, match="do not fit"):
         viewer_payload(tri, {"pilot": q[:2]}, times=[0, 0.1, 0.2])

@@ -19,16 +19,21 @@ _CSS_URL = re.compile(r"url\(\s*['\"]?\s*(?:https?:)?//", re.IGNORECASE)
 
 
 def assert_self_contained(html: str) -> list[str]:
-    """No external resource; every image inline PNG. Returns the images' base64 payloads."""
+    """No external resource; every image inline PNG or WebP (its bytes what its type says).
+    Returns the images' base64 payloads."""
     assert not _URL_ATTR.search(html), _URL_ATTR.search(html).group(0)
     assert not _CSS_URL.search(html)
     assert "<link" not in html.lower() and "@import" not in html
     assert re.search(r"<script[^>]*\bsrc\s*=", html, re.IGNORECASE) is None
     srcs = re.findall(r"<img[^>]*\bsrc=\"([^\"]*)\"", html)
-    assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert srcs and all(s.startswith(("data:image/png;base64,", "data:image/webp;base64,")) for s in srcs)
     payloads = [s.split(",", 1)[1] for s in srcs]
-    for p in payloads:
-        assert base64.b64decode(p)[:8] == b"\x89PNG\r\n\x1a\n"
+    for src, p in zip(srcs, payloads):
+        raw = base64.b64decode(p)
+        if src.startswith("data:image/png"):
+            assert raw[:8] == b"\x89PNG\r\n\x1a\n"
+        else:
+            assert raw[:4] == b"RIFF" and raw[8:12] == b"WEBP"
     return payloads
 
 
