@@ -31,6 +31,9 @@ TYPE_NAMES = {"lv_endo": "LV endocardium", "lv_epi": "LV epicardium", "rv_endo":
 #: WebP quality of photographic pictures: at 80 the contour lines stay sharp and a
 #: segmentation montage takes a tenth of its PNG.
 PHOTO_QUALITY = 80
+#: WebP quality of the page's copies of the segmentation montages: a page may hold a dozen,
+#: each a grid of every frame; their full-size PNGs stay in segment/overlays/.
+MONTAGE_QUALITY = 70
 #: Palette size of plots.
 PLOT_COLOURS = 256
 
@@ -70,12 +73,12 @@ def _figure(width_in: float, height_in: float):
     return Figure(figsize=(width_in, height_in), dpi=100, layout="constrained")
 
 
-def encode_photo(bgr: NDArray[np.uint8], alt: str) -> Picture:
-    """A BGR (or grey) uint8 image as a WebP :class:`Picture` of quality :data:`PHOTO_QUALITY`."""
+def encode_photo(bgr: NDArray[np.uint8], alt: str, quality: int = PHOTO_QUALITY) -> Picture:
+    """A BGR (or grey) uint8 image as a WebP :class:`Picture` (quality 1-100)."""
     import cv2
 
     img = np.ascontiguousarray(bgr, np.uint8)
-    ok, buf = cv2.imencode(".webp", img, [cv2.IMWRITE_WEBP_QUALITY, PHOTO_QUALITY])
+    ok, buf = cv2.imencode(".webp", img, [cv2.IMWRITE_WEBP_QUALITY, int(quality)])
     if not ok:  # pragma: no cover - cv2 encodes any uint8 image
         raise OSError(f"{alt}: cannot encode as WebP")
     return Picture(buf.tobytes(), int(img.shape[1]), int(img.shape[0]), alt, "image/webp")

@@ -115,7 +115,7 @@ def _downscaled_png(path: Path, width: int) -> Picture | None:
         img = cv2.resize(img, (width, max(1, round(img.shape[0] * f))), interpolation=cv2.INTER_AREA)
     name = path.stem.replace("_", " ")
     # photographs of MRI with thin contours: WebP, a tenth of the PNG (issue #19)
-    return figures.encode_photo(img, f"segmentation overlay, {name}")
+    return figures.encode_photo(img, f"segmentation overlay, {name}", quality=figures.MONTAGE_QUALITY)
 
 
 def _grouped_notes(frame_notes: dict) -> list[str]:
