@@ -8,8 +8,14 @@ weights, each then run to convergence with its last correspondences kept:
    ``x_patient = origin + τ + Rot · A · S · (x_generic - pivot)``, started from the
    patient frame (:func:`heartsteer.registration.patient_frame`: ``A``, ``origin``)
    with the generic base centre as ``pivot`` and a scale from the LV cavity radii.
-   Two priors keep what the slices cannot see in place: the model's base plane at the
-   frame's base level (σ = ``base_sigma_mm``) and the axial scale near the radial one
+   What the slices cannot see is kept in place. Short-axis slices do not see the base:
+   the model's base plane is held exactly at the frame's base level (``hold_base``,
+   ``auto`` when no long-axis contours are fitted), the axial translation following from
+   the other parameters. Left free, the basal slices' radii pulled it up along the generic
+   shape's taper (the generic LV narrows toward its base more than a patient's may), by
+   14 mm on both sample phantoms, and with it 20-30 % of extra cavity above the true base
+   (issue #20). With long-axis contours, which do see the base, it is a prior
+   (σ = ``base_sigma_mm``). The axial scale is kept near the radial one
    (σ = ``anisotropy_sigma`` in log scale).
 2. **Nonrigid**: a displacement of every node (:func:`fit_nonrigid`), regularized by the
    discrete bending energy ``α Σ_i V_i |(L U)_i / ℓ_i²|²`` (``L`` the graph Laplacian
@@ -350,9 +356,17 @@ def fit_similarity(mesh: Mesh, surfaces: dict, targets: list[Target], frame: Pat
     x_rel = np.asarray(mesh.points, float) - pivot
     z_axis = A[:, 2]
     lim = np.r_[np.full(3, np.radians(5.0)), np.full(3, 5.0), 0.05, 0.05]   # 5°, 5 mm, 5 % per step
+    hold = len(base_nodes) > 0 and (options.hold_base == "always" or (
+        options.hold_base == "auto" and not any(t.view == "LAX" for t in targets)))
+
+    def base_shift(X, D):
+        """Move along the axis that puts the base nodes' mean at the frame's base level, and its dθ."""
+        shift = -float(np.mean((X[base_nodes] - frame.origin) @ z_axis))
+        return shift, -np.einsum("nkp,k->p", D[base_nodes], z_axis) / len(base_nodes)
 
     def place(R, tau, lsr, lsa):
-        """Node positions and dX/dθ (n, 3, 8), θ = (rotation vector, translation, log s_r, log s_a)."""
+        """Node positions and dX/dθ (n, 3, 8), θ = (rotation vector, translation, log s_r, log s_a);
+        with ``hold``, the axial translation follows from the rest (the base plane at the base level)."""
         sc = np.exp([lsr, lsr, lsa])
         M = R @ A
         Y = (x_rel * sc) @ M.T
@@ -364,12 +378,17 @@ def fit_similarity(mesh: Mesh, surfaces: dict, targets: list[Target], frame: Pat
             D[:, i, 3 + i] = 1.0
         D[:, :, 6] = (x_rel * np.array([sc[0], sc[0], 0.0])) @ M.T
         D[:, :, 7] = (x_rel * np.array([0.0, 0.0, sc[2]])) @ M.T
-        return frame.origin + tau + Y, D
+        X = frame.origin + tau + Y
+        if hold:
+            shift, dshift = base_shift(X, D)
+            X = X + shift * z_axis
+            D = D + z_axis[None, :, None] * dshift[None, None, :]
+        return X, D
 
     def priors(X, D, lsr, lsa, wp):
         """Energy, gradient and Gauss-Newton Hessian of the base-level and anisotropy priors."""
         e, g, H = 0.0, np.zeros(8), np.zeros((8, 8))
-        if len(base_nodes):
+        if len(base_nodes) and not hold:
             b = float(np.mean((X[base_nodes] - frame.origin) @ z_axis)) / options.base_sigma_mm
             db = np.einsum("nkp,k->p", D[base_nodes], z_axis) / len(base_nodes) / options.base_sigma_mm
             e, g, H = e + wp * b * b, g + wp * b * db, H + wp * np.outer(db, db)
@@ -438,9 +457,12 @@ def fit_similarity(mesh: Mesh, surfaces: dict, targets: list[Target], frame: Pat
         state, e0 = trial, e1
         refinements += 1
     R, tau, lsr, lsa = state
+    if hold:   # the axial translation that place() added, made part of the transform
+        _, D_end = place(*state)
+        tau = tau + base_shift(frame.origin + tau + (x_rel * np.exp([lsr, lsr, lsa])) @ (R @ A).T, D_end)[0] * z_axis
     sim = Similarity(rotation=R @ A, translation=frame.origin + tau, pivot=pivot,
                      radial_scale=float(np.exp(lsr)), axial_scale=float(np.exp(lsa)))
-    return sim, {"iterations": it_done, "refinements": refinements, "scale0": s0}
+    return sim, {"iterations": it_done, "refinements": refinements, "scale0": s0, "base_held": bool(hold)}
 
 
 # --------------------------------------------------------------------------- nonrigid
@@ -850,7 +872,7 @@ def register_mesh(mesh: Mesh, contours: ContourSet, options: RegisterOptions | N
                                  "nonrigid_last_step_mm": nr_info["last_step_mm"],
                                  "halvings": nr_info["halvings"], "factorizations": nr_info["factorizations"],
                                  "similarity_refinements": sim_info["refinements"],
-                                 "initial_scale": sim_info["scale0"]})
+                                 "initial_scale": sim_info["scale0"], "base_held": sim_info["base_held"]})
 
 
 def rank_templates(meshes: list[Mesh], contours: ContourSet, options: RegisterOptions | None = None, *,

@@ -72,7 +72,14 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                     "loss), so stray contour points do not dominate."},
         "base_sigma_mm": {"type": "number", "exclusiveMinimum": 0, "default": 4.0,
                           "description": "Uncertainty of the base level (mm): how strongly the similarity keeps the "
-                                         "model's base plane at the frame's base level."},
+                                         "model's base plane at the frame's base level when it does not hold it "
+                                         "(hold_base)."},
+        "hold_base": {"type": "string", "enum": ["auto", "always", "never"], "default": "auto",
+                      "description": "Whether the similarity holds the model's base plane exactly at the frame's "
+                                     "base level (the valves, else base_margin above the most basal complete LV "
+                                     "ring) instead of trading it against the contours (base_sigma_mm). auto: hold "
+                                     "it when no long-axis contours are fitted, since short-axis slices do not see "
+                                     "the base and their pull on it is only the generic shape's taper."},
         "anisotropy_sigma": {"type": "number", "exclusiveMinimum": 0, "default": 0.15,
                              "description": "Uncertainty of log(axial scale / radial scale) in the similarity fit."},
         "similarity_iterations": {"type": "integer", "minimum": 1, "default": 20,
@@ -181,6 +188,7 @@ class RegisterOptions:
     symmetric_weight: float = 1.0
     huber_mm: float = 3.0
     base_sigma_mm: float = 4.0
+    hold_base: str = "auto"
     anisotropy_sigma: float = 0.15
     similarity_iterations: int = 20
     nonrigid_iterations: int = 12
