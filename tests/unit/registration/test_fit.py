@@ -195,3 +195,54 @@ def test_backing_off_the_warp_where_the_pilot_fails():
     w_back, off = fit.warp_of(mesh.points)                    # what `register --pilot` recovers
     assert off < 1e-9
     np.testing.assert_allclose(w_back[np.linalg.norm(U, axis=1) > 1e-6], weights[np.linalg.norm(U, axis=1) > 1e-6])
+
+
+def _true_level(fit, truth, z_heart: float) -> float:
+    """Frame level (h_z, mm) of the phantom's long-axis point at heart-frame height ``z_heart``."""
+    origin, axes = np.array(truth["heart_origin"]), np.array(truth["heart_axes"])
+    return float(fit.frame.to_frame(origin + axes @ np.array([0.0, 0.0, z_heart]))[2])
+
+
+def test_base_is_held_at_the_frame_base_and_the_cavities_match_the_truth(phantom_name):
+    """Short-axis slices do not see the base: the similarity holds the model's base plane at the
+    frame's base level (half a slice spacing above the most basal complete ring), and the fitted
+    end-diastolic cavities, closed at the mesh's own rim, are the true ones within 5 % (issue #20).
+    Measured: base nodes 0.56 / 0.71 mm below the true base; LV -1.1 / +1.0 %, RV +3.0 / +1.9 %
+    (phantom01 / phantom02). Left free, the base rose 14 mm and the cavities were 20-30 % too large."""
+    import json
+
+    from heartsteer.clinical import heart_parts
+    from heartsteer.mesh import NodeLabel, cavity_volume
+
+    from ._phantoms import SAMPLE
+
+    fit = fitted(phantom_name)
+    _, truth = load_phantom(phantom_name)
+    base = np.asarray(fit.mesh.node_labels) == NodeLabel.BASE
+    assert fit.iterations["base_held"] is True  # the phantoms have no long-axis views
+    x_sim = fit.similarity.apply(generic_mesh().points)
+    assert abs(float(fit.frame.to_frame(x_sim[base])[:, 2].mean())) < 1e-6
+    an = truth["anatomy"]
+    true_base = _true_level(fit, truth, an["lv_length"] * an["scale"])
+    assert abs(float(fit.frame.to_frame(fit.mesh.points[base])[:, 2].mean()) - true_base) < 2.0
+    indices = json.loads((SAMPLE / phantom_name / "truth" / "indices.json").read_text())
+    parts = heart_parts(fit.mesh)
+    for cavity, tri in (("lv", parts.lv_endo), ("rv", parts.rv_endo)):
+        ml = cavity_volume(fit.mesh.points, tri) / 1000.0
+        assert ml == pytest.approx(indices[cavity]["edv_ml"], rel=0.05), cavity
+
+
+def test_a_free_base_rises_along_the_generic_taper():
+    """The cause of issue #20's 20-30 % too large volumes, kept as a check of the diagnosis: with
+    the base level only a prior (hold_base: never, as before), the basal slices' radii stretch the
+    generic heart axially and lift its base well above the true base (14 mm on phantom01)."""
+    from heartsteer.mesh import NodeLabel
+    from heartsteer.registration import register_mesh, register_options
+
+    contours, truth = load_phantom("phantom01")
+    fit = register_mesh(generic_mesh(), contours, register_options({"hold_base": "never"}))
+    assert fit.iterations["base_held"] is False
+    base = np.asarray(fit.mesh.node_labels) == NodeLabel.BASE
+    an = truth["anatomy"]
+    rise = float(fit.frame.to_frame(fit.mesh.points[base])[:, 2].mean()) - _true_level(fit, truth, an["lv_length"])
+    assert rise > 8.0 and fit.similarity.axial_scale > fit.similarity.radial_scale * 1.05
