@@ -107,7 +107,9 @@ def write_controlled(out: Path, model, run, config: dict, *, t0: float, frame_ti
              "control_sum_u2_h": float(run.effort["sum_u2_h"]), "control_max_u": float(run.effort["max_u"]),
              "control_response_iterations": int(run.response_iterations),
              "control_redone_with_margin": np.asarray(run.info.get("redone_with_margin", []), np.int64),
-             "control_fallbacks_json": json.dumps(fallbacks)}
+             "control_fallbacks_json": json.dumps(fallbacks),
+             # how the stretch after the last window ran when running it uncontrolled collapsed
+             "control_tail_json": json.dumps(run.info.get("tail") or {})}
     return hdf5.write(out, mesh=mesh, springs=springs, time=run.time, positions=run.positions,
                       velocities=run.velocities, dt=run.dt, integrator=run.integrator,
                       wall_time_s=run.wall_time_s, config=config, control_forces=run.forces,

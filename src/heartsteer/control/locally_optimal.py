@@ -864,12 +864,78 @@ def run_control(
     snapshots: dict[int, tuple] = {}
     with_margin: set[int] = set()
     lenient: set[int] = set()  # windows whose pull onto the pilot may pass the guard (last resort)
+
+    def redo_before(gi: int) -> tuple[int, bool]:
+        """The window to run again, ending with a margin over the volume guard, when what
+        follows window ``gi - 1`` fails, and whether it can be (then the state is restored
+        to before it); not if going back cannot mend it (no window before, all within
+        ``backtrack_windows`` redone already, or no margin configured)."""
+        nonlocal state, k
+        back = gi - 1
+        while back in with_margin:
+            back -= 1
+        if back < 0 or gi - back > options.backtrack_windows or not options.min_volume_margin:
+            return back, False
+        with_margin.add(back)
+        info["redone_with_margin"].append(int(groups[back].start))
+        state0, k, lengths, effort.sum_u2_h, effort.max_u, n_att, n_s = snapshots[back]
+        state = state0.copy()
+        records.truncate(lengths)
+        del attempts[n_att:]
+        del info["group_s"][n_s:]
+        for start in [s for s in info["fallbacks"] if s >= groups[back].start]:
+            del info["fallbacks"][start]
+        info["refined"] = [s for s in info["refined"] if s < groups[back].start]
+        return back, True
+
+    def pull_tail(failure: DivergenceError) -> None:
+        """After the last window the run goes on uncontrolled to the end; when that collapses
+        and redoing the windows before did not mend it, every node is pulled onto the pilot
+        over the tail instead (guarded, then not), recorded in ``info["tail"]``."""
+        nonlocal state, k
+        state0, k0, lengths = tail_snapshot
+        none = np.zeros(0, np.int64)
+        tail = _Group(window=WindowGroup(start=k0, end=n_steps), paths=none, node=none, start=none, end=none,
+                      target=np.zeros((0, 3)), proj=np.zeros((0, 3, 3)), normal=np.zeros((0, 3)),
+                      plane=np.zeros(0, bool), radius=np.zeros(0), weight=np.zeros(0), spread=None,
+                      pilot=np.zeros((n_steps - k0 + 1, 0, 3)), edge=np.zeros(0), spread_radius=0.0, motion=pilot)
+        for guarded in (True, False):
+            records.truncate(lengths)
+            try:
+                pulled = _run_pilot_pull(stepper, model, tail, options, state0, records.child(), h, guarded=guarded)
+            except DivergenceError:
+                continue
+            records.extend(pulled.records)
+            state, k = pulled.state, n_steps
+            effort.sum_u2_h += pulled.effort.sum_u2_h
+            effort.max_u = max(effort.max_u, pulled.effort.max_u)
+            iters[k0:n_steps] = pulled.iterations
+            info["tail"] = {"start": int(k0), "ran": FALLBACK_LABELS[4] if guarded else FALLBACK_LABELS[5]}
+            return
+        raise failure
+
     gi = 0
-    while gi < len(groups):
+    tail_snapshot = None
+    while gi <= len(groups):
+        if gi == len(groups):
+            tail_snapshot = (state.copy(), k, records.lengths())
+        try:
+            # uncontrolled up to the next window (or the end): a collapse there is the window
+            # before's, left with a wall about to buckle, so that one is run again with a margin
+            advance(groups[gi].start if gi < len(groups) else n_steps)
+        except DivergenceError as failure:
+            back, redo = redo_before(gi)
+            if redo:
+                gi = back
+                continue
+            if gi < len(groups):
+                raise
+            pull_tail(failure)
+        if gi == len(groups):
+            break
         window = groups[gi]
         snapshots[gi] = (state.copy(), k, records.lengths(), effort.sum_u2_h, effort.max_u, len(attempts),
                          len(info["group_s"]))
-        advance(window.start)
         g0 = _time.perf_counter()
         group = _make_group(model, pilot, planned, window, options, edges, spread_radius, cache)
         if options.method == "adjoint":
@@ -895,10 +961,8 @@ def run_control(
                 # collapsing. Run that one again, ending every tetrahedron with a margin
                 # over the guard, then this one; if that was done already, go back one
                 # window further (at most backtrack_windows).
-                back = gi - 1
-                while back in with_margin:
-                    back -= 1
-                if back < 0 or gi - back > options.backtrack_windows or not options.min_volume_margin:
+                back, redo = redo_before(gi)
+                if not redo:
                     # Going back cannot mend it: as a last resort the window runs pulled onto
                     # the pilot even below the guard (recorded), unless that too diverges.
                     if gi in lenient or options.min_volume_ratio is None:
@@ -906,16 +970,6 @@ def run_control(
                     lenient.add(gi)
                     continue
                 gi = back
-                with_margin.add(gi)
-                info["redone_with_margin"].append(int(groups[gi].start))
-                state0, k, lengths, effort.sum_u2_h, effort.max_u, n_att, n_s = snapshots[gi]
-                state = state0.copy()
-                records.truncate(lengths)
-                del attempts[n_att:]
-                del info["group_s"][n_s:]
-                for start in [s for s in info["fallbacks"] if s >= groups[gi].start]:
-                    del info["fallbacks"][start]
-                info["refined"] = [s for s in info["refined"] if s < groups[gi].start]
                 continue
         records.extend(best.records)
         state = best.state
@@ -934,7 +988,6 @@ def run_control(
         if progress is not None:
             progress(k, n_steps)
         gi += 1
-    advance(n_steps)
     wall = _time.perf_counter() - wall0
     reached = error <= planned.radius
     f = [np.zeros((model.n_nodes, 3)) if x is None else x for x in records.f]

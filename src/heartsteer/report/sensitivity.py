@@ -74,6 +74,8 @@ def choices(results: str | os.PathLike[str]) -> dict:
         with h5py.File(controlled, "r") as f:
             fallbacks = f.attrs.get("control_fallbacks_json")
             out["fallbacks"] = json.loads(fallbacks) if fallbacks is not None else {}
+            tail = f.attrs.get("control_tail_json")
+            out["tail"] = json.loads(tail) if tail is not None else {}
             if "control_paths/start" in f:
                 out["windows"] = int(len(f["control_paths/start"]))
     return out

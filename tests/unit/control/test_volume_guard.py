@@ -318,3 +318,48 @@ def test_the_pull_onto_the_pilot_takes_out_a_deviation_and_its_momentum(fig3):
         replay = stepper.step(replay, h, f)
     print(f"replay off by {np.abs(replay.q - pulled.state.q).max():.2e} mm")
     assert np.abs(replay.q - pulled.state.q).max() < 1e-3
+
+
+def test_a_collapse_after_the_last_window_redoes_the_windows_before_then_pulls_the_tail_onto_the_pilot(
+        fig3, monkeypatch):
+    """The run goes on uncontrolled from the last window to the end; a collapse there is the
+    last windows' doing, so they are run again with the margin (as for a failing window), and
+    when that does not mend it the tail runs with every node pulled onto the pilot, recorded in
+    ``info["tail"]``, instead of the whole run failing (the real study's own segmentation drawn
+    as biv-me's annotators do inverted an element 25 ms before the end)."""
+    from heartsteer.control import image_targets
+    from heartsteer.errors import DivergenceError
+
+    from ._models import shell_slice_targets
+
+    ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
+    options = fig3.options().for_image_targets()
+    plain = run_control(fig3.model, fig3.pilot, ts, options, solver=fig3.solver)
+    assert "tail" not in plain.info
+    tail_start = int(max(plain.targets.end))
+    n_steps = fig3.pilot.n_steps
+    assert tail_start + 5 < n_steps
+
+    from heartsteer.dynamics import integrators
+
+    real_step = integrators.BDF2.step
+
+    def collapsing(self, model, state, out, dt, control=None):
+        # the uncontrolled stretch (no control, in place) collapses 5 steps past the last window
+        if control is None and out is state and state.step >= tail_start + 5:
+            raise DivergenceError("inverted element", step=state.step, time=state.t, node=0)
+        return real_step(self, model, state, out, dt, control)
+
+    monkeypatch.setattr(integrators.BDF2, "step", collapsing)
+    run = run_control(fig3.model, fig3.pilot, ts, options, solver=fig3.solver)
+    assert run.info["tail"] == {"start": tail_start, "ran": "pulled onto the pilot"}
+    # each of the three windows was run again with the margin first, the last one first
+    assert run.info["groups"] == 3 and options.backtrack_windows >= 3
+    assert run.info["redone_with_margin"] == sorted(run.info["redone_with_margin"], reverse=True)
+    assert len(run.info["redone_with_margin"]) == 3
+    assert run.steps[-1] == n_steps and np.all(np.diff(run.steps) > 0)
+    np.testing.assert_array_equal(run.track_steps, np.arange(n_steps + 1))
+    # the pull brings the tail back toward the pilot's motion
+    everyone = np.arange(fig3.model.n_nodes)
+    end_pilot = fig3.pilot.at_steps(everyone, [n_steps])[0]
+    assert np.abs(run.positions[-1] - end_pilot).max() < np.abs(plain.positions[-1] - end_pilot).max() + 1e-9
