@@ -213,7 +213,8 @@ def image_indices(contours, frame_times: ArrayLike | None, *, ed_frame: int | No
 
 
 def _lv_myocardium_ml(contours, frame: int) -> float | None:
-    """LV epicardial minus endocardial disc volume (mL) at one frame, short-axis slices only."""
+    """LV epicardial minus endocardial disc volume (mL) at one frame, short-axis slices only;
+    an open epicardium closed along the septal RV boundary (:func:`_septal_rv_boundary`)."""
     from heartsteer.clinical.discs import close_arcs
 
     sax = contours.slices("SAX", type="lv_epi", frame=frame)
@@ -226,10 +227,43 @@ def _lv_myocardium_ml(contours, frame: int) -> float | None:
         normal = contours.planes[s].normal
         arcs = contours.get(frame, s, "lv_epi")
         closed = [a.points for a in arcs if a.closed]
-        epi = sum(loop_area(p, normal) for p in closed) if closed else loop_area(close_arcs([a.points for a in arcs]), normal)
-        endo = sum(loop_area(a.points, normal) for a in contours.get(frame, s, "lv_endo") if a.closed)
+        endo_loops = [a.points for a in contours.get(frame, s, "lv_endo") if a.closed]
+        if closed:
+            epi = sum(loop_area(p, normal) for p in closed)
+        else:
+            septum = _septal_rv_boundary(arcs, contours.get(frame, s, "rv_endo"), endo_loops, contours.planes[s])
+            epi = loop_area(close_arcs([a.points for a in arcs] + ([septum] if septum is not None else [])), normal)
+        endo = sum(loop_area(p, normal) for p in endo_loops)
         total += max(epi - endo, 0.0) * spacing
     return total / 1000.0
+
+
+def _septal_rv_boundary(epi_arcs, rv_arcs, endo_loops, plane) -> NDArray[np.float64] | None:
+    """Where an open LV epicardium (biv-me's leaves out the septum, which the RV septum
+    contour gives) is closed: the RV endocardium's points in the epicardium's angular gap
+    seen from the LV cavity's centre, the nearer branch only (within 1.25 epicardial radii;
+    beyond lies the RV free wall), ordered by angle. None without them, and the arc is then
+    closed by its chord."""
+    from heartsteer.imaging.metrics import angular_extent_mask
+
+    if not rv_arcs or not endo_loops:
+        return None
+    epi = np.vstack([a.points for a in epi_arcs])
+    rv = np.vstack([a.points for a in rv_arcs])
+    c3 = np.vstack(endo_loops).mean(axis=0)
+    epi2, rv2, c2 = plane.to_plane(epi), plane.to_plane(rv), plane.to_plane(c3)
+    radius = float(np.median(np.linalg.norm(epi2 - c2, axis=1)))
+    gap = ~angular_extent_mask(rv2, epi2, c2) & (np.linalg.norm(rv2 - c2, axis=1) <= 1.25 * radius)
+    if gap.sum() < 2:
+        return None
+    d = rv2[gap] - c2
+    # order by angle, starting after the largest angular gap between them (so the run is contiguous)
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    order = np.argsort(ang)
+    a = ang[order]
+    jumps = np.diff(np.r_[a, a[0] + 2 * np.pi])
+    start = (int(np.argmax(jumps)) + 1) % len(a)
+    return rv[gap][np.roll(order, -start)]
 
 
 def clinical_indices(parts: HeartParts, controlled: ArrayLike, pilot: ArrayLike, frame_times: ArrayLike, *,

@@ -153,3 +153,38 @@ def test_phantom_true_indices_agree_with_its_truth(patient):
     wall = truth["anatomy"]["lv_wall"] * truth["anatomy"]["scale"]
     assert aha["9"]["ed"] == pytest.approx(wall, rel=0.1)
     assert all(aha[str(s)]["thickening_percent"] > 20 for s in range(1, 17))
+
+
+@pytest.mark.parametrize("patient", ["phantom01", "phantom02"])
+def test_images_lv_mass_closes_an_open_epicardium_along_the_rv_septum(patient):
+    """biv-me's LV epicardium leaves out the septum, which the RV septum contour gives: the
+    images' LV mass closes each open arc along the septal RV boundary, not by its chord. The
+    phantom's true epicardia, opened where they face the RV septum, give the mass of the closed
+    ones to 2 % (by the chord: 40-50 % low, what the report showed for our own segmentation)."""
+    from heartsteer.clinical.summary import _lv_myocardium_ml
+    from heartsteer.imaging.metrics import angular_extent_mask
+    from heartsteer.imaging.stack import SliceContour
+    from heartsteer.io import gpfile
+    from heartsteer.registration import contour_set
+
+    folder = REPO / "sample_data" / patient / "truth" / "guidepoints"
+    records = gpfile.read_gpfiles(folder)
+    infos = gpfile.read_slice_info(folder / "SliceInfoFile.txt")
+    planes = contour_set(records, infos).planes
+    opened = []
+    for r in records:
+        if r.frame == 0 and r.kind == "SAX_LV_EPICARDIAL":
+            septum = [q for q in records if q.frame == 0 and q.slice_id == r.slice_id and q.kind == "SAX_RV_SEPTUM"]
+            endo = [q for q in records if q.frame == 0 and q.slice_id == r.slice_id and q.kind == "SAX_LV_ENDOCARDIAL"]
+            if septum and endo:
+                plane = planes[r.slice_id]
+                centre = plane.to_plane(endo[0].points.mean(axis=0))
+                facing = angular_extent_mask(plane.to_plane(r.points), plane.to_plane(septum[0].points), centre)
+                keep = ~facing
+                k = int(np.argmax(~keep[:-1] & keep[1:])) + 1 if facing.any() else 0
+                r = SliceContour(r.frame, r.slice_id, r.kind, np.roll(r.points, -k, axis=0)[np.roll(keep, -k)])
+        opened.append(r)
+    closed_mass = _lv_myocardium_ml(contour_set(records, infos), 0)
+    open_mass = _lv_myocardium_ml(contour_set(opened, infos), 0)
+    assert any(not a.closed for arcs in contour_set(opened, infos).arcs.values() for a in arcs if a.type == "lv_epi")
+    assert open_mass == pytest.approx(closed_mass, rel=0.02)
