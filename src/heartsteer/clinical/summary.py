@@ -36,7 +36,7 @@ CONVENTIONS = {
               "the slice spacing; the apex (paraboloid cap) and base (cut or cylinder) bounded by long-axis "
               "contours where the frame has them",
     "mass": "wall volume at ED x 1.05 g/mL; LV: the LV wall with the septum; RV: the free wall and its junction "
-            "band; images: LV epicardial minus endocardial discs (open epicardial arcs closed by a chord)",
+            "band; images: LV epicardial minus endocardial discs (an open epicardium closed along the RV septum)",
     "strain": "Green-Lagrange E = (F^T F - I)/2 per tetrahedron against ED, on the wall's circumferential, radial "
               "(wall normal) and longitudinal directions; segment and global values are volume-weighted means "
               "over the LV wall (septum included); peak systolic = the most negative (circumferential, "
