@@ -24,7 +24,8 @@ TABLE_ROWS = [
     ("LV peak filling rate", "lv", "peak_filling_ml_s", "mL/s", 0),
     ("RV end-diastolic volume", "rv", "edv_ml", "mL", 1), ("RV end-systolic volume", "rv", "esv_ml", "mL", 1),
     ("RV stroke volume", "rv", "sv_ml", "mL", 1), ("RV ejection fraction", "rv", "ef_percent", "%", 1),
-    ("RV mass", "rv", "mass_g", "g", 1), ("ED / ES frame (LV)", "lv", "ed_frame", "", 0),
+    ("RV mass", "rv", "mass_g", "g", 1), ("LV ED frame", "lv", "ed_frame", "", 0),
+    ("LV ES frame", "lv", "es_frame", "", 0),
 ]
 
 
