@@ -92,9 +92,13 @@ def info_bad_number(d: Path):
 
 
 def info_duplicate_id(d: Path):
+    """Slice 1 given again with another slice's geometry (an identical repeat, as biv-me's own
+    files list every slice once per frame, is the same slice and is read)."""
     lines = (d / "SliceInfoFile.txt").read_text().splitlines()
-    (d / "SliceInfoFile.txt").write_text("\n".join([*lines, lines[0]]) + "\n")
-    return ["SliceInfoFile.txt line 5", "slice id 1 already given"]
+    other = lines[1].split("\t")
+    other[2] = lines[0].split("\t")[2]
+    (d / "SliceInfoFile.txt").write_text("\n".join([*lines, "\t".join(other)]) + "\n")
+    return ["SliceInfoFile.txt line 5", "slice id 1 given on line 1 with another position"]
 
 
 def info_zero_spacing(d: Path):
