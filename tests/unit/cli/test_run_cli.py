@@ -101,9 +101,9 @@ def test_controlled_heart_follows_the_true_contours(run_dir):
     for typ, goal in GOALS.items():
         assert truth["controlled"][typ] <= goal, (typ, truth)
         assert truth["controlled"][typ] < truth["pilot"][typ], (typ, truth)
-    # and by more than 0.1 mm over the three (measured 0.22: LV endo 0.61 -> 0.46, LV epi
-    # 0.92 -> 0.83, RV 1.06 -> 0.65; the LV epicardium gains least, 0.096 mm, where the pilot
-    # itself is closest to the images' epicardium)
+    # and by more than 0.1 mm over the three (measured 0.21: LV endo 0.67 -> 0.51, LV epi
+    # 0.90 -> 0.80, RV 0.88 -> 0.49; the LV epicardium gains least, 0.10 mm, 0.096 before the
+    # base was held at the frame's level)
     gain = np.mean([truth["pilot"][typ] - truth["controlled"][typ] for typ in GOALS])
     assert gain > 0.1, truth
     # and it follows the segmented contours it was steered to at least as well
