@@ -26,3 +26,19 @@ def test_rows_have_the_section_12_columns():
     assert full["lv_edv_ml"] == 100.0 and full["pilot_rv_ef_percent"] == 50.0 and full["twist_deg"] == 5.0
     assert full["strain_percent_aha_4_radial"] == 30.0 and full["images_lv_ef_percent"] is None
     assert "thickness_mm_aha_17_thickening_percent" in full and "torsion_deg_per_cm" in full
+
+
+def test_heartsteer_indices_gathers_rows_and_refuses_other_columns(tmp_path, capsys):
+    from heartsteer.cli.main import main
+
+    a = indices.write(tmp_path / "a.csv", [{"patient": "a", "lv_ef_percent": 55.0}])
+    b = indices.write(tmp_path / "b.csv", [{"patient": "b", "lv_ef_percent": None}])
+    out = tmp_path / "all" / "indices.csv"
+    assert main(["indices", str(a), str(b), "--out", str(out)]) == 0
+    assert indices.read(out) == [{"patient": "a", "lv_ef_percent": 55.0}, {"patient": "b", "lv_ef_percent": None}]
+    c = indices.write(tmp_path / "c.csv", [{"patient": "c", "rv_ef_percent": 50.0}])
+    capsys.readouterr()
+    assert main(["indices", str(a), str(c), "--out", str(tmp_path / "bad.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "c.csv" in err and "columns" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bad.csv").exists()
