@@ -206,22 +206,23 @@ def image_indices(contours, frame_times: ArrayLike | None, *, ed_frame: int | No
         out[name]["mass_g"] = None
         out.setdefault("discs", {})[name] = info
     if lv_v is not None:
-        myo = _lv_myocardium_ml(contours, out["lv"]["ed_frame"])
+        myo = _lv_myocardium_ml(contours, out["lv"]["ed_frame"], out["discs"]["lv"]["slice_spacing_mm"])
         if myo is not None:
             out["lv"]["mass_g"] = myo * MYOCARDIAL_DENSITY_G_PER_ML
     return out
 
 
-def _lv_myocardium_ml(contours, frame: int) -> float | None:
+def _lv_myocardium_ml(contours, frame: int, spacing_mm: float | None = None) -> float | None:
     """LV epicardial minus endocardial disc volume (mL) at one frame, short-axis slices only;
-    an open epicardium closed along the septal RV boundary (:func:`_septal_rv_boundary`)."""
+    an open epicardium closed along the septal RV boundary (:func:`_septal_rv_boundary`).
+    ``spacing_mm``: the discs' thickness, when the caller has it (else from the LV stack)."""
     from heartsteer.clinical.discs import close_arcs
 
     sax = contours.slices("SAX", type="lv_epi", frame=frame)
     if not sax:
         return None
-    _, info = disc_volumes_ml(contours, type="lv_endo", long_axis=False)
-    spacing = info["slice_spacing_mm"]
+    spacing = spacing_mm if spacing_mm is not None else \
+        disc_volumes_ml(contours, type="lv_endo", long_axis=False)[1]["slice_spacing_mm"]
     total = 0.0
     for s in sax:
         normal = contours.planes[s].normal

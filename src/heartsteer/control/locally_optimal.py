@@ -284,6 +284,16 @@ class _Group:
     response: object = None       # CoupledResponse (probed lazily, kept for later groups on the same nodes)
     motion: object = None         # the PilotMotion (every node), for the volume guard
 
+    @classmethod
+    def without_paths(cls, window: WindowGroup, motion) -> _Group:
+        """A stretch of the run with no targets (the tail after the last window)."""
+        none = np.zeros(0, np.int64)
+        return cls(window=window, paths=none, node=none, start=none, end=none, target=np.zeros((0, 3)),
+                   proj=np.zeros((0, 3, 3)), normal=np.zeros((0, 3)), plane=np.zeros(0, bool),
+                   radius=np.zeros(0), weight=np.zeros(0), spread=None,
+                   pilot=np.zeros((window.end - window.start + 1, 0, 3)), edge=np.zeros(0), spread_radius=0.0,
+                   motion=motion)
+
     @property
     def n_steps(self) -> int:
         return self.window.end - self.window.start
@@ -894,11 +904,7 @@ def run_control(
         over the tail instead (guarded, then not), recorded in ``info["tail"]``."""
         nonlocal state, k
         state0, k0, lengths = tail_snapshot
-        none = np.zeros(0, np.int64)
-        tail = _Group(window=WindowGroup(start=k0, end=n_steps), paths=none, node=none, start=none, end=none,
-                      target=np.zeros((0, 3)), proj=np.zeros((0, 3, 3)), normal=np.zeros((0, 3)),
-                      plane=np.zeros(0, bool), radius=np.zeros(0), weight=np.zeros(0), spread=None,
-                      pilot=np.zeros((n_steps - k0 + 1, 0, 3)), edge=np.zeros(0), spread_radius=0.0, motion=pilot)
+        tail = _Group.without_paths(WindowGroup(start=k0, end=n_steps), pilot)
         for guarded in (True, False):
             records.truncate(lengths)
             try:
