@@ -120,6 +120,16 @@ SCHEMA: dict[str, Any] = {
                 "fibre": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain along the fibres."},
                 "sheet": {"type": "number", "minimum": 0, "description": "Active strain across the wall."},
                 "cross": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain across the fibres in the wall plane."},
+                "gains": {
+                    "type": "object", "additionalProperties": False,
+                    "description": "Regional scale of the active strain (a patient-tuned pilot sets these; heart scene only).",
+                    "properties": {
+                        "lv_free_wall": {**_NONNEG, "description": "Gain of the LV free wall."},
+                        "septum": {**_NONNEG, "description": "Gain of the septum."},
+                        "rv_free_wall": {**_NONNEG, "description": "Gain of the RV free wall."},
+                        "apex_to_base": {"type": "number", "minimum": -2, "maximum": 2, "description": "Gradient of the gain along the long axis, from apex (height 0) to base (height 1): g·(1 + apex_to_base·(h - 1/2))."},
+                    },
+                },
             },
         },
         "solver": {
@@ -166,7 +176,8 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
         "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
         "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 30.0},
         "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
-                      "fibre": -0.18, "sheet": 0.50, "cross": -0.15},
+                      "fibre": -0.18, "sheet": 0.50, "cross": -0.15,
+                      "gains": {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0}},
         # CG also stops once no node's next position is off by more than 0.01 µm: at 1 ms
         # that is 1 iteration instead of 3, and the beat moves 3.5 µm from the rtol-only
         # run over 0.8 s (bench/step.py).
@@ -270,10 +281,18 @@ def _refuse_non_finite(config: dict) -> None:
         raise ConfigError(f"config key {key}: {value} is not a finite number")
 
 
-def load_config(path: str | os.PathLike[str] | None = None, *, scene: str | None = None,
+def load_config(path: str | os.PathLike[str] | list | tuple | None = None, *, scene: str | None = None,
                 overrides: dict | None = None) -> dict:
-    """Scene defaults, then the file at ``path``, then ``overrides``; validated."""
-    user = read_yaml(path) if path is not None else {}
+    """Scene defaults, then the file at ``path`` (or the files of a list, each over the one
+    before), then ``overrides``; validated."""
+    if path is None:
+        user = {}
+    elif isinstance(path, (list, tuple)):
+        user = {}
+        for p in path:
+            user = deep_merge(user, read_yaml(p))
+    else:
+        user = read_yaml(path)
     # the other stages' sections too: their own validators may let NaN through
     _refuse_non_finite(user)
     # Keys of the other stages may share the file; anything else is a typo.

@@ -52,6 +52,21 @@ def build_mesh(config: dict) -> Mesh:
     raise ConfigError(f"config key scene: unknown scene {scene!r}")
 
 
+def _node_gains(mesh: Mesh, gains: dict | None):
+    """Per-node active strain gains of a heart (None: the generic beat, every gain 1)."""
+    from heartsteer.dynamics import GAIN_KEYS, regional_gains
+
+    values = {**GAIN_KEYS, **(gains or {})}
+    if values == GAIN_KEYS:
+        return None
+    if mesh.layer is None:
+        raise ConfigError(f"config key heartbeat.gains: mesh {mesh.name} has no wall layers to find its regions in")
+    from heartsteer.mesh.regions import wall_regions
+
+    region, height = wall_regions(mesh)
+    return regional_gains(region, height, **values)
+
+
 def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
     """Mesh, model and solver options for a validated config.
 
@@ -67,7 +82,8 @@ def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
     if beat.get("enabled") and mesh.fibres is not None and mesh.transmural is not None:
         activation = Activation(period=beat["period"], systole=beat["systole"], relaxation=beat["relaxation"])
         eps = active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural,
-                            fibre=beat["fibre"], sheet=beat["sheet"], cross=beat["cross"])
+                            fibre=beat["fibre"], sheet=beat["sheet"], cross=beat["cross"],
+                            gains=_node_gains(mesh, beat.get("gains")))
     anchors = config.get("anchors", {})
     if anchors.get("region", "base") == "apex":
         from dataclasses import replace
@@ -107,3 +123,39 @@ def model_arrays(model: Model) -> tuple[dict, dict]:
                "stiffness": model.stiffness, "damping": model.damping, "kind": model.spring_kind,
                "activation_strain": model.activation_strain}
     return mesh, springs
+
+
+def pilot_coefficients(config: dict) -> dict[str, float]:
+    """The heart scene config's pilot coefficients
+    (:data:`heartsteer.registration.pilot_fit.PILOT_COEFFICIENTS`), stiffness scale 1."""
+    from heartsteer.dynamics import GAIN_KEYS
+
+    beat = config["heartbeat"]
+    gains = {**GAIN_KEYS, **(beat.get("gains") or {})}
+    return {**{k: float(v) for k, v in gains.items()}, "systole": float(beat["systole"]),
+            "relaxation": float(beat["relaxation"]), "stiffness_scale": 1.0}
+
+
+def pilot_overrides(coefficients: dict[str, float], config: dict) -> dict:
+    """The config fragment that gives a heart scene config these pilot coefficients.
+
+    The stiffness scale multiplies the config's ``material.youngs_modulus``.
+
+    Raises
+    ------
+    ConfigError
+        If the scale is not 1 and the config sets no Young's modulus to scale.
+    """
+    from heartsteer.dynamics import GAIN_KEYS
+
+    over: dict = {"heartbeat": {"systole": float(coefficients["systole"]),
+                                "relaxation": float(coefficients["relaxation"]),
+                                "gains": {k: float(coefficients[k]) for k in GAIN_KEYS}}}
+    scale = float(coefficients.get("stiffness_scale", 1.0))
+    modulus = config["material"].get("youngs_modulus")
+    if modulus is None:
+        if scale != 1.0:
+            raise ConfigError("config key material.youngs_modulus: a pilot stiffness scale needs a Young's modulus")
+    else:
+        over["material"] = {"youngs_modulus": float(modulus) * scale}
+    return over

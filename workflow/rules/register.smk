@@ -9,6 +9,7 @@ rule register:
         mesh="results/{patient}/register/mesh_ed.vtu",
         targets="results/{patient}/register/targets.h5",
         summary="results/{patient}/register/registration.json",
+        tuned="results/{patient}/register/pilot.yaml",
     log:
         "logs/register/{patient}.log",
     params:

@@ -5,6 +5,7 @@ rule simulate:
     input:
         mesh="results/{patient}/register/mesh_ed.vtu",
         config="results/{patient}/config.yaml",
+        tuned="results/{patient}/register/pilot.yaml",
     output:
         pilot="results/{patient}/simulate/pilot.h5",
         pvd="results/{patient}/simulate/pilot.pvd",
@@ -17,5 +18,5 @@ rule simulate:
     conda:
         "../envs/heartsteer.yaml"
     shell:
-        "{params.exe} simulate --mesh {input.mesh} --config {input.config} "
+        "{params.exe} simulate --mesh {input.mesh} --config {input.config} --config {input.tuned} "
         "--out {output.pilot} --vtk {params.vtkdir} > {log} 2>&1"

@@ -33,6 +33,7 @@ use rule register as study_register with:
         mesh="results/study/{study}/{run}/{patient}/register/mesh_ed.vtu",
         targets="results/study/{study}/{run}/{patient}/register/targets.h5",
         summary="results/study/{study}/{run}/{patient}/register/registration.json",
+        tuned="results/study/{study}/{run}/{patient}/register/pilot.yaml",
     log:
         "logs/study/{study}/{run}/register/{patient}.log",
 
@@ -41,6 +42,7 @@ use rule simulate as study_simulate with:
     input:
         mesh="results/study/{study}/{run}/{patient}/register/mesh_ed.vtu",
         config="results/study/{study}/{run}/{patient}/config.yaml",
+        tuned="results/study/{study}/{run}/{patient}/register/pilot.yaml",
     output:
         pilot="results/study/{study}/{run}/{patient}/simulate/pilot.h5",
         pvd="results/study/{study}/{run}/{patient}/simulate/pilot.pvd",

@@ -169,6 +169,57 @@ def _simulate_pilot(mesh, config: dict, quiet: bool, min_volume_ratio: float | N
     return PilotSampler(traj.time, traj.positions, traj.velocities), period
 
 
+def _tune_pilot(mesh, config: dict, contours, options, quiet: bool):
+    """The pilot coefficients fitted to the contours (heartsteer.registration.pilot_fit), the tuned
+    config and its pilot at the config's dt; or None when the tuned pilot fails at that dt."""
+    from heartsteer.clinical.discs import disc_volumes_ml
+    from heartsteer.config import deep_merge, validate
+    from heartsteer.errors import DivergenceError, InputError
+    from heartsteer.registration import contour_surfaces, simulation_times
+    from heartsteer.registration.pilot_fit import tune_pilot
+    from heartsteer.scenes import pilot_coefficients, pilot_overrides
+
+    period = float(config["heartbeat"]["period"])
+    fast = deep_merge(config, {"simulation": {"dt": options.pilot_fit_dt}})
+
+    def tuned(c):
+        cfg = deep_merge(config, pilot_overrides(c, config))
+        validate(cfg)
+        return cfg
+
+    def run_fast(c):
+        cfg = deep_merge(fast, pilot_overrides(c, config))
+        validate(cfg)
+        try:
+            return _simulate_pilot(mesh, cfg, True, options.pilot_min_volume_ratio)[0]
+        except DivergenceError:
+            return None
+
+    progress = Progress("register: pilot fit", unit="run", enabled=not quiet)
+    try:
+        surfaces = contour_surfaces(mesh)
+        curves = {}
+        for typ in ("lv_endo", "rv_endo"):
+            if typ in options.target_types:
+                try:
+                    curves[typ] = (surfaces[typ], disc_volumes_ml(contours, type=typ)[0])
+                except InputError:
+                    pass  # no short-axis contour of the type: distances only
+        tuning = tune_pilot(run_fast, pilot_coefficients(config), contours, surfaces,
+                            simulation_times(contours.n_frames, period=period, ed_frame=options.ed_frame), options,
+                            rest=mesh.points, volume_curves=curves,
+                            progress=lambda runs, best: progress(runs, options.pilot_fit_runs))
+    finally:
+        progress.close()
+    cfg = tuned(tuning.coefficients)
+    try:
+        pilot = _simulate_pilot(mesh, cfg, quiet, options.pilot_min_volume_ratio)
+    except DivergenceError as exc:
+        tuning.reason = f"the tuned pilot failed at dt {config['simulation']['dt']:g} s ({exc}); the generic kept"
+        return tuning, None, None
+    return tuning, cfg, pilot
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
     import time
@@ -260,6 +311,23 @@ def run(args: argparse.Namespace) -> int:
             template["rv_apex_fraction_tried"] = [
                 {"rv_apex_fraction": h, "pilot_rv_endo_missed": t.score[0], "pilot_rv_endo_mm": t.score[1]}
                 for h, t in zip(heights, tries)]
+        tuning = None
+        generic_pilot_mm = targets.pilot_distances
+        if options.tune_pilot and args.pilot is None:
+            t3 = time.perf_counter()
+            tuning, tuned_config, tuned_pilot = _tune_pilot(mesh, config, contours, options, args.quiet)
+            if tuned_config is not None:
+                pilot, period = tuned_pilot
+                targets = image_targets(pilot, contour_surfaces(mesh), contours, period=period, options=options,
+                                        fixed=mesh.fixed)
+                config = tuned_config
+            seconds["pilot_fit"] = time.perf_counter() - t3
+        from heartsteer.io import yamlfile
+        from heartsteer.scenes import pilot_coefficients, pilot_overrides
+
+        yamlfile.write(tmp / "pilot.yaml", pilot_overrides(pilot_coefficients(config), config),
+                   header="The pilot's coefficients (heartsteer register): give it to heartsteer simulate after the "
+                          "config (--config CONFIG --config pilot.yaml).")
         final = summarize_distances(compare_frame(mesh.points, contour_surfaces(mesh), contours, options.ed_frame))
         written_quality = tet_quality(generic.points, mesh.points, mesh.cells)
         if len(targets) == 0:
@@ -277,6 +345,11 @@ def run(args: argparse.Namespace) -> int:
                              "nodes_backed_off": int(np.sum(weights < np.max(weights)))},
             "template": template,
             "pilot_attempts": attempts,
+            "pilot_fit": ({"enabled": False} if tuning is None else
+                          {"enabled": True, **tuning.summary(),
+                           "pilot_contour_distance_mm": {
+                               "generic": {k: v.get("symmetric_mm") for k, v in generic_pilot_mm.items()},
+                               "tuned": {k: v.get("symmetric_mm") for k, v in targets.pilot_distances.items()}}}),
             "ed_contour_distance_mm": final,
             "mesh_quality": written_quality,
             **fit.summary(),

@@ -63,7 +63,8 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         ("register", ["register", "--contours", str(out / "segment" / "guidepoints"),
                       "--out", str(out / "register")] + common),
         ("simulate", ["simulate", "--mesh", str(out / "register" / "mesh_ed.vtu"),
-                      "--out", str(out / "simulate" / "pilot.h5"), "--vtk", str(out / "simulate")] + common),
+                      "--out", str(out / "simulate" / "pilot.h5"), "--vtk", str(out / "simulate")] + common
+                     + ["--config", str(out / "register" / "pilot.yaml")]),
         ("control", ["control", "--pilot", str(out / "simulate" / "pilot.h5"),
                      "--targets", str(out / "register" / "targets.h5"),
                      "--out", str(out / "control" / "controlled.h5"), "--vtk", str(out / "control")] + common),

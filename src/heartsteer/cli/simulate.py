@@ -15,7 +15,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--scene", choices=("thin_shell", "skirt", "heart"), help="built-in scene")
     src.add_argument("--mesh", type=Path, help="mesh file (VTU, VTK, OBJ, STL, ...) instead of a scene")
-    p.add_argument("--config", type=Path, help="YAML config (keys of configs/scenes/*.yaml)")
+    p.add_argument("--config", type=Path, action="append",
+                   help="YAML config (keys of configs/scenes/*.yaml); given again, each file goes over the one "
+                        "before (e.g. --config config.yaml --config register/pilot.yaml, the patient-tuned pilot)")
     p.add_argument("--duration", type=float, help="simulated time, s (overrides the config)")
     p.add_argument("--dt", type=float, help="time step, s (overrides the config)")
     p.add_argument("--integrator", choices=("bdf2", "backward_euler", "symplectic_euler"))

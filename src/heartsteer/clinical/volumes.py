@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
-from heartsteer.mesh import Mesh, NodeLabel, cavity_volume
+from heartsteer.mesh import Mesh, cavity_volume
+from heartsteer.mesh.regions import lv_wall_low
 
 __all__ = ["MYOCARDIAL_DENSITY_G_PER_ML", "HeartParts", "cavity_volumes_ml", "heart_parts", "wall_mass_g",
            "tet_volumes"]
@@ -71,21 +72,8 @@ def heart_parts(mesh: Mesh) -> HeartParts:
 
     surf = contour_surfaces(mesh)
     cells = np.asarray(mesh.cells, np.int64)
-    lv_epi_nodes = np.zeros(mesh.n_nodes, bool)
-    lv_epi_nodes[surf["lv_epi"].ravel()] = True
     layer = np.asarray(mesh.layer, np.int64)
-    top = int(layer.max())
-    labels = np.asarray(mesh.node_labels)
-    # the LV wall below its outermost layer is the part, over tet edges, reached from the LV endocardium
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    low = layer < top
-    e = np.concatenate([cells[:, [i, j]] for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))])
-    both = low[e[:, 0]] & low[e[:, 1]]
-    g = coo_matrix((np.ones(int(both.sum())), (e[both, 0], e[both, 1])), shape=(mesh.n_nodes,) * 2)
-    _, comp = connected_components(g, directed=False)
-    lv_low = low & np.isin(comp, np.unique(comp[(labels == NodeLabel.LV_ENDO) & low]))
+    lv_low = lv_wall_low(mesh)
     lv_tets = lv_low[cells].any(axis=1)
     lv_nodes = np.zeros(mesh.n_nodes, bool)
     lv_nodes[cells[lv_tets].ravel()] = True

@@ -1,6 +1,6 @@
 """Mass-spring dynamics: Model/State/Control, force kernels, BDF2 and explicit integrators."""
 
-from heartsteer.dynamics.heartbeat import Activation, active_strain
+from heartsteer.dynamics.heartbeat import GAIN_KEYS, Activation, active_strain, regional_gains
 from heartsteer.dynamics.integrators import (
     BDF2,
     INTEGRATORS,

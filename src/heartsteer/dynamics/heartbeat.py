@@ -70,6 +70,7 @@ def active_strain(
     fibre: float = -0.18,
     sheet: float = 0.50,
     cross: float = -0.15,
+    gains: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Fractional rest-length change of each spring at full activation.
 
@@ -89,6 +90,9 @@ def active_strain(
         active volume change small: (1 + fibre)(1 + sheet)(1 + cross) ≈ 1.05;
         on the generic heart they give EF 57 %, longitudinal shortening 15 %
         and wall thickening 46 % (tests/unit/dynamics/test_heartbeat.py).
+    gains : ndarray of shape (n,), optional
+        Per-node scale of the whole active strain (:func:`regional_gains`); a
+        spring takes the mean of its two nodes'. None: 1 everywhere.
 
     Returns
     -------
@@ -109,4 +113,35 @@ def active_strain(
     ef = np.einsum("ij,ij->i", e, f) ** 2
     en = np.einsum("ij,ij->i", e, n) ** 2
     ec = np.einsum("ij,ij->i", e, c) ** 2
-    return fibre * ef + sheet * en + cross * ec
+    eps = fibre * ef + sheet * en + cross * ec
+    if gains is not None:
+        g = np.asarray(gains, float)
+        if g.shape != (len(points),) or not np.all(np.isfinite(g)) or (g < 0).any():
+            raise InputError(f"active strain gains must be {len(points)} finite values >= 0, got shape {g.shape}")
+        eps = eps * (0.5 * (g[i] + g[j]))
+    return eps
+
+
+#: Keys of the heartbeat ``gains`` mapping and their generic values (:func:`regional_gains`).
+GAIN_KEYS = {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0}
+
+
+def regional_gains(region: NDArray[np.int8], height: NDArray[np.float64], *, lv_free_wall: float = 1.0,
+                   septum: float = 1.0, rv_free_wall: float = 1.0, apex_to_base: float = 0.0) -> NDArray[np.float64]:
+    """Per-node active strain scale from region gains and a base-to-apex gradient.
+
+    ``g = g_region · max(0, 1 + apex_to_base · (h - 1/2))`` with ``g_region`` the gain of the
+    node's :class:`~heartsteer.mesh.regions.WallRegion` (0 LV free wall, 1 septum, 2 RV free
+    wall) and ``h`` its long-axis height (0 apex, 1 base): a positive ``apex_to_base``
+    contracts the base more than the apex. The generic beat is all gains 1, gradient 0.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+    """
+    per_region = np.array([lv_free_wall, septum, rv_free_wall], float)
+    if not np.all(np.isfinite(per_region)) or (per_region < 0).any() or not np.isfinite(apex_to_base):
+        raise InputError(f"heartbeat gains must be finite and >= 0, got lv_free_wall={lv_free_wall}, "
+                         f"septum={septum}, rv_free_wall={rv_free_wall}, apex_to_base={apex_to_base}")
+    r = np.asarray(region, np.int64)
+    return per_region[r] * np.maximum(0.0, 1.0 + apex_to_base * (np.asarray(height, float) - 0.5))

@@ -46,3 +46,13 @@ def load(path: str | os.PathLike[str], *, what: str = "config",
         return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         raise error(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+
+
+def write(path: str | os.PathLike[str], data: dict, *, header: str = "") -> Path:
+    """Write a mapping as block YAML (keys in order), atomically; ``header`` as ``#`` comment lines."""
+    from heartsteer.io._atomic import atomic_path
+
+    lines = "".join(f"# {line}\n" for line in header.splitlines()) if header else ""
+    with atomic_path(path) as tmp:
+        tmp.write_text(lines + yaml.safe_dump(data, sort_keys=False, default_flow_style=False), encoding="utf-8")
+    return Path(path)

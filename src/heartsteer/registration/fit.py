@@ -282,19 +282,26 @@ def warp_directions(mesh: Mesh, points: _F) -> tuple[_F | None, _F | None]:
     return fibres, normal
 
 
-def _fit_targets(contours: ContourSet, options: RegisterOptions) -> list[Target]:
-    ed = options.ed_frame
+def frame_targets(contours: ContourSet, frame: int, options: RegisterOptions, *,
+                  types: tuple[str, ...] | None = None) -> list[Target]:
+    """The contours of one frame as fit targets (every type, or those of ``types``)."""
     out = []
-    for (sid, typ), arcs in contours.of_frame(ed).items():
+    for (sid, typ), arcs in contours.of_frame(frame).items():
+        if types is not None and typ not in types:
+            continue
         view = contours.views[sid]
         if view == "LAX" and not options.use_long_axis:
             continue
         w = (options.rv_epi_weight if typ == "rv_epi" else 1.0) * (options.long_axis_weight if view == "LAX" else 1.0)
         if w <= 0:
             continue
-        centre = lv_centre(contours, ed, sid) if (typ == "lv_epi" and view == "SAX") else None
+        centre = lv_centre(contours, frame, sid) if (typ == "lv_epi" and view == "SAX") else None
         out.append(Target(contours.planes[sid], typ, view, arcs, w, centre, symmetric=view == "SAX"))
     return out
+
+
+def _fit_targets(contours: ContourSet, options: RegisterOptions) -> list[Target]:
+    return frame_targets(contours, options.ed_frame, options)
 
 
 def _generic_pivot(mesh: Mesh) -> _F:

@@ -125,6 +125,24 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                           "warp off. The real study then keeps its full fit away from the LV base (ED "
                                           "contour distances 1.19 / 0.82 / 3.0 mm instead of 2.09 / 1.62 / 5.0 with the "
                                           "whole warp halved). 0: back the whole warp off at once."},
+        "tune_pilot": {"type": "boolean", "default": False,
+                       "description": "Fit the pilot's own coefficients to the patient before targets are derived "
+                                      "(heartsteer.registration.pilot_fit): the active contraction of the LV free "
+                                      "wall, septum and RV free wall, its base-to-apex gradient, the beat's timing "
+                                      "(systole, relaxation) and the passive stiffness, by a derivative-free pattern "
+                                      "search on the pilot's in-plane distance to the contours and its volume "
+                                      "curves; written to register/pilot.yaml. Off by default: on the sample "
+                                      "phantoms it brings the pilot nearer the contours but lowers its ejection "
+                                      "fraction away from the truth (docs: README, issue #21). false: the config's "
+                                      "(generic) coefficients."},
+        "pilot_fit_runs": {"type": "integer", "minimum": 1, "default": 16,
+                           "description": "tune_pilot: most pilot runs the search may spend (each at pilot_fit_dt)."},
+        "pilot_fit_frames": {"type": "integer", "minimum": 1, "default": 8,
+                             "description": "tune_pilot: image frames (besides end-diastole, spread over the cycle) "
+                                            "the distance is measured at."},
+        "pilot_fit_dt": {"type": "number", "exclusiveMinimum": 0, "maximum": 0.01, "default": 0.004,
+                         "description": "tune_pilot: time step of the search's pilot runs, s (the pilot itself then "
+                                        "runs at simulation.dt)."},
         "band": {"type": "number", "exclusiveMinimum": 0, "default": 0.5,
                  "description": "Targets: surface nodes within this many slice spacings of a slice plane get an "
                                 "in-plane target from it."},
@@ -201,6 +219,10 @@ class RegisterOptions:
     max_stretch: float = 2.5
     pilot_min_volume_ratio: float | None = 0.35
     local_backoffs: int = 6
+    tune_pilot: bool = False
+    pilot_fit_runs: int = 16
+    pilot_fit_frames: int = 8
+    pilot_fit_dt: float = 0.004
     band: float = 0.5
     band_mm: float | None = None
     target_types: tuple[str, ...] = ("lv_endo", "lv_epi", "rv_endo")

@@ -22,11 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from heartsteer.errors import InputError
 from heartsteer.mesh import Mesh, NodeLabel, heart_surfaces
+from heartsteer.mesh.regions import lv_wall_low
 
 __all__ = ["contour_surfaces", "surface_nodes"]
 
@@ -73,14 +72,7 @@ def contour_surfaces(mesh: Mesh) -> dict[str, NDArray[np.int64]]:
     tets = np.asarray(mesh.cells, np.int64)
     n = mesh.n_nodes
     top = int(layer.max())
-    low = layer < top
-    # LV wall below the outermost layer: the parts (over tet edges between low nodes) holding LV endo nodes
-    e = np.concatenate([tets[:, [i, j]] for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))])
-    both = low[e[:, 0]] & low[e[:, 1]]
-    g = coo_matrix((np.ones(int(both.sum())), (e[both, 0], e[both, 1])), shape=(n, n))
-    _, comp = connected_components(g, directed=False)
-    lv_comp = np.unique(comp[(labels == NodeLabel.LV_ENDO) & low])
-    lv_low = low & np.isin(comp, lv_comp)
+    lv_low = lv_wall_low(mesh)
     lv_tet = lv_low[tets].any(axis=1)
     faces = tets[lv_tet][:, _TET_FACES].reshape(-1, 3)
     opposite = tets[lv_tet][:, _OPPOSITE].reshape(-1)

@@ -69,3 +69,41 @@ def test_heart_stable_at_10_ms(heart):
     assert np.all(np.isfinite(traj.positions))
     disp = np.linalg.norm(traj.positions - heart.model.rest_points, axis=2)
     assert disp.max() < 30.0  # mm: a beat, not a blow-up
+
+
+def test_regional_gains_scale_the_active_strain_by_region_and_height():
+    from heartsteer.dynamics import active_strain, regional_gains
+    from heartsteer.errors import InputError
+    from heartsteer.mesh import generic_heart
+    from heartsteer.mesh.regions import wall_regions
+
+    mesh = generic_heart(resolution=0.6)
+    region, height = wall_regions(mesh)
+    g = regional_gains(region, height, lv_free_wall=0.5, septum=1.0, rv_free_wall=2.0, apex_to_base=1.0)
+    np.testing.assert_allclose(g, np.array([0.5, 1.0, 2.0])[region] * (0.5 + height))
+    base = active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural)
+    ones = active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural, gains=np.ones(mesh.n_nodes))
+    np.testing.assert_array_equal(base, ones)
+    scaled = active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural, gains=g)
+    i, j = mesh.springs.T
+    np.testing.assert_allclose(scaled, base * 0.5 * (g[i] + g[j]))
+    with pytest.raises(InputError, match="gains"):
+        regional_gains(region, height, septum=-1.0)
+    with pytest.raises(InputError, match="gains"):
+        active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural, gains=np.ones(3))
+
+
+def test_config_gains_reach_the_model():
+    """heartbeat.gains in a config give the model's springs the regional active strain."""
+    cfg = load_config(scene="heart", overrides={"mesh": {"resolution": 0.6}})
+    tuned = load_config(scene="heart", overrides={"mesh": {"resolution": 0.6},
+                                                 "heartbeat": {"gains": {"rv_free_wall": 0.0}}})
+    a, b = build_scene(cfg), build_scene(tuned)
+    from heartsteer.mesh.regions import WallRegion, wall_regions
+
+    region, _ = wall_regions(a.mesh)
+    i, j = a.mesh.springs.T
+    rv_only = (region[i] == WallRegion.RV_FREE_WALL) & (region[j] == WallRegion.RV_FREE_WALL)
+    assert np.all(b.model.activation_strain[rv_only] == 0.0)
+    np.testing.assert_array_equal(b.model.activation_strain[~((region[i] == 2) | (region[j] == 2))],
+                                  a.model.activation_strain[~((region[i] == 2) | (region[j] == 2))])

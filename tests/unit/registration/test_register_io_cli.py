@@ -290,3 +290,45 @@ def test_rv_apex_heights_tried():
     assert _rv_apex_heights(heart, register_options({"template_rv_apex_fraction": []}), False) == [None]
     fixed = load_config(None, scene="heart", overrides={"mesh": {"rv_apex_fraction": 0.1}})
     assert _rv_apex_heights(fixed, register_options(), False) == [None]         # configured: as it is
+
+
+def test_register_without_tuning_writes_the_configs_own_pilot_coefficients(registered):
+    """pilot.yaml always exists (the workflow's simulate rule reads it); untuned, it changes nothing."""
+    from heartsteer.config import deep_merge, load_config
+    from heartsteer.io import yamlfile
+
+    rc, out = registered
+    summary = json.loads((out / "registration.json").read_text())
+    assert summary["pilot_fit"] == {"enabled": False}
+    fragment = yamlfile.load(out / "pilot.yaml")
+    config = load_config(scene="heart")
+    assert deep_merge(config, fragment) == config
+
+
+def test_register_with_a_tuned_pilot_records_the_fit_and_simulate_beats_with_it(tmp_path):
+    """tune_pilot: the fitted coefficients reach registration.json and pilot.yaml, and
+    `simulate --config CONFIG --config pilot.yaml` rebuilds the very pilot the targets came from."""
+    folder = truth_folder("phantom01")
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    config = tmp_path / "config.yaml"
+    config.write_text(QUICK + "register:\n  tune_pilot: true\n  pilot_fit_runs: 5\n  pilot_fit_frames: 3\n")
+    out = tmp_path / "out"
+    assert main(["register", "--contours", str(folder), "--config", str(config), "--out", str(out), "--quiet"]) == 0
+    fit = json.loads((out / "registration.json").read_text())["pilot_fit"]
+    assert fit["enabled"] and fit["runs"] == 5 and len(fit["history"]) == 5
+    assert fit["distance_mm"]["after"] <= fit["distance_mm"]["before"]
+    assert fit["coefficients"] != fit["start"], "five runs from the generic beat found nothing better on phantom01"
+    assert set(fit["pilot_contour_distance_mm"]) == {"generic", "tuned"}
+    from heartsteer.io import yamlfile
+
+    beat = yamlfile.load(out / "pilot.yaml")["heartbeat"]
+    assert beat["gains"] == {k: fit["coefficients"][k] for k in beat["gains"]}
+    assert beat["systole"] == fit["coefficients"]["systole"]
+    pilot = tmp_path / "pilot.h5"
+    assert main(["simulate", "--mesh", str(out / "mesh_ed.vtu"), "--config", str(config), "--config",
+                 str(out / "pilot.yaml"), "--out", str(pilot), "--quiet"]) == 0
+    with h5py.File(pilot) as f:
+        stored = json.loads(f.attrs["config_json"])
+    assert stored["heartbeat"]["gains"] == beat["gains"] and stored["heartbeat"]["systole"] == beat["systole"]
+    assert stored["material"]["youngs_modulus"] == yamlfile.load(out / "pilot.yaml")["material"]["youngs_modulus"]

@@ -1,0 +1,113 @@
+"""The patient-tuned pilot: a compass search on the pilot's coefficients, against known truth.
+
+The "patient" is the generic heart beating with coefficients the test knows; its
+contours are its own surfaces cut by short-axis planes at every frame. Started from the
+generic coefficients, the search must bring the pilot close to that patient and its
+coefficients toward the known ones.
+"""
+
+import numpy as np
+import pytest
+
+from heartsteer.config import deep_merge, load_config
+from heartsteer.dynamics import simulate
+from heartsteer.registration import PilotSampler, contour_set, contour_surfaces, register_options, simulation_times
+from heartsteer.registration.pilot_fit import PILOT_COEFFICIENTS, fit_frames, tune_pilot
+from heartsteer.registration.slicing import SlicePlane, cut_surface
+from heartsteer.imaging.stack import SliceContour
+from heartsteer.scenes import build_scene, pilot_coefficients, pilot_overrides
+
+TRUE = {"lv_free_wall": 0.8, "septum": 1.0, "rv_free_wall": 1.2, "apex_to_base": 0.4,
+        "systole": 0.32, "relaxation": 0.62, "stiffness_scale": 1.0}
+N_FRAMES = 10
+_KIND = {"lv_endo": "SAX_LV_ENDOCARDIAL", "lv_epi": "SAX_LV_EPICARDIAL", "rv_endo": "SAX_RV_FREEWALL"}
+
+
+@pytest.fixture(scope="module")
+def setting():
+    config = load_config(scene="heart", overrides={"mesh": {"resolution": 0.6}, "simulation": {"dt": 4e-3}})
+    mesh = build_scene(config).mesh
+    period = float(config["heartbeat"]["period"])
+
+    def run(c):
+        scene = build_scene(deep_merge(config, pilot_overrides(c, config)), mesh=mesh)
+        traj = simulate(scene.model, dt=4e-3, duration=period, solver=scene.solver, output_every=2)
+        return PilotSampler(traj.time, traj.positions, traj.velocities)
+
+    surfaces = contour_surfaces(mesh)
+    z = mesh.points[:, 2]
+    lv = mesh.points[mesh.node_labels == 1, 2]
+    levels = np.linspace(lv.min() + 0.15 * np.ptp(lv), lv.max() - 0.1 * np.ptp(lv), 6)
+    planes = [SlicePlane(k + 1, np.array([-80.0, -80.0, h]), np.array([1.0, 0, 0, 0, 1.0, 0]), np.array([1.0, 1.0]))
+              for k, h in enumerate(levels[::-1])]
+    assert z.min() < levels.min()
+    patient = run(TRUE)
+    times = simulation_times(N_FRAMES, period=period)
+    records = []
+    for f, t in enumerate(times):
+        X = patient(t)
+        for plane in planes:
+            for typ, kind in _KIND.items():
+                for cut in cut_surface(X, surfaces[typ], plane):
+                    if cut.closed and len(cut.points) >= 8:
+                        records.append(SliceContour(f, plane.slice_id, kind, cut.points))
+    contours = contour_set(records, planes, n_frames=N_FRAMES)
+    return config, mesh, run, surfaces, contours, times
+
+
+def test_the_search_finds_a_pilot_close_to_a_patient_of_known_coefficients(setting):
+    config, mesh, run, surfaces, contours, times = setting
+    options = register_options({"pilot_fit_runs": 30, "pilot_fit_frames": 6})
+    start = pilot_coefficients(config)
+    tuning = tune_pilot(run, start, contours, surfaces, times, options)
+    assert tuning.runs <= 30 and tuning.diverged == 0 and tuning.reason == ""
+    before, after = tuning.distance_mm["before"], tuning.distance_mm["after"]
+    assert before > 0.3  # the generic pilot is visibly off this patient
+    assert after < 0.35 * before, tuning.distance_mm
+    # toward the truth, in units of each coefficient's first step
+    def off(c):
+        return np.sqrt(sum(((c[p.name] - TRUE[p.name]) / p.step) ** 2 for p in PILOT_COEFFICIENTS))
+    assert off(tuning.coefficients) < 0.35 * off(start), (tuning.coefficients, TRUE)
+    # the search's record holds every run, the first being the start, and what it kept
+    assert len(tuning.history) == tuning.runs and tuning.history[0]["coefficients"] == start
+    kept = [h for h in tuning.history if h["kept"]]
+    assert [h["distance_mm"] for h in kept] == sorted((h["distance_mm"] for h in kept), reverse=True)
+
+
+def test_diverging_pilots_are_never_kept_and_the_result_is_deterministic(setting):
+    config, mesh, run, surfaces, contours, times = setting
+
+    def fragile(c):  # a pilot that "diverges" whenever the LV free wall contracts less
+        return None if c["lv_free_wall"] < 1.0 else run(c)
+
+    options = register_options({"pilot_fit_runs": 6, "pilot_fit_frames": 3})
+    start = pilot_coefficients(config)
+    a = tune_pilot(fragile, start, contours, surfaces, times, options)
+    b = tune_pilot(fragile, start, contours, surfaces, times, options)
+    assert a.coefficients == b.coefficients and a.history == b.history
+    assert a.diverged >= 1 and a.coefficients["lv_free_wall"] >= 1.0
+    assert all(not h["kept"] for h in a.history if h["distance_mm"] is None)
+
+
+def test_a_start_that_diverges_keeps_the_start_and_says_why(setting):
+    config, mesh, run, surfaces, contours, times = setting
+    tuning = tune_pilot(lambda c: None, pilot_coefficients(config), contours, surfaces, times,
+                        register_options({"pilot_fit_runs": 4}))
+    assert tuning.coefficients == pilot_coefficients(config) and "diverged" in tuning.reason
+    assert tuning.runs == 1
+
+
+def test_fit_frames_spread_over_the_cycle_without_end_diastole(setting):
+    contours = setting[4]
+    assert fit_frames(contours, ed_frame=0, count=4) == [1, 4, 6, 9]
+    assert fit_frames(contours, ed_frame=0, count=20) == list(range(1, N_FRAMES))
+
+
+def test_pilot_overrides_round_trip():
+    config = load_config(scene="heart")
+    c = dict(TRUE, stiffness_scale=1.5)
+    tuned = deep_merge(config, pilot_overrides(c, config))
+    back = pilot_coefficients(tuned)
+    assert {k: v for k, v in back.items() if k != "stiffness_scale"} == \
+        {k: v for k, v in c.items() if k != "stiffness_scale"}
+    assert tuned["material"]["youngs_modulus"] == pytest.approx(1.5 * config["material"]["youngs_modulus"])
