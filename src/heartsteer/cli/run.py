@@ -7,7 +7,7 @@ Runs, in order, exactly the stage commands the workflow's rules call, with the s
 ``--config`` file, and writes the §1 layout under DIR::
 
     DIR/segment/   guidepoints/, labels.nii.gz, overlays/, segment.json
-    DIR/register/  mesh_ed.vtu, targets.h5, registration.json
+    DIR/register/  mesh_ed.vtu, targets.h5, registration.json, pilot.yaml
     DIR/simulate/  pilot.h5, pilot.pvd + pilot/*.vtu
     DIR/control/   controlled.h5, controlled.pvd + controlled/*.vtu
     DIR/images/    images.pvd + images/*.vtm: the slices as planes in patient mm, per frame
