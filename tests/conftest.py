@@ -1,4 +1,5 @@
-"""Shared fixtures: where the real data lives, and small models built in code."""
+"""Shared fixtures: where the real data lives, small models built in code, and the one
+``heartsteer run`` of a sample patient that several tests only read."""
 
 from __future__ import annotations
 
@@ -8,6 +9,11 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+PHANTOM01 = REPO / "sample_data" / "phantom01"
+
+#: The stage config of :func:`phantom01_fast_run`: the coarser test heart (mesh resolution 0.5,
+#: about 1700 nodes instead of 3355), as the workflow tests' FAST_SETTINGS.
+FAST_RUN_SETTINGS = {"mesh": {"resolution": 0.5}}
 
 
 def shared_data() -> Path:
@@ -50,3 +56,31 @@ def checkout_left_alone():
     if changed:
         names = sorted({name for name, _ in changed})
         pytest.fail(f"tests changed the checkout's own {', '.join(USER_FOLDERS)}: {names[:10]}", pytrace=False)
+
+
+@pytest.fixture(scope="session")
+def phantom01_fast_run(tmp_path_factory) -> Path:
+    """The results folder of one ``heartsteer run`` of sample patient phantom01 (NIfTI, its own
+    segmentation, with the report, no ``--truth``) under :data:`FAST_RUN_SETTINGS`, written once
+    per session for every test that only reads it (the size budget, the crash-recovery
+    reference). The session fails if any test changed a file in it."""
+    import yaml
+
+    from heartsteer.cli.main import main
+
+    base = tmp_path_factory.mktemp("phantom01_fast_run")
+    config = base / "config.yaml"
+    config.write_text(yaml.safe_dump(FAST_RUN_SETTINGS, sort_keys=False, default_flow_style=False), encoding="utf-8")
+    out = base / "phantom01"
+    code = main(["run", "--patient", str(PHANTOM01 / "nifti"), "--format", "nifti", "--out", str(out),
+                 "--patient-id", "phantom01", "--config", str(config), "--quiet"])
+    assert code == 0
+    before = _state(out)
+    yield out
+    if _state(out) != before:
+        pytest.fail(f"a test changed the shared results folder {out}", pytrace=False)
+
+
+def _state(root: Path) -> dict[str, tuple[int, int]]:
+    """(size, mtime in ns) of every file and folder under ``root``."""
+    return {str(p.relative_to(root)): (p.lstat().st_size, p.lstat().st_mtime_ns) for p in (root, *root.rglob("*"))}

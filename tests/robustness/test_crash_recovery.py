@@ -5,8 +5,9 @@ After the kill, as a user would: ``snakemake --unlock``, then ``snakemake --reru
 The workflow is started on phantom01 (mesh resolution 0.5 to keep it short) and its whole
 process group is killed with SIGKILL while the controlled run steps. No file at a final
 path may look complete; the rerun must finish, and its pilot, targets, controlled run and
-metrics must equal, bit for bit (timings aside), those of ``heartsteer run`` with the
-workflow's own per-run config file.
+metrics must equal, bit for bit (timings aside), those of ``heartsteer run`` with a config
+file that holds the workflow's own per-run settings: the session's shared run of phantom01
+(``phantom01_fast_run`` in tests/conftest.py), which the size-budget test reads too.
 """
 
 import json
@@ -19,11 +20,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import yaml
 
-from heartsteer.cli.main import main
+from tests.conftest import FAST_RUN_SETTINGS
 from tests.workflow.conftest import BIN, copy_workflow, output, snakemake
 
-SETTINGS = {"settings": {"mesh": {"resolution": 0.5}}}
+#: The settings of the session's shared `heartsteer run` of phantom01, the uninterrupted reference.
+SETTINGS = {"settings": FAST_RUN_SETTINGS}
 
 
 def _datasets(path: Path) -> dict:
@@ -78,14 +81,14 @@ def test_kill_leaves_no_complete_looking_file_and_rerun_finishes(crashed_and_rec
     assert "Nothing to be done" in output(again)
 
 
-def test_rerun_after_a_crash_equals_an_uninterrupted_run(crashed_and_recovered, tmp_path):
+def test_rerun_after_a_crash_equals_an_uninterrupted_run(crashed_and_recovered, phantom01_fast_run):
     wf, _, rerun = crashed_and_recovered
     assert rerun.returncode == 0
     R = wf / "results" / "phantom01"
-    ref = tmp_path / "ref"
-    assert main(["run", "--patient", str(Path(__file__).resolve().parents[2] / "sample_data/phantom01/nifti"),
-                 "--format", "nifti", "--out", str(ref), "--patient-id", "phantom01",
-                 "--config", str(R / "config.yaml"), "--no-report", "--quiet"]) == 0
+    # The uninterrupted run is the session's `heartsteer run` of phantom01 (tests/conftest.py),
+    # whose config file holds exactly the settings of the workflow's own per-run config file.
+    ref = phantom01_fast_run
+    assert yaml.safe_load((R / "config.yaml").read_text()) == FAST_RUN_SETTINGS
     for rel in ("simulate/pilot.h5", "register/targets.h5", "control/controlled.h5"):
         a, b = _datasets(R / rel), _datasets(ref / rel)
         assert a.keys() == b.keys(), rel

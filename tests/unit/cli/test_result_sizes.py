@@ -11,15 +11,9 @@ zlib VTU, replicated-pixel PNG overlays, WebP / palette pictures in the page.
 """
 
 import os
-from pathlib import Path
 
 import h5py
 import pytest
-
-from heartsteer.cli.main import main
-
-REPO = Path(__file__).resolve().parents[3]
-PATIENT = REPO / "sample_data" / "phantom01"
 
 #: MB on disk per part of the results folder, and of all of it.
 BUDGET_MB = {"h5": 20.5, "vtu": 32.0, "overlays": 3.3, "report": 3.0, "total": 63.0}
@@ -30,15 +24,10 @@ def _mb(paths) -> float:
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    base = tmp_path_factory.mktemp("sizes")
-    cfg = base / "fast.yaml"
-    cfg.write_text("mesh: {resolution: 0.5}\n", encoding="utf-8")
-    out = base / "phantom01"
-    code = main(["run", "--patient", str(PATIENT / "nifti"), "--format", "nifti", "--out", str(out),
-                 "--patient-id", "phantom01", "--config", str(cfg), "--quiet"])
-    assert code == 0
-    return out
+def run_dir(phantom01_fast_run):
+    """The session's ``heartsteer run`` of phantom01 at mesh resolution 0.5 with its report
+    (tests/conftest.py), which this module only reads."""
+    return phantom01_fast_run
 
 
 @pytest.mark.slow
