@@ -63,7 +63,8 @@ def phantom01_fast_run(tmp_path_factory) -> Path:
     """The results folder of one ``heartsteer run`` of sample patient phantom01 (NIfTI, its own
     segmentation, with the report, no ``--truth``) under :data:`FAST_RUN_SETTINGS`, written once
     per session for every test that only reads it (the size budget, the crash-recovery
-    reference). The session fails if any test changed a file in it."""
+    reference, ``heartsteer report --paraview``). The session fails if any test changed a file
+    in it."""
     import yaml
 
     from heartsteer.cli.main import main

@@ -7,12 +7,7 @@ import pytest
 
 import heartsteer.cli.main as cli
 from heartsteer.io import imageplanes, vtk
-from tests.unit.report._results import fixture_metrics, session_results
-
-
-@pytest.fixture(scope="session")
-def results(tmp_path_factory):
-    return session_results(tmp_path_factory)
+from tests.unit.report._results import fixture_metrics
 
 
 @pytest.fixture(autouse=True)
@@ -27,8 +22,10 @@ def _run(capsys, *argv):
     return code, out.out, out.err
 
 
-def test_report_writes_page_and_paraview(results, tmp_path, capsys):
-    root, _ = results
+def test_report_writes_page_and_paraview(phantom01_fast_run, tmp_path, capsys):
+    # a real patient results folder: the session's `heartsteer run` of phantom01 (tests/conftest.py);
+    # the page and the series go to tmp_path, and its metrics.json already holds the report's time
+    root = phantom01_fast_run
     config = tmp_path / "c.yaml"
     config.write_text("report:\n  frames: [0, 8]\n  snapshots: false\n  n_nodes: 2\n", encoding="utf-8")
     out = tmp_path / "page" / "report.html"
