@@ -33,11 +33,19 @@ Rician noise from a fixed seed. Labels (ACDC codes) are the tissue at each
 pixel centre on the slice plane; true contours are the exact intersections
 of the surfaces with the slice plane, so they lie on the label boundaries.
 
-Slice planes are perpendicular to the long axis (optionally tilted); their
-orientation in the patient follows the scanner convention seen in the real
-study: row direction ``X = unit(e_P × n)``, column direction ``Y = n × X``,
-with ``n`` the slice normal pointing toward the base. Slice ids are 1 … n from
-base to apex.
+Slice planes are perpendicular to the long axis, or tilted from it by up to
+60° toward any direction; their orientation in the patient follows the scanner
+convention seen in the real study: row direction ``X = unit(e_P × n)``, column
+direction ``Y = n × X``, with ``n`` the slice normal pointing toward the base,
+optionally rolled about ``n``. Slice ids are 1 … n from base to apex.
+
+Acquisition as a clinic has it (:func:`make_phantom`): frames at given times
+(a study of end-diastole and end-systole only, :func:`ed_es_times`), and
+breath-hold misregistration: the heart displaced in-plane in each slice while
+the slice geometry stays the prescribed one. The returned contours and labels
+are then the *image truth*; :func:`anatomical_contours` gives the sections of
+the one heart. :mod:`heartsteer.imaging.phantom_random` draws a population of
+such patients.
 """
 
 from __future__ import annotations
@@ -46,12 +54,13 @@ import math
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize
 
 from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
 
-__all__ = ["PRESETS", "PhantomAnatomy", "make_phantom", "phantom_indices", "phantom_phase", "phantom_volumes", "preset"]
+__all__ = ["PRESETS", "PhantomAnatomy", "anatomical_contours", "ed_es_times", "make_phantom", "phantom_indices",
+           "phantom_phase", "phantom_volumes", "preset", "slice_normal"]
 
 # ACDC label codes
 BACKGROUND, RV_CAVITY, LV_MYOCARDIUM, LV_CAVITY = 0, 1, 2, 3
@@ -271,8 +280,9 @@ class _Heart:
     r_epi_mid: float
     septal_half_angle: float
 
-    @classmethod
-    def build(cls, an: PhantomAnatomy) -> _Heart:
+    @staticmethod
+    def lv_geometry(an: PhantomAnatomy) -> tuple[float, ...]:
+        """(L, zc, c_epi, a_epi, c_endo, a_endo, r_endo, r_epi) of the ED LV, mm."""
         s = an.scale
         L = an.lv_length * s
         c_epi = L / (1 + an.base_truncation)
@@ -283,6 +293,19 @@ class _Heart:
         a_epi = r_epi / math.sqrt(1 - ((zc - z_mid) / c_epi) ** 2)
         c_endo = c_epi - an.lv_apex_wall * s
         a_endo = r_endo / math.sqrt(1 - ((zc - z_mid) / c_endo) ** 2)
+        return L, zc, c_epi, a_epi, c_endo, a_endo, r_endo, r_epi
+
+    @staticmethod
+    def lv_cavity_ml(an: PhantomAnatomy) -> float:
+        """The ED LV cavity volume (mL), without building the RV."""
+        L, zc, _, _, c_endo, a_endo, _, _ = _Heart.lv_geometry(an)
+        return _cap_volume(a_endo, c_endo, zc, L) / 1000
+
+    @classmethod
+    def build(cls, an: PhantomAnatomy) -> _Heart:
+        s = an.scale
+        L, zc, c_epi, a_epi, c_endo, a_endo, r_endo, r_epi = cls.lv_geometry(an)
+        z_mid = L / 2
         # RV: at mid-ventricle an ellipse (semi-axes a, e·a) through the insertion
         # points (angle ±α on the LV epicardium) reaching r_epi + width on the +x axis
         w = an.rv_width * s
@@ -726,6 +749,80 @@ def _plane_contours(shape: _Shape, o: NDArray, ex: NDArray, ey: NDArray, spacing
     return out
 
 
+# ---------------------------------------------------------------- acquisition
+
+
+def ed_es_times(anatomy: PhantomAnatomy) -> NDArray[np.float64]:
+    """Acquisition times (s) of a study of end-diastole and end-systole only: ``[0, t_ES]``.
+
+    ``t_ES = systole_fraction · period``, where the phase reaches 1 (:func:`phantom_phase`
+    without snapping).
+    """
+    return np.array([0.0, anatomy.systole_fraction * anatomy.period])
+
+
+def _frame_schedule(an: PhantomAnatomy, n_frames: int | None,
+                    frame_times: ArrayLike | None) -> tuple[NDArray[np.float64], int | None]:
+    """(frame times in s, ``n_frames`` for :func:`phantom_phase`'s snapping or None)."""
+    if frame_times is None:
+        n = 20 if n_frames is None else n_frames
+        if not (isinstance(n, (int, np.integer)) and not isinstance(n, bool) and 2 <= n <= 200):
+            raise ValueError(f"n_frames must be an integer in 2..200, got {n!r}")
+        n = int(n)
+        return np.arange(n) * (an.period / n), n
+    t = np.asarray(frame_times, float).reshape(-1)
+    if not 2 <= len(t) <= 200 or not np.all(np.isfinite(t)):
+        raise ValueError(f"frame_times must be 2..200 finite times in s, got {np.asarray(frame_times).tolist()!r}")
+    if t[0] != 0.0 or np.any(np.diff(t) <= 0) or t[-1] >= an.period:
+        raise ValueError(f"frame_times must increase from 0 (end-diastole) and stay below the period "
+                         f"{an.period} s, got {t.tolist()}")
+    if n_frames is not None and n_frames != len(t):
+        raise ValueError(f"n_frames {n_frames!r} differs from the {len(t)} frame_times")
+    return t, None
+
+
+def slice_normal(plane_tilt: float, tilt_azimuth: float = 0.0) -> NDArray[np.float64]:
+    """Unit slice normal in the heart frame, ``plane_tilt`` degrees from the long axis (+z)
+    toward the short-axis direction ``tilt_azimuth`` degrees from +x (RV) toward +y."""
+    t, a = math.radians(plane_tilt), math.radians(tilt_azimuth)
+    if not tilt_azimuth:
+        return np.array([math.sin(t), 0.0, math.cos(t)])
+    return np.array([math.sin(t) * math.cos(a), math.sin(t) * math.sin(a), math.cos(t)])
+
+
+def _centre_shift(an: PhantomAnatomy) -> NDArray[np.float64]:
+    """Heart-frame offset (mm) of the slices' centres from the long axis, toward the RV."""
+    return np.array([12.0 * an.scale, 0.0, 0.0])
+
+
+def anatomical_contours(contours: list[SliceContour], truth: dict) -> list[SliceContour]:
+    """The contours of a phantom with breath-hold offsets, moved to where the heart really is.
+
+    :func:`make_phantom` returns the *image truth*: each slice's contours where its
+    images show the heart, displaced by that slice's breath-hold offset. This
+    subtracts the offset (``truth["breath_hold_offsets_lps_mm"]``, mm), giving the
+    sections of the one, undisplaced heart by the prescribed planes: what a
+    perfect 3-D reconstruction passes through. Without offsets, the contours as they are.
+
+    Parameters
+    ----------
+    contours : list of SliceContour
+        As returned by :func:`make_phantom`; points in patient mm.
+    truth : dict
+        ``stack.extra["truth"]`` of the same phantom.
+    """
+    shifts = truth.get("breath_hold_offsets_lps_mm")
+    if shifts is None:
+        return list(contours)
+    shifts = np.asarray(shifts, float)
+    out = []
+    for c in contours:
+        if not 1 <= c.slice_id <= len(shifts):
+            raise ValueError(f"contour of slice {c.slice_id}: the truth has offsets of slices 1..{len(shifts)}")
+        out.append(SliceContour(c.frame, c.slice_id, c.kind, c.points - shifts[c.slice_id - 1]))
+    return out
+
+
 # ---------------------------------------------------------------- phantom
 
 
@@ -733,13 +830,17 @@ def make_phantom(
     anatomy: PhantomAnatomy | str = "default",
     *,
     n_slices: int = 8,
-    n_frames: int = 20,
+    n_frames: int | None = None,
+    frame_times: ArrayLike | None = None,
     matrix: tuple[int, int] = (128, 128),
     pixel_spacing: float = 1.8,
     slice_thickness: float = 8.0,
     slice_gap: float = 2.0,
     base_offset: float = 6.0,
     plane_tilt: float = 0.0,
+    tilt_azimuth: float = 0.0,
+    roll: float = 0.0,
+    breath_hold_offsets: ArrayLike | None = None,
     noise: float = 0.03,
     bias: float = 0.15,
     blood_intensity: float = 80.0,
@@ -754,19 +855,49 @@ def make_phantom(
         The heart, or the name of a preset in :data:`PRESETS`.
     n_slices : int, default 8
         Short-axis slices, base to apex.
-    n_frames : int, default 20
-        Frames over one cycle, at ``t_k = k · period / n_frames``.
+    n_frames : int, optional
+        Frames over one cycle, at ``t_k = k · period / n_frames``, end-systole
+        snapped to the nearest of them (:func:`phantom_phase`); default 20, or
+        ``len(frame_times)``.
+    frame_times : array_like of shape (F,), s, optional
+        The frames' own acquisition times instead (F ≥ 2, increasing, the first
+        0 = end-diastole, all within one period), e.g. ``[0, t_ES]`` for a study
+        of end-diastole and end-systole only (:func:`ed_es_times`). The phase is
+        then evaluated at these times as they are (no snapping); ``es_frame`` is
+        the frame of the largest phase. ``n_frames``, when given too, must equal F.
     matrix : (rows, cols), default (128, 128)
     pixel_spacing : float, default 1.8
         mm, square pixels.
     slice_thickness, slice_gap : float, default 8.0, 2.0
         mm; slice centres are ``thickness + gap`` apart.
     base_offset : float, default 6.0
-        mm: the most basal slice centre lies this far below the ED base plane
-        (it leaves the ventricles as the base descends in systole).
+        mm: the most basal slice plane crosses the heart's long axis this far
+        below the ED base plane (with no tilt, it leaves the ventricles as the
+        base descends in systole); in [-150, 150].
     plane_tilt : float, default 0.0
-        Degrees: tilt of the slice planes from perpendicular to the long axis
-        (about the heart's y axis), as an imperfect prescription.
+        Degrees in [-60, 60]: the angle between the slice normal and the heart's
+        long axis, as an imperfect short-axis prescription. Untilted slice
+        centres lie on the long axis (shifted toward the RV); tilted planes are
+        still ``thickness + gap`` apart along their normal, and each slice's
+        centre is the projection on its plane of a point of the mid-ventricle,
+        as a scanner centres every slice of a stack on one point.
+    tilt_azimuth : float, default 0.0
+        Degrees: the direction toward which the slice normal leans, in the heart's
+        short-axis plane from its +x (RV) toward +y (anterior); 0 tilts about
+        the heart's y axis.
+    roll : float, default 0.0
+        Degrees: rotation of the image's row and column directions about the
+        slice normal (from X toward Y), as a scanner's in-plane rotation.
+    breath_hold_offsets : array_like of shape (n_slices, 2), mm, optional
+        Per slice, the heart's in-plane displacement during that slice's breath
+        hold, along the slice's row direction X and column direction Y. The
+        images, the labels and the returned contours show the heart displaced;
+        the slice geometry stays the prescribed one, as in a real study with
+        breath-hold misregistration. The contours are thus the *image truth*
+        (what a perfect segmentation returns); the heart itself (volumes,
+        ``heart_origin``) does not move: :func:`anatomical_contours` gives the
+        contours where the heart really is. Recorded in the truth as
+        ``breath_hold_offsets_mm`` and ``breath_hold_offsets_lps_mm``.
     noise : float, default 0.03
         Rician noise σ as a fraction of the blood intensity.
     bias : float, default 0.15
@@ -802,34 +933,53 @@ def make_phantom(
         raise TypeError(f"anatomy must be a PhantomAnatomy or a preset name, got {type(anatomy).__name__}")
     if not (isinstance(n_slices, int) and 1 <= n_slices <= 64):
         raise ValueError(f"n_slices must be an integer in 1..64, got {n_slices!r}")
-    if not (isinstance(n_frames, int) and 2 <= n_frames <= 200):
-        raise ValueError(f"n_frames must be an integer in 2..200, got {n_frames!r}")
+    times, snap = _frame_schedule(an, n_frames, frame_times)
+    n_frames = len(times)
     rows, cols = (int(v) for v in matrix)
     if not (16 <= rows <= 1024 and 16 <= cols <= 1024):
         raise ValueError(f"matrix must be (rows, cols) in 16..1024, got {matrix!r}")
     for name, v, lo, hi in (("pixel_spacing", pixel_spacing, 0.3, 5.0), ("slice_thickness", slice_thickness, 1.0, 20.0),
-                            ("slice_gap", slice_gap, 0.0, 20.0), ("plane_tilt", plane_tilt, -30.0, 30.0),
+                            ("slice_gap", slice_gap, 0.0, 20.0), ("plane_tilt", plane_tilt, -60.0, 60.0),
+                            ("tilt_azimuth", tilt_azimuth, -360.0, 360.0), ("roll", roll, -360.0, 360.0),
                             ("noise", noise, 0.0, 1.0), ("bias", bias, 0.0, 1.0),
-                            ("blood_intensity", blood_intensity, 1.0, 30000.0), ("base_offset", base_offset, -40, 80)):
+                            ("blood_intensity", blood_intensity, 1.0, 30000.0),
+                            ("base_offset", base_offset, -150, 150)):
         if not (np.isfinite(v) and lo <= v <= hi):
             raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}")
+
+    offsets = None
+    if breath_hold_offsets is not None:
+        offsets = np.asarray(breath_hold_offsets, float)
+        if offsets.shape != (n_slices, 2) or not np.all(np.isfinite(offsets)):
+            raise ValueError(f"breath_hold_offsets must be {n_slices} finite (row, column) pairs in mm, "
+                             f"got shape {offsets.shape}")
+        if np.abs(offsets).max() > 20.0:
+            raise ValueError(f"breath_hold_offsets must be within 20 mm, got {np.abs(offsets).max():.3g} mm")
 
     heart = _Heart.build(an)
     place = _placement(an, heart)
     rng = np.random.default_rng(seed)
-    times = np.arange(n_frames) * (an.period / n_frames)
-    phases = phantom_phase(an, times, n_frames=n_frames)
+    phases = np.atleast_1d(phantom_phase(an, times, n_frames=snap))
     es_frame = int(np.argmax(phases))
     shapes = [heart.shape(float(p)) for p in phases]
 
-    # slice planes (heart frame): centre on the axis, optional tilt about y
-    tilt = math.radians(plane_tilt)
-    n_h = np.array([math.sin(tilt), 0.0, math.cos(tilt)])
+    # slice planes (heart frame): centre on the axis, optional tilt
+    n_h = slice_normal(plane_tilt, tilt_azimuth)
     n_p = place.R @ n_h
     x_img, y_img = _scanner_axes(n_p)
+    if roll:
+        r = math.radians(roll)
+        x_img, y_img = math.cos(r) * x_img + math.sin(r) * y_img, math.cos(r) * y_img - math.sin(r) * x_img
     ex, ey = place.R.T @ x_img, place.R.T @ y_img  # plane axes in the heart frame
     spacing = slice_thickness + slice_gap
-    centre_shift = np.array([12.0 * an.scale, 0.0, 0.0])
+    centre_shift = _centre_shift(an)
+    tilted = plane_tilt != 0.0
+    if tilted:
+        # a scanner's stack: planes `spacing` apart along their normal, every slice centred on one
+        # point (the mid-ventricle) projected on its plane; the first plane through the point the
+        # untilted stack would centre on
+        mid = np.array([0.0, 0.0, heart.L / 2]) + centre_shift
+        s_first = float(n_h @ (np.array([0.0, 0.0, heart.L - base_offset]) + centre_shift))
     bias_dir = rng.normal(size=2)
     bias_dir /= np.linalg.norm(bias_dir)
 
@@ -851,11 +1001,16 @@ def make_phantom(
     slices, labels, contours = [], np.zeros((n_slices, n_frames, rows, cols), np.uint8), []
     for k in range(n_slices):
         sid = k + 1
-        z = heart.L - base_offset - k * spacing
-        centre_h = np.array([0.0, 0.0, z]) + centre_shift
+        if tilted:
+            centre_h = mid + (s_first - k * spacing - float(n_h @ mid)) * n_h
+        else:
+            z = heart.L - base_offset - k * spacing
+            centre_h = np.array([0.0, 0.0, z]) + centre_shift
         centre_p = place.to_patient(centre_h)
         origin_p = centre_p - (cols - 1) / 2 * pixel_spacing * x_img - (rows - 1) / 2 * pixel_spacing * y_img
-        origin_h = place.to_heart(origin_p)
+        # the heart is displaced by `shift` in this slice: the tissue seen at p is the heart's at p - shift
+        shift = None if offsets is None else offsets[k, 0] * x_img + offsets[k, 1] * y_img
+        origin_h = place.to_heart(origin_p if shift is None else origin_p - shift)
         # sample points (S, rows, cols, 3) in patient and heart coordinates
         pts = []
         for t_off in through:
@@ -866,7 +1021,7 @@ def make_phantom(
                 pts.append(p)
         pts_p = np.stack(pts)
         body = _body_intensity(pts_p, an).astype(np.float32).reshape(-1)
-        pts_h = place.to_heart(pts_p).reshape(-1, 3)
+        pts_h = place.to_heart(pts_p if shift is None else pts_p - shift).reshape(-1, 3)
         # only points near the heart need the per-frame painting
         near = (np.hypot(pts_h[:, 0] - heart_reach[0], pts_h[:, 1]) <= heart_reach[1]) & (pts_h[:, 2] <= heart_reach[2])
         idx = np.flatnonzero(near)
@@ -904,7 +1059,7 @@ def make_phantom(
             )
         )
     contours.sort(key=lambda c: (c.frame, c.slice_id))
-    vols = phantom_volumes(an, times, n_frames=n_frames)
+    vols = phantom_volumes(an, times, n_frames=snap)
     lv, rv = np.array(vols["lv_cavity_ml"]), np.array(vols["rv_cavity_ml"])
     truth = {
         "anatomy": asdict(an),
@@ -921,6 +1076,13 @@ def make_phantom(
         "heart_axes": place.R.tolist(),
         "slice_spacing_mm": spacing,
     }
+    if tilted or tilt_azimuth or roll:
+        truth.update(plane_tilt_deg=float(plane_tilt), tilt_azimuth_deg=float(tilt_azimuth), roll_deg=float(roll))
+    if offsets is not None:
+        truth["breath_hold_offsets_mm"] = offsets.tolist()
+        truth["breath_hold_offsets_lps_mm"] = [(o[0] * x_img + o[1] * y_img).tolist() for o in offsets]
+        truth["contours"] = ("image truth: the heart displaced in each slice by its breath-hold offset, "
+                             "in the prescribed slice geometry (anatomical_contours undoes it)")
     stack = SliceStack(slices, patient_id=patient_id, ed_frame=0, es_frame=es_frame,
                        extra={"format": "phantom", "truth": truth})
     return stack, labels, contours
@@ -983,11 +1145,15 @@ def _rv_wall_ml(shape: _Shape, step: float = 0.5) -> float:
     return total * step**3 / 1000.0
 
 
-def phantom_indices(anatomy: PhantomAnatomy | str = "default", *, n_frames: int = 20) -> dict:
+def phantom_indices(anatomy: PhantomAnatomy | str = "default", *, n_frames: int | None = None,
+                    frame_times: ArrayLike | None = None) -> dict:
     """The true clinical indices of a phantom (ARCHITECTURE §12 keys where the truth is known).
 
+    The frames are those of :func:`make_phantom` with the same ``n_frames`` / ``frame_times``.
+
     * ``lv``, ``rv``: volumes per frame from the analytic shapes (the LV cavity with its
-      papillary muscles), ED frame 0 and ES at φ = 1, rates from the frame times; ``mass_g`` of the LV
+      papillary muscles), ED frame 0 and ES at φ = 1, rates from the frame times (None with
+      fewer than 3 frames: two frames give no rate); ``mass_g`` of the LV
       (its myocardium, septum included) and of the RV free wall (inside the RV epicardium, outside the RV
       cavity and the LV) at ED, × 1.05 g/mL.
     * ``thickness_mm``: per AHA segment, the area-weighted mean over the LV endocardium of the
@@ -1004,14 +1170,17 @@ def phantom_indices(anatomy: PhantomAnatomy | str = "default", *, n_frames: int 
 
     an = preset(anatomy) if isinstance(anatomy, str) else anatomy
     heart = _Heart.build(an)
-    times = np.arange(n_frames) * (an.period / n_frames)
-    phases = np.atleast_1d(phantom_phase(an, times, n_frames=n_frames))
+    times, snap = _frame_schedule(an, n_frames, frame_times)
+    phases = np.atleast_1d(phantom_phase(an, times, n_frames=snap))
     es = int(np.argmax(phases))
-    vols = phantom_volumes(an, times, n_frames=n_frames)
+    vols = phantom_volumes(an, times, n_frames=snap)
+    rates = len(times) >= 3
     out = {
-        "lv": volume_indices(vols["lv_cavity_ml"], times, ed_frame=0, es_frame=es),
+        "lv": volume_indices(vols["lv_cavity_ml"], times, ed_frame=0, es_frame=es, rates=rates),
         "rv": volume_indices(vols["rv_cavity_ml"], times, ed_frame=0, es_frame=es, rates=False),
     }
+    if not rates:
+        out["lv"].update(peak_ejection_ml_s=None, peak_filling_ml_s=None)
     ed_shape, es_shape = heart.shape(0.0), heart.shape(1.0)
     out["lv"]["mass_g"] = vols["lv_myocardium_ml"][0] * 1.05
     out["rv"]["mass_g"] = _rv_wall_ml(ed_shape) * 1.05

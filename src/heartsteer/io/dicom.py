@@ -679,6 +679,7 @@ def write(
     patient_id: str,
     long_axis: Iterable[Slice] = (),
     compress: bool = True,
+    nominal_interval: float | None = None,
 ) -> Path:
     """Write a stack as DICOM MR images, one series per slice, one file per frame.
 
@@ -694,6 +695,10 @@ def write(
     compress : bool, default True
         Deflated Explicit VR Little Endian (lossless, about a third of the size
         for phantoms); False writes Explicit VR Little Endian.
+    nominal_interval : float, optional
+        s: the cardiac cycle written as NominalInterval. Default: the last frame time plus
+        the mean frame step, right for frames spread evenly over one cycle only (a study of
+        end-diastole and end-systole needs the cycle given).
 
     Returns
     -------
@@ -712,6 +717,8 @@ def write(
 
     if not isinstance(patient_id, str) or not patient_id.strip():
         raise ValueError(f"patient_id must be a non-empty string, got {patient_id!r}")
+    if nominal_interval is not None and not (np.isfinite(nominal_interval) and nominal_interval > 0):
+        raise ValueError(f"nominal_interval must be a positive number of seconds, got {nominal_interval!r}")
     slices = [*stack.slices, *long_axis]
     ids = [s.slice_id for s in slices]
     if len(set(ids)) != len(ids):
@@ -727,7 +734,8 @@ def write(
     with atomic_dir(out_dir) as tmp:
         for s in slices:
             series_uid = _uid(patient_id, "series", s.slice_id)
-            period = float(s.frame_times[-1] + (np.diff(s.frame_times).mean() if s.n_frames > 1 else 1.0))
+            period = float(nominal_interval) if nominal_interval is not None else \
+                float(s.frame_times[-1] + (np.diff(s.frame_times).mean() if s.n_frames > 1 else 1.0))
             folder = tmp / f"slice_{s.slice_id:03d}"
             folder.mkdir()
             normal = s.normal
