@@ -64,3 +64,43 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
         assert code == 2
         assert words in err and len(err.strip().splitlines()) == 1
     assert not any(tmp_path.iterdir())
+
+
+def test_random_preset_records_the_draw(tmp_path, capsys, monkeypatch):
+    from heartsteer.imaging.phantom_random import random_case
+
+    # the wall-thickness truth integrates slowly and is not what this checks
+    monkeypatch.setattr("heartsteer.imaging.phantom._distance_to_spheroid",
+                        lambda points, ell, z_top: np.ones(len(points)))
+    case = random_case(2)
+    assert case.acquisition["breath_hold_offsets"] is not None and case.draw["frames"] != 2
+    code, err = _run(capsys, "phantom", "--out", str(tmp_path), "--id", "r2", "--preset", "random", "--seed", "2",
+                     "--slices", "3", "--frames", "2")
+    assert code == 0, err
+    root = tmp_path / "r2"
+    truth = json.loads((root / "truth" / "truth.json").read_text())
+    an = case.anatomy
+    t_es = an.systole_fraction * an.period
+    assert truth["preset"] == "random" and truth["seed"] == 2 and truth["n_slices"] == 3
+    assert truth["case"]["draw"] == case.draw and truth["case"]["anatomy"]["name"] == "random-2"
+    assert truth["case"]["acquisition_used"]["frame_times"] == [0.0, t_es]
+    assert truth["frame_times_s"] == [0.0, t_es] and truth["es_frame"] == 1
+    # the readers see the real acquisition times, and DICOM the real cycle
+    for stack in (dicom.read(root / "dicom", patient_id="r2"), nifti.read(root / "nifti", patient_id="r2")):
+        np.testing.assert_allclose(stack.slices[0].frame_times, [0.0, t_es], atol=1e-6)
+    import pydicom
+
+    ds = pydicom.dcmread(next((root / "dicom").rglob("*.dcm")))
+    assert int(ds.NominalInterval) == round(1000 * an.period)
+    # the image truth and the anatomical truth differ by each slice's breath-hold offset
+    shifts = np.asarray(truth["breath_hold_offsets_lps_mm"])
+    image = gpfile.read_gpfiles(root / "truth" / "guidepoints")
+    heart = gpfile.read_gpfiles(root / "truth" / "guidepoints_anatomical")
+    assert len(image) == len(heart) > 0
+    for a, b in zip(image, heart):
+        assert (a.frame, a.slice_id, a.kind) == (b.frame, b.slice_id, b.kind)
+        np.testing.assert_allclose(a.points - b.points, np.broadcast_to(shifts[a.slice_id - 1], a.points.shape),
+                                   atol=0.11)  # the files keep 0.1 mm
+    indices = json.loads((root / "truth" / "indices.json").read_text())
+    assert abs(indices["lv"]["ef_percent"] - 100 * an.ejection_fraction) < 1e-6
+    assert indices["lv"]["ml_per_frame"] == truth["lv_cavity_ml"]
