@@ -41,7 +41,7 @@ def volume_indices(volume_ml: ArrayLike, frame_times: ArrayLike | None = None, *
     rates : bool, default True
         Add ``peak_ejection_ml_s`` (largest outflow, a positive number) and
         ``peak_filling_ml_s`` (largest inflow), from central differences over the
-        periodic curve.
+        periodic curve; None both with fewer than 3 frames (a study of ED and ES only).
 
     Returns
     -------
@@ -63,8 +63,11 @@ def volume_indices(volume_ml: ArrayLike, frame_times: ArrayLike | None = None, *
         if frame_times is None:
             raise InputError("peak ejection and filling rates need the frame times")
         t = np.asarray(frame_times, float)
-        if t.shape != v.shape or len(t) < 3 or np.any(np.diff(t) <= 0):
+        if t.shape != v.shape or np.any(np.diff(t) <= 0):
             raise InputError(f"frame times must increase and match the {len(v)} volumes, got shape {t.shape}")
+        if len(t) < 3:  # ED and ES only (ACDC's labelled frames): no curve to differentiate
+            out["peak_ejection_ml_s"] = out["peak_filling_ml_s"] = None
+            return out
         step = float(np.mean(np.diff(t)))
         t_ext = np.r_[t[0] - step, t, t[-1] + step]
         v_ext = np.r_[v[-1], v, v[0]]

@@ -10,6 +10,7 @@ import pytest
 
 from heartsteer.clinical import (aha_segments, cavity_volumes_ml, choose_ed_es, disc_volumes_ml, heart_parts,
                                  lv_frame, volume_indices, wall_mass_g, wall_thickness)
+from heartsteer.errors import InputError
 from heartsteer.mesh import generic_heart
 
 REPO = Path(__file__).resolve().parents[3]
@@ -71,6 +72,15 @@ def test_volume_indices_of_a_known_curve():
     # frames given by the images win
     assert volume_indices(v, t, ed_frame=2, es_frame=14)["ed_frame"] == 2
     assert choose_ed_es(v, ed_frame=3, es_frame=12) == (3, 12)
+
+
+def test_volume_indices_of_ed_and_es_only():
+    # a study of ED and ES only (ACDC's labelled frames) has volumes and EF but no rates
+    out = volume_indices([150.0, 60.0], [0.0, 0.31], ed_frame=0, es_frame=1)
+    assert out["ef_percent"] == pytest.approx(60.0) and out["sv_ml"] == pytest.approx(90.0)
+    assert out["peak_ejection_ml_s"] is None and out["peak_filling_ml_s"] is None
+    with pytest.raises(InputError, match="frame times must increase"):
+        volume_indices([150.0, 60.0], [0.31, 0.0], ed_frame=0, es_frame=1)
 
 
 @pytest.fixture(scope="module")
