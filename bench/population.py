@@ -10,7 +10,8 @@ runs it into ``DIR/results/popNNN`` against its true contours. Per case:
 
 - ``drawn``: the draw in brief (coverage, frames, slices, spacing, tilt, LV/RV EDV and EF,
   breath-hold amplitude ...);
-- ``segmentation``: our contours (``segment/guidepoints``) against the image truth
+- ``segmentation``: our contours (``segment/guidepoints``, the LV epicardium closed along the
+  RV septum) against the image truth
   (``truth/guidepoints``: the heart where each slice's images show it), per type the
   symmetric contour distance (mm; :func:`heartsteer.imaging.metrics.compare_with_reference`)
   as mean, median and worst over the slice-frames compared, and the coverage: the fraction
@@ -130,12 +131,17 @@ def _read_stack(images: Path, fmt: str, pid: str):
 def segmentation_figures(stack, truth_gp: Path, ours_gp: Path) -> dict:
     """Our segmentation's contours against the image truth (see the module docstring)."""
     from heartsteer.imaging import metrics
-    from heartsteer.imaging.segment import reference_from_guidepoints
+    from heartsteer.imaging.segment import (
+        produced_contours,
+        reference_from_guidepoints,
+        segmentation_from_guidepoints,
+    )
     from heartsteer.io import gpfile
 
     ref = reference_from_guidepoints(stack, gpfile.read_gpfiles(truth_gp))
-    ours = reference_from_guidepoints(stack, gpfile.read_gpfiles(ours_gp))
-    centres = {k[:2]: v.mean(axis=0) for k, v in ours.items() if k[2] == "lv_endocardium"}
+    # our guide points leave the septum out of SAX_LV_EPICARDIAL (biv-me's convention): closed again
+    # with SAX_RV_SEPTUM, as `segment.method: guidepoints` reads them
+    ours, centres = produced_contours(segmentation_from_guidepoints(stack, gpfile.read_gpfiles(ours_gp)))
     spacing = {s.slice_id: tuple(s.pixel_spacing) for s in stack.slices}
     res = metrics.compare_with_reference(ref, ours, spacing=spacing, centres=centres)
     out: dict = {}
