@@ -185,18 +185,16 @@ def _tune_pilot(mesh, config: dict, contours, options, quiet: bool):
     from heartsteer.scenes import pilot_coefficients, pilot_overrides
 
     period = float(config["heartbeat"]["period"])
-    fast = deep_merge(config, {"simulation": {"dt": options.pilot_fit_dt}})
 
-    def tuned(c):
+    def tuned(c, **simulation):
         cfg = deep_merge(config, pilot_overrides(c, config))
+        cfg["simulation"].update(simulation)
         validate(cfg)
         return cfg
 
     def run_fast(c):
-        cfg = deep_merge(fast, pilot_overrides(c, config))
-        validate(cfg)
         try:
-            return _simulate_pilot(mesh, cfg, True, options.pilot_min_volume_ratio)[0]
+            return _simulate_pilot(mesh, tuned(c, dt=options.pilot_fit_dt), True, options.pilot_min_volume_ratio)[0]
         except DivergenceError:
             return None
 

@@ -42,6 +42,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from heartsteer.mesh import cavity_volume
 from heartsteer.registration._pairs import Target, build_pairs
 from heartsteer.registration.fit import frame_targets
 from heartsteer.registration.contours import ContourSet
@@ -125,9 +126,6 @@ class _VolumeTerm:
     """Mean square mismatch (mm²) of the cavities' relative volume curves at the fit frames."""
 
     def __init__(self, rest: _F, curves: dict, frames: list[int], ed_frame: int):
-        from heartsteer.mesh import cavity_volume
-
-        self.cavity_volume = cavity_volume
         self.parts = []
         for tri, image in curves.values():
             image = np.asarray(image, float)
@@ -145,7 +143,7 @@ class _VolumeTerm:
         for tri, ratio, v0, length in self.parts:
             for X, r in zip(positions, ratio):
                 if np.isfinite(r):
-                    sq.append(((self.cavity_volume(X, tri) / v0 - r) * length) ** 2)
+                    sq.append(((cavity_volume(X, tri) / v0 - r) * length) ** 2)
         return float(np.mean(sq)) if sq else 0.0
 
 
