@@ -149,6 +149,20 @@ def test_without_trigger_time_uses_instance_number_and_nominal_interval(tmp_path
     assert back.slices[0].meta["frame_time_source"] == "NominalInterval"
 
 
+def test_a_two_frame_study_keeps_its_cycle(tmp_path):
+    """End-diastole and end-systole alone: the R-R interval (NominalInterval) is the one thing
+    that says where in the cycle the second frame lies; it travels as ``Slice.cycle``."""
+    stack = make_stack(n_slices=2, n_frames=2)          # frames at 10 and 55 ms
+    assert stack.slices[0].cycle == pytest.approx(0.09)  # no source cycle: frames spread evenly
+    dicom.write(stack, tmp_path / "d", patient_id="p01", nominal_interval=0.85)
+    back = dicom.read(tmp_path / "d", patient_id="p01")
+    for s in back.slices:
+        assert s.cycle == pytest.approx(0.85) and s.meta["cycle_s"] == pytest.approx(0.85)
+    # written without one, a slice's own cycle is written: the round trip keeps it
+    dicom.write(back, tmp_path / "e", patient_id="p01")
+    assert dicom.read(tmp_path / "e", patient_id="p01").slices[0].cycle == pytest.approx(0.85)
+
+
 def test_long_axis_and_slice_ids(tmp_path):
     stack = make_stack(n_slices=3)
     dicom.write(stack, tmp_path / "d", patient_id="p01", long_axis=[lax_slice(4), lax_slice(5)])

@@ -4,6 +4,7 @@
 rule register:
     input:
         guidepoints="results/{patient}/segment/guidepoints",
+        times="results/{patient}/segment/segment.json",
         config="results/{patient}/config.yaml",
     output:
         mesh="results/{patient}/register/mesh_ed.vtu",
@@ -18,5 +19,5 @@ rule register:
     conda:
         "../envs/heartsteer.yaml"
     shell:
-        "{params.exe} register --contours {input.guidepoints} --config {input.config} "
+        "{params.exe} register --contours {input.guidepoints} --times {input.times} --config {input.config} "
         "--out {params.outdir} > {log} 2>&1"

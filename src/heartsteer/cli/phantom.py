@@ -138,9 +138,8 @@ def run(args: argparse.Namespace) -> int:
         if "nifti" in formats:
             nifti.write(stack, tmp / "nifti", patient_id=pid, labels=per_frame)
         if "dicom" in formats:
-            # NominalInterval: the phantom's own cycle, which frames that do not span it cannot tell
-            period = {"nominal_interval": stack.extra["truth"]["anatomy"]["period"]} if case is not None else {}
-            dicom.write(stack, tmp / "dicom", patient_id=pid, **period)
+            # NominalInterval: each slice's cycle, the phantom's own (frames that do not span it cannot tell it)
+            dicom.write(stack, tmp / "dicom", patient_id=pid)
         if "png" in formats:
             png.write(stack, tmp / "png", patient_id=pid)
         truth = tmp / "truth"

@@ -1,6 +1,6 @@
 """``heartsteer register``: fit the generic heart to a patient's contours and derive image targets.
 
-    heartsteer register --contours DIR [--pilot PILOT.h5] [--config FILE] --out DIR
+    heartsteer register --contours DIR [--times SEGMENT.json] [--pilot PILOT.h5] [--config FILE] --out DIR
 
 ``--contours`` is a biv-me guide-point folder (``GPFile_NNN.txt`` and
 ``SliceInfoFile.txt``, e.g. ``segment/guidepoints``). Writes, under ``--out DIR``
@@ -58,6 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "end-diastolic contours, then in-plane targets for every frame and slice.")
     p.add_argument("--contours", type=Path, required=True, metavar="DIR",
                    help="guide-point folder (GPFile_NNN.txt and SliceInfoFile.txt)")
+    p.add_argument("--times", type=Path, metavar="SEGMENT.json",
+                   help="the images' frame times and cycle (segment.json of heartsteer segment); default: "
+                        "frames spread evenly over the cycle, which misplaces a study of ED and ES alone")
     p.add_argument("--pilot", type=Path, metavar="PILOT.h5",
                    help="pilot trajectory simulated on the adapted mesh (default: simulate it here)")
     p.add_argument("--config", type=Path, help="YAML config: its register: section, and the heart scene keys")
@@ -174,7 +177,21 @@ def _simulate_pilot(mesh, config: dict, quiet: bool, min_volume_ratio: float | N
     return PilotSampler(traj.time, traj.positions, traj.velocities), period
 
 
-def _tune_pilot(mesh, config: dict, contours, options, quiet: bool):
+def _image_timing(path: Path | None, n_frames: int) -> dict:
+    """``frame_times`` and ``image_period`` for :func:`heartsteer.registration.image_targets` from
+    ``--times`` (empty without it: frames spread evenly over the cycle)."""
+    from heartsteer.errors import InputError
+    from heartsteer.io.cycle import read_cycle
+
+    if path is None:
+        return {}
+    times, cycle = read_cycle(path)
+    if len(times) != n_frames:
+        raise InputError(f"{path}: {len(times)} frame times for the contours' {n_frames} frames")
+    return {"frame_times": times, "image_period": cycle}
+
+
+def _tune_pilot(mesh, config: dict, contours, options, quiet: bool, timing: dict):
     """The pilot coefficients fitted to the contours (heartsteer.registration.pilot_fit), the tuned
     config and its pilot at the config's dt; or None when the tuned pilot fails at that dt."""
     from heartsteer.clinical.discs import disc_volumes_ml
@@ -209,7 +226,8 @@ def _tune_pilot(mesh, config: dict, contours, options, quiet: bool):
                 except InputError:
                     pass  # no short-axis contour of the type: distances only
         tuning = tune_pilot(run_fast, pilot_coefficients(config), contours, surfaces,
-                            simulation_times(contours.n_frames, period=period, ed_frame=options.ed_frame), options,
+                            simulation_times(contours.n_frames, period=period, ed_frame=options.ed_frame,
+                                             **timing), options,
                             rest=mesh.points, volume_curves=curves,
                             progress=lambda runs, best: progress(runs, options.pilot_fit_runs))
     finally:
@@ -250,6 +268,7 @@ def run(args: argparse.Namespace) -> int:
     if not info.is_file():
         raise InputError(f"{folder}: no SliceInfoFile.txt (the slice geometry)")
     contours = contour_set(gpfile.read_gpfiles(folder), gpfile.read_slice_info(info))
+    timing = _image_timing(args.times, contours.n_frames)
     seconds["read"] = time.perf_counter() - t0
 
     with atomic_dir(args.out) as tmp:
@@ -281,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
             spent["pilot"] = time.perf_counter() - t1
             t2 = time.perf_counter()
             targets = image_targets(pilot, contour_surfaces(mesh), contours, period=period, options=options,
-                                    fixed=mesh.fixed)
+                                    fixed=mesh.fixed, **timing)
             spent["targets"] = time.perf_counter() - t2
             rv = targets.pilot_distances.get("rv_endo", {})
             score = (int(rv.get("missed", 0)), float(rv.get("symmetric_mm", np.inf)))
@@ -318,11 +337,11 @@ def run(args: argparse.Namespace) -> int:
         generic_pilot_mm = targets.pilot_distances
         if options.tune_pilot and args.pilot is None:
             t3 = time.perf_counter()
-            tuning, tuned_config, tuned_pilot = _tune_pilot(mesh, config, contours, options, args.quiet)
+            tuning, tuned_config, tuned_pilot = _tune_pilot(mesh, config, contours, options, args.quiet, timing)
             if tuned_config is not None:
                 pilot, period = tuned_pilot
                 targets = image_targets(pilot, contour_surfaces(mesh), contours, period=period, options=options,
-                                        fixed=mesh.fixed)
+                                        fixed=mesh.fixed, **timing)
                 config = tuned_config
             seconds["pilot_fit"] = time.perf_counter() - t3
         from heartsteer.io import yamlfile
@@ -342,6 +361,9 @@ def run(args: argparse.Namespace) -> int:
             "pilot": str(args.pilot) if args.pilot is not None else "simulated (heart scene config)",
             "period_s": period,
             "n_frames": contours.n_frames,
+            "image_cycle": ({"source": "frames spread evenly over the cycle (no --times)"} if not timing else
+                            {"source": str(args.times), "frame_times_s": timing["frame_times"].tolist(),
+                             "cycle_s": timing["image_period"]}),
             "mesh": {"nodes": mesh.n_nodes, "tetrahedra": int(len(mesh.cells))},
             "warp_fraction": float(np.max(weights)),
             "warp_weights": {"min": float(np.min(weights)), "mean": float(np.mean(weights)),

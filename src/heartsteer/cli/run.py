@@ -61,7 +61,7 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     return [
         ("segment", segment + common),
         ("register", ["register", "--contours", str(out / "segment" / "guidepoints"),
-                      "--out", str(out / "register")] + common),
+                      "--times", str(out / "segment" / "segment.json"), "--out", str(out / "register")] + common),
         ("simulate", ["simulate", "--mesh", str(out / "register" / "mesh_ed.vtu"),
                       "--out", str(out / "simulate" / "pilot.h5"), "--vtk", str(out / "simulate")] + common
                      + ["--config", str(out / "register" / "pilot.yaml")]),

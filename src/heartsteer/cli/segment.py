@@ -7,8 +7,10 @@ Writes, under ``--out DIR`` (all or nothing: a temporary folder renamed when com
     DIR/labels.nii.gz                   ACDC labels (row, col, slice, frame) of the short axis
     DIR/overlays/slice_NNN.png          contours drawn on every frame of each slice
     DIR/segment.json                    per-slice status and reasons, method, options; ``cycle``:
-                                        the images' frame times (s), and the ED and ES frames when
-                                        the images give them (Info.cfg)
+                                        the images' frame times (s), the image cycle they lie in
+                                        (``cycle_s``: DICOM NominalInterval, else the frames' count
+                                        times their interval), and the ED and ES frames when the
+                                        images give them (Info.cfg)
 
 Methods: ``opencv`` segments the images (a DICOM study's long-axis views too, guided by the
 short-axis result, unless ``segment.long_axis: false``: ``LAX_`` contours, and the views in
@@ -237,7 +239,13 @@ def run(args: argparse.Namespace) -> int:
         }
         # the images' own frame times: the clinical indices' ejection and filling rates are in the
         # patient's time, not the simulation's (whose beat has its own period)
-        summary["cycle"] = {"frame_times_s": [float(t) for t in stack.slices[0].frame_times]}
+        first = stack.slices[0]
+        summary["cycle"] = {"frame_times_s": [float(t) for t in first.frame_times]}
+        if first.cycle is not None:
+            # the cycle the frames lie in: registration places a study of a few frames (ED and ES)
+            # at its real phases by it (heartsteer register --times)
+            summary["cycle"].update(cycle_s=first.cycle, cycle_source="NominalInterval" if "cycle_s" in first.meta
+                                    else "frames spread evenly over the cycle")
         if stack.extra.get("format") == "nifti" and stack.es_frame is not None:
             # ACDC Info.cfg names the ED and ES frames: the clinical indices use them (ARCHITECTURE §12)
             summary["cycle"].update(ed_frame=int(stack.ed_frame or 0), es_frame=int(stack.es_frame),

@@ -1055,7 +1055,7 @@ def make_phantom(
                 frame_times=times,
                 source=f"phantom {an.name} slice {sid}",
                 thickness=slice_thickness,
-                meta={"image_file": f"slice_{sid:03d}/frame_000.dcm", "view": "SAX"},
+                meta={"image_file": f"slice_{sid:03d}/frame_000.dcm", "view": "SAX", "cycle_s": float(an.period)},
             )
         )
     contours.sort(key=lambda c: (c.frame, c.slice_id))

@@ -153,10 +153,14 @@ class SegmentOptions:
         Gaussian σ (in rays) of the final radii.
     track_px : float
         How far beyond the end-diastolic cavities any frame's cavities may reach.
-    temporal_sigma : float
-        Gaussian σ in frames of the smoothing over the cycle (0 to disable).
+    temporal_sigma_ms : float
+        Gaussian σ, in ms of the images' own frame times, of the smoothing over the
+        cycle (0 to disable). In time, not frames: frames further apart than 4 σ
+        (the end-diastole and end-systole of a two-frame study) do not mix.
     periodic : bool
-        Whether the frames cover the whole cycle (the smoothing wraps around).
+        Whether time wraps around the image cycle (:attr:`Slice.cycle`: DICOM
+        NominalInterval, else the frames' count times their interval), so that the
+        last frames of the cycle and the first smooth each other.
     min_ring_fraction : float
         Fraction of rays that must find a dark myocardial wall beyond the
         cavity; below it the frame is at the valves or outflow tract.
@@ -239,7 +243,7 @@ class SegmentOptions:
     epi_refine_px: float = 2.0
     angular_smoothing: float = 1.5
     track_px: float = 3.0
-    temporal_sigma: float = 0.7
+    temporal_sigma_ms: float = 30.0
     periodic: bool = True
     min_ring_fraction: float = 0.95
     max_centre_shift: float = 0.5
@@ -279,6 +283,8 @@ class SegmentOptions:
                      "min_ring_fraction", "min_blood_contrast"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"segment option {name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.temporal_sigma_ms < 0:
+            raise InputError(f"segment option temporal_sigma_ms must be >= 0, got {self.temporal_sigma_ms!r}")
         if self.lax_base_reach_mm < 0:
             raise InputError(f"segment option lax_base_reach_mm must be >= 0, got {self.lax_base_reach_mm!r}")
         if self.min_wall_mm <= 0 or self.min_wall_mm >= self.max_wall_mm:
@@ -320,7 +326,9 @@ class SegmentOptions:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise InputError(f"unknown segment option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+            renamed = " (temporal_sigma, in frames, is now temporal_sigma_ms, in ms)" if "temporal_sigma" in unknown else ""
+            raise InputError(f"unknown segment option(s) {', '.join(unknown)}{renamed}; "
+                             f"known: {', '.join(sorted(known))}")
         rv = values.get("rv_direction_lps")
         if rv is not None:
             try:
@@ -514,21 +522,50 @@ def _rv_direction(sl: Slice, opts: SegmentOptions) -> NDArray[np.float64] | None
     return v / n if n > 0.2 else None
 
 
-def _smooth_over_time(values: list[NDArray | None], sigma: float, periodic: bool) -> list[NDArray | None]:
-    """Gaussian smoothing over frames of per-frame arrays, skipping missing frames."""
-    if sigma <= 0:
-        return values
+def time_weights(times: ArrayLike, sigma: float, cycle: float | None = None) -> NDArray[np.float64]:
+    """Gaussian weights between frames by their time apart: ``w_ij = exp(-Δt²/2σ²)``, 0 beyond 4σ.
+
+    Parameters
+    ----------
+    times : array_like of shape (F,), s
+        Frame times.
+    sigma : float, s
+        Gaussian σ (> 0).
+    cycle : float, s, optional
+        When given, time wraps around it: ``Δt = min(|t_i - t_j|, cycle - |t_i - t_j|)``.
+
+    Returns
+    -------
+    ndarray of shape (F, F)
+        Symmetric, ones on the diagonal.
+    """
+    t = np.asarray(times, float).reshape(-1)
+    d = np.abs(t[:, None] - t[None, :])
+    if cycle is not None:
+        d = np.minimum(d, np.abs(float(cycle) - d))
+    w = np.exp(-0.5 * (d / float(sigma)) ** 2)
+    w[d > 4.0 * float(sigma)] = 0.0
+    return w
+
+
+def _smooth_over_time(values: list[NDArray | None], weights: NDArray[np.float64] | None) -> list[NDArray | None]:
+    """Weighted average over frames (:func:`time_weights`) of per-frame arrays, skipping missing frames."""
     ok = [v is not None for v in values]
-    if sum(ok) < 2:
+    if weights is None or sum(ok) < 2:
         return values
     shape = next(v for v in values if v is not None).shape
     stackv = np.stack([v if v is not None else np.zeros(shape) for v in values]).astype(float)
-    w = np.array(ok, float).reshape((-1,) + (1,) * len(shape))
-    mode = "wrap" if periodic else "nearest"
-    num = ndimage.gaussian_filter1d(stackv * w, sigma, axis=0, mode=mode)
-    den = ndimage.gaussian_filter1d(np.broadcast_to(w, stackv.shape).astype(float), sigma, axis=0, mode=mode)
-    out = num / np.maximum(den, 1e-9)
+    w = weights * np.array(ok, float)[None, :]
+    num = np.tensordot(w, stackv, axes=(1, 0))
+    out = num / np.maximum(w.sum(axis=1), 1e-12).reshape((-1,) + (1,) * len(shape))
     return [out[i] if ok[i] else None for i in range(len(values))]
+
+
+def _slice_time_weights(sl: Slice, opts: SegmentOptions) -> NDArray[np.float64] | None:
+    """The smoothing weights of a slice's frames, or None when smoothing is off."""
+    if opts.temporal_sigma_ms <= 0 or sl.n_frames < 2:
+        return None
+    return time_weights(sl.frame_times, opts.temporal_sigma_ms / 1000.0, sl.cycle if opts.periodic else None)
 
 
 def _signed_distance(mask: NDArray[np.uint8]) -> NDArray[np.float32]:
@@ -590,7 +627,8 @@ def _segment_slice(
                 notes[f] = "cavity not bright like the end-diastolic blood: valve plane"
                 continue
         lvs[f] = lv
-    _smooth_lv(lvs, angles, opts)
+    weights = _slice_time_weights(sl, opts)
+    _smooth_lv(lvs, weights)
     # RV: end-diastole with the direction prior, then every frame inside its envelope
     direction = _rv_direction(sl, opts)
     rv_masks: list[NDArray[np.uint8] | None] = [None] * n_f
@@ -613,20 +651,19 @@ def _segment_slice(
             notes[f] = "no RV found"
             continue
         rv_masks[f] = rv
-    if opts.temporal_sigma > 0:
-        sd = _smooth_over_time([None if m is None else _signed_distance(m) for m in rv_masks],
-                               opts.temporal_sigma, opts.periodic)
+    if weights is not None:
+        sd = _smooth_over_time([None if m is None else _signed_distance(m) for m in rv_masks], weights)
         rv_masks = [None if d is None else (d > 0).astype(np.uint8) for d in sd]
     return _SliceWork(lvs, rv_masks, notes, sm_all), ""
 
 
-def _smooth_lv(lvs: list[LvFrame | None], angles, opts: SegmentOptions) -> None:
-    """Smooth centres and radii over the cycle, in place."""
-    if opts.temporal_sigma <= 0:
+def _smooth_lv(lvs: list[LvFrame | None], weights: NDArray[np.float64] | None) -> None:
+    """Smooth centres and radii over the cycle (weights of :func:`time_weights`), in place."""
+    if weights is None:
         return
-    cs = _smooth_over_time([None if lv is None else lv.centre for lv in lvs], opts.temporal_sigma, opts.periodic)
-    en = _smooth_over_time([None if lv is None else lv.endo for lv in lvs], opts.temporal_sigma, opts.periodic)
-    ep = _smooth_over_time([None if lv is None else lv.epi for lv in lvs], opts.temporal_sigma, opts.periodic)
+    cs = _smooth_over_time([None if lv is None else lv.centre for lv in lvs], weights)
+    en = _smooth_over_time([None if lv is None else lv.endo for lv in lvs], weights)
+    ep = _smooth_over_time([None if lv is None else lv.epi for lv in lvs], weights)
     for i, lv in enumerate(lvs):
         if lv is None:
             continue

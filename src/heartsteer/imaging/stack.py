@@ -77,7 +77,8 @@ class Slice:
         used by the readers: ``image_file`` (the file name written to the first
         column of SliceInfoFile.txt), ``series_number`` (DICOM SeriesNumber),
         ``view`` (``"SAX"`` or ``"LAX"``), ``frame_files`` (source file of each
-        frame, relative to the folder read). Never header fields that identify
+        frame, relative to the folder read), ``cycle_s`` (the R-R interval of the
+        acquisition, s, when the source gives it: :attr:`cycle`). Never header fields that identify
         a person (names, birth dates, patient ids, UIDs, descriptions).
     """
 
@@ -124,6 +125,21 @@ class Slice:
     def shape(self) -> tuple[int, int]:
         """(rows, cols) of one frame."""
         return int(self.images.shape[1]), int(self.images.shape[2])
+
+    @property
+    def cycle(self) -> float | None:
+        """The image cycle (s) the frames were acquired over, or None for a single frame.
+
+        The source's own (``meta["cycle_s"]``: DICOM NominalInterval) when it is longer
+        than the frames' span; else the frames' count times their median interval, which
+        is right for frames spread evenly over one cycle (a study of end-diastole and
+        end-systole alone needs the source's).
+        """
+        t = self.frame_times
+        given = self.meta.get("cycle_s")
+        if given is not None and np.isfinite(given) and float(given) > t[-1] - t[0]:
+            return float(given)
+        return float(len(t) * np.median(np.diff(t))) if len(t) > 1 else None
 
     @property
     def row_direction(self) -> NDArray[np.float64]:

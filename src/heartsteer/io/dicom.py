@@ -527,6 +527,9 @@ def _to_slice(g: _Group, view: str, cardiac_period: float, cache: dict) -> Slice
             "view": view,
             "frame_files": [x.rel for x in g.images],
             "frame_time_source": time_source,
+            # the R-R interval the frames were acquired over (NominalInterval, s): a study of a few
+            # frames (ED and ES only) cannot tell its cycle otherwise
+            **({"cycle_s": im.nominal_interval / 1000.0} if im.nominal_interval else {}),
         },
     )
 
@@ -696,8 +699,9 @@ def write(
         Deflated Explicit VR Little Endian (lossless, about a third of the size
         for phantoms); False writes Explicit VR Little Endian.
     nominal_interval : float, optional
-        s: the cardiac cycle written as NominalInterval. Default: the last frame time plus
-        the mean frame step, right for frames spread evenly over one cycle only (a study of
+        s: the cardiac cycle written as NominalInterval. Default: each slice's
+        :attr:`~heartsteer.imaging.stack.Slice.cycle` (the source's, else the frames' count
+        times their interval, right for frames spread evenly over one cycle only: a study of
         end-diastole and end-systole needs the cycle given).
 
     Returns
@@ -735,7 +739,7 @@ def write(
         for s in slices:
             series_uid = _uid(patient_id, "series", s.slice_id)
             period = float(nominal_interval) if nominal_interval is not None else \
-                float(s.frame_times[-1] + (np.diff(s.frame_times).mean() if s.n_frames > 1 else 1.0))
+                (s.cycle if s.cycle is not None else 1.0)
             folder = tmp / f"slice_{s.slice_id:03d}"
             folder.mkdir()
             normal = s.normal

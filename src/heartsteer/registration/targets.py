@@ -491,7 +491,8 @@ class ImageTargets:
 
 def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[str, _I], contours: ContourSet, *,
                   period: float, options: RegisterOptions | None = None, frame_times: ArrayLike | None = None,
-                  fixed: ArrayLike | None = None, measure: bool = True) -> ImageTargets:
+                  image_period: float | None = None, fixed: ArrayLike | None = None,
+                  measure: bool = True) -> ImageTargets:
     """Targets of every frame and slice (see the module docstring).
 
     Parameters
@@ -506,6 +507,9 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
     options : RegisterOptions, optional
     frame_times : array_like of shape (F,), s, optional
         Image frame times; default evenly spaced frames (``contours.n_frames``).
+    image_period : float, s, optional
+        The image cycle the frame times lie in (:func:`simulation_times`); needed when the
+        frames do not spread evenly over it (a study of end-diastole and end-systole alone).
     fixed : array_like of shape (n,), bool, optional
         Nodes that cannot be controlled (no targets).
     measure : bool, default True
@@ -517,7 +521,8 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
         If a frame's time lies outside the pilot, or the band is not positive.
     """
     options = options or register_options()
-    sim_t = simulation_times(contours.n_frames, period=period, frame_times=frame_times, ed_frame=options.ed_frame)
+    sim_t = simulation_times(contours.n_frames, period=period, frame_times=frame_times, ed_frame=options.ed_frame,
+                             image_period=image_period)
     phase = None
     if options.phase_alignment == "lv_area" and "lv_endo" in surfaces:
         phase = phase_alignment(contours, pilot, surfaces["lv_endo"], sim_t, period=period,

@@ -67,6 +67,9 @@ def test_dicom_study_with_a_long_axis_view(tmp_path, capsys, long_axis):
     records = gpfile.read_gpfiles(gp)
     lax = {r.kind for r in records if r.slice_id == 5}
     summary = json.loads((out / "segment.json").read_text())
+    # the cycle the frames lie in (NominalInterval), which registration reads with --times
+    assert summary["cycle"]["cycle_s"] == pytest.approx(stack.slices[0].cycle, abs=1e-3)
+    assert summary["cycle"]["cycle_source"] == "NominalInterval"
     if not long_axis:
         assert sorted(infos) == [1, 2, 3, 4] and not lax
         assert [s["slice_id"] for s in summary["slices"]] == [1, 2, 3, 4]

@@ -34,7 +34,9 @@ def _ellipse_in_view(view: Slice, a: float, c: float, y: float = 0.0) -> np.ndar
 @pytest.fixture(scope="module")
 def phantom():
     stack, views, axes = ellipsoid_study()
-    sax = segment_stack(stack)
+    # 8 frames 100 ms apart: smoothed over 70 ms (0.7 of a frame), as this geometry test always
+    # was; the 30 ms default barely smooths frames this far apart
+    sax = segment_stack(stack, options=SegmentOptions(temporal_sigma_ms=70.0))
     return stack, views, axes, sax, segment_long_axis(views, sax)
 
 

@@ -332,3 +332,55 @@ def test_register_with_a_tuned_pilot_records_the_fit_and_simulate_beats_with_it(
         stored = json.loads(f.attrs["config_json"])
     assert stored["heartbeat"]["gains"] == beat["gains"] and stored["heartbeat"]["systole"] == beat["systole"]
     assert stored["material"]["youngs_modulus"] == yamlfile.load(out / "pilot.yaml")["material"]["youngs_modulus"]
+
+
+@pytest.fixture(scope="module")
+def two_frame_contours(tmp_path_factory):
+    """The default phantom's true contours at end-diastole and end-systole alone, and the
+    segment.json cycle of its images (ES at 0.35 of a 0.9 s cycle)."""
+    from heartsteer.imaging.phantom import PRESETS, make_phantom
+
+    an = PRESETS["default"]
+    t_es = an.systole_fraction * an.period
+    stack, _, records = make_phantom("default", frame_times=[0.0, t_es])
+    tmp = tmp_path_factory.mktemp("two_frames")
+    gpfile.write_gpfiles(tmp / "gp", records, n_frames=2, decimals=1)
+    gpfile.write_slice_info(tmp / "gp" / "SliceInfoFile.txt", stack.slices)
+    times = tmp / "segment.json"
+    times.write_text(json.dumps({"cycle": {"frame_times_s": [0.0, t_es], "cycle_s": stack.slices[0].cycle}}))
+    config = tmp / "config.yaml"
+    # the linear phase mapping alone, so that only the frame times place end-systole
+    config.write_text(QUICK + "register:\n  phase_alignment: linear\n")
+    return tmp / "gp", times, config, t_es / an.period
+
+
+def test_register_places_a_two_frame_study_at_its_image_times(tmp_path, two_frame_contours):
+    folder, times, config, es_phase = two_frame_contours
+    out = tmp_path / "out"
+    rc = main(["register", "--contours", str(folder), "--times", str(times), "--config", str(config),
+               "--out", str(out), "--quiet"])
+    assert rc == 0
+    summary = json.loads((out / "registration.json").read_text())
+    period = summary["period_s"]
+    # end-systole at 0.35 of the cycle, as the images were taken; without the times two frames
+    # would be taken as spread evenly over the cycle, end-systole at half of it
+    np.testing.assert_allclose(read_frame_times(out / "targets.h5"), [0.0, es_phase * period], rtol=1e-12)
+    assert summary["image_cycle"]["cycle_s"] == pytest.approx(0.9)
+    assert edits.read_targets(out / "targets.h5")["frame"].min() == 1
+
+
+@pytest.mark.parametrize("cycle, message", [
+    ({"frame_times_s": [0.0, 0.2, 0.4]}, "3 frame times for the contours' 2 frames"),
+    ({"frame_times_s": [0.3, 0.0]}, "increasing"),
+    ({"frame_times_s": [0.0, 0.3], "cycle_s": 0.2}, "longer than the frames' span"),
+    (None, "no cycle.frame_times_s"),
+])
+def test_register_refuses_times_that_do_not_fit(tmp_path, capsys, two_frame_contours, cycle, message):
+    folder, _, config, _ = two_frame_contours
+    times = tmp_path / "segment.json"
+    times.write_text(json.dumps({"cycle": cycle} if cycle is not None else {"patient": "x"}))
+    rc = main(["register", "--contours", str(folder), "--times", str(times), "--config", str(config),
+               "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "Traceback" not in err, err
+    assert not (tmp_path / "out").exists()
