@@ -1,7 +1,7 @@
 """The phantom population through ``heartsteer run``: segmentation, controlled heart and EFs against the truth.
 
     .venv/bin/python bench/population.py [--seeds 1-30] [--jobs 1] [--format dicom] [--config FILE]
-                                         [--out DIR] [--keep]
+                                         [--out DIR] [--keep] [--phantoms DIR]
 
 For each seed, ``heartsteer phantom --preset random --seed N`` (the draw of
 :func:`heartsteer.imaging.phantom_random.random_case`) writes patient ``popNNN`` under
@@ -200,19 +200,21 @@ def clinical_figures(metrics: dict, truth: dict) -> dict:
     return _r(out, 2)
 
 
-def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool) -> dict:
+def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, given: Path | None = None) -> dict:
     pid = f"pop{seed:03d}"
-    phantoms, results = base / "phantoms", base / "results" / pid
+    phantoms, results = given or base / "phantoms", base / "results" / pid
     exe = Path(sys.executable).with_name("heartsteer")
     entry: dict = {"seed": seed, "patient": pid}
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run([str(exe), "phantom", "--preset", "random", "--seed", str(seed), "--out", str(phantoms),
-                               "--id", pid, "--format", fmt], check=False, capture_output=True, text=True)
+        if given is None or not (phantoms / pid / fmt).is_dir():
+            proc = subprocess.run([str(exe), "phantom", "--preset", "random", "--seed", str(seed), "--out",
+                                   str(phantoms), "--id", pid, "--format", fmt], check=False, capture_output=True,
+                                  text=True)
+            if proc.returncode:
+                entry["error"] = "phantom: " + ((proc.stderr.strip().splitlines() or [""])[-1])
+                return entry
         entry["phantom_s"] = round(time.perf_counter() - t0, 1)
-        if proc.returncode:
-            entry["error"] = "phantom: " + ((proc.stderr.strip().splitlines() or [""])[-1])
-            return entry
         root = phantoms / pid
         truth = json.loads((root / "truth" / "truth.json").read_text(encoding="utf-8"))
         entry["drawn"] = drawn_in_brief(truth)
@@ -251,7 +253,8 @@ def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool) -
     finally:
         entry["wall_s"] = round(time.perf_counter() - t0, 1)
         if not keep:
-            shutil.rmtree(phantoms / pid, ignore_errors=True)
+            if given is None:
+                shutil.rmtree(phantoms / pid, ignore_errors=True)
             shutil.rmtree(results, ignore_errors=True)
     return entry
 
@@ -319,6 +322,10 @@ def main() -> None:
     ap.add_argument("--config", type=Path, help="heartsteer run --config")
     ap.add_argument("--out", type=Path, help="folder for the phantoms and results (default: a temporary one)")
     ap.add_argument("--keep", action="store_true", help="keep each case's phantom and results (default: remove)")
+    ap.add_argument("--phantoms", type=Path, metavar="DIR",
+                    help="read (and keep) the phantoms here, DIR/popNNN, writing those missing (default: written "
+                         "under --out and removed unless --keep); the draw depends on the seed alone, so a folder "
+                         "serves any number of runs")
     args = ap.parse_args()
     if args.jobs < 1:
         raise SystemExit(f"--jobs {args.jobs}: expected 1 or more")
@@ -328,7 +335,7 @@ def main() -> None:
     t0 = time.perf_counter()
 
     def one(seed: int) -> dict:
-        entry = run_case(seed, base, args.format, args.config, args.keep)
+        entry = run_case(seed, base, args.format, args.config, args.keep, args.phantoms)
         print(json.dumps(entry, allow_nan=False, default=float), file=sys.stderr, flush=True)
         return entry
 

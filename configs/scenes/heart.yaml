@@ -25,5 +25,6 @@ heartbeat:
   fibre: -0.18      # active strain along the fibres
   sheet: 0.50       # across the wall (thickening)
   cross: -0.15      # across the fibres in the wall plane
+  transmural: 0.2   # gradient across the wall: the active strain x1.2 at the endocardium, x0.8 at the epicardium
 solver:
   position_tol: 1.0e-5  # mm: CG also stops once every node's next position is this close

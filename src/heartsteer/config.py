@@ -120,6 +120,7 @@ SCHEMA: dict[str, Any] = {
                 "fibre": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain along the fibres."},
                 "sheet": {"type": "number", "minimum": 0, "description": "Active strain across the wall."},
                 "cross": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain across the fibres in the wall plane."},
+                "transmural": {"type": "number", "exclusiveMinimum": -1, "exclusiveMaximum": 1, "description": "Gradient of the active strain across the wall: its scale is 1 + transmural at the endocardium and 1 - transmural at the epicardium, linear in the wall layer between (heart scene only). Hearts shorten about twice as much at the endocardium; without it the pilot squeezes its endocardial elements flat before the LV ejects 65 % (issue #21)."},
                 "gains": {
                     "type": "object", "additionalProperties": False,
                     "description": "Regional scale of the active strain (a patient-tuned pilot sets these; heart scene only).",
@@ -176,7 +177,7 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
         "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
         "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 30.0},
         "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
-                      "fibre": -0.18, "sheet": 0.50, "cross": -0.15,
+                      "fibre": -0.18, "sheet": 0.50, "cross": -0.15, "transmural": 0.2,
                       "gains": {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0}},
         # CG also stops once no node's next position is off by more than 0.01 µm: at 1 ms
         # that is 1 iteration instead of 3, and the beat moves 3.5 µm from the rtol-only

@@ -52,19 +52,22 @@ def build_mesh(config: dict) -> Mesh:
     raise ConfigError(f"config key scene: unknown scene {scene!r}")
 
 
-def _node_gains(mesh: Mesh, gains: dict | None):
-    """Per-node active strain gains of a heart (None: the generic beat, every gain 1)."""
+def _node_gains(mesh: Mesh, gains: dict | None, transmural: float = 0.0):
+    """Per-node active strain gains of a heart (None: every gain 1)."""
     from heartsteer.dynamics import GAIN_KEYS, regional_gains
 
     values = {**GAIN_KEYS, **(gains or {})}
-    if values == GAIN_KEYS:
+    if values == GAIN_KEYS and not transmural:
         return None
     if mesh.layer is None:
-        raise ConfigError(f"config key heartbeat.gains: mesh {mesh.name} has no wall layers to find its regions in")
+        key = "heartbeat.gains" if values != GAIN_KEYS else "heartbeat.transmural"
+        raise ConfigError(f"config key {key}: mesh {mesh.name} has no wall layers to find its regions in")
     from heartsteer.mesh.regions import wall_regions
 
     region, height = wall_regions(mesh)
-    return regional_gains(region, height, **values)
+    layer = np.asarray(mesh.layer, float)
+    depth = layer / max(float(layer.max()), 1.0)
+    return regional_gains(region, height, **values, depth=depth, transmural=float(transmural))
 
 
 def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
@@ -83,7 +86,7 @@ def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
         activation = Activation(period=beat["period"], systole=beat["systole"], relaxation=beat["relaxation"])
         eps = active_strain(mesh.points, mesh.springs, mesh.fibres, mesh.transmural,
                             fibre=beat["fibre"], sheet=beat["sheet"], cross=beat["cross"],
-                            gains=_node_gains(mesh, beat.get("gains")))
+                            gains=_node_gains(mesh, beat.get("gains"), beat.get("transmural", 0.0)))
     anchors = config.get("anchors", {})
     if anchors.get("region", "base") == "apex":
         from dataclasses import replace

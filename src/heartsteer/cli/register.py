@@ -194,11 +194,13 @@ def _image_timing(path: Path | None, n_frames: int) -> dict:
 def _tune_pilot(mesh, config: dict, contours, options, quiet: bool, timing: dict):
     """The pilot coefficients fitted to the contours (heartsteer.registration.pilot_fit), the tuned
     config and its pilot at the config's dt; or None when the tuned pilot fails at that dt."""
+    import numpy as np
+
     from heartsteer.clinical.discs import disc_volumes_ml
     from heartsteer.config import deep_merge, validate
     from heartsteer.errors import DivergenceError, InputError
     from heartsteer.registration import contour_surfaces, simulation_times
-    from heartsteer.registration.pilot_fit import tune_pilot
+    from heartsteer.registration.pilot_fit import ContractionMeasure, match_contraction, tune_pilot
     from heartsteer.scenes import pilot_coefficients, pilot_overrides
 
     period = float(config["heartbeat"]["period"])
@@ -218,27 +220,45 @@ def _tune_pilot(mesh, config: dict, contours, options, quiet: bool, timing: dict
     progress = Progress("register: pilot fit", unit="run", enabled=not quiet)
     try:
         surfaces = contour_surfaces(mesh)
-        curves = {}
-        for typ in ("lv_endo", "rv_endo"):
-            if typ in options.target_types:
-                try:
-                    curves[typ] = (surfaces[typ], disc_volumes_ml(contours, type=typ)[0])
-                except InputError:
-                    pass  # no short-axis contour of the type: distances only
-        tuning = tune_pilot(run_fast, pilot_coefficients(config), contours, surfaces,
-                            simulation_times(contours.n_frames, period=period, ed_frame=options.ed_frame,
-                                             **timing), options,
-                            rest=mesh.points, volume_curves=curves,
-                            progress=lambda runs, best: progress(runs, options.pilot_fit_runs))
+        if options.pilot_fit_method == "contraction":
+            measure = ContractionMeasure(contours, surfaces, ed_frame=options.ed_frame)
+            tuning = match_contraction(run_fast, pilot_coefficients(config), measure,
+                                       np.linspace(0.0, period, 41)[:-1], max_runs=options.pilot_fit_runs,
+                                       progress=lambda runs, best: progress(runs, options.pilot_fit_runs))
+        else:
+            curves = {}
+            for typ in ("lv_endo", "rv_endo"):
+                if typ in options.target_types:
+                    try:
+                        curves[typ] = (surfaces[typ], disc_volumes_ml(contours, type=typ)[0])
+                    except InputError:
+                        pass  # no short-axis contour of the type: distances only
+            tuning = tune_pilot(run_fast, pilot_coefficients(config), contours, surfaces,
+                                simulation_times(contours.n_frames, period=period, ed_frame=options.ed_frame,
+                                                 **timing), options,
+                                rest=mesh.points, volume_curves=curves,
+                                progress=lambda runs, best: progress(runs, options.pilot_fit_runs))
     finally:
         progress.close()
-    cfg = tuned(tuning.coefficients)
-    try:
-        pilot = _simulate_pilot(mesh, cfg, quiet, options.pilot_min_volume_ratio)
-    except DivergenceError as exc:
-        tuning.reason = f"the tuned pilot failed at dt {config['simulation']['dt']:g} s ({exc}); the generic kept"
-        return tuning, None, None
-    return tuning, cfg, pilot
+    # The search ran at pilot_fit_dt: a pilot near the gain where it fails may fail at the config's
+    # dt. Then the coefficients go halfway back to the start, up to three times.
+    fitted, failures = dict(tuning.coefficients), []
+    for k in range(4):
+        c = {name: tuning.start[name] + (v - tuning.start[name]) * 0.5**k for name, v in fitted.items()}
+        cfg = tuned(c)
+        try:
+            pilot = _simulate_pilot(mesh, cfg, quiet, options.pilot_min_volume_ratio)
+        except DivergenceError as exc:
+            failures.append(str(exc))
+            continue
+        if k:
+            tuning.reason = (f"the fitted pilot failed at dt {config['simulation']['dt']:g} s ({failures[0]}); "
+                             f"kept {0.5**k:g} of its change from the start")
+            tuning.coefficients = c
+        return tuning, cfg, pilot
+    tuning.reason = f"the tuned pilot failed at dt {config['simulation']['dt']:g} s ({failures[0]}); the generic kept"
+    tuning.coefficients = dict(tuning.start)
+    return tuning, None, None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -127,13 +127,19 @@ GAIN_KEYS = {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_b
 
 
 def regional_gains(region: NDArray[np.int8], height: NDArray[np.float64], *, lv_free_wall: float = 1.0,
-                   septum: float = 1.0, rv_free_wall: float = 1.0, apex_to_base: float = 0.0) -> NDArray[np.float64]:
-    """Per-node active strain scale from region gains and a base-to-apex gradient.
+                   septum: float = 1.0, rv_free_wall: float = 1.0, apex_to_base: float = 0.0,
+                   depth: NDArray[np.float64] | None = None, transmural: float = 0.0) -> NDArray[np.float64]:
+    """Per-node active strain scale from region gains, a base-to-apex and a transmural gradient.
 
-    ``g = g_region · max(0, 1 + apex_to_base · (h - 1/2))`` with ``g_region`` the gain of the
-    node's :class:`~heartsteer.mesh.regions.WallRegion` (0 LV free wall, 1 septum, 2 RV free
-    wall) and ``h`` its long-axis height (0 apex, 1 base): a positive ``apex_to_base``
-    contracts the base more than the apex. The generic beat is all gains 1, gradient 0.
+    ``g = g_region · max(0, 1 + apex_to_base · (h - 1/2)) · (1 + transmural · (1 - 2 d))``
+    with ``g_region`` the gain of the node's :class:`~heartsteer.mesh.regions.WallRegion`
+    (0 LV free wall, 1 septum, 2 RV free wall), ``h`` its long-axis height (0 apex, 1 base)
+    and ``d`` its depth in the wall (0 endocardium, 1 epicardium): a positive
+    ``apex_to_base`` contracts the base more than the apex, a positive ``transmural`` the
+    endocardium more than the epicardium, as hearts do (their circumferential shortening
+    is about twice as large at the endocardium). The endocardium must shorten more than
+    the wall's middle for the cavity to empty; without that gradient its elements are
+    squeezed flat long before the LV ejects 65 %.
 
     Returns
     -------
@@ -143,5 +149,12 @@ def regional_gains(region: NDArray[np.int8], height: NDArray[np.float64], *, lv_
     if not np.all(np.isfinite(per_region)) or (per_region < 0).any() or not np.isfinite(apex_to_base):
         raise InputError(f"heartbeat gains must be finite and >= 0, got lv_free_wall={lv_free_wall}, "
                          f"septum={septum}, rv_free_wall={rv_free_wall}, apex_to_base={apex_to_base}")
+    if not (np.isfinite(transmural) and abs(transmural) < 1):
+        raise InputError(f"heartbeat transmural gradient must lie in (-1, 1), got {transmural}")
     r = np.asarray(region, np.int64)
-    return per_region[r] * np.maximum(0.0, 1.0 + apex_to_base * (np.asarray(height, float) - 0.5))
+    g = per_region[r] * np.maximum(0.0, 1.0 + apex_to_base * (np.asarray(height, float) - 0.5))
+    if transmural:
+        if depth is None:
+            raise InputError("heartbeat transmural gradient needs the nodes' depth in the wall")
+        g = g * (1.0 + transmural * (1.0 - 2.0 * np.clip(np.asarray(depth, float), 0.0, 1.0)))
+    return g

@@ -135,6 +135,14 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                       "phantoms it brings the pilot nearer the contours but lowers its ejection "
                                       "fraction away from the truth (docs: README, issue #21). false: the config's "
                                       "(generic) coefficients."},
+        "pilot_fit_method": {"enum": ["contraction", "compass"], "default": "contraction",
+                             "description": "tune_pilot: contraction scales the LV (free wall and septum together) "
+                                            "and RV (free wall) active-strain gains until the pilot's cavities "
+                                            "contract as far as the images' do, on the same short-axis sections "
+                                            "(heartsteer.registration.pilot_fit.match_contraction: a secant search, "
+                                            "stopped short of a gain at which the pilot fails); compass fits all "
+                                            "seven coefficients to the contour distances and volume curves by a "
+                                            "pattern search (tune_pilot)."},
         "pilot_fit_runs": {"type": "integer", "minimum": 1, "default": 16,
                            "description": "tune_pilot: most pilot runs the search may spend (each at pilot_fit_dt)."},
         "pilot_fit_frames": {"type": "integer", "minimum": 1, "default": 8,
@@ -220,6 +228,7 @@ class RegisterOptions:
     pilot_min_volume_ratio: float | None = 0.35
     local_backoffs: int = 6
     tune_pilot: bool = False
+    pilot_fit_method: str = "contraction"
     pilot_fit_runs: int = 16
     pilot_fit_frames: int = 8
     pilot_fit_dt: float = 0.004

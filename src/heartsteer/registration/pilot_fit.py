@@ -47,8 +47,10 @@ from heartsteer.registration._pairs import Target, build_pairs
 from heartsteer.registration.fit import frame_targets
 from heartsteer.registration.contours import ContourSet
 from heartsteer.registration.options import RegisterOptions
+from heartsteer.registration.slicing import cut_surface
 
-__all__ = ["PILOT_COEFFICIENTS", "PilotCoefficient", "PilotTuning", "fit_frames", "tune_pilot"]
+__all__ = ["CHAMBER_GAINS", "PILOT_COEFFICIENTS", "ContractionMeasure", "PilotCoefficient", "PilotTuning", "fit_frames",
+           "match_contraction", "tune_pilot"]
 
 _F = NDArray[np.float64]
 
@@ -287,3 +289,197 @@ def tune_pilot(run: Callable[[dict[str, float]], Callable[[float], _F] | None], 
                 break
     return result(best, round(before, 6), round(best_value, 6))
 
+
+
+# --------------------------------------------------------------------------- contraction match
+
+#: The gains each chamber's contraction scales (their ratios kept as the config has them).
+CHAMBER_GAINS = {"lv_endo": ("lv_free_wall", "septum"), "rv_endo": ("rv_free_wall",)}
+#: Largest change of a chamber's gain in one step of :func:`match_contraction` (a factor).
+MAX_GAIN_STEP = 1.5
+#: A chamber's contraction is matched once within this (fraction of its end-diastolic area).
+CONTRACTION_TOLERANCE = 0.01
+#: The search stops when no gain would change by more than this fraction.
+MIN_GAIN_CHANGE = 0.01
+
+
+def _section_area(cuts_closed: list[_F], cuts_open: list[_F], normal: _F) -> float:
+    """The area of a cavity's section: its closed loops, else its open arcs joined into one."""
+    from heartsteer.clinical.discs import close_arcs, loop_area
+
+    if cuts_closed:
+        return float(sum(loop_area(p, normal) for p in cuts_closed))
+    if cuts_open:
+        return loop_area(close_arcs(cuts_open), normal)
+    return 0.0
+
+
+class ContractionMeasure:
+    """How far each cavity contracts, in the images and in a pilot, on the same sections.
+
+    For a cavity type (``lv_endo``, ``rv_endo``), the short-axis slices with a contour of it
+    at end-diastole and at frame ``f`` give the images' area ratio
+    ``r(f) = Σ A(f) / Σ A(ED)`` over those slices; end-systole is the frame of the
+    smallest ratio, and the images' contraction is ``c = 1 - r(ES)``. A pilot's is
+    ``1 - min_t Σ A_pilot(t) / Σ A_pilot(0)`` over the same slices, from its surfaces cut
+    by the same planes (through-plane motion included, as the images see it), at
+    the sample times given: its timing does not enter, only how far it contracts.
+    A cavity with fewer than ``min_slices`` such slices is left out.
+    """
+
+    def __init__(self, contours: ContourSet, surfaces: dict[str, NDArray[np.int64]], *, ed_frame: int,
+                 types: tuple[str, ...] = ("lv_endo", "rv_endo"), min_slices: int = 2):
+        self.contours, self.surfaces = contours, surfaces
+        self.parts: dict[str, tuple[list[int], float]] = {}
+        for typ in types:
+            if typ not in surfaces:
+                continue
+            base = [s for s in contours.slices("SAX", frame=ed_frame, type=typ)]
+            best = None
+            for f in contours.frames():
+                if f == ed_frame:
+                    continue
+                here = [s for s in base if contours.get(f, s, typ)]
+                if len(here) < min_slices:
+                    continue
+                a_ed = sum(self._image_area(ed_frame, s, typ) for s in here)
+                a_f = sum(self._image_area(f, s, typ) for s in here)
+                if a_ed > 0 and (best is None or a_f / a_ed < best[1]):
+                    best = (here, a_f / a_ed)
+            if best is not None:
+                self.parts[typ] = (best[0], 1.0 - best[1])
+
+    def _image_area(self, frame: int, sid: int, typ: str) -> float:
+        arcs = self.contours.get(frame, sid, typ)
+        normal = self.contours.planes[sid].normal
+        return _section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed], normal)
+
+    def _model_area(self, X: _F, sid: int, typ: str) -> float:
+        plane = self.contours.planes[sid]
+        cuts = cut_surface(X, self.surfaces[typ], plane)
+        return _section_area([c.points for c in cuts if c.closed], [c.points for c in cuts if not c.closed],
+                             plane.normal)
+
+    @property
+    def images(self) -> dict[str, float]:
+        """The images' contraction of each cavity measured."""
+        return {typ: c for typ, (_, c) in self.parts.items()}
+
+    def pilot(self, positions: list[_F]) -> dict[str, float]:
+        """A pilot's contraction of each cavity, from its node positions at the sample times
+        (the first at end-diastole)."""
+        out = {}
+        for typ, (slices, _) in self.parts.items():
+            areas = np.array([sum(self._model_area(X, s, typ) for s in slices) for X in positions])
+            out[typ] = float(1.0 - areas.min() / areas[0]) if areas[0] > 0 else float("nan")
+        return out
+
+
+def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | None], start: dict[str, float],
+                      measure: ContractionMeasure, sample_times: ArrayLike, *, max_runs: int,
+                      progress: Callable[[int, float], None] | None = None) -> PilotTuning:
+    """Scale each chamber's active contraction until the pilot contracts as far as the images.
+
+    Each cavity of ``measure`` (the LV: the LV free wall and septum gains together; the
+    RV: the RV free wall gain) is matched on its own contraction ``c``
+    (:class:`ContractionMeasure`). ``c`` grows with the gain nearly in proportion, so the
+    first step scales each gain by ``c_images / c_pilot`` and later ones by the secant
+    through the chamber's last two runs, each by at most :data:`MAX_GAIN_STEP` and
+    within :data:`PILOT_COEFFICIENTS`' bounds. A run that diverges (or squeezes a
+    tetrahedron too far: ``run`` returns None) caps the gains it raised: the next
+    try goes halfway back to the last stable run. Every other coefficient stays at
+    ``start``. The result is the stable run whose contractions lie nearest the
+    images' (sum of squares); all is deterministic.
+
+    Parameters
+    ----------
+    run : callable
+        As for :func:`tune_pilot`.
+    start : dict of str to float
+        The config's coefficients (every :data:`PILOT_COEFFICIENTS` name).
+    measure : ContractionMeasure
+    sample_times : array_like of float, s
+        Times over one beat at which a pilot's contraction is measured, the first 0.
+    max_runs : int
+        Pilot runs to spend at most (the start's included).
+    progress : callable, optional
+        ``progress(runs, mismatch)`` after each run.
+
+    Returns
+    -------
+    PilotTuning
+        ``distance_mm`` holds the contractions: ``{"images": {...}, "before": {...},
+        "after": {...}}`` (fractions of the end-diastolic section area).
+    """
+    spec = {c.name: c for c in PILOT_COEFFICIENTS}
+    x = {c.name: _clip(c, float(start[c.name])) for c in PILOT_COEFFICIENTS}
+    times = [float(t) for t in np.asarray(sample_times, float)]
+    goal = measure.images
+    history: list[dict] = []
+    counts = {"runs": 0, "diverged": 0}
+
+    def result(best, before, after, reason=""):
+        return PilotTuning(coefficients=best, start=dict(x), runs=counts["runs"], diverged=counts["diverged"],
+                           distance_mm={"images": _round(goal), "before": _round(before), "after": _round(after)},
+                           history=history, reason=reason)
+
+    def mismatch(c: dict[str, float]) -> float:
+        return float(sum((c[t] - goal[t]) ** 2 for t in goal))
+
+    def evaluate(coeffs: dict[str, float]) -> dict[str, float] | None:
+        counts["runs"] += 1
+        pilot = run(dict(coeffs))
+        got = None if pilot is None else measure.pilot([np.asarray(pilot(t), float) for t in times])
+        history.append({"coefficients": dict(coeffs), "contraction": None if got is None else _round(got)})
+        if got is None:
+            counts["diverged"] += 1
+        if progress is not None:
+            progress(counts["runs"], float("nan") if got is None else mismatch(got))
+        return got
+
+    if not goal:
+        return result(dict(x), None, None, "no cavity has short-axis contours at end-diastole and another frame")
+    first = evaluate(x)
+    if first is None:
+        return result(dict(x), None, None, "the pilot with the starting coefficients diverged")
+    stable = [(dict(x), first)]        # every stable run, in order
+    best, best_c = dict(x), first
+    last_failed: dict | None = None
+    while counts["runs"] < max_runs and mismatch(best_c) > 0:
+        if all(abs(best_c[t] - goal[t]) <= CONTRACTION_TOLERANCE for t in goal):
+            break
+        trial = dict(best)
+        for typ, keys in CHAMBER_GAINS.items():
+            if typ not in goal:
+                continue
+            g0, c0 = best[keys[0]], best_c[typ]
+            # the secant through this chamber's last two stable runs of different gain, else
+            # proportion (c = 0 at gain 0)
+            other = next((r for r in reversed(stable[:-1]) if abs(r[0][keys[0]] - g0) > 1e-9), None)
+            if other is not None and abs(other[1][typ] - c0) > 1e-6:
+                slope = (other[1][typ] - c0) / (other[0][keys[0]] - g0)
+                factor = (g0 + (goal[typ] - c0) / slope) / g0 if slope > 0 else goal[typ] / max(c0, 1e-6)
+            else:
+                factor = goal[typ] / max(c0, 1e-6)
+            factor = min(max(factor, 1.0 / MAX_GAIN_STEP), MAX_GAIN_STEP)
+            if last_failed is not None and last_failed[keys[0]] > g0:
+                # below the gain that failed: at most halfway to it
+                factor = min(factor, 0.5 * (1.0 + last_failed[keys[0]] / g0))
+            for k in keys:
+                trial[k] = _clip(spec[k], best[k] * factor)
+        if all(abs(trial[k] - best[k]) <= MIN_GAIN_CHANGE * best[k] for k in trial):
+            break   # at the gain where the pilot fails, or matched as far as it goes
+        got = evaluate(trial)
+        if got is None:
+            last_failed = trial
+            continue
+        stable.append((dict(trial), got))
+        if mismatch(got) < mismatch(best_c):
+            best, best_c = dict(trial), got
+        else:
+            break
+    return result(best, first, best_c)
+
+
+def _round(d: dict | None) -> dict | None:
+    return None if d is None else {k: round(float(v), 4) for k, v in d.items()}

@@ -107,3 +107,56 @@ def test_config_gains_reach_the_model():
     assert np.all(b.model.activation_strain[rv_only] == 0.0)
     np.testing.assert_array_equal(b.model.activation_strain[~((region[i] == 2) | (region[j] == 2))],
                                   a.model.activation_strain[~((region[i] == 2) | (region[j] == 2))])
+
+
+def test_transmural_gradient_scales_the_endocardium_up_and_the_epicardium_down():
+    from heartsteer.dynamics import regional_gains
+    from heartsteer.errors import InputError
+    from heartsteer.mesh import generic_heart
+    from heartsteer.mesh.regions import wall_regions
+
+    mesh = generic_heart(resolution=0.6)
+    region, height = wall_regions(mesh)
+    depth = mesh.layer / mesh.layer.max()
+    g = regional_gains(region, height, lv_free_wall=0.5, depth=depth, transmural=0.2)
+    np.testing.assert_allclose(g, np.array([0.5, 1.0, 1.0])[region] * (1.2 - 0.4 * depth))
+    assert set(np.round(g[mesh.layer == 0] / np.array([0.5, 1.0, 1.0])[region[mesh.layer == 0]], 12)) == {1.2}
+    with pytest.raises(InputError, match="depth"):
+        regional_gains(region, height, transmural=0.2)
+    with pytest.raises(InputError, match="transmural"):
+        regional_gains(region, height, depth=depth, transmural=1.0)
+    # the scene's default gradient reaches the model: the endocardial springs shorten more
+    cfg = load_config(scene="heart", overrides={"mesh": {"resolution": 0.6}})
+    flat = load_config(scene="heart", overrides={"mesh": {"resolution": 0.6}, "heartbeat": {"transmural": 0.0}})
+    assert cfg["heartbeat"]["transmural"] == 0.2
+    a, b = build_scene(cfg).model.activation_strain, build_scene(flat).model.activation_strain
+    i, j = mesh.springs.T
+    endo = (mesh.layer[i] == 0) & (mesh.layer[j] == 0)
+    epi = (mesh.layer[i] == mesh.layer.max()) & (mesh.layer[j] == mesh.layer.max())
+    np.testing.assert_allclose(a[endo], 1.2 * b[endo])
+    np.testing.assert_allclose(a[epi], 0.8 * b[epi])
+
+
+def _min_volume_ratio_and_ef(transmural: float, gain: float) -> tuple[float, float]:
+    from heartsteer.clinical.volumes import cavity_volumes_ml, heart_parts, tet_volumes
+
+    cfg = load_config(scene="heart", overrides={
+        "mesh": {"resolution": 0.6}, "heartbeat": {"transmural": transmural,
+                                                   "gains": {"lv_free_wall": gain, "septum": gain}}})
+    scene = build_scene(cfg)
+    traj = simulate(scene.model, dt=2e-3, duration=cfg["heartbeat"]["period"], solver=scene.solver, output_every=5)
+    v0 = tet_volumes(traj.positions[0], scene.mesh.cells)
+    ratio = min(float((tet_volumes(x, scene.mesh.cells) / v0).min()) for x in traj.positions)
+    lv = cavity_volumes_ml(traj.positions, heart_parts(scene.mesh).lv_endo)
+    return ratio, (lv[0] - lv.min()) / lv[0]
+
+
+def test_the_transmural_gradient_keeps_a_strongly_ejecting_wall_intact():
+    """An LV beating 1.3 times harder than the generic one ejects about 70 %. With the active
+    strain even across the wall its endocardial elements are squeezed to 0.37 of their volume
+    (register's pilot guard stops at 0.35); shortening the endocardium more, as hearts do,
+    keeps them above 0.6."""
+    flat, ef_flat = _min_volume_ratio_and_ef(0.0, 1.3)
+    graded, ef = _min_volume_ratio_and_ef(0.2, 1.3)
+    assert ef >= 0.65 and ef >= ef_flat
+    assert flat < 0.45 and graded > 0.55, (flat, graded)

@@ -12,7 +12,13 @@ import pytest
 from heartsteer.config import deep_merge, load_config
 from heartsteer.dynamics import simulate
 from heartsteer.registration import PilotSampler, contour_set, contour_surfaces, register_options, simulation_times
-from heartsteer.registration.pilot_fit import PILOT_COEFFICIENTS, fit_frames, tune_pilot
+from heartsteer.registration.pilot_fit import (
+    PILOT_COEFFICIENTS,
+    ContractionMeasure,
+    fit_frames,
+    match_contraction,
+    tune_pilot,
+)
 from heartsteer.registration.slicing import SlicePlane, cut_surface
 from heartsteer.imaging.stack import SliceContour
 from heartsteer.scenes import build_scene, pilot_coefficients, pilot_overrides
@@ -111,3 +117,83 @@ def test_pilot_overrides_round_trip():
     assert {k: v for k, v in back.items() if k != "stiffness_scale"} == \
         {k: v for k, v in c.items() if k != "stiffness_scale"}
     assert tuned["material"]["youngs_modulus"] == pytest.approx(1.5 * config["material"]["youngs_modulus"])
+
+
+# --------------------------------------------------------------------------- contraction match
+
+GAINS_ONLY = {"lv_free_wall": 0.75, "septum": 0.75, "rv_free_wall": 1.25}
+
+
+@pytest.fixture(scope="module")
+def weak_lv_patient(setting):
+    """The generic heart with a weaker LV and a stronger RV than the generic beat, cut at
+    end-diastole and at its end-systole (a two-frame study)."""
+    config, mesh, run, surfaces, _, _ = setting
+    truth = {**pilot_coefficients(config), **GAINS_ONLY}
+    patient = run(truth)
+    period = float(config["heartbeat"]["period"])
+    samples = np.linspace(0.0, period, 41)[:-1]
+    lv = mesh.points[mesh.node_labels == 1, 2]
+    planes = [SlicePlane(k + 1, np.array([-80.0, -80.0, h]), np.array([1.0, 0, 0, 0, 1.0, 0]), np.array([1.0, 1.0]))
+              for k, h in enumerate(np.linspace(lv.max() - 0.1 * np.ptp(lv), lv.min() + 0.15 * np.ptp(lv), 6))]
+    t_es = float(config["heartbeat"]["systole"]) * period
+    records = []
+    for f, t in enumerate((0.0, t_es)):
+        X = patient(t)
+        for plane in planes:
+            for typ, kind in _KIND.items():
+                for cut in cut_surface(X, surfaces[typ], plane):
+                    if cut.closed and len(cut.points) >= 8:
+                        records.append(SliceContour(f, plane.slice_id, kind, cut.points))
+    contours = contour_set(records, planes, n_frames=2)
+    return truth, patient, contours, samples
+
+
+def test_contraction_is_measured_alike_on_the_images_and_on_a_pilot(setting, weak_lv_patient):
+    """The patient's own pilot, measured on the sections its contours came from, contracts as
+    far as its contours say (to the sampling of its beat)."""
+    _, _, _, surfaces, _, _ = setting
+    truth, patient, contours, samples = weak_lv_patient
+    measure = ContractionMeasure(contours, surfaces, ed_frame=0)
+    assert set(measure.images) == {"lv_endo", "rv_endo"}
+    own = measure.pilot([patient(t) for t in samples])
+    for typ, c in measure.images.items():
+        assert 0.15 < c < 0.9
+        assert own[typ] == pytest.approx(c, abs=0.01), typ
+
+
+def test_contraction_match_recovers_the_chambers_gains(setting, weak_lv_patient):
+    config, mesh, run, surfaces, _, _ = setting
+    truth, _, contours, samples = weak_lv_patient
+    measure = ContractionMeasure(contours, surfaces, ed_frame=0)
+    start = pilot_coefficients(config)
+    tuning = match_contraction(run, start, measure, samples, max_runs=8)
+    assert tuning.reason == "" and tuning.diverged == 0 and tuning.runs <= 8
+    got = tuning.coefficients
+    assert got["lv_free_wall"] == pytest.approx(GAINS_ONLY["lv_free_wall"], abs=0.04), got
+    assert got["septum"] == pytest.approx(got["lv_free_wall"])          # scaled together
+    assert got["rv_free_wall"] == pytest.approx(GAINS_ONLY["rv_free_wall"], abs=0.06), got
+    for k in ("apex_to_base", "systole", "relaxation", "stiffness_scale"):
+        assert got[k] == start[k]
+    after, images = tuning.distance_mm["after"], tuning.distance_mm["images"]
+    before = tuning.distance_mm["before"]
+    for typ in images:
+        assert abs(after[typ] - images[typ]) < 0.3 * abs(before[typ] - images[typ]), (typ, tuning.distance_mm)
+
+
+def test_contraction_match_stops_short_of_a_gain_that_fails(setting, weak_lv_patient):
+    """A pilot that fails above an RV gain of 1.1 (as a real mesh fails past its stability limit)
+    is never kept: the search settles below that gain, deterministically."""
+    config, mesh, run, surfaces, _, _ = setting
+    _, _, contours, samples = weak_lv_patient
+    measure = ContractionMeasure(contours, surfaces, ed_frame=0)
+
+    def fragile(c):
+        return None if c["rv_free_wall"] > 1.1 else run(c)
+
+    start = pilot_coefficients(config)
+    a = match_contraction(fragile, start, measure, samples, max_runs=8)
+    b = match_contraction(fragile, start, measure, samples, max_runs=8)
+    assert a.coefficients == b.coefficients and a.history == b.history
+    assert a.diverged >= 1 and 1.0 < a.coefficients["rv_free_wall"] <= 1.1
+    assert a.coefficients["lv_free_wall"] == pytest.approx(GAINS_ONLY["lv_free_wall"], abs=0.04)
