@@ -1117,17 +1117,74 @@ def _ellipsoid_cup(ell: _Ellipsoid, z_top: float, *, rings: int = 90, around: in
     return pts, tri, w
 
 
-def _distance_to_spheroid(points: NDArray, ell: _Ellipsoid, z_top: float, samples: int = 200_000) -> NDArray:
-    """Distance (mm) from points to a spheroid's surface below ``z_top``: in each point's meridian
-    plane, to a dense sampling of the meridian ellipse (spacing about 1 µm)."""
-    from scipy.spatial import cKDTree
+def _closest_on_ellipse(y0: NDArray, y1: NDArray, e0: float, e1: float) -> tuple[NDArray, NDArray]:
+    """Closest points of the ellipse ``(x0/e0)² + (x1/e1)² = 1`` (``e0 >= e1``) to points
+    ``(y0, y1)`` of the first quadrant (Eberly's method: bisection on the root of
+    ``(e0 y0/(t + e0²))² + (e1 y1/(t + e1²))² = 1``, to double precision)."""
+    x0, x1 = np.empty_like(y0), np.empty_like(y1)
+    both = (y0 > 0) & (y1 > 0)
+    if both.any():
+        u, v = y0[both], y1[both]
+        lo = -e1 * e1 + e1 * v
+        hi = -e1 * e1 + np.sqrt(e0 * e0 * u * u + e1 * e1 * v * v)
+        for _ in range(120):  # the bracket halves each time: 2^-120 of it is far below round-off
+            t = 0.5 * (lo + hi)
+            g = (e0 * u / (t + e0 * e0)) ** 2 + (e1 * v / (t + e1 * e1)) ** 2 - 1.0
+            lo, hi = np.where(g > 0, t, lo), np.where(g > 0, hi, t)
+        t = 0.5 * (lo + hi)
+        x0[both], x1[both] = e0 * e0 * u / (t + e0 * e0), e1 * e1 * v / (t + e1 * e1)
+    on0 = ~both & (y1 > 0)          # on the minor axis: its vertex
+    x0[on0], x1[on0] = 0.0, e1
+    axis = ~both & ~on0             # on the major axis (y1 = 0)
+    if axis.any():
+        u = y0[axis]
+        near = u < (e0 * e0 - e1 * e1) / e0
+        xa = np.where(near, e0 * e0 * u / (e0 * e0 - e1 * e1), e0)
+        x0[axis], x1[axis] = xa, np.where(near, e1 * np.sqrt(np.maximum(0.0, 1 - (xa / e0) ** 2)), 0.0)
+    return x0, x1
 
+
+def _distance_to_spheroid(points: NDArray, ell: _Ellipsoid, z_top: float, coarse: int = 1025) -> NDArray:
+    """Distance (mm) from points to a spheroid's surface below ``z_top``, exactly: in each point's
+    meridian plane, to the meridian ellipse's arc below ``z_top``.
+
+    The nearest point of the whole ellipse (:func:`_closest_on_ellipse`) counts when it lies on
+    the arc; the arc's own nearest point is found from the best of ``coarse`` samples by
+    bisection on the derivative of the squared distance within its neighbours' bracket (to
+    double precision), its ends included. A point inside has up to four normals to an ellipse:
+    the samples pick the right one wherever two are not within the samples' own error."""
     a, c, zc = float(ell.semi[0]), float(ell.semi[2]), float(ell.center[2])
-    mu_top = math.acos(max(-1.0, min(1.0, (z_top - zc) / c)))
-    mu = np.linspace(0.0, math.pi - mu_top, samples)
-    meridian = np.column_stack([a * np.sin(mu), zc - c * np.cos(mu)])
-    rz = np.column_stack([np.hypot(points[:, 0], points[:, 1]), points[:, 2]])
-    return cKDTree(meridian).query(rz)[0]
+    r = np.hypot(points[:, 0], points[:, 1])
+    z = points[:, 2] - zc
+    top = min(max(z_top - zc, -c), c)
+    mu_end = math.pi - math.acos(top / c)            # the arc: (a sin μ, -c cos μ), 0 <= μ <= μ_end
+    # the whole ellipse's nearest point, in its frame (major axis first, first quadrant)
+    if a >= c:
+        x0, x1 = _closest_on_ellipse(r, np.abs(z), a, c)
+        xr, xz = x0, np.copysign(x1, z)
+    else:
+        x0, x1 = _closest_on_ellipse(np.abs(z), r, c, a)
+        xr, xz = x1, np.copysign(x0, z)
+    whole = np.where(xz <= top, np.hypot(r - xr, z - xz), np.inf)
+
+    def dsq(mu):
+        return (a * np.sin(mu) - r) ** 2 + (-c * np.cos(mu) - z) ** 2
+
+    def slope(mu):  # d/dμ of dsq / 2
+        return (a * np.sin(mu) - r) * a * np.cos(mu) + (-c * np.cos(mu) - z) * c * np.sin(mu)
+
+    grid = np.linspace(0.0, mu_end, coarse)
+    k = np.argmin(np.stack([dsq(m) for m in grid]), axis=0)
+    lo, hi = grid[np.maximum(k - 1, 0)], grid[np.minimum(k + 1, coarse - 1)]
+    s_lo, s_hi = slope(lo), slope(hi)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        rising = slope(mid) > 0
+        lo, hi = np.where(rising, lo, mid), np.where(rising, mid, hi)
+    mu = np.where(s_lo >= 0, grid[np.maximum(k - 1, 0)], np.where(s_hi <= 0, grid[np.minimum(k + 1, coarse - 1)],
+                                                                    0.5 * (lo + hi)))
+    arc = np.sqrt(np.minimum.reduce([dsq(mu), dsq(np.zeros_like(r)), dsq(np.full_like(r, mu_end))]))
+    return np.minimum(whole, arc)
 
 
 def _rv_wall_ml(shape: _Shape, step: float = 0.5) -> float:

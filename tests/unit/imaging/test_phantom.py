@@ -181,3 +181,29 @@ def test_tilted_planes_keep_the_truth_consistent():
         rc = stack.slices[k].patient_to_pixel(c.points)
         d = np.sqrt(((rc[:, None, :] - bnd[None, :, :]) ** 2).sum(-1)).min(axis=1)
         assert d.max() < 1.0
+
+
+@pytest.mark.parametrize("a, c", [(30.0, 30.0), (30.0, 80.0), (40.0, 25.0)])
+def test_distance_to_a_truncated_spheroid_is_exact(a, c):
+    """The thickness truth's point-to-wall distance, against what is known: on a sphere it is
+    | |p - centre| - R | (to the arc's end above the cut); on a spheroid, the distance to points
+    sampled densely on the surface, which it may undercut only by the sampling."""
+    from heartsteer.imaging.phantom import _distance_to_spheroid, _Ellipsoid
+
+    rng = np.random.default_rng(1)
+    ell = _Ellipsoid(center=np.array([0.0, 0.0, 5.0]), semi=np.array([a, a, c]))
+    z_top = 5.0 + 0.5 * c
+    p = rng.uniform(-1.2, 1.2, (4000, 3)) * ell.semi + ell.center
+    d = _distance_to_spheroid(p, ell, z_top)
+    mu = np.linspace(0.0, np.pi - np.arccos(0.5), 400_001)   # the meridian arc below z_top, dense
+    r_arc, z_arc = a * np.sin(mu), 5.0 - c * np.cos(mu)
+    from scipy.spatial import cKDTree
+
+    rz = np.column_stack([np.hypot(p[:, 0], p[:, 1]), p[:, 2]])
+    sampled = cKDTree(np.column_stack([r_arc, z_arc])).query(rz)[0]
+    assert np.all(d <= sampled + 1e-9)
+    assert np.max(sampled - d) < 1e-3                       # mm; the sampling's own error
+    if a == c:
+        rho = np.linalg.norm(p - ell.center, axis=1)
+        below = (p[:, 2] - 5.0) / np.maximum(rho, 1e-12) * a + 5.0 <= z_top   # nearest point under the cut
+        np.testing.assert_allclose(d[below], np.abs(rho[below] - a), atol=1e-9)

@@ -49,6 +49,11 @@ def setting():
     assert z.min() < levels.min()
     patient = run(TRUE)
     times = simulation_times(N_FRAMES, period=period)
+    return config, mesh, run, surfaces, _cut_contours(patient, times, planes, surfaces), times
+
+
+def _cut_contours(patient, times, planes, surfaces):
+    """The patient's closed surface cuts by the planes at each time, as image contours."""
     records = []
     for f, t in enumerate(times):
         X = patient(t)
@@ -57,8 +62,7 @@ def setting():
                 for cut in cut_surface(X, surfaces[typ], plane):
                     if cut.closed and len(cut.points) >= 8:
                         records.append(SliceContour(f, plane.slice_id, kind, cut.points))
-    contours = contour_set(records, planes, n_frames=N_FRAMES)
-    return config, mesh, run, surfaces, contours, times
+    return contour_set(records, planes, n_frames=len(times))
 
 
 def test_the_search_finds_a_pilot_close_to_a_patient_of_known_coefficients(setting):
@@ -137,16 +141,7 @@ def weak_lv_patient(setting):
     planes = [SlicePlane(k + 1, np.array([-80.0, -80.0, h]), np.array([1.0, 0, 0, 0, 1.0, 0]), np.array([1.0, 1.0]))
               for k, h in enumerate(np.linspace(lv.max() - 0.1 * np.ptp(lv), lv.min() + 0.15 * np.ptp(lv), 6))]
     t_es = float(config["heartbeat"]["systole"]) * period
-    records = []
-    for f, t in enumerate((0.0, t_es)):
-        X = patient(t)
-        for plane in planes:
-            for typ, kind in _KIND.items():
-                for cut in cut_surface(X, surfaces[typ], plane):
-                    if cut.closed and len(cut.points) >= 8:
-                        records.append(SliceContour(f, plane.slice_id, kind, cut.points))
-    contours = contour_set(records, planes, n_frames=2)
-    return truth, patient, contours, samples
+    return truth, patient, _cut_contours(patient, (0.0, t_es), planes, surfaces), samples
 
 
 def test_contraction_is_measured_alike_on_the_images_and_on_a_pilot(setting, weak_lv_patient):
