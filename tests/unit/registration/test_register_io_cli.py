@@ -349,8 +349,8 @@ def two_frame_contours(tmp_path_factory):
     times = tmp / "segment.json"
     times.write_text(json.dumps({"cycle": {"frame_times_s": [0.0, t_es], "cycle_s": stack.slices[0].cycle}}))
     config = tmp / "config.yaml"
-    # the linear phase mapping alone, so that only the frame times place end-systole
-    config.write_text(QUICK + "register:\n  phase_alignment: linear\n")
+    # the linear phase mapping alone, so that only the frame times place end-systole; a coarse mesh
+    config.write_text(QUICK + "mesh:\n  resolution: 0.6\nregister:\n  phase_alignment: linear\n")
     return tmp / "gp", times, config, t_es / an.period
 
 
