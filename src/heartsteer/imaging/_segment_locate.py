@@ -130,6 +130,68 @@ def _candidates(
     return out[:4]
 
 
+def in_plane_direction(sl: Slice, direction_lps) -> NDArray[np.float64] | None:
+    """Unit (row, col) direction of a patient direction in a slice's plane; None when nearly normal to it."""
+    d = np.asarray(direction_lps, float)
+    d = d / np.linalg.norm(d)
+    v = np.array([d @ sl.col_direction, d @ sl.row_direction])
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0.2 else None
+
+
+def rv_side_factor(cand: Candidate, others: list[Candidate], direction: NDArray[np.float64], px_mm: float) -> float:
+    """How much ``cand`` looks like the LV rather than the RV of a neighbouring blob, in [0.25, 4].
+
+    The RV lies beside the LV, across the septum, in the anatomical RV direction. A
+    dilated RV is often rounder and brighter than the LV, so shape alone picks it; but
+    it has the LV on its far side from that direction, and the LV has it on its near
+    side. Each other blob at least half as wide (not a vessel) that touches ``cand``
+    across about one wall counts by how squarely it lies toward (raising the factor)
+    or away from (lowering it) the RV direction and how closely it touches (all smooth).
+    """
+    vote = 0.0
+    for o in others:
+        if o is cand or o.radius < 0.5 * cand.radius:
+            continue
+        d = o.centre - cand.centre
+        dist = float(np.linalg.norm(d))
+        if dist <= 0:
+            continue
+        gap_mm = (dist - cand.radius - o.radius) * px_mm
+        touch = float(np.clip((30.0 - gap_mm) / 20.0, 0.0, 1.0))  # 1 within 10 mm, 0 beyond 30 mm
+        vote += touch * float(d @ direction) / dist
+    return float(np.clip(np.exp(1.4 * vote), 0.25, 4.0))
+
+
+def _weigh_by_side(cands: list[Candidate], sl: Slice, rv_direction_lps) -> list[Candidate]:
+    direction = in_plane_direction(sl, rv_direction_lps)
+    if direction is None or len(cands) < 2:
+        return cands
+    px = float(np.mean(sl.pixel_spacing))
+    out = [Candidate(c.centre, c.radius, c.score * rv_side_factor(c, cands, direction, px)) for c in cands]
+    out.sort(key=lambda c: -c.score)
+    return out
+
+
+def _contiguous(chosen: dict, max_gap: int = 1) -> dict:
+    """The heaviest run of ``chosen`` (slice index to (weight, blob)) with at most ``max_gap``
+    slices missing at a time: the LV blood pool spans consecutive slices, so blobs that a
+    line meets at the base and beyond the apex but not between are not one ventricle."""
+    idx = sorted(chosen)
+    runs, run = [], []
+    for i in idx:
+        if run and i - run[-1] > max_gap + 1:
+            runs.append(run)
+            run = []
+        run.append(i)
+    if run:
+        runs.append(run)
+    if len(runs) <= 1:
+        return chosen
+    best = max(runs, key=lambda r: (sum(chosen[i][0] for i in r), -r[0]))
+    return {i: chosen[i] for i in best}
+
+
 def _otsu(values: NDArray[np.floating]) -> float:
     v = np.asarray(values, float)
     lo, hi = np.percentile(v, [1, 99.5])
@@ -156,6 +218,7 @@ def locate_long_axis(
     min_radius_mm: float,
     max_radius_mm: float,
     line_tolerance_mm: float,
+    rv_direction_lps: tuple[float, float, float] | None = None,
 ) -> LongAxis:
     """Estimate the LV centre in every slice of ``stack``.
 
@@ -172,6 +235,9 @@ def locate_long_axis(
         Plausible LV blood-pool radii.
     line_tolerance_mm : float
         Distance from the fitted long axis within which a blob counts as the LV.
+    rv_direction_lps : tuple of 3 floats or None
+        Expected LV-to-RV direction (patient coordinates); a blob with a comparable one
+        beside it on its LV side is taken for the RV (:func:`rv_side_factor`). None: no prior.
     """
     ref = stack.slices[len(stack) // 2]
     px_ref = float(np.mean(ref.pixel_spacing))
@@ -202,6 +268,8 @@ def locate_long_axis(
                 min_radius_mm=min_radius_mm, max_radius_mm=max_radius_mm,
             )
         )
+    if rv_direction_lps is not None:
+        cands = [_weigh_by_side(cs, sl, rv_direction_lps) for cs, sl in zip(cands, stack.slices)]
     # Candidate centres in patient mm; RANSAC a line through one blob per slice.
     pts = [(i, c, stack.slices[i].pixel_to_patient(c.centre)) for i, cs in enumerate(cands) for c in cs]
     best = None
@@ -221,6 +289,7 @@ def locate_long_axis(
                     w = c.score * (1 - dist / line_tolerance_mm)
                     if w > chosen.get(i, (0.0, None))[0]:
                         chosen[i] = (w, c)
+            chosen = _contiguous(chosen)
             total = sum(w for w, _ in chosen.values())
             if best is None or total > best[0]:
                 best = (total, chosen)

@@ -743,6 +743,7 @@ def segment_stack(
     axis = locate_long_axis(
         stack, normalized, ed_frame=ed, roi_mm=opts.roi_mm, min_radius_mm=opts.min_lv_radius_mm,
         max_radius_mm=opts.max_lv_radius_mm, line_tolerance_mm=opts.line_tolerance_mm,
+        rv_direction_lps=opts.rv_direction_lps,
     )
     angles = np.arange(opts.n_angles) * (2 * np.pi / opts.n_angles)
     results: list[SliceSegmentation] = []
