@@ -590,6 +590,7 @@ def _segment_slice(
                 notes[f] = "cavity not bright like the end-diastolic blood: valve plane"
                 continue
         lvs[f] = lv
+    _keep_run_through_ed(lvs, notes, ed, opts.periodic)
     _smooth_lv(lvs, angles, opts)
     # RV: end-diastole with the direction prior, then every frame inside its envelope
     direction = _rv_direction(sl, opts)
@@ -618,6 +619,40 @@ def _segment_slice(
                                opts.temporal_sigma, opts.periodic)
         rv_masks = [None if d is None else (d > 0).astype(np.uint8) for d in sd]
     return _SliceWork(lvs, rv_masks, notes, sm_all), ""
+
+
+def _keep_run_through_ed(lvs: list[LvFrame | None], notes: list[str], ed: int, periodic: bool,
+                         max_gap: int = 1) -> None:
+    """Drop, in place, the frames not joined to end-diastole by found frames (``max_gap`` missing
+    frames at a time allowed; across the cycle's end when ``periodic``).
+
+    A basal slice sees the LV from end-diastole until the valve plane descends through it in
+    systole, then the atrium, whose wall is as dark as myocardium: a cavity that comes back
+    after the LV was lost for longer than that is the atrium, not the ventricle.
+    """
+    n = len(lvs)
+    keep = [False] * n
+    keep[ed] = lvs[ed] is not None
+    for step in (1, -1):
+        f, gap = ed, 0
+        for _ in range(n - 1):
+            f += step
+            if not periodic and not 0 <= f < n:
+                break
+            f %= n
+            if f == ed:
+                break
+            if lvs[f] is None:
+                gap += 1
+                if gap > max_gap:
+                    break
+                continue
+            gap = 0
+            keep[f] = True
+    for f in range(n):
+        if lvs[f] is not None and not keep[f]:
+            lvs[f] = None
+            notes[f] = "cavity found again after the LV was lost for several frames: the atrium"
 
 
 def _smooth_lv(lvs: list[LvFrame | None], angles, opts: SegmentOptions) -> None:

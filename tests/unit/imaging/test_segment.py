@@ -247,3 +247,20 @@ def test_phantom_no_ventricle_is_invented_above_the_base(phantom):
     ours = {(sid, f) for sid, f, kind, _ in seg.iter_contours() if kind == "lv_endocardium"}
     # the basal slice leaves the ventricles in systole (the base descends): no contours there
     assert ours == truth_frames
+
+
+@pytest.mark.parametrize("periodic", [True, False])
+def test_a_cavity_found_again_after_the_lv_was_lost_is_dropped(periodic):
+    from heartsteer.imaging.segment import _keep_run_through_ed
+
+    # found (1) or not (0) per frame; end-diastole is frame 0. Frame 3 is one missing frame
+    # inside the run (kept on both sides); frames 9-11 come back after the LV was lost
+    # for 4 frames (5-8): the atrium of a basal slice in systole (population seed 19)
+    found = [1, 1, 1, 0, 1, 0, 0, 0, 0, 1, 1, 1, 0, 0, 0, 1]
+    lvs = [object() if v else None for v in found]
+    notes = [""] * len(found)
+    _keep_run_through_ed(lvs, notes, 0, periodic)
+    kept = [i for i, lv in enumerate(lvs) if lv is not None]
+    # across the cycle's end frame 15 is joined to end-diastole; without wrapping it is not
+    assert kept == ([0, 1, 2, 4, 15] if periodic else [0, 1, 2, 4])
+    assert all("atrium" in notes[i] for i in (9, 10, 11))
