@@ -140,27 +140,32 @@ def in_plane_direction(sl: Slice, direction_lps) -> NDArray[np.float64] | None:
 
 
 def rv_side_factor(cand: Candidate, others: list[Candidate], direction: NDArray[np.float64], px_mm: float) -> float:
-    """How much ``cand`` looks like the LV rather than the RV of a neighbouring blob, in [0.25, 4].
+    """How much ``cand`` looks like the LV rather than the RV of a neighbouring blob, in [0.1, 10].
 
     The RV lies beside the LV, across the septum, in the anatomical RV direction. A
     dilated RV is often rounder and brighter than the LV, so shape alone picks it; but
     it has the LV on its far side from that direction, and the LV has it on its near
-    side. Each other blob at least half as wide (not a vessel) that touches ``cand``
-    across about one wall counts by how squarely it lies toward (raising the factor)
-    or away from (lowering it) the RV direction and how closely it touches (all smooth).
+    side. Each other blob that touches ``cand`` across about one wall counts by how
+    squarely it lies toward (raising the factor) or away from (lowering it) the RV
+    direction, how closely it touches, and how wide it is: fully from 0.6 to 2.5
+    times the width of ``cand`` (a dilated RV's crescent may be twice as wide as
+    the LV), not at all below 0.3 (vessels beside the LV) or above 4 (``cand`` is
+    then a vessel or a papillary muscle's gap beside a ventricle); all smooth.
     """
     vote = 0.0
     for o in others:
-        if o is cand or o.radius < 0.5 * cand.radius:
+        if o is cand:
             continue
         d = o.centre - cand.centre
         dist = float(np.linalg.norm(d))
         if dist <= 0:
             continue
+        ratio = o.radius / cand.radius
+        size = float(np.clip((ratio - 0.3) / 0.3, 0.0, 1.0) * np.clip((4.0 - ratio) / 1.5, 0.0, 1.0))
         gap_mm = (dist - cand.radius - o.radius) * px_mm
         touch = float(np.clip((30.0 - gap_mm) / 20.0, 0.0, 1.0))  # 1 within 10 mm, 0 beyond 30 mm
-        vote += touch * float(d @ direction) / dist
-    return float(np.clip(np.exp(1.4 * vote), 0.25, 4.0))
+        vote += size * touch * float(d @ direction) / dist
+    return float(np.clip(np.exp(2.5 * vote), 0.1, 10.0))
 
 
 def _weigh_by_side(cands: list[Candidate], sl: Slice, rv_direction_lps) -> list[Candidate]:
@@ -168,7 +173,11 @@ def _weigh_by_side(cands: list[Candidate], sl: Slice, rv_direction_lps) -> list[
     if direction is None or len(cands) < 2:
         return cands
     px = float(np.mean(sl.pixel_spacing))
-    out = [Candidate(c.centre, c.radius, c.score * rv_side_factor(c, cands, direction, px)) for c in cands]
+    # scaled so that the slice's best blob keeps the slice's best score: the weight ranks
+    # the blobs of a slice, and does not make some slices outweigh others in the axis fit
+    w = [c.score * rv_side_factor(c, cands, direction, px) for c in cands]
+    scale = max(c.score for c in cands) / max(max(w), 1e-12)
+    out = [Candidate(c.centre, c.radius, wc * scale) for c, wc in zip(cands, w)]
     out.sort(key=lambda c: -c.score)
     return out
 
