@@ -167,6 +167,10 @@ class SegmentOptions:
         A cavity at least half its end-diastolic area must be this bright
         (fraction of the end-diastolic blood-to-myocardium contrast); greyer,
         it is a chamber cut across the valve plane.
+    min_slice_contrast : float
+        A slice's end-diastolic blood-to-myocardium contrast must be at least this
+        fraction of the median over the stack's segmented slices (three or more);
+        greyer, its cavity is the partial-volumed tip beyond the apex and the slice is skipped.
     rv_level : float
         Threshold that separates RV blood from the walls.
     rv_min_peak : float
@@ -244,6 +248,7 @@ class SegmentOptions:
     min_ring_fraction: float = 0.95
     max_centre_shift: float = 0.5
     min_blood_contrast: float = 0.7
+    min_slice_contrast: float = 0.5
     rv_level: float = 0.3
     rv_min_peak: float = 0.55
     max_rv_extent_mm: float = 70.0
@@ -276,7 +281,7 @@ class SegmentOptions:
             if getattr(self, name) <= 0:
                 raise InputError(f"segment option {name} must be > 0, got {getattr(self, name)!r}")
         for name in ("blood_level", "endo_level", "endo_quantile", "rv_level", "rv_min_peak", "rv_gap_level",
-                     "min_ring_fraction", "min_blood_contrast"):
+                     "min_ring_fraction", "min_blood_contrast", "min_slice_contrast"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"segment option {name} must be in [0, 1], got {getattr(self, name)!r}")
         if self.lax_base_reach_mm < 0:
@@ -621,6 +626,25 @@ def _segment_slice(
     return _SliceWork(lvs, rv_masks, notes, sm_all), ""
 
 
+def _drop_grey_cavities(works: list[tuple[_SliceWork | None, str]], ed: int, opts: SegmentOptions) -> None:
+    """Skip, in place, the slices whose end-diastolic cavity is far greyer than the stack's.
+
+    Beyond the apex a thick slice still holds the tip of the cavity, partial-volumed to a
+    grey dot ringed by the apical wall; the plane itself cuts no cavity. The LV's own
+    slices share one blood-to-myocardium contrast (each slice is normalized alike), so a
+    slice below ``min_slice_contrast`` of the median contrast is such a tip.
+    """
+    contrast = {i: w.lv[ed].blood - w.lv[ed].myo for i, (w, _) in enumerate(works)
+                if w is not None and w.lv[ed] is not None}
+    if len(contrast) < 3:
+        return
+    typical = float(np.median(list(contrast.values())))
+    for i, c in contrast.items():
+        if c < opts.min_slice_contrast * typical:
+            works[i] = (None, f"end-diastolic cavity {c / typical:.0%} as bright as the stack's: "
+                              "the cavity's tip beyond the apex (partial volume)")
+
+
 def _keep_run_through_ed(lvs: list[LvFrame | None], notes: list[str], ed: int, periodic: bool,
                          max_gap: int = 1) -> None:
     """Drop, in place, the frames not joined to end-diastole by found frames (``max_gap`` missing
@@ -782,17 +806,19 @@ def segment_stack(
     )
     angles = np.arange(opts.n_angles) * (2 * np.pi / opts.n_angles)
     results: list[SliceSegmentation] = []
+    works: list[tuple[_SliceWork | None, str]] = []
     for i in range(len(stack)):
         if progress is not None and i > 0:
             progress(i, len(stack))
         sl = stack.slices[i]
+        if not axis.found[i]:
+            works.append((None, "no LV blood pool on the long axis"))
+            continue
+        works.append(_segment_slice(sl, normalized[i], axis.centres[i], axis.radii[i], ed, opts))
+    _drop_grey_cavities(works, ed, opts)
+    for sl, (work, reason) in zip(stack.slices, works):
         shape = sl.shape
         empty = np.zeros((sl.n_frames,) + shape, np.uint8)
-        if not axis.found[i]:
-            results.append(SliceSegmentation(sl.slice_id, "skipped", "no LV blood pool on the long axis",
-                                             empty, [{} for _ in range(sl.n_frames)], [""] * sl.n_frames))
-            continue
-        work, reason = _segment_slice(sl, normalized[i], axis.centres[i], axis.radii[i], ed, opts)
         if work is None:
             results.append(SliceSegmentation(sl.slice_id, "skipped", reason, empty,
                                              [{} for _ in range(sl.n_frames)], [""] * sl.n_frames))

@@ -264,3 +264,24 @@ def test_a_cavity_found_again_after_the_lv_was_lost_is_dropped(periodic):
     # across the cycle's end frame 15 is joined to end-diastole; without wrapping it is not
     assert kept == ([0, 1, 2, 4, 15] if periodic else [0, 1, 2, 4])
     assert all("atrium" in notes[i] for i in (9, 10, 11))
+
+
+def test_a_slice_whose_cavity_is_far_greyer_than_the_stacks_is_the_tip_beyond_the_apex():
+    from types import SimpleNamespace
+
+    from heartsteer.imaging.segment import _drop_grey_cavities
+
+    def work(blood, myo=0.2):
+        return SimpleNamespace(lv=[SimpleNamespace(blood=blood, myo=myo)]), ""
+
+    # population seed 3: eight slices at contrast ~0.75, the slice beyond the apex at 0.13
+    # (a grey dot: the cavity's tip within the slab); a small apical cavity at 0.7 of the
+    # typical contrast (seed 8's last slice, which the truth has) stays
+    works = [work(0.95)] * 6 + [work(0.78), work(0.33), (None, "no LV blood pool on the long axis")]
+    _drop_grey_cavities(works, 0, SegmentOptions())
+    assert [w is None for w, _ in works] == [False] * 7 + [True, True]
+    assert "beyond the apex" in works[7][1] and works[8][1] == "no LV blood pool on the long axis"
+    # too few slices to know what is typical: nothing is dropped
+    few = [work(0.95), work(0.3)]
+    _drop_grey_cavities(few, 0, SegmentOptions())
+    assert all(w is not None for w, _ in few)
