@@ -5,7 +5,10 @@ temporal harmonic ``|FFT_t(I)[1]|`` of a cine is large at the moving
 blood/myocardium borders and small in static tissue. The LV blood pool is a
 bright, round blob inside that moving region; across the stack the LV centres
 lie near a straight line (the long axis), which a RANSAC fit finds even when
-the basal or apical slices give a wrong or no blob.
+the basal or apical slices give a wrong or no blob. A dilated RV can be rounder
+and brighter than the LV: with the anatomical RV direction, a blob that has a
+comparable one beside it on its LV side ranks below it (:func:`rv_side_factor`),
+and the line's blobs must lie on one run of consecutive slices.
 """
 
 from __future__ import annotations

@@ -9,9 +9,10 @@ biv-me works with, in pixel and patient coordinates.
 Method
 ------
 1. *Heart and long axis.* The first temporal harmonic of each cine marks what
-   beats; bright round blobs near it are LV candidates, and a RANSAC line
-   through one candidate per slice is the LV long axis (slices with no blob
-   on it, such as the valve plane, get no LV).
+   beats; bright round blobs near it are LV candidates (a blob with a comparable
+   one beside it on its LV side, across the septum, counts as the RV), and a
+   RANSAC line through one candidate per slice of one run of consecutive slices
+   is the LV long axis (slices with no blob on it, such as the valve plane, get no LV).
 2. *End-diastolic LV*, in polar coordinates about the LV centre. The
    thresholded blood pool (holes filled, convex hull: papillary muscles
    count as cavity) bounds the cavity from inside. The epicardium is the
@@ -41,9 +42,12 @@ Method
    slice, the walls between slices and the walls above the most basal one up to
    the valves' annulus (:mod:`heartsteer.imaging._segment_lax`).
 6. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
-   tract) or whose cavity wandered off gets no contours; a slice with no
-   usable end-diastolic LV is skipped with the reason. Too few usable slices
-   raise :class:`~heartsteer.errors.InputError` naming them.
+   tract) or whose cavity wandered off gets no contours, and so does one that
+   is not joined to end-diastole by found frames (a basal slice's atrium in
+   systole); a slice with no usable end-diastolic LV, or whose end-diastolic
+   cavity is far greyer than the stack's (the cavity's tip beyond the apex), is
+   skipped with the reason. Too few usable slices raise
+   :class:`~heartsteer.errors.InputError` naming them.
 
 Contours are ordered closed curves (or open arcs) with about one point per
 pixel of arc length; :data:`CONTOUR_KINDS` lists them and
