@@ -9,9 +9,10 @@ biv-me works with, in pixel and patient coordinates.
 Method
 ------
 1. *Heart and long axis.* The first temporal harmonic of each cine marks what
-   beats; bright round blobs near it are LV candidates, and a RANSAC line
-   through one candidate per slice is the LV long axis (slices with no blob
-   on it, such as the valve plane, get no LV).
+   beats; bright round blobs near it are LV candidates (a blob with a comparable
+   one beside it on its LV side, across the septum, counts as the RV), and a
+   RANSAC line through one candidate per slice of one run of consecutive slices
+   is the LV long axis (slices with no blob on it, such as the valve plane, get no LV).
 2. *End-diastolic LV*, in polar coordinates about the LV centre. The
    thresholded blood pool (holes filled, convex hull: papillary muscles
    count as cavity) bounds the cavity from inside. The epicardium is the
@@ -41,9 +42,12 @@ Method
    slice, the walls between slices and the walls above the most basal one up to
    the valves' annulus (:mod:`heartsteer.imaging._segment_lax`).
 6. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
-   tract) or whose cavity wandered off gets no contours; a slice with no
-   usable end-diastolic LV is skipped with the reason. Too few usable slices
-   raise :class:`~heartsteer.errors.InputError` naming them.
+   tract) or whose cavity wandered off gets no contours, and so does one that
+   is not joined to end-diastole by found frames (a basal slice's atrium in
+   systole); a slice with no usable end-diastolic LV, or whose end-diastolic
+   cavity is far greyer than the stack's (the cavity's tip beyond the apex), is
+   skipped with the reason. Too few usable slices raise
+   :class:`~heartsteer.errors.InputError` naming them.
 
 Contours are ordered closed curves (or open arcs) with about one point per
 pixel of arc length; :data:`CONTOUR_KINDS` lists them and
@@ -171,6 +175,10 @@ class SegmentOptions:
         A cavity at least half its end-diastolic area must be this bright
         (fraction of the end-diastolic blood-to-myocardium contrast); greyer,
         it is a chamber cut across the valve plane.
+    min_slice_contrast : float
+        A slice's end-diastolic blood-to-myocardium contrast must be at least this
+        fraction of the median over the stack's segmented slices (three or more);
+        greyer, its cavity is the partial-volumed tip beyond the apex and the slice is skipped.
     rv_level : float
         Threshold that separates RV blood from the walls.
     rv_min_peak : float
@@ -248,6 +256,7 @@ class SegmentOptions:
     min_ring_fraction: float = 0.95
     max_centre_shift: float = 0.5
     min_blood_contrast: float = 0.7
+    min_slice_contrast: float = 0.5
     rv_level: float = 0.3
     rv_min_peak: float = 0.55
     max_rv_extent_mm: float = 70.0
@@ -280,7 +289,7 @@ class SegmentOptions:
             if getattr(self, name) <= 0:
                 raise InputError(f"segment option {name} must be > 0, got {getattr(self, name)!r}")
         for name in ("blood_level", "endo_level", "endo_quantile", "rv_level", "rv_min_peak", "rv_gap_level",
-                     "min_ring_fraction", "min_blood_contrast"):
+                     "min_ring_fraction", "min_blood_contrast", "min_slice_contrast"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"segment option {name} must be in [0, 1], got {getattr(self, name)!r}")
         if self.temporal_sigma_ms < 0:
@@ -627,6 +636,7 @@ def _segment_slice(
                 notes[f] = "cavity not bright like the end-diastolic blood: valve plane"
                 continue
         lvs[f] = lv
+    _keep_run_through_ed(lvs, notes, ed, opts.periodic)
     weights = _slice_time_weights(sl, opts)
     _smooth_lv(lvs, weights)
     # RV: end-diastole with the direction prior, then every frame inside its envelope
@@ -655,6 +665,59 @@ def _segment_slice(
         sd = _smooth_over_time([None if m is None else _signed_distance(m) for m in rv_masks], weights)
         rv_masks = [None if d is None else (d > 0).astype(np.uint8) for d in sd]
     return _SliceWork(lvs, rv_masks, notes, sm_all), ""
+
+
+def _drop_grey_cavities(works: list[tuple[_SliceWork | None, str]], ed: int, opts: SegmentOptions) -> None:
+    """Skip, in place, the slices whose end-diastolic cavity is far greyer than the stack's.
+
+    Beyond the apex a thick slice still holds the tip of the cavity, partial-volumed to a
+    grey dot ringed by the apical wall; the plane itself cuts no cavity. The LV's own
+    slices share one blood-to-myocardium contrast (each slice is normalized alike), so a
+    slice below ``min_slice_contrast`` of the median contrast is such a tip.
+    """
+    contrast = {i: w.lv[ed].blood - w.lv[ed].myo for i, (w, _) in enumerate(works)
+                if w is not None and w.lv[ed] is not None}
+    if len(contrast) < 3:
+        return
+    typical = float(np.median(list(contrast.values())))
+    for i, c in contrast.items():
+        if c < opts.min_slice_contrast * typical:
+            works[i] = (None, f"end-diastolic cavity {c / typical:.0%} as bright as the stack's: "
+                              "the cavity's tip beyond the apex (partial volume)")
+
+
+def _keep_run_through_ed(lvs: list[LvFrame | None], notes: list[str], ed: int, periodic: bool,
+                         max_gap: int = 1) -> None:
+    """Drop, in place, the frames not joined to end-diastole by found frames (``max_gap`` missing
+    frames at a time allowed; across the cycle's end when ``periodic``).
+
+    A basal slice sees the LV from end-diastole until the valve plane descends through it in
+    systole, then the atrium, whose wall is as dark as myocardium: a cavity that comes back
+    after the LV was lost for longer than that is the atrium, not the ventricle.
+    """
+    n = len(lvs)
+    keep = [False] * n
+    keep[ed] = lvs[ed] is not None
+    for step in (1, -1):
+        f, gap = ed, 0
+        for _ in range(n - 1):
+            f += step
+            if not periodic and not 0 <= f < n:
+                break
+            f %= n
+            if f == ed:
+                break
+            if lvs[f] is None:
+                gap += 1
+                if gap > max_gap:
+                    break
+                continue
+            gap = 0
+            keep[f] = True
+    for f in range(n):
+        if lvs[f] is not None and not keep[f]:
+            lvs[f] = None
+            notes[f] = "cavity found again after the LV was lost for several frames: the atrium"
 
 
 def _smooth_lv(lvs: list[LvFrame | None], weights: NDArray[np.float64] | None) -> None:
@@ -780,20 +843,23 @@ def segment_stack(
     axis = locate_long_axis(
         stack, normalized, ed_frame=ed, roi_mm=opts.roi_mm, min_radius_mm=opts.min_lv_radius_mm,
         max_radius_mm=opts.max_lv_radius_mm, line_tolerance_mm=opts.line_tolerance_mm,
+        rv_direction_lps=opts.rv_direction_lps,
     )
     angles = np.arange(opts.n_angles) * (2 * np.pi / opts.n_angles)
     results: list[SliceSegmentation] = []
+    works: list[tuple[_SliceWork | None, str]] = []
     for i in range(len(stack)):
         if progress is not None and i > 0:
             progress(i, len(stack))
         sl = stack.slices[i]
+        if not axis.found[i]:
+            works.append((None, "no LV blood pool on the long axis"))
+            continue
+        works.append(_segment_slice(sl, normalized[i], axis.centres[i], axis.radii[i], ed, opts))
+    _drop_grey_cavities(works, ed, opts)
+    for sl, (work, reason) in zip(stack.slices, works):
         shape = sl.shape
         empty = np.zeros((sl.n_frames,) + shape, np.uint8)
-        if not axis.found[i]:
-            results.append(SliceSegmentation(sl.slice_id, "skipped", "no LV blood pool on the long axis",
-                                             empty, [{} for _ in range(sl.n_frames)], [""] * sl.n_frames))
-            continue
-        work, reason = _segment_slice(sl, normalized[i], axis.centres[i], axis.radii[i], ed, opts)
         if work is None:
             results.append(SliceSegmentation(sl.slice_id, "skipped", reason, empty,
                                              [{} for _ in range(sl.n_frames)], [""] * sl.n_frames))
