@@ -28,6 +28,7 @@ use rule segment as study_segment with:
 use rule register as study_register with:
     input:
         guidepoints="results/study/{study}/{run}/{patient}/segment/guidepoints",
+        times="results/study/{study}/{run}/{patient}/segment/segment.json",
         config="results/study/{study}/{run}/{patient}/config.yaml",
     output:
         mesh="results/study/{study}/{run}/{patient}/register/mesh_ed.vtu",

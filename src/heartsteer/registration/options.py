@@ -127,14 +127,12 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                           "whole warp halved). 0: back the whole warp off at once."},
         "tune_pilot": {"type": "boolean", "default": False,
                        "description": "Fit the pilot's own coefficients to the patient before targets are derived "
-                                      "(heartsteer.registration.pilot_fit): the active contraction of the LV free "
-                                      "wall, septum and RV free wall, its base-to-apex gradient, the beat's timing "
-                                      "(systole, relaxation) and the passive stiffness, by a derivative-free pattern "
-                                      "search on the pilot's in-plane distance to the contours and its volume "
-                                      "curves; written to register/pilot.yaml. Off by default: on the sample "
-                                      "phantoms it brings the pilot nearer the contours but lowers its ejection "
-                                      "fraction away from the truth (docs: README, issue #21). false: the config's "
-                                      "(generic) coefficients."},
+                                      "(heartsteer.registration.pilot_fit, pilot_fit_method); written to "
+                                      "register/pilot.yaml. Off by default: on the tune phantoms of the population "
+                                      "(bench/population.py, seeds 1-20) it brings the LV ejection fraction nearer "
+                                      "the truth, but it follows the images' own contraction, and on both sample "
+                                      "phantoms our segmentation's end-systole gives an EF below the truth, which the "
+                                      "tuned pilot then copies (README). false: the config's (generic) coefficients."},
         "pilot_fit_method": {"enum": ["contraction", "compass"], "default": "contraction",
                              "description": "tune_pilot: contraction scales the LV (free wall and septum together) "
                                             "and RV (free wall) active-strain gains until the pilot's cavities "

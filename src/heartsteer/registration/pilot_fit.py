@@ -453,6 +453,8 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
             if typ not in goal:
                 continue
             g0, c0 = best[keys[0]], best_c[typ]
+            if abs(c0 - goal[typ]) <= CONTRACTION_TOLERANCE:
+                continue    # matched: left as it is
             # the secant through this chamber's last two stable runs of different gain, else
             # proportion (c = 0 at gain 0)
             other = next((r for r in reversed(stable[:-1]) if abs(r[0][keys[0]] - g0) > 1e-9), None)

@@ -316,15 +316,21 @@ def test_register_with_a_tuned_pilot_records_the_fit_and_simulate_beats_with_it(
     out = tmp_path / "out"
     assert main(["register", "--contours", str(folder), "--config", str(config), "--out", str(out), "--quiet"]) == 0
     fit = json.loads((out / "registration.json").read_text())["pilot_fit"]
-    assert fit["enabled"] and fit["runs"] == 5 and len(fit["history"]) == 5
-    assert fit["distance_mm"]["after"] <= fit["distance_mm"]["before"]
-    assert fit["coefficients"] != fit["start"], "five runs from the generic beat found nothing better on phantom01"
+    # the default method: each chamber's gain scaled until the pilot contracts as the images do
+    assert fit["enabled"] and 1 < fit["runs"] <= 5 and len(fit["history"]) == fit["runs"]
+    matched = fit["distance_mm"]
+    for cavity in ("lv_endo", "rv_endo"):   # nearer the images, or within the tolerance already
+        assert abs(matched["after"][cavity] - matched["images"][cavity]) <= \
+            max(abs(matched["before"][cavity] - matched["images"][cavity]), 0.01), matched
+    assert fit["coefficients"] != fit["start"], "the generic beat already contracts as phantom01's images do"
+    assert fit["coefficients"]["septum"] == fit["coefficients"]["lv_free_wall"]
     assert set(fit["pilot_contour_distance_mm"]) == {"generic", "tuned"}
     from heartsteer.io import yamlfile
 
     beat = yamlfile.load(out / "pilot.yaml")["heartbeat"]
-    assert beat["gains"] == {k: fit["coefficients"][k] for k in beat["gains"]}
-    assert beat["systole"] == fit["coefficients"]["systole"]
+    # registration.json rounds the coefficients to 1e-6; pilot.yaml keeps them whole
+    assert beat["gains"] == pytest.approx({k: fit["coefficients"][k] for k in beat["gains"]}, abs=1e-6)
+    assert beat["systole"] == pytest.approx(fit["coefficients"]["systole"], abs=1e-6)
     pilot = tmp_path / "pilot.h5"
     assert main(["simulate", "--mesh", str(out / "mesh_ed.vtu"), "--config", str(config), "--config",
                  str(out / "pilot.yaml"), "--out", str(pilot), "--quiet"]) == 0
