@@ -46,6 +46,9 @@ _F = NDArray[np.float64]
 MIN_SLICES = 2
 #: Smallest systolic drop of the summed LV cavity area, as a fraction of end-diastole's.
 MIN_AREA_DROP = 0.1
+#: Smallest slope of the time warp (and 1 / it the largest): a landmark that would squeeze the
+#: frames between its neighbours more than this is dropped.
+MIN_WARP_SLOPE = 0.1
 #: Pilot samples per cycle at which its area curve is measured.
 PILOT_SAMPLES = 100
 
@@ -200,10 +203,28 @@ def phase_alignment(contours: ContourSet, pilot: Callable[[float], _F], lv_endo:
                           f"(needs {MIN_AREA_DROP:.0%})", slices=slices, area_ratio_es=ratios)
     li, lp = phase_landmarks(ti, image, levels), phase_landmarks(tp, model, levels)
     keep = np.isfinite(li["up"]) & np.isfinite(lp["up"])
-    xi, xp = _knots(li, keep), _knots(lp, keep)
-    kx, ky = np.r_[0.0, xi, period], np.r_[0.0, xp, period]
-    if not (np.all(np.diff(kx) > 0) and np.all(np.diff(ky) > 0)):
-        return linear("the landmarks are out of order", slices=slices, area_ratio_es=ratios,
-                      image_landmarks=xi, pilot_landmarks=xp)
+    while True:
+        xi, xp = _knots(li, keep), _knots(lp, keep)
+        kx, ky = np.r_[0.0, xi, period], np.r_[0.0, xp, period]
+        if not (np.all(np.diff(kx) > 0) and np.all(np.diff(ky) > 0)):
+            return linear("the landmarks are out of order", slices=slices, area_ratio_es=ratios,
+                          image_landmarks=xi, pilot_landmarks=xp)
+        slope = np.diff(ky) / np.diff(kx)
+        bad = (slope < MIN_WARP_SLOPE) | (slope > 1.0 / MIN_WARP_SLOPE)
+        if not bad.any():
+            break
+        # a relaxation landmark squeezing (or stretching) the frames between its neighbours more
+        # than MIN_WARP_SLOPE allows: the curves relax too differently there to match that level
+        n_down = len(li["down"]) + 1                    # knots up to end-systole, which stay
+        ups = np.flatnonzero(keep)
+        worst = int(np.argmax(np.maximum(MIN_WARP_SLOPE / slope, slope * MIN_WARP_SLOPE)))
+        if not len(ups) or worst < n_down:
+            return linear(f"matching the landmarks would warp time by {slope.min():.2g}-{slope.max():.2g} "
+                          f"(the bounds are {MIN_WARP_SLOPE:g}-{1 / MIN_WARP_SLOPE:g})", slices=slices,
+                          area_ratio_es=ratios, image_landmarks=xi, pilot_landmarks=xp)
+        # the segment after end-systole's knot k is bounded by up-knots k-n_down and k-n_down+1
+        # (in the order the up-levels are sorted); drop the first of the kept ones it touches
+        order = np.argsort(lp["up"][keep])
+        keep[ups[order[min(worst - n_down, len(ups) - 1)]]] = False
     return PhaseAlignment(times=np.interp(lin, kx, ky), linear_times=lin, method="lv_area", slices=slices,
                           image_landmarks=xi, pilot_landmarks=xp, area_ratio_es=ratios)

@@ -121,3 +121,26 @@ def test_alignment_falls_back_to_the_linear_map_and_says_why(phantom02):
     assert np.abs(aligned.frame_times - lin).max() > 0.02
     # every row's time is its frame's aligned time
     np.testing.assert_allclose(aligned.time, aligned.frame_times[aligned.frame])
+
+
+def test_a_pilot_that_relaxes_at_once_does_not_squeeze_the_frames_together(phantom02):
+    """A pilot relaxing within 8 ms matched level by level to a patient relaxing over 150 ms
+    would put the frames of early diastole a fraction of a millisecond apart, shorter than a
+    time step (control then finds one node's windows inside another's). Landmarks that would
+    warp time by a slope below MIN_WARP_SLOPE (or above its inverse) are dropped."""
+    from heartsteer.registration.phase import MIN_WARP_SLOPE
+
+    contours, mesh, lin = phantom02
+    beat = Activation(period=PERIOD, systole=0.30, relaxation=0.31)
+    pilot = _squeezing_pilot(mesh, contours, beat)
+    al = phase_alignment(contours, pilot, contour_surfaces(mesh)["lv_endo"], lin, period=PERIOD, levels=LEVELS)
+    kx = np.r_[0.0, al.image_landmarks, PERIOD]
+    ky = np.r_[0.0, al.pilot_landmarks, PERIOD]
+    slope = np.diff(ky) / np.diff(kx)
+    assert MIN_WARP_SLOPE >= 0.1
+    assert np.all(slope >= MIN_WARP_SLOPE) and np.all(slope <= 1 / MIN_WARP_SLOPE), slope
+    # measured: 1.0 ms apart at the closest with every landmark matched, 4.3 ms with the guard
+    assert np.diff(al.times).min() > 4e-3
+    # the contraction and end-systole are still matched; a relaxation level went
+    assert al.method == "lv_area" and len(al.pilot_landmarks) < 2 * len(LEVELS) + 1
+    assert al.pilot_landmarks[len(LEVELS)] == pytest.approx(0.30 * PERIOD, abs=4e-3)
