@@ -120,7 +120,7 @@ SCHEMA: dict[str, Any] = {
                 "fibre": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain along the fibres."},
                 "sheet": {"type": "number", "minimum": 0, "description": "Active strain across the wall."},
                 "cross": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain across the fibres in the wall plane."},
-                "transmural": {"type": "number", "exclusiveMinimum": -1, "exclusiveMaximum": 1, "description": "Gradient of the active strain across the wall: its scale is 1 + transmural at the endocardium and 1 - transmural at the epicardium, linear in the wall layer between (heart scene only). Hearts shorten about twice as much at the endocardium; without it the pilot squeezes its endocardial elements flat before the LV ejects 65 % (issue #21)."},
+                "transmural": {"type": "number", "exclusiveMinimum": -1, "exclusiveMaximum": 1, "description": "Gradient of the active strain across the wall: its scale is 1 + transmural at the endocardium and 1 - transmural at the epicardium, linear in the wall layer between (heart meshes with wall layers; one without them beats evenly). Hearts shorten about twice as much at the endocardium; without it the pilot squeezes its endocardial elements flat before the LV ejects 65 % (issue #21)."},
                 "gains": {
                     "type": "object", "additionalProperties": False,
                     "description": "Regional scale of the active strain (a patient-tuned pilot sets these; heart scene only).",

@@ -57,11 +57,10 @@ def _node_gains(mesh: Mesh, gains: dict | None, transmural: float = 0.0):
     from heartsteer.dynamics import GAIN_KEYS, regional_gains
 
     values = {**GAIN_KEYS, **(gains or {})}
-    if values == GAIN_KEYS and not transmural:
-        return None
+    if values == GAIN_KEYS and (not transmural or mesh.layer is None):
+        return None  # the transmural gradient needs wall layers: a mesh without them beats evenly
     if mesh.layer is None:
-        key = "heartbeat.gains" if values != GAIN_KEYS else "heartbeat.transmural"
-        raise ConfigError(f"config key {key}: mesh {mesh.name} has no wall layers to find its regions in")
+        raise ConfigError(f"config key heartbeat.gains: mesh {mesh.name} has no wall layers to find its regions in")
     from heartsteer.mesh.regions import wall_regions
 
     region, height = wall_regions(mesh)
