@@ -244,7 +244,8 @@ def run(args: argparse.Namespace) -> int:
         if first.cycle is not None:
             # the cycle the frames lie in: registration places a study of a few frames (ED and ES)
             # at its real phases by it (heartsteer register --times)
-            summary["cycle"].update(cycle_s=first.cycle, cycle_source="NominalInterval" if "cycle_s" in first.meta
+            given = first.meta.get("cycle_s") == first.cycle   # Slice.cycle keeps the source's when it can
+            summary["cycle"].update(cycle_s=first.cycle, cycle_source="NominalInterval" if given
                                     else "frames spread evenly over the cycle")
         if stack.extra.get("format") == "nifti" and stack.es_frame is not None:
             # ACDC Info.cfg names the ED and ES frames: the clinical indices use them (ARCHITECTURE §12)

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
 
-__all__ = ["disc_volumes_ml", "loop_area", "close_arcs"]
+__all__ = ["disc_volumes_ml", "loop_area", "close_arcs", "section_area"]
 
 
 def loop_area(points: ArrayLike, normal: ArrayLike) -> float:
@@ -56,6 +56,16 @@ def close_arcs(arcs: list[NDArray[np.float64]]) -> NDArray[np.float64]:
         loop = np.vstack([loop, b])
         left.pop(i)
     return loop
+
+
+def section_area(closed: list[NDArray[np.float64]], open_arcs: list[NDArray[np.float64]], normal: ArrayLike) -> float:
+    """Area (mm²) of a cavity's section on a plane of unit ``normal``: its closed loops, else
+    its open arcs joined into one loop (:func:`close_arcs`); 0 without either."""
+    if closed:
+        return float(sum(loop_area(p, normal) for p in closed))
+    if open_arcs:
+        return loop_area(close_arcs(open_arcs), normal)
+    return 0.0
 
 
 def disc_volumes_ml(contours, *, type: str = "lv_endo", n_frames: int | None = None,
@@ -102,11 +112,8 @@ def disc_volumes_ml(contours, *, type: str = "lv_endo", n_frames: int | None = N
         areas = np.zeros(len(sax))
         for k, s in enumerate(sax):
             arcs = contours.get(f, s, type)
-            closed = [a.points for a in arcs if a.closed]
-            if closed:
-                areas[k] = sum(loop_area(p, normal) for p in closed)
-            elif arcs:
-                areas[k] = loop_area(close_arcs([a.points for a in arcs]), normal)
+            areas[k] = section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed],
+                                    normal)
         if not areas.any():
             continue
         vol = float(areas.sum() * spacing)

@@ -1174,7 +1174,11 @@ def _distance_to_spheroid(points: NDArray, ell: _Ellipsoid, z_top: float, coarse
         return (a * np.sin(mu) - r) * a * np.cos(mu) + (-c * np.cos(mu) - z) * c * np.sin(mu)
 
     grid = np.linspace(0.0, mu_end, coarse)
-    k = np.argmin(np.stack([dsq(m) for m in grid]), axis=0)
+    k, best = np.zeros(len(r), np.int64), np.full(len(r), np.inf)
+    for i, m in enumerate(grid):  # the best sample, without holding (coarse, n) distances
+        d_i = dsq(m)
+        closer = d_i < best
+        k[closer], best[closer] = i, d_i[closer]
     lo, hi = grid[np.maximum(k - 1, 0)], grid[np.minimum(k + 1, coarse - 1)]
     s_lo, s_hi = slope(lo), slope(hi)
     for _ in range(60):

@@ -65,7 +65,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from heartsteer.errors import InputError
-from heartsteer.imaging._segment_locate import locate_long_axis, robust_scale
+from heartsteer.imaging._segment_locate import in_plane_direction, locate_long_axis, robust_scale
 from heartsteer.imaging._segment_lv import LvFrame, segment_lv_frame
 from heartsteer.imaging._segment_polar import (
     points_to_polar,
@@ -521,16 +521,6 @@ def _cavity_level(sm: NDArray[np.float32], lv: LvFrame, angles) -> float:
     return float(np.median(inner)) if inner.size else float(lv.blood)
 
 
-def _rv_direction(sl: Slice, opts: SegmentOptions) -> NDArray[np.float64] | None:
-    if opts.rv_direction_lps is None:
-        return None
-    d = np.asarray(opts.rv_direction_lps, float)
-    d = d / np.linalg.norm(d)
-    v = np.array([d @ sl.col_direction, d @ sl.row_direction])
-    n = np.linalg.norm(v)
-    return v / n if n > 0.2 else None
-
-
 def time_weights(times: ArrayLike, sigma: float, cycle: float | None = None) -> NDArray[np.float64]:
     """Gaussian weights between frames by their time apart: ``w_ij = exp(-Δt²/2σ²)``, 0 beyond 4σ.
 
@@ -640,7 +630,7 @@ def _segment_slice(
     weights = _slice_time_weights(sl, opts)
     _smooth_lv(lvs, weights)
     # RV: end-diastole with the direction prior, then every frame inside its envelope
-    direction = _rv_direction(sl, opts)
+    direction = None if opts.rv_direction_lps is None else in_plane_direction(sl, opts.rv_direction_lps)
     rv_masks: list[NDArray[np.uint8] | None] = [None] * n_f
     lv_e = lvs[ed]
     rv_ed = None

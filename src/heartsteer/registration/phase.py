@@ -210,20 +210,20 @@ def phase_alignment(contours: ContourSet, pilot: Callable[[float], _F], lv_endo:
             return linear("the landmarks are out of order", slices=slices, area_ratio_es=ratios,
                           image_landmarks=xi, pilot_landmarks=xp)
         slope = np.diff(ky) / np.diff(kx)
-        bad = (slope < MIN_WARP_SLOPE) | (slope > 1.0 / MIN_WARP_SLOPE)
-        if not bad.any():
+        excess = np.maximum(MIN_WARP_SLOPE / slope, slope * MIN_WARP_SLOPE)   # > 1: out of bounds
+        if excess.max() <= 1.0:
             break
         # a relaxation landmark squeezing (or stretching) the frames between its neighbours more
         # than MIN_WARP_SLOPE allows: the curves relax too differently there to match that level
-        n_down = len(li["down"]) + 1                    # knots up to end-systole, which stay
+        n_down = len(li["down"]) + 1                    # segments up to end-systole's knot, which stay
         ups = np.flatnonzero(keep)
-        worst = int(np.argmax(np.maximum(MIN_WARP_SLOPE / slope, slope * MIN_WARP_SLOPE)))
+        worst = int(np.argmax(excess))
         if not len(ups) or worst < n_down:
             return linear(f"matching the landmarks would warp time by {slope.min():.2g}-{slope.max():.2g} "
                           f"(the bounds are {MIN_WARP_SLOPE:g}-{1 / MIN_WARP_SLOPE:g})", slices=slices,
                           area_ratio_es=ratios, image_landmarks=xi, pilot_landmarks=xp)
-        # the segment after end-systole's knot k is bounded by up-knots k-n_down and k-n_down+1
-        # (in the order the up-levels are sorted); drop the first of the kept ones it touches
+        # segment n_down + i ends at the (i+1)-th kept up-knot in the pilot's order (the last one
+        # at the period): drop that knot (the last kept one for the final segment)
         order = np.argsort(lp["up"][keep])
         keep[ups[order[min(worst - n_down, len(ups) - 1)]]] = False
     return PhaseAlignment(times=np.interp(lin, kx, ky), linear_times=lin, method="lv_area", slices=slices,

@@ -42,6 +42,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from heartsteer.clinical.discs import section_area
 from heartsteer.mesh import cavity_volume
 from heartsteer.registration._pairs import Target, build_pairs
 from heartsteer.registration.fit import frame_targets
@@ -303,17 +304,6 @@ CONTRACTION_TOLERANCE = 0.01
 MIN_GAIN_CHANGE = 0.01
 
 
-def _section_area(cuts_closed: list[_F], cuts_open: list[_F], normal: _F) -> float:
-    """The area of a cavity's section: its closed loops, else its open arcs joined into one."""
-    from heartsteer.clinical.discs import close_arcs, loop_area
-
-    if cuts_closed:
-        return float(sum(loop_area(p, normal) for p in cuts_closed))
-    if cuts_open:
-        return loop_area(close_arcs(cuts_open), normal)
-    return 0.0
-
-
 class ContractionMeasure:
     """How far each cavity contracts, in the images and in a pilot, on the same sections.
 
@@ -352,13 +342,13 @@ class ContractionMeasure:
     def _image_area(self, frame: int, sid: int, typ: str) -> float:
         arcs = self.contours.get(frame, sid, typ)
         normal = self.contours.planes[sid].normal
-        return _section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed], normal)
+        return section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed], normal)
 
     def _model_area(self, X: _F, sid: int, typ: str) -> float:
         plane = self.contours.planes[sid]
         cuts = cut_surface(X, self.surfaces[typ], plane)
-        return _section_area([c.points for c in cuts if c.closed], [c.points for c in cuts if not c.closed],
-                             plane.normal)
+        return section_area([c.points for c in cuts if c.closed], [c.points for c in cuts if not c.closed],
+                            plane.normal)
 
     @property
     def images(self) -> dict[str, float]:
