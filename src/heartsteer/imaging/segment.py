@@ -160,7 +160,9 @@ class SegmentOptions:
     temporal_sigma_ms : float
         Gaussian σ, in ms of the images' own frame times, of the smoothing over the
         cycle (0 to disable). In time, not frames: frames further apart than 4 σ
-        (the end-diastole and end-systole of a two-frame study) do not mix.
+        (the end-diastole and end-systole of a two-frame study) do not mix. It smooths
+        shape, not size: each frame's LV endo- and epicardium and RV cavity keep the
+        area they had before (so end-systole is not pulled toward its neighbours).
     periodic : bool
         Whether time wraps around the image cycle (:attr:`Slice.cycle`: DICOM
         NominalInterval, else the frames' count times their interval), so that the
@@ -651,9 +653,7 @@ def _segment_slice(
             notes[f] = "no RV found"
             continue
         rv_masks[f] = rv
-    if weights is not None:
-        sd = _smooth_over_time([None if m is None else _signed_distance(m) for m in rv_masks], weights)
-        rv_masks = [None if d is None else (d > 0).astype(np.uint8) for d in sd]
+    rv_masks = _smooth_masks(rv_masks, weights)
     return _SliceWork(lvs, rv_masks, notes, sm_all), ""
 
 
@@ -710,8 +710,18 @@ def _keep_run_through_ed(lvs: list[LvFrame | None], notes: list[str], ed: int, p
             notes[f] = "cavity found again after the LV was lost for several frames: the atrium"
 
 
+def _same_area(radii: NDArray[np.float64], like: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``radii`` (a star-shaped contour on equal angles) scaled to enclose the area of ``like``."""
+    return radii * np.sqrt(np.sum(like**2) / max(float(np.sum(radii**2)), 1e-12))
+
+
 def _smooth_lv(lvs: list[LvFrame | None], weights: NDArray[np.float64] | None) -> None:
-    """Smooth centres and radii over the cycle (weights of :func:`time_weights`), in place."""
+    """Smooth centres and radii over the cycle (weights of :func:`time_weights`), in place.
+
+    The shape is smoothed, not the size: each frame's endo- and epicardium are scaled back to
+    the areas they enclosed before. (An average over time raises the cavity's end-systolic
+    minimum and lowers its end-diastolic maximum, which biases the ejection fraction low.)
+    """
     if weights is None:
         return
     cs = _smooth_over_time([None if lv is None else lv.centre for lv in lvs], weights)
@@ -720,8 +730,24 @@ def _smooth_lv(lvs: list[LvFrame | None], weights: NDArray[np.float64] | None) -
     for i, lv in enumerate(lvs):
         if lv is None:
             continue
-        lv.centre, lv.endo, lv.epi = cs[i], en[i], ep[i]
-        lv.epi = np.maximum(lv.epi, lv.endo + 1.0)
+        endo, epi = _same_area(en[i], lv.endo), _same_area(ep[i], lv.epi)
+        lv.centre, lv.endo, lv.epi = cs[i], endo, np.maximum(epi, endo + 1.0)
+
+
+def _smooth_masks(masks: list[NDArray[np.uint8] | None], weights: NDArray[np.float64] | None) -> list:
+    """Masks smoothed over the cycle through their signed distances, each keeping its pixel count."""
+    if weights is None:
+        return masks
+    sd = _smooth_over_time([None if m is None else _signed_distance(m) for m in masks], weights)
+    out: list[NDArray[np.uint8] | None] = []
+    for m, d in zip(masks, sd):
+        if d is None:
+            out.append(None)
+            continue
+        n = int(m.sum())
+        level = np.partition(d.ravel(), d.size - n)[d.size - n] if 0 < n < d.size else 0.0
+        out.append((d >= level).astype(np.uint8) if n else (d > 0).astype(np.uint8))
+    return out
 
 
 def frame_contours(

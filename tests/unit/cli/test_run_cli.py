@@ -148,19 +148,19 @@ def test_clinical_rates_are_in_the_patients_time(run_dir):
 def test_controlled_heart_clinical_indices_match_the_phantom_truth(run_dir):
     """Issue #20's accuracy targets on the controlled heart of phantom01, at the default mesh
     resolution the demo uses (the base level and the volumes depend on the fitted shape, which a
-    coarser mesh samples differently): LV and RV EDV within 5 %, RV ESV within 5 %, EF within 3
-    points. Measured: LV EDV -1.3 %, ESV +5.6 %, EF -2.9 points; RV EDV -3.2 %, ESV +2.0 %, EF -2.6.
-    Not asserted, as not met: the LV ESV (+5.6 %: the controlled heart follows the segmented
-    contours, whose own discs give an ESV 7 % above the true contours' at ES), and the masses (LV
-    -9.5 %: a thinner wall than the truth, 0.5-1.5 mm at ED, and the generic heart's thin apex
-    below the last slice; RV +5.1 %)."""
+    coarser mesh samples differently): LV and RV EDV and ESV within 5 %, EF within 3 points.
+    Measured: LV EDV -1.0 %, ESV +1.7 %, EF -1.1 points; RV EDV -3.2 %, ESV +0.3 %, EF -1.7. (The
+    LV ESV was +5.6 % while the segmentation's smoothing over time raised each end-systole.)
+    Not asserted, as not met: the masses (LV -9.7 %: a thinner wall than the truth, 0.5-1.5 mm at
+    ED, where the segmented epicardium lies inside the true one, and the generic heart's thin
+    apex below the last slice; RV +5.1 %)."""
     m = json.loads((run_dir / "metrics.json").read_text())
     truth = json.loads((PATIENT / "truth" / "indices.json").read_text())
     got = m["clinical"]
     for v in ("lv", "rv"):
         assert got[v]["edv_ml"] == pytest.approx(truth[v]["edv_ml"], rel=0.05), v
+        assert got[v]["esv_ml"] == pytest.approx(truth[v]["esv_ml"], rel=0.05), v
         assert abs(got[v]["ef_percent"] - truth[v]["ef_percent"]) <= 3.0, v
-    assert got["rv"]["esv_ml"] == pytest.approx(truth["rv"]["esv_ml"], rel=0.05)
     # the registered base sits at the frame's base level, 6 - 5 = 1 mm below the true base here
     reg = json.loads((run_dir / "register" / "registration.json").read_text())
     assert reg["iterations"]["base_held"] is True

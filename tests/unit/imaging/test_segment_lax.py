@@ -34,9 +34,11 @@ def _ellipse_in_view(view: Slice, a: float, c: float, y: float = 0.0) -> np.ndar
 @pytest.fixture(scope="module")
 def phantom():
     stack, views, axes = ellipsoid_study()
-    # 8 frames 100 ms apart: smoothed over 70 ms (0.7 of a frame), as this geometry test always
-    # was; the 30 ms default barely smooths frames this far apart
-    sax = segment_stack(stack, options=SegmentOptions(temporal_sigma_ms=70.0))
+    # 8 frames 100 ms apart, the default options (the 30 ms smoothing barely mixes frames this far
+    # apart). Smoothed over 70 ms instead, as this test was until the smoothing kept each frame's
+    # areas, the end-systolic long-axis epicardium came out 0.31 mm from the truth on average
+    # (0.26 before): a smoothing that wide mixes shapes that differ by a frame's motion
+    sax = segment_stack(stack)
     return stack, views, axes, sax, segment_long_axis(views, sax)
 
 
@@ -63,10 +65,10 @@ def test_lv_contours_follow_the_true_ellipse_and_reach_the_apex(phantom, frame):
     a_f, c_f, a_e, c_e = axes(frame)
     px = view.pixel_spacing[0]
     # mean and largest distance (mm); the epicardium's largest is at the apex in end-systole, where
-    # the wall (11 mm) is thicker than the short-axis crossings' median thickness predicts (10 mm):
-    # the edge found there is 2.6 mm short of the true one
+    # the wall (11 mm) is thicker than the short-axis crossings' median thickness predicts: the
+    # edge found there is 1.1 mm short of the true one (2.6 mm with the 70 ms smoothing)
     for kind, (a, cc), mean_mm, max_mm in (("lv_endocardium", (a_f, c_f), 0.5, 1.0),
-                                           ("lv_epicardium", (a_e, c_e), 0.3, 3.0)):
+                                           ("lv_epicardium", (a_e, c_e), 0.3, 1.5)):
         ours = c[kind]
         true = _ellipse_in_view(view, a, cc)
         ventricle = view.pixel_to_patient(ours)[:, 2] <= 0  # the truth: the ellipse below the annulus

@@ -85,3 +85,30 @@ def test_end_systole_of_a_two_frame_study_is_not_averaged_with_end_diastole(two_
             continue
         a_ours, a_true = _area(ours[(sid, 1, "lv_endocardium")]), _area(ref[(sid, 1, "lv_endocardium")])
         assert a_ours == pytest.approx(a_true, rel=0.12), sid
+
+
+@pytest.fixture(scope="module")
+def cine():
+    stack, _, records = make_phantom("default", n_slices=5)
+    return stack, records
+
+
+def test_smoothing_over_time_keeps_each_frames_areas(cine):
+    """An average over time raises the cavity's end-systolic minimum: smoothed over 60 ms, the
+    phantom's end-systolic LV sections came out up to 9 % large. The smoothing now changes the
+    contours' shape and keeps each frame's LV endo-, epicardial and RV areas."""
+    stack, _ = cine
+    raw = produced_contours(segment_stack(stack, options=SegmentOptions(temporal_sigma_ms=0.0)))[0]
+    smooth = produced_contours(segment_stack(stack, options=SegmentOptions(temporal_sigma_ms=60.0)))[0]
+    assert raw.keys() == smooth.keys()
+    moved = 0.0
+    for key, pts in raw.items():
+        if key[2] not in ("lv_endocardium", "lv_epicardium", "rv_endocardium"):
+            continue
+        # the LV radii keep their sum of squares (the epicardium is then moved where it meets the
+        # RV septum), the RV mask its pixel count up to ties
+        rel = 0.002 if key[2] == "lv_endocardium" else 0.01
+        assert _area(smooth[key]) == pytest.approx(_area(pts), rel=rel), key
+        if key[2] == "lv_endocardium" and len(pts) == len(smooth[key]):
+            moved = max(moved, float(np.abs(smooth[key] - pts).max()))
+    assert moved > 0.1                                      # px: the shapes were smoothed
