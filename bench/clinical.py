@@ -1,6 +1,6 @@
 """Clinical indices (ARCHITECTURE §12) against the truth: the sample phantoms and the real study.
 
-    .venv/bin/python bench/clinical.py [--quick] [--out DIR] [--reuse]
+    .venv/bin/python bench/clinical.py [--quick] [--out DIR] [--reuse] [--config FILE]
 
 For each sample phantom, ``heartsteer run`` (default settings) into ``DIR/<patient>``
 (``--reuse`` keeps a folder that already has its stages' outputs), then the ``clinical``
@@ -15,8 +15,9 @@ against the truth's.
 The real study ``bivme-patient1`` (``../shared/data`` or ``$HEARTSTEER_DATA``), run from
 its reference contours (``segment.method: guidepoints``), gives the controlled heart's LV
 and RV EF and EDV against the images' own (summation of discs over those contours, the
-long-axis views bounding apex and base). ``--quick``: phantom01 only. The last line is one
-JSON object.
+long-axis views bounding apex and base). ``--quick``: phantom01 only. ``--config``: a
+``heartsteer run`` config for every run (the real study's adds its ``segment`` method to it).
+The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -116,9 +117,9 @@ def thickening(block: dict, truth: dict) -> dict:
             "ed_thickness_error_mm": ed}
 
 
-def phantom(name: str, images: Path, fmt: str, out: Path, reuse: bool) -> dict:
+def phantom(name: str, images: Path, fmt: str, out: Path, reuse: bool, config: Path | None = None) -> dict:
     truth_dir = images.parent / "truth"
-    res = run(name, images, fmt, out / name, truth=truth_dir / "guidepoints", config=None, reuse=reuse)
+    res = run(name, images, fmt, out / name, truth=truth_dir / "guidepoints", config=config, reuse=reuse)
     if res["status"]:
         return res
     truth = json.loads((truth_dir / "indices.json").read_text(encoding="utf-8"))
@@ -138,12 +139,16 @@ def phantom(name: str, images: Path, fmt: str, out: Path, reuse: bool) -> dict:
     return res
 
 
-def real(out: Path, reuse: bool) -> dict:
+def real(out: Path, reuse: bool, config: Path | None = None) -> dict:
+    import yaml
+
     study = DATA / "bivme-patient1"
     if not (study / "guidepoints").is_dir():
         return {"skipped": f"{study} not found"}
     cfg = out / "guidepoints.yaml"
-    cfg.write_text(f"segment:\n  method: guidepoints\n  guidepoints: {study / 'guidepoints'}\n", encoding="utf-8")
+    given = yaml.safe_load(config.read_text(encoding="utf-8")) or {} if config is not None else {}
+    given.setdefault("segment", {}).update({"method": "guidepoints", "guidepoints": str(study / "guidepoints")})
+    cfg.write_text(yaml.safe_dump(given, sort_keys=False), encoding="utf-8")
     res = run("bivme-patient1", study / "dicom", "dicom", out / "bivme-patient1", truth=None, config=cfg, reuse=reuse)
     if res["status"]:
         return res
@@ -167,14 +172,16 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="phantom01 only")
     ap.add_argument("--out", type=Path, help="results folder (default: a temporary one)")
     ap.add_argument("--reuse", action="store_true", help="keep patient folders that already have their outputs")
+    ap.add_argument("--config", type=Path, help="heartsteer run --config for every run")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_clinical_"))
     out.mkdir(parents=True, exist_ok=True)
     sample = REPO / "sample_data"
-    report = {"targets": TARGETS, "phantom01": phantom("phantom01", sample / "phantom01/nifti", "nifti", out, args.reuse)}
+    report = {"targets": TARGETS,
+              "phantom01": phantom("phantom01", sample / "phantom01/nifti", "nifti", out, args.reuse, args.config)}
     if not args.quick:
-        report["phantom02"] = phantom("phantom02", sample / "phantom02/dicom", "dicom", out, args.reuse)
-        report["bivme-patient1"] = real(out, args.reuse)
+        report["phantom02"] = phantom("phantom02", sample / "phantom02/dicom", "dicom", out, args.reuse, args.config)
+        report["bivme-patient1"] = real(out, args.reuse, args.config)
     print(json.dumps(report, allow_nan=False, default=float))
 
 
