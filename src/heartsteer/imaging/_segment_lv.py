@@ -167,6 +167,47 @@ def epicardium_dp(
     return epi, found
 
 
+def refine_falling_edge(
+    profile: NDArray[np.float32],
+    radii: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    *,
+    lower: NDArray[np.float64],
+    level: float,
+    min_drop: float,
+    window: float,
+    rays: NDArray[np.bool_] | None = None,
+) -> NDArray[np.float64]:
+    """:func:`refine_rising_edge` for a wall whose outside is darker (lung): move each ``r0`` to
+    where the wall's bright-to-dark outer edge crosses ``top - level * (top - floor)``.
+
+    The wall's top is the maximum in ``[max(r0 - window, lower), r0]`` (``lower``, per ray,
+    px: where the wall surely is, beyond the endocardium, so that the blood inside is never
+    taken for it) and the floor the minimum beyond it up to ``r0 + window``. Rays whose fall is
+    less than ``min_drop``, and rays outside ``rays`` (default all), keep ``r0``.
+    """
+    dr = radii[1] - radii[0]
+    w = max(1, int(round(window / dr)))
+    out = np.asarray(r0, float).copy()
+    n_r = len(radii)
+    for a in np.flatnonzero(np.ones(len(out), bool) if rays is None else rays):
+        k0 = int(np.clip(np.searchsorted(radii, r0[a]), 0, n_r - 1))
+        lo = max(0, k0 - w, int(np.clip(np.searchsorted(radii, lower[a]), 0, k0)))
+        seg = profile[a, lo:min(n_r, k0 + w + 1)]
+        kmax = int(np.argmax(seg[: k0 - lo + 1]))
+        top, floor = float(seg[kmax]), float(seg[kmax:].min())
+        if top - floor < min_drop:
+            continue
+        lev = top - level * (top - floor)
+        ks = np.nonzero(seg[kmax:] <= lev)[0]
+        if ks.size == 0 or kmax + int(ks[0]) == 0:
+            continue
+        k = kmax + int(ks[0])
+        p0, p1 = seg[k - 1], seg[k]
+        out[a] = radii[lo + k - 1] + dr * float(np.clip((p0 - lev) / max(p0 - p1, 1e-9), 0, 1))
+    return out
+
+
 def outermost_bright(
     profile: NDArray[np.float32],
     radii: NDArray[np.float64],
@@ -354,11 +395,15 @@ def segment_lv_frame(
         expected = endo + smooth_periodic(epi - endo, 6.0)
     kw["myo"] = myo
     epi, found = epicardium_dp(prof, radii, endo, expected, prior_scale=opts.epi_prior_px, **kw)
-    epi = refine_rising_edge(prof, radii, epi, level=opts.epi_level, min_rise=0.25 * (blood - myo),
-                             window=opts.epi_refine_px)
-    epi = np.maximum(epi, endo + mn)
-    epi = smooth_periodic(epi, opts.angular_smoothing)
-    endo, myo, width = _endo_from_epi(prof, radii, epi, rh, blood, myo, prior is not None, mn, opts, width)
+    rising = refine_rising_edge(prof, radii, epi, level=opts.epi_level, min_rise=0.25 * (blood - myo),
+                                window=opts.epi_refine_px)
+    smooth_epi = smooth_periodic(np.maximum(rising, endo + mn), opts.angular_smoothing)
+    endo, myo, width = _endo_from_epi(prof, radii, smooth_epi, rh, blood, myo, prior is not None, mn, opts, width)
+    # then the rays that met no rising edge, onto a falling one (lung); the endocardium stays
+    # the one found below the epicardium of the edges that rise
+    falling = refine_falling_edge(prof, radii, rising, lower=endo + 0.5 * mn, level=opts.epi_level,
+                                  min_drop=0.15 * (blood - myo), window=opts.epi_refine_px, rays=rising == epi)
+    epi = smooth_periodic(np.maximum(falling, endo + mn), opts.angular_smoothing)
     return LvFrame(centre, endo, epi, blood, myo, found, float(pool.sum()), width)
 
 

@@ -19,7 +19,8 @@ Method
    outer edge of the dark myocardial ring: circular dynamic programming over
    the rays (edge strength, a cost for passing an earlier edge, smoothness,
    a pull toward the expected wall), refined to the ``epi_level`` crossing of
-   the dark-to-bright rise. The endocardium is the smooth upper envelope
+   the dark-to-bright rise, or, where the outside is darker (lung), of the
+   bright-to-dark fall. The endocardium is the smooth upper envelope
    (quantile DP) of how far each ray stays brighter than the compact
    myocardium (``endo_level``): trabeculae count as cavity. In the ``edge``
    convention it is then moved in by half the measured edge width, to the
@@ -327,7 +328,7 @@ class SegmentOptions:
 
     @property
     def epi_level(self) -> float:
-        """Fraction of the outer dark-to-bright rise at which the epicardium is placed."""
+        """Fraction of the wall's outer step (from the wall's side) at which the epicardium is placed."""
         return 0.5 if self.contour_convention == "edge" else 0.2
 
     @classmethod
