@@ -302,6 +302,8 @@ MAX_GAIN_STEP = 1.5
 CONTRACTION_TOLERANCE = 0.01
 #: The search stops when no gain would change by more than this fraction.
 MIN_GAIN_CHANGE = 0.01
+#: The search stops after this many steps in a row that matched no better than the best run.
+MAX_WORSE_STEPS = 2
 
 
 class ContractionMeasure:
@@ -377,7 +379,10 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     through the chamber's last two runs, each by at most :data:`MAX_GAIN_STEP` and
     within :data:`PILOT_COEFFICIENTS`' bounds. A run that diverges (or squeezes a
     tetrahedron too far: ``run`` returns None) caps the gains it raised: the next
-    try goes halfway back to the last stable run. Every other coefficient stays at
+    try goes halfway back to the last stable run. The chambers are coupled through the
+    septum (a weaker LV also lets the RV contract less), so each step starts from the last
+    stable run even when that one matched worse, and the search stops after
+    :data:`MAX_WORSE_STEPS` such steps in a row. Every other coefficient stays at
     ``start``. The result is the stable run whose contractions lie nearest the
     images' (sum of squares); all is deterministic.
 
@@ -432,17 +437,19 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     first = evaluate(x)
     if first is None:
         return result(dict(x), None, None, "the pilot with the starting coefficients diverged")
-    stable = [(dict(x), first)]        # every stable run, in order
+    stable = [(dict(x), first)]        # every stable run, in order; the last is where steps start
     best, best_c = dict(x), first
     last_failed: dict | None = None
+    worse = 0
     while counts["runs"] < max_runs and mismatch(best_c) > 0:
-        if all(abs(best_c[t] - goal[t]) <= CONTRACTION_TOLERANCE for t in goal):
+        cur, cur_c = stable[-1]
+        if all(abs(cur_c[t] - goal[t]) <= CONTRACTION_TOLERANCE for t in goal):
             break
-        trial = dict(best)
+        trial = dict(cur)
         for typ, keys in CHAMBER_GAINS.items():
             if typ not in goal:
                 continue
-            g0, c0 = best[keys[0]], best_c[typ]
+            g0, c0 = cur[keys[0]], cur_c[typ]
             if abs(c0 - goal[typ]) <= CONTRACTION_TOLERANCE:
                 continue    # matched: left as it is
             # the secant through this chamber's last two stable runs of different gain, else
@@ -458,8 +465,8 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
                 # below the gain that failed: at most halfway to it
                 factor = min(factor, 0.5 * (1.0 + last_failed[keys[0]] / g0))
             for k in keys:
-                trial[k] = _clip(spec[k], best[k] * factor)
-        if all(abs(trial[k] - best[k]) <= MIN_GAIN_CHANGE * best[k] for k in trial):
+                trial[k] = _clip(spec[k], cur[k] * factor)
+        if all(abs(trial[k] - cur[k]) <= MIN_GAIN_CHANGE * cur[k] for k in trial):
             break   # at the gain where the pilot fails, or matched as far as it goes
         got = evaluate(trial)
         if got is None:
@@ -467,9 +474,11 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
             continue
         stable.append((dict(trial), got))
         if mismatch(got) < mismatch(best_c):
-            best, best_c = dict(trial), got
+            best, best_c, worse = dict(trial), got, 0
         else:
-            break
+            worse += 1
+            if worse >= MAX_WORSE_STEPS:
+                break
     return result(best, first, best_c)
 
 
