@@ -98,13 +98,13 @@ def test_registration_keeps_most_of_the_fit_and_converges(run_dir):
 
 
 def test_real_controlled_mesh_stays_healthy(run_dir):
-    # measured: smallest volume ratio 0.29 against the pilot's 0.42 (at the 10 ms samples)
+    # measured: smallest volume ratio 0.36 against the pilot's 0.49 (at the 10 ms samples)
     _assert_healthy(json.loads((run_dir / "metrics.json").read_text())["mesh"])
 
 
 def test_own_segmentation_run_meets_the_goals_closer_than_its_pilot_with_a_healthy_mesh(own_run_dir):
-    """From heartsteer's own segmentation: measured 1.78 / 2.20 / 2.75 mm against the reference
-    (pilot 1.92 / 2.31 / 2.99; goals 2.0 / 2.5 / 3.0), every reference contour reached. The
+    """From heartsteer's own segmentation: measured 1.75 / 2.31 / 2.64 mm against the reference
+    (pilot 1.89 / 2.39 / 3.00; goals 2.0 / 2.5 / 3.0), every reference contour reached. The
     long-axis views are segmented too, guided by the short axis, up to the valves' annulus:
     without them the run reached 2.27 / 2.56 / 3.22."""
     m = json.loads((own_run_dir / "metrics.json").read_text())
