@@ -1,7 +1,7 @@
 """The phantom population through ``heartsteer run``: segmentation, controlled heart and EFs against the truth.
 
     .venv/bin/python bench/population.py [--seeds 1-30] [--jobs 1] [--format dicom] [--config FILE]
-                                         [--out DIR] [--keep] [--phantoms DIR]
+                                         [--out DIR] [--keep] [--phantoms DIR] [--segment-only]
 
 For each seed, ``heartsteer phantom --preset random --seed N`` (the draw of
 :func:`heartsteer.imaging.phantom_random.random_case`) writes patient ``popNNN`` under
@@ -16,7 +16,9 @@ runs it into ``DIR/results/popNNN`` against its true contours. Per case:
   symmetric contour distance (mm; :func:`heartsteer.imaging.metrics.compare_with_reference`)
   as mean, median and worst over the slice-frames compared, and the coverage: the fraction
   of the truth's slice-frames given a contour of the type; ``lv_slice_frames_without_truth``
-  counts LV contours where the truth has none;
+  counts LV contours where the truth has none; ``lv_section_area_bias_percent`` at ED and
+  ES, the median over the slices both contour of our LV endocardial section's area against
+  the truth's (a size bias, which distances hide and the ejection fraction feels);
 - ``controlled`` and ``pilot``: mean contour distances (mm, over frames x slices; the
   ``contour_distance_mm_truth`` of metrics.json) against the anatomical truth
   (``truth/guidepoints_anatomical``, the one heart's sections, when the case has breath-hold
@@ -27,6 +29,9 @@ runs it into ``DIR/results/popNNN`` against its true contours. Per case:
   points, EDV in percent);
 - ``inverted`` elements of the controlled run, ``wall_s`` (phantom and run), the stages'
   seconds, and ``error`` (the failing stage's one line) for a case that did not run through.
+
+``--segment-only`` runs ``heartsteer segment`` alone and reports the segmentation figures
+(a few seconds a case instead of minutes).
 
 The summary takes seeds 1-20 (``tune``) and 21-30 (``held_out``) apart (other seeds:
 ``other``): per figure the median and the worst over the cases that ran, against the goals of
@@ -128,7 +133,7 @@ def _read_stack(images: Path, fmt: str, pid: str):
     return reader(images, patient_id=pid)
 
 
-def segmentation_figures(stack, truth_gp: Path, ours_gp: Path) -> dict:
+def segmentation_figures(stack, truth_gp: Path, ours_gp: Path, es_frame: int | None = None) -> dict:
     """Our segmentation's contours against the image truth (see the module docstring)."""
     from heartsteer.imaging import metrics
     from heartsteer.imaging.segment import (
@@ -155,7 +160,35 @@ def segmentation_figures(stack, truth_gp: Path, ours_gp: Path) -> dict:
     ours_lv = {k[:2] for k in ours if k[2] == "lv_endocardium"}
     out["lv_slice_frame_coverage"] = len(truth_lv & ours_lv) / len(truth_lv) if truth_lv else None
     out["lv_slice_frames_without_truth"] = len(ours_lv - truth_lv)
+    if es_frame is not None:
+        out["lv_section_area_bias_percent"] = section_area_bias(stack, truth_gp, ours_gp, {"ed": 0, "es": es_frame})
     return _r(out)
+
+
+def section_area_bias(stack, truth_gp: Path, ours_gp: Path, frames: dict[str, int]) -> dict:
+    """Per named frame, the median over the short-axis slices both contour of (ours / truth - 1) %
+    of the LV endocardial section area (:func:`heartsteer.clinical.discs.section_area`): a
+    size bias that distances average away, and that the ejection fraction feels."""
+    from heartsteer.clinical.discs import section_area
+    from heartsteer.io import gpfile
+    from heartsteer.registration.contours import contour_set
+
+    sets = [contour_set(gpfile.read_gpfiles(g), stack.slices, n_frames=stack.n_frames) for g in (ours_gp, truth_gp)]
+
+    def area(cs, f, sid):
+        arcs = cs.get(f, sid, "lv_endo")
+        return section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed],
+                            cs.planes[sid].normal) if arcs else 0.0
+
+    out = {}
+    for name, f in frames.items():
+        ratios = []
+        for sid in set(sets[0].slices("SAX", type="lv_endo")) & set(sets[1].slices("SAX", type="lv_endo")):
+            a, b = area(sets[0], f, sid), area(sets[1], f, sid)
+            if a > 0 and b > 0:
+                ratios.append(100.0 * (a / b - 1.0))
+        out[name] = float(np.median(ratios)) if ratios else None
+    return out
 
 
 def model_distances(results: Path, reference: Path) -> dict:
@@ -200,7 +233,8 @@ def clinical_figures(metrics: dict, truth: dict) -> dict:
     return _r(out, 2)
 
 
-def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, given: Path | None = None) -> dict:
+def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, given: Path | None = None,
+             segment_only: bool = False) -> dict:
     pid = f"pop{seed:03d}"
     phantoms, results = given or base / "phantoms", base / "results" / pid
     exe = Path(sys.executable).with_name("heartsteer")
@@ -222,7 +256,10 @@ def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, g
         heart_truth = root / "truth" / "guidepoints_anatomical"
         if not heart_truth.is_dir():
             heart_truth = image_truth
-        res = run_stages(pid, root / fmt, fmt, results, truth=heart_truth, config=config, reuse=False)
+        if segment_only:
+            res = segment_stage(pid, root / fmt, fmt, results / "segment", config)
+        else:
+            res = run_stages(pid, root / fmt, fmt, results, truth=heart_truth, config=config, reuse=False)
         entry["run_s"] = res["seconds"]
         if res["status"]:
             entry["error"] = res.get("error") or f"heartsteer run exited {res['status']}"
@@ -231,7 +268,8 @@ def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, g
             entry["timing_s"] = json.loads(timing.read_text())
         if (results / "segment" / "guidepoints" / "SliceInfoFile.txt").is_file():
             stack = _read_stack(root / fmt, fmt, pid)
-            entry["segmentation"] = segmentation_figures(stack, image_truth, results / "segment" / "guidepoints")
+            entry["segmentation"] = segmentation_figures(stack, image_truth, results / "segment" / "guidepoints",
+                                                         int(truth["es_frame"]))
         metrics_file = results / "metrics.json"
         if not res["status"] and metrics_file.is_file():
             m = json.loads(metrics_file.read_text(encoding="utf-8"))
@@ -259,6 +297,19 @@ def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, g
     return entry
 
 
+def segment_stage(pid: str, images: Path, fmt: str, out: Path, config: Path | None) -> dict:
+    """``heartsteer segment`` alone (``--segment-only``): exit status, seconds, the error line."""
+    exe = Path(sys.executable).with_name("heartsteer")
+    cmd = [str(exe), "segment", "--input", str(images), "--format", fmt, "--out", str(out), "--patient-id", pid,
+           "--no-overlays", "--quiet"] + (["--config", str(config)] if config is not None else [])
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    res = {"status": proc.returncode, "seconds": round(time.perf_counter() - t0, 1)}
+    if proc.returncode:
+        res["error"] = (proc.stderr.strip().splitlines() or [""])[-1]
+    return res
+
+
 def _stat(values: list, goal: list | None = None, *, absolute: bool = False) -> dict:
     v = [abs(x) if absolute else x for x in values if x is not None]
     if not v:
@@ -283,6 +334,8 @@ def summarize(cases: list[dict]) -> dict:
                                           "goal_min": GOALS["segmentation_coverage_min"],
                                           "met": bool(cov) and min(cov) >= GOALS["segmentation_coverage_min"]})
     out["segmentation_lv_slice_frames_without_truth"] = sum(s["lv_slice_frames_without_truth"] for s in seg)
+    out["segmentation_lv_section_area_bias_percent"] = {
+        f: _stat([(s.get("lv_section_area_bias_percent") or {}).get(f) for s in seg]) for f in ("ed", "es")}
     for name in ("controlled", "pilot", "controlled_image_truth"):
         rows = [c[name] for c in ran if c.get(name)]
         goals = GOALS["controlled_mm"] if name == "controlled" else {}
@@ -326,6 +379,8 @@ def main() -> None:
                     help="read (and keep) the phantoms here, DIR/popNNN, writing those missing (default: written "
                          "under --out and removed unless --keep); the draw depends on the seed alone, so a folder "
                          "serves any number of runs")
+    ap.add_argument("--segment-only", action="store_true",
+                    help="run heartsteer segment alone and report the segmentation figures (minutes, not an hour)")
     args = ap.parse_args()
     if args.jobs < 1:
         raise SystemExit(f"--jobs {args.jobs}: expected 1 or more")
@@ -335,7 +390,7 @@ def main() -> None:
     t0 = time.perf_counter()
 
     def one(seed: int) -> dict:
-        entry = run_case(seed, base, args.format, args.config, args.keep, args.phantoms)
+        entry = run_case(seed, base, args.format, args.config, args.keep, args.phantoms, args.segment_only)
         print(json.dumps(entry, allow_nan=False, default=float), file=sys.stderr, flush=True)
         return entry
 
@@ -348,6 +403,7 @@ def main() -> None:
     summary = {g: summarize(groups[g]) for g in (*GROUPS, "other") if g in groups}
     print(json.dumps({"benchmark": "population", "goals": GOALS, "seeds": seeds, "format": args.format,
                       "config": str(args.config) if args.config else None, "results_dir": str(base),
+                      "segment_only": args.segment_only,
                       "kept": args.keep, "wall_s": round(time.perf_counter() - t0, 1),
                       "cases": cases, "summary": summary}, allow_nan=False, default=float))
 
