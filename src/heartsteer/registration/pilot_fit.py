@@ -302,8 +302,9 @@ MAX_GAIN_STEP = 1.5
 CONTRACTION_TOLERANCE = 0.01
 #: The search stops when no gain would change by more than this fraction.
 MIN_GAIN_CHANGE = 0.01
-#: The search stops after this many steps in a row that matched no better than the best run.
-MAX_WORSE_STEPS = 2
+#: The search stops after this many steps in a row that matched no better than the best run:
+#: one first (proportional) step per chamber, then a secant through both chambers' runs.
+MAX_WORSE_STEPS = 3
 
 
 class ContractionMeasure:

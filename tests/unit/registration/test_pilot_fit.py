@@ -196,20 +196,22 @@ def test_contraction_match_stops_short_of_a_gain_that_fails(setting, weak_lv_pat
 
 class _CoupledChambers:
     """A stand-in measure whose 'pilot' is its gains: the LV contracts in proportion to its gain,
-    and the RV with its own gain but also less as the LV (through the septum) weakens, as a
-    sample phantom's generic beat did (LV gain 1 -> 0.91 took the RV's contraction 0.36 -> 0.29)."""
+    and the RV faster than its own gain but also less as the LV (through the septum) weakens, as
+    a sample phantom's generic beat did (LV gain 1 -> 0.90 took the RV's contraction 0.36 ->
+    0.29, and RV gain 1 -> 1.24 then took it to 0.45)."""
 
     images = {"lv_endo": 0.45, "rv_endo": 0.3616}
 
     def pilot(self, positions):
         g_lv, g_rv = positions[0]
-        return {"lv_endo": 0.495 * g_lv, "rv_endo": 0.3606 * g_rv - 0.76 * (1.0 - g_lv)}
+        return {"lv_endo": 0.495 * g_lv, "rv_endo": 0.3606 * g_rv**2 - 0.76 * (1.0 - g_lv)}
 
 
 def test_contraction_match_goes_on_when_matching_one_chamber_unmatches_the_other():
     """The RV starts matched and the LV does not: scaling the LV down first matches it and
-    unmatches the RV, which the next steps then mend (the search used to stop there and keep
-    the generic gains)."""
+    unmatches the RV, which the next steps then mend: the first RV step overshoots, the secant
+    after it lands (the search used to stop at the first step that matched worse, and keep the
+    generic gains)."""
     start = {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0, "systole": 0.35,
              "relaxation": 0.6, "stiffness_scale": 1.0}
 
@@ -221,4 +223,4 @@ def test_contraction_match_goes_on_when_matching_one_chamber_unmatches_the_other
     for typ in goal:
         assert got[typ] == pytest.approx(goal[typ], abs=0.01), tuning.history
     assert tuning.coefficients["lv_free_wall"] == pytest.approx(0.45 / 0.495, abs=0.02)
-    assert tuning.coefficients["rv_free_wall"] > 1.1                 # the RV made up for the septum
+    assert tuning.coefficients["rv_free_wall"] > 1.05                # the RV made up for the septum
