@@ -300,8 +300,9 @@ CHAMBER_GAINS = {"lv_endo": ("lv_free_wall", "septum"), "rv_endo": ("rv_free_wal
 MAX_GAIN_STEP = 1.5
 #: A chamber's contraction is matched once within this (fraction of its end-diastolic area).
 CONTRACTION_TOLERANCE = 0.01
-#: The search stops when no gain would change by more than this fraction.
-MIN_GAIN_CHANGE = 0.01
+#: The search stops when no gain would change by more than this fraction (small: where a
+#: chamber's contraction rises steeply with its gain, 1 % of gain is more than the tolerance).
+MIN_GAIN_CHANGE = 0.002
 #: The search stops after this many steps in a row that matched no better than the best run:
 #: one first (proportional) step per chamber, then a secant through both chambers' runs.
 MAX_WORSE_STEPS = 3
@@ -377,7 +378,8 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     RV: the RV free wall gain) is matched on its own contraction ``c``
     (:class:`ContractionMeasure`). ``c`` grows with the gain nearly in proportion, so the
     first step scales each gain by ``c_images / c_pilot`` and later ones by the secant
-    through the chamber's last two runs, each by at most :data:`MAX_GAIN_STEP` and
+    through the chamber's last run and, once the goal is bracketed, the nearest run on its
+    other side (else the run before), each by at most :data:`MAX_GAIN_STEP` and
     within :data:`PILOT_COEFFICIENTS`' bounds. A run that diverges (or squeezes a
     tetrahedron too far: ``run`` returns None) caps the gains it raised: the next
     try goes halfway back to the last stable run. The chambers are coupled through the
@@ -453,9 +455,12 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
             g0, c0 = cur[keys[0]], cur_c[typ]
             if abs(c0 - goal[typ]) <= CONTRACTION_TOLERANCE:
                 continue    # matched: left as it is
-            # the secant through this chamber's last two stable runs of different gain, else
-            # proportion (c = 0 at gain 0)
-            other = next((r for r in reversed(stable[:-1]) if abs(r[0][keys[0]] - g0) > 1e-9), None)
+            # the secant through this run and the nearest-gain stable run on the goal's other side
+            # (regula falsi: it stays inside the bracket, where c may rise steeply with the gain),
+            # else the last stable run of different gain, else proportion (c = 0 at gain 0)
+            others = [r for r in reversed(stable[:-1]) if abs(r[0][keys[0]] - g0) > 1e-9]
+            across = [r for r in others if (r[1][typ] - goal[typ]) * (c0 - goal[typ]) < 0]
+            other = min(across, key=lambda r: abs(r[0][keys[0]] - g0)) if across else next(iter(others), None)
             if other is not None and abs(other[1][typ] - c0) > 1e-6:
                 slope = (other[1][typ] - c0) / (other[0][keys[0]] - g0)
                 factor = (g0 + (goal[typ] - c0) / slope) / g0 if slope > 0 else goal[typ] / max(c0, 1e-6)

@@ -224,3 +224,30 @@ def test_contraction_match_goes_on_when_matching_one_chamber_unmatches_the_other
         assert got[typ] == pytest.approx(goal[typ], abs=0.01), tuning.history
     assert tuning.coefficients["lv_free_wall"] == pytest.approx(0.45 / 0.495, abs=0.02)
     assert tuning.coefficients["rv_free_wall"] > 1.05                # the RV made up for the septum
+
+
+class _SteepRV:
+    """A stand-in whose RV contraction rises steeply just above its gain of 1 and then levels off
+    (phantom02's RV: 0.29 at gain 1, 0.43 at 1.10, 0.45 at 1.24); the LV is matched."""
+
+    images = {"lv_endo": 0.495, "rv_endo": 0.3615}
+
+    def pilot(self, positions):
+        g_lv, g_rv = positions[0]
+        rv = 0.2914 + (0.16 * (1.0 - np.exp(-(g_rv - 1.0) / 0.05)) if g_rv >= 1.0 else -0.3 * (1.0 - g_rv))
+        return {"lv_endo": 0.495 * g_lv, "rv_endo": float(rv)}
+
+
+def test_contraction_match_keeps_inside_the_bracket_once_it_has_one():
+    """Past the steep rise a secant through the last two runs points far below it; once runs lie
+    on both sides of the goal the next gain is interpolated between them, and the search lands."""
+    start = {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0, "systole": 0.35,
+             "relaxation": 0.6, "stiffness_scale": 1.0}
+
+    def run(c):
+        return lambda t: np.array([c["lv_free_wall"], c["rv_free_wall"]])
+
+    tuning = match_contraction(run, start, _SteepRV(), [0.0, 0.1], max_runs=8)
+    assert tuning.distance_mm["after"]["rv_endo"] == pytest.approx(0.3615, abs=0.01), tuning.history
+    assert 1.0 < tuning.coefficients["rv_free_wall"] < 1.1
+    assert tuning.coefficients["lv_free_wall"] == 1.0
