@@ -304,8 +304,9 @@ CONTRACTION_TOLERANCE = 0.01
 #: chamber's contraction rises steeply with its gain, 1 % of gain is more than the tolerance).
 MIN_GAIN_CHANGE = 0.002
 #: The search stops after this many steps in a row that matched no better than the best run:
-#: one first (proportional) step per chamber, then a secant through both chambers' runs.
-MAX_WORSE_STEPS = 3
+#: each chamber may need its first (proportional) step and a secant before the pair improves,
+#: the other chamber's coupling through the septum undoing what it matched.
+MAX_WORSE_STEPS = 4
 
 
 class ContractionMeasure:
