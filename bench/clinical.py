@@ -40,15 +40,20 @@ def run(name: str, images: Path, fmt: str, out: Path, *, truth: Path | None, con
         reuse: bool) -> dict:
     if reuse and (out / "control" / "controlled.h5").is_file():
         return {"status": 0, "seconds": None, "reused": True}
-    exe = Path(sys.executable).with_name("heartsteer")
-    cmd = [str(exe), "run", "--patient", str(images), "--format", fmt, "--out", str(out), "--patient-id", name,
-           "--no-report", "--quiet"]
+    args = ["run", "--patient", str(images), "--format", fmt, "--out", str(out), "--patient-id", name,
+            "--no-report", "--quiet"]
     if truth is not None:
-        cmd += ["--truth", str(truth)]
+        args += ["--truth", str(truth)]
     if config is not None:
-        cmd += ["--config", str(config)]
+        args += ["--config", str(config)]
+    return heartsteer(args)
+
+
+def heartsteer(args: list[str]) -> dict:
+    """One ``heartsteer`` command (this interpreter's): exit status, wall seconds and, when it
+    failed, its last line of stderr as ``error``."""
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run([str(Path(sys.executable).with_name("heartsteer")), *args], capture_output=True, text=True)
     res = {"status": proc.returncode, "seconds": round(time.perf_counter() - t0, 1)}
     if proc.returncode:
         res["error"] = (proc.stderr.strip().splitlines() or [""])[-1]

@@ -66,8 +66,11 @@ def _bench_module(name: str):
     return module
 
 
+_clinical = _bench_module("clinical")
 #: bench/clinical.py's ``heartsteer run --no-report --quiet`` of one patient: {status, seconds, error}
-run_stages = _bench_module("clinical").run
+run_stages = _clinical.run
+#: bench/clinical.py's one ``heartsteer`` command: {status, seconds, error}
+heartsteer = _clinical.heartsteer
 
 TYPES = ("lv_endo", "lv_epi", "rv_endo")
 #: segment's kinds (heartsteer.imaging.metrics) by the contour types of metrics.json
@@ -176,9 +179,7 @@ def section_area_bias(stack, truth_gp: Path, ours_gp: Path, frames: dict[str, in
     sets = [contour_set(gpfile.read_gpfiles(g), stack.slices, n_frames=stack.n_frames) for g in (ours_gp, truth_gp)]
 
     def area(cs, f, sid):
-        arcs = cs.get(f, sid, "lv_endo")
-        return section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed],
-                            cs.planes[sid].normal) if arcs else 0.0
+        return section_area(cs.get(f, sid, "lv_endo"), cs.planes[sid].normal)
 
     out = {}
     for name, f in frames.items():
@@ -299,15 +300,8 @@ def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, g
 
 def segment_stage(pid: str, images: Path, fmt: str, out: Path, config: Path | None) -> dict:
     """``heartsteer segment`` alone (``--segment-only``): exit status, seconds, the error line."""
-    exe = Path(sys.executable).with_name("heartsteer")
-    cmd = [str(exe), "segment", "--input", str(images), "--format", fmt, "--out", str(out), "--patient-id", pid,
-           "--no-overlays", "--quiet"] + (["--config", str(config)] if config is not None else [])
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    res = {"status": proc.returncode, "seconds": round(time.perf_counter() - t0, 1)}
-    if proc.returncode:
-        res["error"] = (proc.stderr.strip().splitlines() or [""])[-1]
-    return res
+    return heartsteer(["segment", "--input", str(images), "--format", fmt, "--out", str(out), "--patient-id", pid,
+                       "--no-overlays", "--quiet"] + (["--config", str(config)] if config is not None else []))
 
 
 def _stat(values: list, goal: list | None = None, *, absolute: bool = False) -> dict:

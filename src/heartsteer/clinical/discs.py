@@ -58,9 +58,12 @@ def close_arcs(arcs: list[NDArray[np.float64]]) -> NDArray[np.float64]:
     return loop
 
 
-def section_area(closed: list[NDArray[np.float64]], open_arcs: list[NDArray[np.float64]], normal: ArrayLike) -> float:
-    """Area (mm²) of a cavity's section on a plane of unit ``normal``: its closed loops, else
-    its open arcs joined into one loop (:func:`close_arcs`); 0 without either."""
+def section_area(arcs, normal: ArrayLike) -> float:
+    """Area (mm²) of a cavity's section on a plane of unit ``normal`` from its ``arcs`` (each
+    with ``points`` (k, 3) and ``closed``: image contours or a surface's cuts): its closed
+    loops, else its open arcs joined into one loop (:func:`close_arcs`); 0 without either."""
+    closed = [a.points for a in arcs if a.closed]
+    open_arcs = [a.points for a in arcs if not a.closed]
     if closed:
         return float(sum(loop_area(p, normal) for p in closed))
     if open_arcs:
@@ -111,9 +114,7 @@ def disc_volumes_ml(contours, *, type: str = "lv_endo", n_frames: int | None = N
     for f in range(n):
         areas = np.zeros(len(sax))
         for k, s in enumerate(sax):
-            arcs = contours.get(f, s, type)
-            areas[k] = section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed],
-                                    normal)
+            areas[k] = section_area(contours.get(f, s, type), normal)
         if not areas.any():
             continue
         vol = float(areas.sum() * spacing)

@@ -167,47 +167,6 @@ def epicardium_dp(
     return epi, found
 
 
-def refine_falling_edge(
-    profile: NDArray[np.float32],
-    radii: NDArray[np.float64],
-    r0: NDArray[np.float64],
-    *,
-    lower: NDArray[np.float64],
-    level: float,
-    min_drop: float,
-    window: float,
-    rays: NDArray[np.bool_] | None = None,
-) -> NDArray[np.float64]:
-    """:func:`refine_rising_edge` for a wall whose outside is darker (lung): move each ``r0`` to
-    where the wall's bright-to-dark outer edge crosses ``top - level * (top - floor)``.
-
-    The wall's top is the maximum in ``[max(r0 - window, lower), r0]`` (``lower``, per ray,
-    px: where the wall surely is, beyond the endocardium, so that the blood inside is never
-    taken for it) and the floor the minimum beyond it up to ``r0 + window``. Rays whose fall is
-    less than ``min_drop``, and rays outside ``rays`` (default all), keep ``r0``.
-    """
-    dr = radii[1] - radii[0]
-    w = max(1, int(round(window / dr)))
-    out = np.asarray(r0, float).copy()
-    n_r = len(radii)
-    for a in np.flatnonzero(np.ones(len(out), bool) if rays is None else rays):
-        k0 = int(np.clip(np.searchsorted(radii, r0[a]), 0, n_r - 1))
-        lo = max(0, k0 - w, int(np.clip(np.searchsorted(radii, lower[a]), 0, k0)))
-        seg = profile[a, lo:min(n_r, k0 + w + 1)]
-        kmax = int(np.argmax(seg[: k0 - lo + 1]))
-        top, floor = float(seg[kmax]), float(seg[kmax:].min())
-        if top - floor < min_drop:
-            continue
-        lev = top - level * (top - floor)
-        ks = np.nonzero(seg[kmax:] <= lev)[0]
-        if ks.size == 0 or kmax + int(ks[0]) == 0:
-            continue
-        k = kmax + int(ks[0])
-        p0, p1 = seg[k - 1], seg[k]
-        out[a] = radii[lo + k - 1] + dr * float(np.clip((p0 - lev) / max(p0 - p1, 1e-9), 0, 1))
-    return out
-
-
 def outermost_bright(
     profile: NDArray[np.float32],
     radii: NDArray[np.float64],
@@ -267,22 +226,27 @@ def refine_rising_edge(
     level: float,
     min_rise: float,
     window: float,
+    lower: NDArray[np.float64] | None = None,
+    rays: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.float64]:
     """Move each ``r0`` to where a dark-to-bright edge near it crosses ``level`` of its rise.
 
-    For each ray the dark floor (minimum in ``[r0 - window, r0]``) and the
-    bright top (maximum in ``[r0, r0 + window]``) are found; when the rise is
-    at least ``min_rise`` the radius becomes the first crossing of
-    ``floor + level * (top - floor)`` after the floor. Rays without such an
-    edge (lung, where the outside is darker) keep ``r0``.
+    For each ray the dark floor (minimum in ``[r0 - window, r0]``, not below ``lower``
+    (per ray, px) when given) and the bright top (maximum in ``[r0, r0 + window]``) are
+    found; when the rise is at least ``min_rise`` the radius becomes the first crossing
+    of ``floor + level * (top - floor)`` after the floor. Rays without such an edge (lung,
+    where the outside is darker: :func:`refine_falling_edge`), and rays outside ``rays``
+    (default all), keep ``r0``.
     """
     dr = radii[1] - radii[0]
     w = max(1, int(round(window / dr)))
     out = np.asarray(r0, float).copy()
     n_r = len(radii)
-    for a in range(profile.shape[0]):
+    for a in np.flatnonzero(np.ones(len(out), bool) if rays is None else rays):
         k0 = int(np.clip(np.searchsorted(radii, r0[a]), 0, n_r - 1))
         lo, hi = max(0, k0 - w), min(n_r, k0 + w + 1)
+        if lower is not None:
+            lo = max(lo, int(np.clip(np.searchsorted(radii, lower[a]), 0, k0)))
         seg = profile[a, lo:hi]
         kmin = int(np.argmin(seg[: k0 - lo + 1]))
         top = float(seg[kmin:].max())
@@ -299,6 +263,30 @@ def refine_rising_edge(
         p0, p1 = seg[k - 1], seg[k]
         out[a] = radii[lo + k - 1] + dr * float(np.clip((lev - p0) / max(p1 - p0, 1e-9), 0, 1))
     return out
+
+
+def refine_falling_edge(
+    profile: NDArray[np.float32],
+    radii: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    *,
+    lower: NDArray[np.float64],
+    level: float,
+    min_drop: float,
+    window: float,
+    rays: NDArray[np.bool_] | None = None,
+) -> NDArray[np.float64]:
+    """:func:`refine_rising_edge` for a wall whose outside is darker (lung): each ``r0`` moves to
+    where the wall's bright-to-dark outer edge crosses ``top - level * (top - floor)``.
+
+    It is the rising edge of the negated profile: the wall's top is the maximum in
+    ``[max(r0 - window, lower), r0]`` (``lower``, per ray, px: where the wall surely is,
+    beyond the endocardium, so that the blood inside is never taken for it) and the floor
+    the minimum beyond it up to ``r0 + window``. Rays whose fall is less than ``min_drop``,
+    and rays outside ``rays`` (default all), keep ``r0``.
+    """
+    return refine_rising_edge(-profile, radii, r0, level=level, min_rise=min_drop, window=window, lower=lower,
+                              rays=rays)
 
 
 def segment_lv_frame(

@@ -130,9 +130,9 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                       "(heartsteer.registration.pilot_fit, pilot_fit_method); written to "
                                       "register/pilot.yaml. Off by default: on the tune phantoms of the population "
                                       "(bench/population.py, seeds 1-20) it brings the LV ejection fraction nearer "
-                                      "the truth, but it follows the images' own contraction, and on both sample "
-                                      "phantoms our segmentation's end-systole gives an EF below the truth, which the "
-                                      "tuned pilot then copies (README). false: the config's (generic) coefficients."},
+                                      "the truth, but it follows the images' own contraction, and on sample phantom01 "
+                                      "our segmentation's end-systole gives an EF below the truth, which the tuned "
+                                      "pilot then copies (README). false: the config's (generic) coefficients."},
         "pilot_fit_method": {"enum": ["contraction", "compass"], "default": "contraction",
                              "description": "tune_pilot: contraction scales the LV (free wall and septum together) "
                                             "and RV (free wall) active-strain gains until the pilot's cavities "

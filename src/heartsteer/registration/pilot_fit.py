@@ -345,15 +345,11 @@ class ContractionMeasure:
                 self.parts[typ] = (best[0], 1.0 - best[1])
 
     def _image_area(self, frame: int, sid: int, typ: str) -> float:
-        arcs = self.contours.get(frame, sid, typ)
-        normal = self.contours.planes[sid].normal
-        return section_area([a.points for a in arcs if a.closed], [a.points for a in arcs if not a.closed], normal)
+        return section_area(self.contours.get(frame, sid, typ), self.contours.planes[sid].normal)
 
     def _model_area(self, X: _F, sid: int, typ: str) -> float:
         plane = self.contours.planes[sid]
-        cuts = cut_surface(X, self.surfaces[typ], plane)
-        return section_area([c.points for c in cuts if c.closed], [c.points for c in cuts if not c.closed],
-                            plane.normal)
+        return section_area(cut_surface(X, self.surfaces[typ], plane), plane.normal)
 
     @property
     def images(self) -> dict[str, float]:
