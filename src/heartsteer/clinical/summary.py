@@ -25,8 +25,9 @@ CONVENTIONS = {
                       "triangles from the centroid of its basal rim to the rim's edges (divergence theorem); "
                       "the RV cavity is bounded by the free wall and the septal LV epicardium. The rim is the "
                       "mesh's base ring, which registration puts at the base level the images define (the "
-                      "mitral valve landmarks of long-axis views, else half a slice spacing above the most "
-                      "basal short-axis slice with a complete LV ring, held there when no long-axis contours "
+                      "mitral valve landmarks of long-axis views, else half a slice spacing, along the axis, "
+                      "above the highest point of the most basal short-axis slice with a complete LV ring, "
+                      "held there when no long-axis contours "
                       "see the base) and which moves with the wall over the cycle, like a tracked valve plane",
     "papillary_muscles": "counted as cavity: the model has none (a smooth endocardium at the compact "
                          "myocardium), and the image contours run at the compact myocardium",

@@ -10,9 +10,10 @@
 * **RV direction** (the frame's +x): the mean LV → RV cavity centroid direction over
   the slices with an RV contour (weighted by RV cavity area), made perpendicular to
   the long axis.
-* **Base**: the most basal short-axis slice with a complete LV ring (a closed LV
-  endocardium and an LV epicardium) lies ``base_margin`` slice spacings below the
-  base plane; when mitral valve points are given (biv-me's ``MITRAL_VALVE``
+* **Base**: the highest point along the axis of the most basal short-axis slice with a
+  complete LV ring (a closed LV endocardium and an LV epicardium) lies ``base_margin``
+  slice spacings (measured along the axis) below the base plane: on a stack tilted from
+  the axis the ring rises on one side, and all of it lies below the base; when mitral valve points are given (biv-me's ``MITRAL_VALVE``
   landmarks of the long-axis views) and ``use_valves`` is set, their mean level along
   the axis is the base instead.
 
@@ -247,7 +248,12 @@ def patient_frame(contours: ContourSet, *, frame: int = 0, base_margin: float = 
     apical = min(ids, key=lambda s: levels[s])
     spacing = spacing_guess
     base_from = "basal_slice"
-    base = levels[basal] + base_margin * spacing
+    # The ring's highest point, not where the axis crosses its plane: a stack tilted θ from
+    # the axis lifts one side of the ring by about its radius · tan θ (17 mm on a 27° stack),
+    # all of it below the base. The margin is the slices' spacing along the axis.
+    ring = [a.points for t in ("lv_endo", "lv_epi") for a in contours.get(frame, basal, t)]
+    top = max(levels[basal], float(np.max((np.vstack(ring) - mean) @ z)))
+    base = top + base_margin * spacing / abs(float(z @ n_mean))
     valves = contours.landmarks.get((frame, "MITRAL_VALVE"))
     if use_valves and valves is not None and len(valves):
         base = float(np.mean((valves - mean) @ z))

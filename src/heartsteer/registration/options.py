@@ -54,8 +54,9 @@ REGISTER_SCHEMA: dict[str, Any] = {
         "min_slices": {"type": "integer", "minimum": 2, "default": 3,
                        "description": "Fewest short-axis slices with a closed LV endocardium at end-diastole."},
         "base_margin": {"type": "number", "minimum": 0, "maximum": 2, "default": 0.5,
-                        "description": "Base plane above the most basal complete LV ring, in slice spacings (used "
-                                       "when there are no mitral valve points)."},
+                        "description": "Base plane above the highest point of the most basal complete LV ring, in "
+                                       "slice spacings along the long axis (used when there are no mitral valve "
+                                       "points)."},
         "use_valves": {"type": "boolean", "default": True,
                        "description": "Take the base level from MITRAL_VALVE landmarks when the contours have them."},
         "use_long_axis": {"type": "boolean", "default": True,
@@ -76,8 +77,8 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                          "(hold_base)."},
         "hold_base": {"type": "string", "enum": ["auto", "always", "never"], "default": "auto",
                       "description": "Whether the similarity holds the model's base plane exactly at the frame's "
-                                     "base level (the valves, else base_margin above the most basal complete LV "
-                                     "ring) instead of trading it against the contours (base_sigma_mm). auto: hold "
+                                     "base level (the valves, else base_margin above the top of the most basal "
+                                     "complete LV ring) instead of trading it against the contours (base_sigma_mm). auto: hold "
                                      "it when no long-axis contours are fitted, since short-axis slices do not see "
                                      "the base and their pull on it is only the generic shape's taper."},
         "anisotropy_sigma": {"type": "number", "exclusiveMinimum": 0, "default": 0.15,

@@ -65,12 +65,8 @@ def test_rv_free_wall_and_septum_join_into_a_loop():
 def test_frame_of_a_synthetic_stack():
     recs, planes = _synthetic()
     # the apex hint says which end is the apex: put the stack along it
-    hint = np.array([1.0, -1.0, -1.0]) / np.sqrt(3)
-    z_axis = -hint  # toward the base
-    x = np.cross([0, 1.0, 0], z_axis)
-    x /= np.linalg.norm(x)
-    y = np.cross(z_axis, x)
-    R = np.column_stack([x, y, z_axis])
+    R = _along_apex_hint()
+    z_axis = R[:, 2]
     moved = [SliceContour(r.frame, r.slice_id, r.kind, r.points @ R.T) for r in recs]
     moved_planes = [SlicePlane(p.slice_id, R @ p.position, np.r_[R @ p.row_direction, R @ p.col_direction],
                                p.pixel_spacing) for p in planes]
@@ -81,6 +77,49 @@ def test_frame_of_a_synthetic_stack():
     assert fr.spacing == pytest.approx(10.0)
     assert fr.slice_levels[1] == pytest.approx(-5.0)  # half a spacing below the base
     assert fr.lv_radius[2] == pytest.approx(20.0, rel=0.01)
+
+
+def _along_apex_hint():
+    """Rotation taking a heart's local frame (z toward the base) to the stack the apex hint expects."""
+    hint = np.array([1.0, -1.0, -1.0]) / np.sqrt(3)
+    z_axis = -hint  # toward the base
+    x = np.cross([0, 1.0, 0], z_axis)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z_axis, x), z_axis])
+
+
+def test_base_of_a_stack_tilted_from_the_long_axis_is_above_its_highest_ring():
+    """A cylindrical LV (epicardium 30 mm, base at z = 100) cut by planes tilted 30° about x,
+    10 mm apart: each complete ring rises 30 tan 30° = 17 mm above where the axis crosses its
+    plane, all of it below the base. The slice above the last complete ring cuts the base and
+    has no contours. The base is the basal ring's top plus half the spacing along the axis."""
+    tilt = np.radians(30.0)
+    c, s = np.cos(tilt), np.sin(tilt)
+    step = 10.0 / c  # the slices' spacing along the axis
+    R = _along_apex_hint()
+    recs, planes = [], []
+    t = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+    for k, z0 in enumerate(100.0 - 8.0 - step * np.arange(5)):
+        sid = k + 1
+        planes.append(SlicePlane(sid, R @ np.array([-100.0, -100.0 * c, z0 - 100.0 * s]),
+                                 np.r_[R @ [1.0, 0, 0], R @ [0, c, s]], [1.0, 1.0]))
+
+        def on_plane(x, y):
+            return np.c_[x, y, z0 + np.tan(tilt) * y] @ R.T
+
+        if z0 + 30.0 * np.tan(tilt) > 100.0:
+            continue  # this plane cuts the base: no complete ring
+        recs.append(SliceContour(0, sid, "SAX_LV_ENDOCARDIAL", on_plane(20 * np.cos(t), 20 * np.sin(t))))
+        recs.append(SliceContour(0, sid, "SAX_LV_EPICARDIAL", on_plane(30 * np.cos(t), 30 * np.sin(t))))
+        recs.append(SliceContour(0, sid, "SAX_RV_FREEWALL", on_plane(45 + 12 * np.cos(t), 12 * np.sin(t))))
+    fr = patient_frame(contour_set(recs, planes), base_margin=0.5)
+    assert _angle(fr.long_axis, R[:, 2]) < 1e-6
+    assert fr.basal_slice == 2  # slice 1 (z0 = 92) reaches 109 mm: above the base
+    top = 100.0 - 8.0 - step + 30.0 * np.tan(tilt)
+    base = float(R.T @ fr.origin @ [0, 0, 1.0])
+    assert base == pytest.approx(top + 0.5 * step, abs=1e-6)
+    assert abs(base - 100.0) < 0.5 * step  # where the axis crosses slice 2 is 19.5 mm below the base
+    assert fr.slice_levels[2] == pytest.approx(-(base - (100.0 - 8.0 - step)), abs=1e-6)
 
 
 def test_frame_of_the_phantoms_matches_their_truth(phantom_name):
