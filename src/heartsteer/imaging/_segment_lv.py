@@ -119,6 +119,7 @@ def epicardium_dp(
     falling_edge_weight: float,
     passed_edge_weight: float = 0.0,
     closed: bool = True,
+    min_edge: float = 0.15,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Outer edge of the dark myocardial ring by circular dynamic programming.
 
@@ -137,7 +138,8 @@ def epicardium_dp(
     Node cost = -(edge strength) + a quadratic pull toward ``expected``
     (scale ``prior_scale`` px) + a penalty for bright samples inside the
     ring. Returns the radii (A,) and, per ray, whether a real edge (not only
-    the prior) was found there. ``closed=False`` treats the rays as an open
+    the prior) was found there: a gradient of at least ``min_edge`` times the
+    blood-to-myocardium contrast per pixel. ``closed=False`` treats the rays as an open
     sequence (normals along an open curve, whose ends are not neighbours).
     """
     n_a, n_r = profile.shape
@@ -163,8 +165,37 @@ def epicardium_dp(
     step = max(1, int(round(1.0 / dr)))
     path = circular_dp(cost, max_step=step, step_penalty=smooth_weight, closed=closed)
     epi = radii[path]
-    found = edge[np.arange(n_a), path] > 0.15
+    found = edge[np.arange(n_a), path] > min_edge
     return epi, found
+
+
+#: Fewest rays (fraction) whose clear epicardial edge gives the wall thickness an image shows.
+OWN_WALL_MIN_RAYS = 0.25
+#: How much weaker the prior of that first look is than the epicardium's usual one.
+OWN_WALL_PRIOR_FACTOR = 0.1
+#: The gradient (times the blood-to-myocardium contrast, per pixel) that counts as an edge
+#: there: a third of the usual, so that grey tissue outside the wall (a third of the
+#: blood's contrast above the myocardium, blurred) counts, and noise does not.
+OWN_WALL_MIN_EDGE = 0.05
+
+
+def own_wall_thickness(profile, radii, inner, default: float, prior_scale: float, kw: dict) -> float:
+    """The wall thickness (px) the epicardium's first prior expects: the median, over the
+    rays where a nearly flat prior meets a clear edge, of how far that edge lies outside
+    ``inner``, when that is thicker than ``default``; else ``default`` (also when under
+    :data:`OWN_WALL_MIN_RAYS` of the rays have an edge).
+
+    The prior's pull grows with the square of the distance, so it matters only far from
+    ``default``. Walls range from 6 to 16 mm about a default of 8: a thin wall's edge lies
+    near the prior and wins against it, a thick wall's is far and lost (a 16 mm wall's
+    epicardium stopped 8 mm inside it, in the dark myocardium, on every ray).
+    """
+    flat = dict(kw, prior_weight=OWN_WALL_PRIOR_FACTOR * kw["prior_weight"])
+    epi, found = epicardium_dp(profile, radii, inner, inner + default, prior_scale=prior_scale,
+                               min_edge=OWN_WALL_MIN_EDGE, **flat)
+    if found.mean() < OWN_WALL_MIN_RAYS:
+        return default
+    return max(default, float(np.median((epi - inner)[found])))
 
 
 def outermost_bright(
@@ -371,7 +402,7 @@ def segment_lv_frame(
     if prior is not None:
         expected = points_to_polar(polar_to_points(prior.centre, angles, prior.epi), centre, angles)
     else:
-        expected = rh + opts.wall_mm / px_mm
+        expected = rh + own_wall_thickness(prof, radii, rh, opts.wall_mm / px_mm, 2 * opts.epi_prior_px, kw)
     epi, found = epicardium_dp(prof, radii, rh, expected, prior_scale=2 * opts.epi_prior_px, **kw)
     width = prior.edge_width if prior is not None else None
     endo, myo, width = _endo_from_epi(prof, radii, epi, rh, blood, myo, prior is not None, mn, opts, width)

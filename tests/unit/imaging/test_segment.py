@@ -285,3 +285,15 @@ def test_a_slice_whose_cavity_is_far_greyer_than_the_stacks_is_the_tip_beyond_th
     few = [work(0.95), work(0.3)]
     _drop_grey_cavities(few, 0, SegmentOptions())
     assert all(w is not None for w, _ in few)
+
+
+def test_a_thick_wall_is_found_whole():
+    """A 16.5 mm wall (11 px), twice the 8 mm the epicardium's first prior expects: the wall
+    the image shows sets that prior, and the epicardium lies on its circle (it stopped 8 mm
+    inside the wall of a hypertrophied heart, in the dark myocardium, before)."""
+    stack, _, truth = ring_stack(n_slices=3, n_frames=4, shape=(112, 112), wall=16.0, rv=False)
+    seg = segment_stack(stack)
+    assert [s.status for s in seg.slices] == ["ok"] * len(stack)
+    epi = [metrics.mean_contour_distance(seg.contour(sid, f, "lv_epicardium"), circle(t["centre"], t["epi"]))
+           for (sid, f), t in truth.items()]
+    assert np.mean(epi) < 0.3 and max(epi) < 0.6
