@@ -177,25 +177,38 @@ OWN_WALL_PRIOR_FACTOR = 0.1
 #: there: a third of the usual, so that grey tissue outside the wall (a third of the
 #: blood's contrast above the myocardium, blurred) counts, and noise does not.
 OWN_WALL_MIN_EDGE = 0.05
+#: How much darker than the myocardium (times the blood-to-myocardium contrast) a sample
+#: between the wall's inner edge and that edge may be.
+OWN_WALL_DARKER = 0.25
 
 
 def own_wall_thickness(profile, radii, inner, default: float, prior_scale: float, kw: dict) -> float:
     """The wall thickness (px) the epicardium's first prior expects: the median, over the
-    rays where a nearly flat prior meets a clear edge, of how far that edge lies outside
-    ``inner``, when that is thicker than ``default``; else ``default`` (also when under
+    rays where a nearly flat prior meets a clear edge with no sample much darker than the
+    myocardium before it, of how far that edge lies outside ``inner``, when that is more
+    than half the prior's scale thicker than ``default``; else ``default`` (also when under
     :data:`OWN_WALL_MIN_RAYS` of the rays have an edge).
 
-    The prior's pull grows with the square of the distance, so it matters only far from
-    ``default``. Walls range from 6 to 16 mm about a default of 8: a thin wall's edge lies
-    near the prior and wins against it, a thick wall's is far and lost (a 16 mm wall's
-    epicardium stopped 8 mm inside it, in the dark myocardium, on every ray).
+    The prior's pull grows with the square of the distance: within half its scale it costs
+    at most a quarter of its weight, less than a clear edge gains, and an edge there wins
+    against it. Walls range from 6 to 16 mm about a default of 8: a thin wall's edge lies
+    that near, a thick wall's far, and there the prior won (a 16 mm wall's epicardium
+    stopped 8 mm inside it, in the dark myocardium, on every ray). Near the default the
+    prior stays as it is: on real images, whose rays toward the lung find no edge, a prior
+    moved out by 2-3 mm carried the epicardium out with it.
     """
     flat = dict(kw, prior_weight=OWN_WALL_PRIOR_FACTOR * kw["prior_weight"])
     epi, found = epicardium_dp(profile, radii, inner, inner + default, prior_scale=prior_scale,
                                min_edge=OWN_WALL_MIN_EDGE, **flat)
+    # a wall is myocardium all through: an edge beyond a darker band (lung, between the heart
+    # and a bright chest wall) is not the epicardium
+    dark = kw["myo"] - OWN_WALL_DARKER * (kw["blood"] - kw["myo"])
+    between = (radii[None, :] > inner[:, None] + kw["min_thickness"]) & (radii[None, :] < epi[:, None] - 1.0)
+    found &= ~((profile < dark) & between).any(axis=1)
     if found.mean() < OWN_WALL_MIN_RAYS:
         return default
-    return max(default, float(np.median((epi - inner)[found])))
+    own = float(np.median((epi - inner)[found]))
+    return own if own > default + 0.5 * prior_scale else default
 
 
 def outermost_bright(

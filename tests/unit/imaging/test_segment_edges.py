@@ -1,5 +1,6 @@
 """The epicardium's refinement onto the wall's outer edge, bright outside (fat, the RV's
-blood) or dark (lung): the edge's middle is found whichever way it steps."""
+blood) or dark (lung): the edge's middle is found whichever way it steps. And the wall
+thickness the epicardium's first prior expects, from the image's own edges."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from heartsteer.imaging._segment_lv import refine_falling_edge, refine_rising_edge
+from heartsteer.imaging import _segment_lv as segment_lv
+from heartsteer.imaging._segment_lv import own_wall_thickness, refine_falling_edge, refine_rising_edge
 
 RADII = np.arange(0.0, 40.0, 0.25)  # px
 
@@ -59,3 +61,44 @@ def test_too_small_a_fall_is_not_an_edge():
     prof = _profiles(edge=20.3, wall=30.0, outside=24.0)  # a fall of 6 (liver against myocardium)
     start = np.array([19.4, 21.1])
     np.testing.assert_array_equal(_falling(prof, start), start)
+
+
+# ---------------------------------------------------------------- the wall the image shows
+
+def _rays(n: int, segments: list[tuple[float, float]], blur: float = 0.8) -> np.ndarray:
+    """``n`` identical rays: blood (100) to 10 px, then each (radius, level) step in turn."""
+    def step(r0, lo, hi):
+        return lo + (hi - lo) * 0.5 * (1 + erf((RADII - r0) / (np.sqrt(2) * blur)))
+    p, level = np.full(RADII.shape, 100.0), 100.0
+    for r0, value in [(10.0, 30.0)] + segments:
+        p += step(r0, 0.0, value - level)
+        level = value
+    return np.tile(p, (n, 1)).astype(np.float32)
+
+
+KW = dict(blood=100.0, myo=30.0, threshold=65.0, min_thickness=2.0, max_thickness=20.0, prior_weight=0.3,
+          smooth_weight=0.3, falling_edge_weight=0.5, passed_edge_weight=0.5)
+
+
+def _own(prof, default=5.0):
+    return own_wall_thickness(prof, RADII, np.full(len(prof), 10.0), default, 6.0, KW)
+
+
+def test_a_wall_far_thicker_than_expected_sets_the_prior():
+    # a 12 px wall against a default of 5: the image's own thickness
+    assert _own(_rays(24, [(22.0, 90.0)])) == pytest.approx(12.0, abs=0.5)
+
+
+def test_a_wall_near_the_default_leaves_the_prior_alone():
+    # 7 px: within half the prior's scale (3 px) of the default, where an edge wins anyway
+    assert _own(_rays(24, [(17.0, 90.0)])) == 5.0
+
+
+def test_an_edge_beyond_a_darker_band_is_not_the_wall(monkeypatch):
+    # the wall ends at 14 px against the lung (5), a bright chest wall rises at 24 px: the nearly
+    # flat prior's path takes the chest wall's rise (14 px out), which lies beyond the lung's
+    # dark band and so is no wall thickness; the prior stays at the default
+    prof = _rays(24, [(14.0, 5.0), (24.0, 90.0)])
+    assert _own(prof) == 5.0
+    monkeypatch.setattr(segment_lv, "OWN_WALL_DARKER", np.inf)  # without the band's check
+    assert _own(prof) == pytest.approx(14.0, abs=0.5)
