@@ -3,7 +3,12 @@
 pyvista's ``save`` and meshio's ``write`` put the binary data inline as base64 (a third
 more bytes than the data); here every XML writer puts it in one appended block of raw
 bytes (``EncodeAppendedData`` off), compressed with zlib, which ParaView, VTK, pyvista and
-meshio all read. The values are the ones given, in their own dtypes: nothing is rounded.
+meshio read. The values are the ones given, in their own dtypes: nothing is rounded.
+
+meshio 5.3's parser of raw appended data fails on some of them ("buffer size must be a
+multiple of element size": a 617-node heart whose bytes happen to fall that way), so
+:func:`read_unstructured` reads a VTU with VTK's own reader, which wrote it, for the
+readers to fall back on.
 """
 
 from __future__ import annotations
@@ -15,10 +20,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["unstructured_grid", "write_xml"]
+__all__ = ["read_unstructured", "unstructured_grid", "write_xml"]
 
 #: VTK cell type of a cell block by its number of nodes.
 _VTK_CELL = {1: 1, 2: 3, 3: 5, 4: 10}  # vertex, line, triangle, tetra
+#: meshio's cell type names of VTK's linear cells.
+_MESHIO_CELL = {1: "vertex", 3: "line", 5: "triangle", 9: "quad", 10: "tetra", 12: "hexahedron", 13: "wedge",
+                14: "pyramid"}
 #: zlib level of the VTK compressor (VTK maps 1-9; 5 is within a percent of 9 here, 4x faster).
 ZLIB_LEVEL = 5
 
@@ -93,3 +101,42 @@ def unstructured_grid(points: NDArray[np.float64], cells: NDArray[np.int64],
         arr.SetName(str(name))
         grid.GetPointData().AddArray(arr)
     return grid
+
+
+def read_unstructured(path: str | os.PathLike[str]):
+    """A ``.vtu`` file read by VTK's XML reader, as a ``meshio.Mesh`` (points, its linear cells
+    by type, point data); None when VTK cannot read it or it has no points. VTK's own
+    messages are kept off the console."""
+    import meshio
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkObject
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
+
+    reader = vtkXMLUnstructuredGridReader()
+    reader.SetFileName(str(path))
+    shown = vtkObject.GetGlobalWarningDisplay()
+    vtkObject.GlobalWarningDisplayOff()
+    try:
+        reader.Update()
+    finally:
+        vtkObject.SetGlobalWarningDisplay(shown)
+    grid = reader.GetOutput()
+    if reader.GetErrorCode() != 0 or grid is None or grid.GetNumberOfPoints() == 0:
+        return None
+    points = vtk_to_numpy(grid.GetPoints().GetData()).astype(float)
+    cells = []
+    if grid.GetNumberOfCells():
+        conn = vtk_to_numpy(grid.GetCells().GetConnectivityArray()).astype(np.int64)
+        offsets = vtk_to_numpy(grid.GetCells().GetOffsetsArray()).astype(np.int64)
+        types = vtk_to_numpy(grid.GetCellTypes())
+        for t in np.unique(types):
+            if int(t) not in _MESHIO_CELL:
+                continue
+            idx = np.flatnonzero(types == t)
+            size = offsets[idx + 1] - offsets[idx]
+            if np.any(size != size[0]):
+                return None
+            cells.append((_MESHIO_CELL[int(t)], conn[offsets[idx][:, None] + np.arange(size[0])]))
+    pd = grid.GetPointData()
+    point_data = {pd.GetArrayName(i): vtk_to_numpy(pd.GetArray(i)) for i in range(pd.GetNumberOfArrays())}
+    return meshio.Mesh(points, cells, point_data=point_data)

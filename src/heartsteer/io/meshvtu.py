@@ -30,7 +30,7 @@ import numpy as np
 
 from heartsteer.errors import InputError
 from heartsteer.io._atomic import atomic_path
-from heartsteer.io._vtkxml import unstructured_grid, write_xml
+from heartsteer.io._vtkxml import read_unstructured, unstructured_grid, write_xml
 from heartsteer.mesh import Mesh
 from heartsteer.mesh.springs import springs_from_cells
 
@@ -103,11 +103,16 @@ def _meshio_read(path: Path) -> meshio.Mesh:
     """meshio.read, quiet, with every failure an InputError naming the file.
 
     meshio prints to the console and calls sys.exit() on a VTU it cannot parse (e.g. one
-    without cells), which must neither reach our stderr nor end the process."""
+    without cells), which must neither reach our stderr nor end the process. A VTU that
+    meshio cannot parse but VTK can (:func:`heartsteer.io._vtkxml.read_unstructured`) is
+    read by VTK."""
     try:
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
             return meshio.read(path)
     except (Exception, SystemExit) as exc:  # meshio raises many kinds
+        fallback = read_unstructured(path) if path.suffix.lower() == ".vtu" else None
+        if fallback is not None:
+            return fallback
         if isinstance(exc, SystemExit):  # meshio's own message went to the muted console
             raise InputError(f"{path}: cannot read mesh (meshio cannot parse it; is the file complete, "
                              f"with cells?)") from None

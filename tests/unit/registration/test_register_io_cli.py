@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from heartsteer.cli.main import main
+from heartsteer.errors import InputError
 from heartsteer.io import edits, gpfile, meshvtu
 from heartsteer.io.targets import read_frame_times, write_targets
 from heartsteer.mesh.springs import springs_from_cells
@@ -26,6 +27,28 @@ def test_mesh_vtu_round_trip(tmp_path):
     assert np.array_equal(back.fibres, mesh.fibres) and np.array_equal(back.transmural, mesh.transmural)
     springs, kind = springs_from_cells(mesh.points, mesh.cells, layer=mesh.layer, normals=mesh.transmural)
     assert np.array_equal(back.springs, springs) and np.array_equal(back.spring_kind, kind)
+
+
+def test_mesh_vtu_that_meshio_cannot_parse_is_read_by_vtk(tmp_path, monkeypatch):
+    """meshio 5.3 fails on some of VTK's raw appended files ("buffer size must be a multiple of
+    element size", a 617-node heart's): VTK's reader, which wrote it, reads it the same."""
+    mesh = fitted("phantom01").mesh
+    path = meshvtu.write(tmp_path / "mesh_ed.vtu", mesh)
+    expected = meshvtu.read(path)
+
+    def broken(*args, **kwargs):
+        raise ValueError("buffer size must be a multiple of element size")
+
+    monkeypatch.setattr(meshvtu.meshio, "read", broken)
+    back = meshvtu.read(path)
+    assert np.array_equal(back.points, expected.points) and np.array_equal(back.cells, expected.cells)
+    for key in ("node_labels", "layer", "anchors", "fixed", "fibres", "transmural", "springs", "spring_kind"):
+        assert np.array_equal(getattr(back, key), getattr(expected, key)), key
+    assert meshvtu.is_heart_mesh(path)
+    bad = tmp_path / "bad.vtu"
+    bad.write_bytes(path.read_bytes()[:2000])  # cut short: neither reader can
+    with pytest.raises(InputError, match="cannot read mesh"):
+        meshvtu.read(bad)
 
 
 def test_targets_h5_round_trip(tmp_path):
