@@ -14,10 +14,10 @@
                             the frames' phase alignment with the pilot (targets.phase_alignment),
                             options, seconds per stage, and ``pilot_fit``
     DIR/pilot.yaml          the pilot's coefficients as a config fragment (heartbeat timing and
-                            regional gains, Young's modulus): the config's own, or with
-                            ``register.tune_pilot`` the ones fitted to the contours
-                            (heartsteer.registration.pilot_fit); give it to ``heartsteer
-                            simulate`` after the config
+                            regional gains, Young's modulus): fitted to the contours
+                            (``register.tune_pilot``, the default;
+                            heartsteer.registration.pilot_fit), else the config's own; give it
+                            to ``heartsteer simulate`` after the config
 
 Without ``--pilot`` the pilot is simulated here: the heart scene's config (with the
 file's overrides) on the adapted mesh, for one heartbeat period. Should it diverge (a

@@ -126,14 +126,14 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                           "warp off. The real study then keeps its full fit away from the LV base (ED "
                                           "contour distances 1.19 / 0.82 / 3.0 mm instead of 2.09 / 1.62 / 5.0 with the "
                                           "whole warp halved). 0: back the whole warp off at once."},
-        "tune_pilot": {"type": "boolean", "default": False,
+        "tune_pilot": {"type": "boolean", "default": True,
                        "description": "Fit the pilot's own coefficients to the patient before targets are derived "
                                       "(heartsteer.registration.pilot_fit, pilot_fit_method); written to "
-                                      "register/pilot.yaml. Off by default: on the tune phantoms of the population "
-                                      "(bench/population.py, seeds 1-20) it brings the LV ejection fraction nearer "
-                                      "the truth, but it follows the images' own contraction, and on sample phantom01 "
-                                      "our segmentation's end-systole gives an EF below the truth, which the tuned "
-                                      "pilot then copies (README). false: the config's (generic) coefficients."},
+                                      "register/pilot.yaml. The generic beat ejects about 55 % whatever the "
+                                      "patient; the tuned pilot contracts as far as the patient's images do "
+                                      "(bench/population.py: the LV EF error falls by about half on the tune "
+                                      "seeds). It copies the images' contraction, our segmentation's errors "
+                                      "included. false: the config's (generic) coefficients."},
         "pilot_fit_method": {"enum": ["contraction", "compass"], "default": "contraction",
                              "description": "tune_pilot: contraction scales the LV (free wall and septum together) "
                                             "and RV (free wall) active-strain gains until the pilot's cavities "
@@ -226,7 +226,7 @@ class RegisterOptions:
     max_stretch: float = 2.5
     pilot_min_volume_ratio: float | None = 0.35
     local_backoffs: int = 6
-    tune_pilot: bool = False
+    tune_pilot: bool = True
     pilot_fit_method: str = "contraction"
     pilot_fit_runs: int = 16
     pilot_fit_frames: int = 8

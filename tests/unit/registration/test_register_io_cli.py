@@ -78,7 +78,7 @@ def registered(tmp_path_factory):
         pytest.skip(f"{folder} is absent")
     tmp = tmp_path_factory.mktemp("register")
     config = tmp / "config.yaml"
-    config.write_text(QUICK + "register:\n  band: 0.4\n")
+    config.write_text(QUICK + "register:\n  band: 0.4\n  tune_pilot: false\n")
     out = tmp / "out"
     rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(out), "--quiet"])
     return rc, out
