@@ -12,8 +12,10 @@ REPO = Path(__file__).resolve().parents[1]
 PHANTOM01 = REPO / "sample_data" / "phantom01"
 
 #: The stage config of :func:`phantom01_fast_run`: the coarser test heart (mesh resolution 0.5,
-#: about 1700 nodes instead of 3355), as the workflow tests' FAST_SETTINGS.
-FAST_RUN_SETTINGS = {"mesh": {"resolution": 0.5}}
+#: about 1700 nodes instead of 3355), as the workflow tests' FAST_SETTINGS, and the generic
+#: pilot: the tests that share it (sizes, crash recovery, ParaView) are not about the pilot's fit,
+#: which the run, workflow and rounding tests keep at its default.
+FAST_RUN_SETTINGS = {"mesh": {"resolution": 0.5}, "register": {"tune_pilot": False}}
 
 
 def shared_data() -> Path:

@@ -138,5 +138,6 @@ def read_unstructured(path: str | os.PathLike[str]):
                 return None
             cells.append((_MESHIO_CELL[int(t)], conn[offsets[idx][:, None] + np.arange(size[0])]))
     pd = grid.GetPointData()
-    point_data = {pd.GetArrayName(i): vtk_to_numpy(pd.GetArray(i)) for i in range(pd.GetNumberOfArrays())}
+    # copies: the arrays must outlive the reader's grid
+    point_data = {pd.GetArrayName(i): np.array(vtk_to_numpy(pd.GetArray(i))) for i in range(pd.GetNumberOfArrays())}
     return meshio.Mesh(points, cells, point_data=point_data)

@@ -13,9 +13,9 @@
 * **Base**: the highest point along the axis of the most basal short-axis slice with a
   complete LV ring (a closed LV endocardium and an LV epicardium) lies ``base_margin``
   slice spacings (measured along the axis) below the base plane: on a stack tilted from
-  the axis the ring rises on one side, and all of it lies below the base; when mitral valve points are given (biv-me's ``MITRAL_VALVE``
-  landmarks of the long-axis views) and ``use_valves`` is set, their mean level along
-  the axis is the base instead.
+  the axis the ring rises on one side, and all of it lies below the base. When mitral
+  valve points are given (biv-me's ``MITRAL_VALVE`` landmarks of the long-axis views)
+  and ``use_valves`` is set, their mean level along the axis is the base instead.
 
 Frame coordinates ``h = axesᵀ (p - origin)``: the origin is on the long axis at the
 base level, ``h_z`` grows toward the base (so the heart lies at ``h_z < 0``), ``h_x``
