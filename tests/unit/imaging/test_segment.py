@@ -288,9 +288,9 @@ def test_a_slice_whose_cavity_is_far_greyer_than_the_stacks_is_the_tip_beyond_th
 
 
 def test_a_thick_wall_is_found_whole():
-    """A 16.5 mm wall (11 px), twice the 8 mm the epicardium's first prior expects: the wall
-    the image shows sets that prior, and the epicardium lies on its circle (it stopped 8 mm
-    inside the wall of a hypertrophied heart, in the dark myocardium, before)."""
+    """A 16 mm wall (10.7 px), twice the 8 mm the epicardium's first prior expects: the wall
+    the image shows sets that prior, and the epicardium lies on its circle (before, it stopped
+    4.8 px, 7 mm, inside this hypertrophied wall, in the dark myocardium)."""
     stack, _, truth = ring_stack(n_slices=3, n_frames=4, shape=(112, 112), wall=16.0, rv=False)
     seg = segment_stack(stack)
     assert [s.status for s in seg.slices] == ["ok"] * len(stack)
