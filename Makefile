@@ -41,8 +41,10 @@ system-deps:
 demo: system-deps $(STAMP)
 	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/snakemake --profile workflow/profiles/local
 
+# Two workers (the CI machine's two cores), each test module kept on one worker so that its
+# fixtures are built once.
 test: system-deps $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope
 
 # sample_data/ holds only what `heartsteer phantom` makes (see README.md).
 sample-data: $(STAMP)

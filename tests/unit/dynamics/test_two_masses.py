@@ -24,6 +24,10 @@ def _peaks(t, x):
 
 @pytest.mark.parametrize("integrator", ["bdf2", "backward_euler"])
 def test_frequency_and_decay_match_analytic(integrator):
+    """BDF2 at h = T/2000 keeps the oscillator's own period and decay (its dissipation, O((ωh)³),
+    is negligible). Backward Euler's is O(ωh): at h = T/200 it maps each eigenvalue s of the
+    continuous system to z = 1/(1 - h s) per step, which gives the decay and period it must show
+    (the decay 1.8 times the physical one)."""
     k, m, zeta = 1000.0, 1.0, 0.02
     model = two_masses(k=k, m1=m, m2=m, zeta=zeta)
     mu = m / 2
@@ -31,19 +35,23 @@ def test_frequency_and_decay_match_analytic(integrator):
     wd = w0 * np.sqrt(1 - zeta**2)
     q0 = model.rest_points.copy()
     q0[1, 0] += 1.0
-    # h = T/2000: small enough that the scheme's own dissipation is negligible for BDF2;
-    # backward Euler's numerical damping is O(w h) and needs a much smaller step.
-    h = 2 * np.pi / w0 / (2000 if integrator == "bdf2" else 200000)
+    h = 2 * np.pi / w0 / (2000 if integrator == "bdf2" else 200)
+    if integrator == "bdf2":
+        decay_expected, period_expected = zeta * w0, 2 * np.pi / wd
+    else:
+        z = 1.0 / (1.0 - h * complex(-zeta * w0, wd))
+        decay_expected, period_expected = -np.log(abs(z)) / h, 2 * np.pi * h / np.angle(z)
+        assert decay_expected > 1.5 * zeta * w0  # the scheme's own damping is not negligible here
     duration = 0.6
     traj = simulate(model, dt=h, duration=duration, integrator=integrator,
                     state=State.at_rest(model, q=q0))
     x = traj.positions[:, 1, 0] - traj.positions[:, 0, 0] - 10.0
     zc = _zero_crossings(traj.time, x)
     period = 2 * np.mean(np.diff(zc))
-    assert abs(period - 2 * np.pi / wd) / (2 * np.pi / wd) <= 0.005
+    assert abs(period - period_expected) / period_expected <= 0.005
     tp, ap = _peaks(traj.time, x)
     decay = -np.polyfit(tp, np.log(ap), 1)[0]
-    assert abs(decay - zeta * w0) / (zeta * w0) <= 0.005
+    assert abs(decay - decay_expected) / decay_expected <= 0.005
 
 
 def test_bdf2_trajectory_close_to_analytic():
