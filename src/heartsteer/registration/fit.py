@@ -31,6 +31,9 @@ weights, each then run to convergence with its last correspondences kept:
    surface normal by what closes its in-plane distance; the tangential part is held
    still too, which keeps the coordinates apart (one sparse scalar system for three
    right-hand sides, the barrier's rank-one terms added by conjugate gradients).
+   Without long-axis contours nothing sees the apex below the stack: the LV's cap is
+   pulled along the axis so that its endocardial tip reaches the apex extrapolated from
+   the cavity's taper (:func:`apex_pulls`, ``apex_from_taper``).
 
 Both fits are continuous functions of the contours: a micrometre's move of every guide
 point moves the fitted mesh by about a micrometre (``bench/rounding.py``). What made
@@ -63,16 +66,16 @@ from scipy.sparse.linalg import splu
 
 from heartsteer.errors import InputError
 from heartsteer.mesh import Mesh, NodeLabel
-from heartsteer.registration._pairs import Target, build_pairs, huber
+from heartsteer.registration._pairs import Pairs, Target, build_pairs, huber
 from heartsteer.registration.compare import compare_frame, lv_centre, summarize_distances
 from heartsteer.registration.contours import ContourSet
-from heartsteer.registration.frame import PatientFrame, patient_frame, polygon_area_centroid
+from heartsteer.registration.frame import PatientFrame, apex_levels, patient_frame, polygon_area_centroid
 from heartsteer.registration.options import RegisterOptions
 from heartsteer.registration.slicing import SlicePlane, cut_surface
 from heartsteer.registration.surfaces import contour_surfaces
 
-__all__ = ["WARP_FRACTIONS", "FitResult", "Similarity", "fit_similarity", "fit_nonrigid", "first_stable",
-           "register_mesh", "smallest_volume_ratio", "tet_quality", "warp_directions"]
+__all__ = ["WARP_FRACTIONS", "AxialPulls", "FitResult", "Similarity", "apex_pulls", "fit_similarity", "fit_nonrigid",
+           "first_stable", "register_mesh", "smallest_volume_ratio", "tet_quality", "warp_directions"]
 
 #: Fractions of the nonrigid warp :func:`first_stable` tries in turn (0: the similarity-aligned heart).
 WARP_FRACTIONS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.25, 0.0)
@@ -692,8 +695,83 @@ class _DataTerm:
         return float(np.sum(step * (self.A @ step)) - 2.0 * np.sum(step * self.b)) + self.c
 
 
+@dataclass(frozen=True, eq=False)
+class AxialPulls:
+    """Nodes asked to move along ``axis`` (unit) by ``displacement`` (mm) each, with weights ``omega``."""
+
+    nodes: NDArray[np.int64]
+    displacement: _F
+    omega: _F
+    axis: _F
+
+    def pairs(self, U: _F) -> Pairs:
+        """The pulls as pairs at the displacement ``U`` (n, 3) from the fit's start."""
+        m = len(self.nodes)
+        r0 = self.displacement - U[self.nodes] @ self.axis
+        return Pairs(np.repeat(self.nodes[:, None], 4, axis=1), np.tile([1.0, 0.0, 0.0, 0.0], (m, 1)),
+                     np.tile(self.axis, (m, 1)), np.ones(m), r0, self.omega.copy(), np.full(m, -1, np.int64),
+                     np.zeros(m, bool))
+
+
+def _concat_pairs(a: Pairs, b: Pairs) -> Pairs:
+    return Pairs(*(np.concatenate([getattr(a, k), getattr(b, k)]) for k in
+                   ("nodes", "w", "normal", "scale", "r0", "omega", "group", "inverse")))
+
+
+def apex_pulls(X: _F, surfaces: dict, frame: PatientFrame, apex: tuple[float, float],
+               weight: float) -> tuple[AxialPulls | None, dict]:
+    """Pulls that stretch (or shorten) the LV's cap below the most apical slice so that its
+    endocardial tip reaches the apex extrapolated from the cavity's taper
+    (:func:`heartsteer.registration.frame.apex_levels`), the epicardium moving with it.
+
+    ``Δ`` is the extrapolated apex's height less the endocardial tip's. A node of either LV
+    surface at height ``h`` between the apical slice's level ``h_s`` and that surface's tip
+    ``h_tip`` is asked to move along the long axis by ``Δ (h_s - h) / (h_s - h_tip)``: zero
+    at the slice, whose contours hold the surfaces there, ``Δ`` at the tips, so the apical
+    wall keeps the thickness the fit gave it. The short axis sees the blood's taper well (a
+    bright cavity in a dark wall); the epicardium's far less (its apical sections blur into
+    lung and liver, and come out small): on the phantom population's tune seeds, pulling the
+    epicardium to its own extrapolation put its tip farther from the truth (median 2.9 ->
+    3.7 mm), and once 9.7 mm off. Each pull weighs ``weight`` times the surface's mean edge
+    length, as an image point does its spacing.
+
+    Returns
+    -------
+    AxialPulls or None, dict
+        The pulls (None without any) and ``{"apex_mm", "apical_slice_mm", "shift_mm", "tip_mm":
+        {surface: tip}}`` (heights along the long axis from the frame's origin, before the fit).
+    """
+    z = frame.long_axis
+    level, h_slice = apex
+    tips = {}
+    for typ in ("lv_endo", "lv_epi"):
+        tri = surfaces.get(typ)
+        if tri is not None and len(tri):
+            tips[typ] = float(((X[np.unique(tri)] - frame.origin) @ z).min())
+    if "lv_endo" not in tips:
+        return None, {}
+    shift = level - tips["lv_endo"]
+    info = {"apex_mm": level, "apical_slice_mm": h_slice, "shift_mm": shift, "tip_mm": tips}
+    nodes, disp, omega = [], [], []
+    for typ, tip in tips.items():
+        tri = surfaces[typ]
+        surf = np.unique(tri)
+        h = (X[surf] - frame.origin) @ z
+        below = h < h_slice
+        if weight <= 0 or not below.any() or h_slice - tip < 1e-6:
+            continue
+        edges = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+        step = float(np.mean(np.linalg.norm(X[edges[:, 0]] - X[edges[:, 1]], axis=1)))
+        nodes.append(surf[below])
+        disp.append(shift * (h_slice - h[below]) / (h_slice - tip))
+        omega.append(np.full(int(below.sum()), weight * step))
+    if not nodes:
+        return None, info
+    return AxialPulls(np.concatenate(nodes), np.concatenate(disp), np.concatenate(omega), z.copy()), info
+
+
 def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
-                 options: RegisterOptions) -> tuple[_F, dict]:
+                 options: RegisterOptions, *, pulls: "AxialPulls | None" = None) -> tuple[_F, dict]:
     """Smooth displacement of every node from ``X0`` (n, 3) toward the contours.
 
     Minimizes the pairs' squared in-plane distances plus ``α E_bend(U) + γ E_membrane(U)
@@ -701,7 +779,8 @@ def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
     :class:`_TetBarrier`, which keeps every tetrahedron above ``min_volume_ratio`` and
     every edge within ``max_stretch`` of ``X0``. Each pair asks its surface point to move
     along the surface normal by what closes its in-plane distance (``δ = n r |P n|``, with
-    Huber weights), the tangential part held still (:class:`_DataTerm`).
+    Huber weights), the tangential part held still (:class:`_DataTerm`). ``pulls``
+    (:func:`apex_pulls`) add pairs that move given nodes along an axis by given amounts.
 
     Two phases:
 
@@ -755,7 +834,11 @@ def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
             step, _ = _pcg_coupled(matvec, state["lu"].solve, rhs, step, rtol=rtol)
         return step
 
-    pairs = build_pairs(X0, surfaces, targets, symmetric_weight=options.symmetric_weight)
+    def paired(U_):
+        found = build_pairs(X0 + U_, surfaces, targets, symmetric_weight=options.symmetric_weight)
+        return found if pulls is None or len(found) == 0 else _concat_pairs(found, pulls.pairs(U_))
+
+    pairs = paired(np.zeros((n, 3)))
     if len(pairs) == 0:
         return X0.copy(), {"iterations": 0, "refinements": 0, "converged": True, "last_step_mm": 0.0,
                            **counts, **quality}
@@ -779,7 +862,7 @@ def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
         step = newton_step(_DataTerm(pairs, n, options.huber_mm), regm, U, U, 1e-4)  # the pairs move: no need for more
         U = U + min(1.0, 0.9 * barrier.step_to_limit(X0 + U, step)) * step
         done = it + 1
-        trial = build_pairs(X0 + U, surfaces, targets, symmetric_weight=options.symmetric_weight)
+        trial = paired(U)
         if len(trial) == 0:
             break
         pairs = trial
@@ -854,7 +937,12 @@ def register_mesh(mesh: Mesh, contours: ContourSet, options: RegisterOptions | N
     sim, sim_info = fit_similarity(mesh, surfaces, targets, frame, options)
     X_sim = sim.apply(mesh.points)
     t2 = time.perf_counter()
-    X, nr_info = fit_nonrigid(mesh, X_sim, surfaces, targets, options)
+    pulls, apex_info = None, {}
+    if options.apex_from_taper and not any(t.view == "LAX" for t in targets):
+        endo = apex_levels(contours, frame, types=("lv_endo",)).get("lv_endo")
+        if endo is not None:
+            pulls, apex_info = apex_pulls(X_sim, surfaces, frame, endo, options.apex_weight)
+    X, nr_info = fit_nonrigid(mesh, X_sim, surfaces, targets, options, pulls=pulls)
     t3 = time.perf_counter()
     if not np.all(np.isfinite(X)):
         raise InputError("registration diverged: the fitted mesh has non-finite nodes")
@@ -879,7 +967,21 @@ def register_mesh(mesh: Mesh, contours: ContourSet, options: RegisterOptions | N
                                  "nonrigid_last_step_mm": nr_info["last_step_mm"],
                                  "halvings": nr_info["halvings"], "factorizations": nr_info["factorizations"],
                                  "similarity_refinements": sim_info["refinements"],
-                                 "initial_scale": sim_info["scale0"], "base_held": sim_info["base_held"]})
+                                 "initial_scale": sim_info["scale0"], "base_held": sim_info["base_held"],
+                                 "apex": _apex_report(apex_info, X, surfaces, frame)})
+
+
+def _apex_report(info: dict, X: _F, surfaces: dict, frame: PatientFrame) -> dict:
+    """The extrapolated LV apex, the apical slice, the cap's shift and each LV surface's tip
+    before (similarity) and after the nonrigid fit, mm along the long axis; {} without one."""
+    if not info:
+        return {}
+    out = {"extrapolated_apex_mm": round(info["apex_mm"], 3), "apical_slice_mm": round(info["apical_slice_mm"], 3),
+           "shift_mm": round(info["shift_mm"], 3)}
+    for typ, tip in info["tip_mm"].items():
+        after = float(((X[np.unique(surfaces[typ])] - frame.origin) @ frame.long_axis).min())
+        out[typ] = {"tip_similarity_mm": round(tip, 3), "tip_mm": round(after, 3)}
+    return out
 
 
 def rank_templates(meshes: list[Mesh], contours: ContourSet, options: RegisterOptions | None = None, *,

@@ -275,3 +275,108 @@ def _spacing(planes, n: NDArray[np.float64]) -> float:
     gaps = np.diff(depth)
     gaps = gaps[gaps > 1e-3]
     return float(np.median(gaps)) if len(gaps) else float("nan")
+
+
+#: The LV apex is extrapolated from the taper only when the most apical slice's section is at
+#: most this fraction of the largest: above it the stack ends where the taper has not begun
+#: (a stack missing the apex), and no shape of the cavity's tip is seen to extrapolate.
+APEX_TAPER_MAX_AREA_FRACTION = 0.5
+#: The epicardium's extrapolated apex counts only this far (mm) or more below the endocardium's:
+#: the thinnest apical walls are 2-3 mm (the real study's long-axis views: 3.6 mm). Closer, one
+#: of the two tapers misleads (an epicardium segmented short of its apex).
+APEX_MIN_WALL_MM = 2.0
+
+
+def apex_levels(contours: ContourSet, pframe: PatientFrame, *,
+                types: tuple[str, ...] = ("lv_endo", "lv_epi")) -> dict[str, tuple[float, float]]:
+    """Where the LV endocardium's and epicardium's apices lie below a short-axis stack.
+
+    A short-axis stack rarely cuts the tip of the LV: its apex lies below the most apical
+    slice, where no contour says how far. Near a tip a section's area falls as a concave
+    function of height (an ellipsoidal cap: a quadratic, zero at the tip), so the area
+    ``A(h)`` of the closed contours of the most apical slices (up to four), by least
+    squares a quadratic in the height ``h`` along the long axis, is extrapolated to
+    ``A = 0``. A concave ``A`` lies below its secant, so the secant of the two most apical
+    slices reaches zero farther away than the cavity does: that root bounds the
+    extrapolation, and is taken when the quadratic has no zero between it and the slice.
+
+    On the sample phantoms' true contours (ellipsoids) it is exact; on the real study, from
+    its short axis alone, it puts the LV endocardium's apex 0.2 mm from where its long-axis
+    contours end (the secant: 3.0 mm beyond), and its epicardium's 0.6 mm. From segmented
+    contours the epicardium's comes out short (its apical sections blur into lung and
+    liver): :func:`heartsteer.registration.fit.apex_pulls` uses the endocardium's.
+
+    Parameters
+    ----------
+    contours : ContourSet
+    pframe : PatientFrame
+        The frame (of ``pframe.frame``) the heights are measured in.
+    types : tuple of str
+        Contour types, each an LV surface.
+
+    Returns
+    -------
+    dict
+        ``type → (apex level, apical slice level)``, both mm along ``pframe.long_axis``
+        from ``pframe.origin`` (negative: below the base), for each type whose apex can
+        be extrapolated: at least two slices with a closed contour, the most apical
+        section at most :data:`APEX_TAPER_MAX_AREA_FRACTION` of the largest, and areas
+        falling toward the apex; the epicardium's only when it lies at least
+        :data:`APEX_MIN_WALL_MM` below the endocardium's (when that is extrapolated too).
+    """
+    z = pframe.long_axis
+    out: dict[str, tuple[float, float]] = {}
+    for typ in types:
+        rows = []
+        for s in contours.slices("SAX", frame=pframe.frame):
+            arcs = contours.get(pframe.frame, s, typ)
+            loop, pl = _loop(arcs), contours.planes[s]
+            if loop is not None:
+                a, c = polygon_area_centroid(pl.to_plane(loop.points))
+            elif arcs:   # an epicardium open along the septum: the circle through its arc
+                fitted = _arc_circle(pl.to_plane(np.vstack([x.points for x in arcs])))
+                if fitted is None:
+                    continue
+                a, c = fitted
+            else:
+                continue
+            rows.append((float((pl.from_plane(c) - pframe.origin) @ z), a))
+        if len(rows) < 2:
+            continue
+        rows.sort()
+        h, area = np.array(rows).T
+        if area[0] > APEX_TAPER_MAX_AREA_FRACTION * area.max() or area[1] <= area[0] or h[1] - h[0] < 1e-3:
+            continue
+        secant = float(h[0] - area[0] * (h[1] - h[0]) / (area[1] - area[0]))
+        apex = secant
+        k = min(4, len(h))
+        if k >= 3:
+            coef = np.polyfit(h[:k] - h[0], area[:k], 2)
+            roots = np.roots(coef) + h[0]
+            roots = roots[np.isreal(roots)].real
+            inside = roots[(roots < h[0]) & (roots >= secant)]
+            if len(inside):
+                apex = float(inside.max())
+        out[typ] = (apex, float(h[0]))
+    if "lv_epi" in out and "lv_endo" in out and out["lv_epi"][0] > out["lv_endo"][0] - APEX_MIN_WALL_MM:
+        del out["lv_epi"]
+    return out
+
+
+def _arc_circle(uv: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]] | None:
+    """Area and centre of the least-squares circle through in-plane points (k, 2) (the
+    algebraic fit: ``x² + y² + D x + E y + F = 0`` linear in ``D, E, F``); None when the
+    points span less than half a turn about it."""
+    if len(uv) < 5:
+        return None
+    M = np.column_stack([uv, np.ones(len(uv))])
+    sol, *_ = np.linalg.lstsq(M, -(uv**2).sum(axis=1), rcond=None)
+    c = -0.5 * sol[:2]
+    r2 = float(c @ c - sol[2])
+    if r2 <= 0:
+        return None
+    ang = np.sort(np.arctan2(uv[:, 1] - c[1], uv[:, 0] - c[0]))
+    gap = float(np.max(np.diff(np.r_[ang, ang[0] + 2 * np.pi])))
+    if 2 * np.pi - gap < np.pi:
+        return None
+    return float(np.pi * r2), c

@@ -51,6 +51,16 @@ REGISTER_SCHEMA: dict[str, Any] = {
                            "pilot, targets) with the next; the try whose pilot misses the fewest, then lies "
                            "nearest, is kept. Only the first with --pilot. Empty, or mesh.rv_apex_fraction set "
                            "in the config: the configured height."},
+        "apex_from_taper": {"type": "boolean", "default": True,
+                            "description": "Without long-axis contours, stretch (or shorten) the LV below the most "
+                                           "apical short-axis slice in the nonrigid fit so that its endocardial tip "
+                                           "reaches the apex extrapolated from the cavity sections' taper "
+                                           "(heartsteer.registration.frame.apex_levels), the epicardium moving with "
+                                           "it. Off: the generic heart's shape decides where the apex lies below "
+                                           "the stack."},
+        "apex_weight": {"type": "number", "minimum": 0, "default": 1.0,
+                        "description": "apex_from_taper: weight of each pulled node, as an image point's (times the "
+                                       "surface's mean edge length)."},
         "min_slices": {"type": "integer", "minimum": 2, "default": 3,
                        "description": "Fewest short-axis slices with a closed LV endocardium at end-diastole."},
         "base_margin": {"type": "number", "minimum": 0, "maximum": 2, "default": 0.5,
@@ -204,6 +214,8 @@ class RegisterOptions:
     ed_frame: int = 0
     template_rv_arc_apex_deg: tuple[float, ...] = (150.0, 100.0, 50.0)
     template_rv_apex_fraction: tuple[float, ...] = (0.2, 0.14)
+    apex_from_taper: bool = True
+    apex_weight: float = 1.0
     min_slices: int = 3
     base_margin: float = 0.5
     use_valves: bool = True

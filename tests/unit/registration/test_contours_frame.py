@@ -122,6 +122,51 @@ def test_base_of_a_stack_tilted_from_the_long_axis_is_above_its_highest_ring():
     assert fr.slice_levels[2] == pytest.approx(-(base - (100.0 - 8.0 - step)), abs=1e-6)
 
 
+def _ellipsoid_stack(levels, *, endo=(25.0, 70.0), epi=(35.0, 78.0), epi_arc=np.radians(300.0)):
+    """Sections of two prolate ellipsoids of revolution (radius, semi-axis) about z sharing
+    the centre z = 0 (apices at -70 and -78 mm); the epicardium given as an open arc, as a
+    segmentation that leaves out the septum gives it."""
+    recs, planes = [], []
+    for k, z in enumerate(levels):
+        sid = k + 1
+        planes.append(_plane(sid, z))
+        for kind, (r, c), arc in (("SAX_LV_ENDOCARDIAL", endo, 2 * np.pi), ("SAX_LV_EPICARDIAL", epi, epi_arc)):
+            if abs(z) < c:
+                recs.append(SliceContour(0, sid, kind, _ring(r * np.sqrt(1 - (z / c) ** 2), z, n=120, arc=arc)))
+        recs.append(SliceContour(0, sid, "SAX_RV_FREEWALL", _ring(12, z, cx=45, n=40)))
+    return recs, planes
+
+
+def test_apex_below_the_stack_is_extrapolated_from_the_sections_taper():
+    """An ellipsoidal cavity's section area is a quadratic in height, zero at its tip: from
+    the four most apical slices the tips come out where they are (-70, -78 mm), where the
+    secant of the last two would put them 1.8 and 4.6 mm beyond. With two slices, the
+    secant it is. An epicardial apex less than 2 mm below the endocardial one is not taken. A
+    stack that ends where the taper has not begun says nothing of its apex."""
+    from heartsteer.registration.frame import apex_levels
+
+    recs, planes = _ellipsoid_stack(np.arange(10.0, -65.0, -10.0))
+    cs = contour_set(recs, planes)
+    fr = patient_frame(cs)
+    base = float(fr.origin[2])
+    apex = apex_levels(cs, fr)
+    assert apex["lv_endo"][0] + base == pytest.approx(-70.0, abs=0.05)
+    assert apex["lv_epi"][0] + base == pytest.approx(-78.0, abs=0.3)
+    assert apex["lv_endo"][1] + base == pytest.approx(-60.0, abs=0.5)
+    # two slices: the secant, beyond the tip
+    two = contour_set(*_ellipsoid_stack([-30.0, -60.0]))
+    fr2 = patient_frame(two, min_slices=2)
+    a30, a60 = (625.0 * np.pi * (1 - (z / 70.0) ** 2) for z in (-30.0, -60.0))
+    secant = apex_levels(two, fr2)["lv_endo"][0] + float(fr2.origin[2])
+    assert secant == pytest.approx(-60.0 - 30.0 * a60 / (a30 - a60), abs=0.1)
+    # an epicardial taper that ends within 2 mm of the endocardium's misleads: left out
+    thin = contour_set(*_ellipsoid_stack(np.arange(10.0, -65.0, -10.0), epi=(35.0, 71.0)))
+    assert set(apex_levels(thin, patient_frame(thin))) == {"lv_endo"}
+    # a stack that stops at the equator
+    half = contour_set(*_ellipsoid_stack([30.0, 20.0, 10.0, 0.0]))
+    assert apex_levels(half, patient_frame(half)) == {}
+
+
 def test_frame_of_the_phantoms_matches_their_truth(phantom_name):
     contours, truth = load_phantom(phantom_name)
     fr = patient_frame(contours)

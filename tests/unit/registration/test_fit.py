@@ -246,3 +246,28 @@ def test_a_free_base_rises_along_the_generic_taper():
     an = truth["anatomy"]
     rise = float(fit.frame.to_frame(fit.mesh.points[base])[:, 2].mean()) - _true_level(fit, truth, an["lv_length"])
     assert rise > 8.0 and fit.similarity.axial_scale > fit.similarity.radial_scale * 1.05
+
+
+def test_lv_apex_below_the_stack_reaches_the_truth(phantom_name):
+    """The phantoms' stacks end 6 mm above the LV cavity's apex. The nonrigid fit moves the LV's
+    cap so that the endocardial tip reaches the apex extrapolated from the sections' taper
+    (apex_from_taper), the epicardium moving with it. Measured, from the true endocardial apex:
+    0.65 / 1.83 mm (phantom01 / phantom02), against 0.60 / 3.01 mm without; the epicardial tips
+    moved by -0.07 / -1.86 mm with them."""
+    from heartsteer.registration import contour_surfaces, register_mesh, register_options
+
+    contours, truth = load_phantom(phantom_name)
+    fits = {True: fitted(phantom_name), False: register_mesh(generic_mesh(), contours,
+                                                             register_options(apex_from_taper=False))}
+    assert fits[False].iterations["apex"] == {}
+    surf = contour_surfaces(fits[True].mesh)
+    tip = {on: {k: float(f.frame.to_frame(f.mesh.points[np.unique(surf[k])])[:, 2].min()) for k in ("lv_endo", "lv_epi")}
+           for on, f in fits.items()}
+    apex = fits[True].iterations["apex"]
+    for k in ("lv_endo", "lv_epi"):
+        assert apex[k]["tip_mm"] == pytest.approx(tip[True][k], abs=1e-3)
+    apex_wall = truth["anatomy"]["lv_apex_wall"] * truth["anatomy"]["scale"]
+    error = {on: abs(t["lv_endo"] - _true_level(fits[True], truth, apex_wall)) for on, t in tip.items()}
+    assert error[True] <= 2.0 and error[True] <= error[False] + 0.1, error
+    moved = {k: tip[True][k] - tip[False][k] for k in ("lv_endo", "lv_epi")}
+    assert moved["lv_epi"] == pytest.approx(moved["lv_endo"], abs=1.0), moved   # the cap moves as one
