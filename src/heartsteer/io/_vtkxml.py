@@ -7,8 +7,8 @@ meshio read. The values are the ones given, in their own dtypes: nothing is roun
 
 meshio 5.3's parser of raw appended data fails on some of them ("buffer size must be a
 multiple of element size": a 617-node heart whose bytes happen to fall that way), so
-:func:`read_unstructured` reads a VTU with VTK's own reader, which wrote it, for the
-readers to fall back on.
+:func:`read_mesh` falls back on VTK's own reader, which wrote it
+(:func:`read_unstructured`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["read_unstructured", "unstructured_grid", "write_xml"]
+__all__ = ["read_mesh", "read_unstructured", "unstructured_grid", "write_xml"]
 
 #: VTK cell type of a cell block by its number of nodes.
 _VTK_CELL = {1: 1, 2: 3, 3: 5, 4: 10}  # vertex, line, triangle, tetra
@@ -101,6 +101,26 @@ def unstructured_grid(points: NDArray[np.float64], cells: NDArray[np.int64],
         arr.SetName(str(name))
         grid.GetPointData().AddArray(arr)
     return grid
+
+
+def read_mesh(path: str | os.PathLike[str]):
+    """``meshio.read``, quiet, and for a ``.vtu`` it cannot parse, VTK's reader
+    (:func:`read_unstructured`). meshio prints to the console and calls ``sys.exit()`` on
+    some files it cannot parse: both are kept in, and when neither reader reads the file,
+    meshio's failure (an exception or ``SystemExit``) is raised for the caller to word."""
+    import contextlib
+    import io
+
+    import meshio
+
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            return meshio.read(path)
+    except (Exception, SystemExit):  # meshio raises many kinds
+        fallback = read_unstructured(path) if Path(path).suffix.lower() == ".vtu" else None
+        if fallback is None:
+            raise
+        return fallback
 
 
 def read_unstructured(path: str | os.PathLike[str]):

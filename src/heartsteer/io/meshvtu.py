@@ -20,8 +20,6 @@ raw zlib data, :mod:`heartsteer.io._vtkxml`).
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 from pathlib import Path
 
@@ -30,7 +28,7 @@ import numpy as np
 
 from heartsteer.errors import InputError
 from heartsteer.io._atomic import atomic_path
-from heartsteer.io._vtkxml import read_unstructured, unstructured_grid, write_xml
+from heartsteer.io._vtkxml import read_mesh, unstructured_grid, write_xml
 from heartsteer.mesh import Mesh
 from heartsteer.mesh.springs import springs_from_cells
 
@@ -100,19 +98,12 @@ def mesh_from_arrays(points, cells, point_data: dict, *, name: str = "heart") ->
 
 
 def _meshio_read(path: Path) -> meshio.Mesh:
-    """meshio.read, quiet, with every failure an InputError naming the file.
-
-    meshio prints to the console and calls sys.exit() on a VTU it cannot parse (e.g. one
-    without cells), which must neither reach our stderr nor end the process. A VTU that
-    meshio cannot parse but VTK can (:func:`heartsteer.io._vtkxml.read_unstructured`) is
-    read by VTK."""
+    """:func:`heartsteer.io._vtkxml.read_mesh` (meshio, quiet, and VTK's reader for a VTU
+    meshio cannot parse), with every failure an InputError naming the file: meshio's
+    ``sys.exit()`` on a VTU it cannot parse (e.g. one without cells) must not end the process."""
     try:
-        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            return meshio.read(path)
+        return read_mesh(path)
     except (Exception, SystemExit) as exc:  # meshio raises many kinds
-        fallback = read_unstructured(path) if path.suffix.lower() == ".vtu" else None
-        if fallback is not None:
-            return fallback
         if isinstance(exc, SystemExit):  # meshio's own message went to the muted console
             raise InputError(f"{path}: cannot read mesh (meshio cannot parse it; is the file complete, "
                              f"with cells?)") from None

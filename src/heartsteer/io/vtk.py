@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.io._atomic import atomic_dir, atomic_path
-from heartsteer.io._vtkxml import read_unstructured, unstructured_grid, write_xml
+from heartsteer.io._vtkxml import read_mesh, unstructured_grid, write_xml
 
 
 def _cell_block(cells: NDArray[np.int64]) -> list[tuple[str, NDArray]]:
@@ -116,9 +116,6 @@ def read_pvd(path: str | os.PathLike[str]) -> list[tuple[float, Path]]:
 def read_frame(path: str | os.PathLike[str]) -> meshio.Mesh:
     """One ``.vtu`` frame as a meshio mesh (read by VTK where meshio cannot parse it)."""
     try:
-        return meshio.read(path)
-    except Exception as exc:  # meshio raises many kinds
-        fallback = read_unstructured(path)
-        if fallback is not None:
-            return fallback
+        return read_mesh(path)
+    except (Exception, SystemExit) as exc:  # meshio raises many kinds, and exits on some files
         raise InputError(f"{path}: not a readable VTU file ({exc})") from None

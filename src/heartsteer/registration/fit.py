@@ -741,22 +741,16 @@ def apex_pulls(X: _F, surfaces: dict, frame: PatientFrame, apex: tuple[float, fl
         The pulls (None without any) and ``{"apex_mm", "apical_slice_mm", "shift_mm", "tip_mm":
         {surface: tip}}`` (heights along the long axis from the frame's origin, before the fit).
     """
-    z = frame.long_axis
     level, h_slice = apex
-    tips = {}
-    for typ in ("lv_endo", "lv_epi"):
-        tri = surfaces.get(typ)
-        if tri is not None and len(tri):
-            tips[typ] = float(((X[np.unique(tri)] - frame.origin) @ z).min())
-    if "lv_endo" not in tips:
+    heights = {typ: _heights(X, surfaces[typ], frame) for typ in ("lv_endo", "lv_epi") if len(surfaces.get(typ, ()))}
+    if "lv_endo" not in heights:
         return None, {}
+    tips = {typ: float(h.min()) for typ, (_, h) in heights.items()}
     shift = level - tips["lv_endo"]
     info = {"apex_mm": level, "apical_slice_mm": h_slice, "shift_mm": shift, "tip_mm": tips}
     nodes, disp, omega = [], [], []
-    for typ, tip in tips.items():
-        tri = surfaces[typ]
-        surf = np.unique(tri)
-        h = (X[surf] - frame.origin) @ z
+    for typ, (surf, h) in heights.items():
+        tri, tip = surfaces[typ], tips[typ]
         below = h < h_slice
         if weight <= 0 or not below.any() or h_slice - tip < 1e-6:
             continue
@@ -767,7 +761,13 @@ def apex_pulls(X: _F, surfaces: dict, frame: PatientFrame, apex: tuple[float, fl
         omega.append(np.full(int(below.sum()), weight * step))
     if not nodes:
         return None, info
-    return AxialPulls(np.concatenate(nodes), np.concatenate(disp), np.concatenate(omega), z.copy()), info
+    return AxialPulls(np.concatenate(nodes), np.concatenate(disp), np.concatenate(omega), frame.long_axis.copy()), info
+
+
+def _heights(X: _F, tri: NDArray[np.int64], frame: PatientFrame) -> tuple[NDArray[np.int64], _F]:
+    """A surface's nodes and their heights along the long axis from the frame's origin, mm."""
+    surf = np.unique(tri)
+    return surf, (X[surf] - frame.origin) @ frame.long_axis
 
 
 def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
@@ -979,7 +979,7 @@ def _apex_report(info: dict, X: _F, surfaces: dict, frame: PatientFrame) -> dict
     out = {"extrapolated_apex_mm": round(info["apex_mm"], 3), "apical_slice_mm": round(info["apical_slice_mm"], 3),
            "shift_mm": round(info["shift_mm"], 3)}
     for typ, tip in info["tip_mm"].items():
-        after = float(((X[np.unique(surfaces[typ])] - frame.origin) @ frame.long_axis).min())
+        after = float(_heights(X, surfaces[typ], frame)[1].min())
         out[typ] = {"tip_similarity_mm": round(tip, 3), "tip_mm": round(after, 3)}
     return out
 
