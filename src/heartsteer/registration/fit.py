@@ -486,27 +486,36 @@ def _edges(tets: NDArray[np.int64]) -> NDArray[np.int64]:
 class _Regularizer:
     """Bending and membrane energies of the node displacement (per coordinate).
 
-    * bending ``Σ_i V_i |(L U)_i / ℓ_i²|²``: ``L`` the uniform graph Laplacian of the
-      tetrahedron edges, ``ℓ_i²`` the node's mean squared edge length, ``V_i`` its volume
-      (≈ ``∫ |∇²u|² / 36``);
+    * bending ``Σ_i V_i |(L U)_i / ℓ_i²|²``: ``L`` the graph Laplacian of the tetrahedron
+      edges, ``ℓ_i²`` the node's mean squared edge length, ``V_i`` its volume (≈ ``∫ |∇²u|²
+      / 36`` for uniform weights). An edge between adjacent layers of a wall weighs
+      ``coupling``, any other 1: below 1 the endo- and epicardium bend as smooth sheets
+      but their distance may change, so the wall's thickness follows the contours
+      rather than the template's;
     * membrane ``Σ_e ℓ_e |U_i - U_j|²`` (≈ ``∫ |∇u|²`` up to a constant);
     * mass ``Σ_i V_i |U_i|²``.
     """
 
-    def __init__(self, X0: _F, tets: NDArray[np.int64]) -> None:
+    def __init__(self, X0: _F, tets: NDArray[np.int64], layer: NDArray | None = None,
+                 coupling: float = 1.0) -> None:
         n = len(X0)
         e = _edges(tets)
         self.n, self.e = n, e
-        A = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                       shape=(n, n)).tocsr()
+        w = np.ones(len(e))
+        if layer is not None:
+            layer = np.asarray(layer)
+            # adjacent layers of one wall; the RV's endocardium (layer 0) meets the LV's
+            # epicardium (its top layer) at the insertions, which stay one sheet
+            w[np.abs(layer[e[:, 0]] - layer[e[:, 1]]) == 1] = coupling
+        A = coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
         deg = np.asarray(A.sum(axis=1)).ravel()
         l2 = np.sum((X0[e[:, 0]] - X0[e[:, 1]]) ** 2, axis=1)
         self.edge_length = np.sqrt(l2)
-        l2_node = np.zeros(n)
-        np.add.at(l2_node, e[:, 0], l2)
-        np.add.at(l2_node, e[:, 1], l2)
-        l2_node /= np.maximum(deg, 1)
-        L = identity(n, format="csr") - diags(1.0 / np.maximum(deg, 1)) @ A
+        l2_node = np.zeros(n)  # the weighted mean, as the Laplacian weighs the edges
+        np.add.at(l2_node, e[:, 0], w * l2)
+        np.add.at(l2_node, e[:, 1], w * l2)
+        l2_node /= np.maximum(deg, 1e-12)
+        L = identity(n, format="csr") - diags(1.0 / np.maximum(deg, 1e-12)) @ A
         self.R = (diags(1.0 / np.maximum(l2_node, 1e-9)) @ L).tocsr()
         vol = np.abs(np.linalg.det(_tet_matrices(X0, tets))) / 6.0
         V = np.zeros(n)
@@ -812,7 +821,7 @@ def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
     if options.nonrigid_iterations == 0:
         return X0.copy(), {"iterations": 0, "refinements": 0, "converged": True, "last_step_mm": 0.0,
                            "halvings": 0, "factorizations": 0, **quality}
-    reg = _Regularizer(X0, tets)
+    reg = _Regularizer(X0, tets, mesh.layer, options.transmural_coupling)
     V = reg.V
     bend, memb = reg.bending(), reg.membrane()
     U = np.zeros((n, 3))

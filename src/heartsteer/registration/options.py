@@ -117,6 +117,12 @@ REGISTER_SCHEMA: dict[str, Any] = {
         "smoothing_length_mm": {"type": "number", "exclusiveMinimum": 0, "default": 12.0,
                                 "description": "Length (mm) over which the nonrigid displacement may bend freely: the "
                                                "bending energy is scaled by its fourth power."},
+        "transmural_coupling": {"type": "number", "exclusiveMinimum": 0, "maximum": 1, "default": 0.1,
+                                "description": "Weight of the bending energy's edges between adjacent layers of a wall, "
+                                               "relative to the edges within a layer (1: one uniform Laplacian). "
+                                               "Below 1 each layer bends as a smooth sheet while the wall may "
+                                               "thicken or thin, so that the fit is not pulled toward the "
+                                               "template's wall thickness."},
         "min_volume_ratio": {"type": "number", "exclusiveMinimum": 0, "maximum": 1, "default": 0.25,
                              "description": "Smallest tetrahedron volume after / before the nonrigid fit: its "
                                             "barrier grows without bound there."},
@@ -234,6 +240,7 @@ class RegisterOptions:
     smoothness: float = 1.0
     membrane: float = 0.005
     smoothing_length_mm: float = 12.0
+    transmural_coupling: float = 0.1
     min_volume_ratio: float = 0.25
     max_stretch: float = 2.5
     pilot_min_volume_ratio: float | None = 0.35

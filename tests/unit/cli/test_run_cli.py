@@ -122,7 +122,7 @@ def test_controlled_mesh_stays_healthy_and_smooth(run_dir):
 
 
 @pytest.mark.xfail(strict=True, reason="the tuned pilot copies our segmentation's end-systole, 8 % large on "
-                   "phantom01 (the images' own LV EF is 54.2 % against a true 58 %): LV ESV +7.2 %, EF -3.3")
+                   "phantom01 (the images' own LV EF is 54.2 % against a true 58 %): LV ESV +7.7 %, EF -3.5")
 def test_controlled_lv_end_systole_matches_the_phantom_truth(run_dir):
     """Issue #20's LV ESV (5 %) and EF (3 points) targets on phantom01, not met: the generic
     pilot's 57.0 % was nearer the truth, by chance (it ejects about 55 % whatever the heart)."""

@@ -5,7 +5,7 @@ the slice planes (1.8 mm pixels), so the fit can be judged against them directly
 Mean in-plane contour distance (symmetric, ``compare_frame``) ≤ 1 mm for the LV
 endo- and epicardium and ≤ 1.5 mm for the RV endocardium: below a pixel, and what a
 manual contour of cine MRI is good for. Measured: ``phantom01`` (preset default)
-0.07 / 0.17 / 0.47 mm, ``phantom02`` (variant) 0.17 / 0.27 / 0.93 mm.
+0.10 / 0.18 / 0.45 mm, ``phantom02`` (variant) 0.15 / 0.22 / 0.95 mm.
 """
 
 from __future__ import annotations
@@ -207,7 +207,7 @@ def test_base_is_held_at_the_frame_base_and_the_cavities_match_the_truth(phantom
     """Short-axis slices do not see the base: the similarity holds the model's base plane at the
     frame's base level (half a slice spacing above the most basal complete ring), and the fitted
     end-diastolic cavities, closed at the mesh's own rim, are the true ones within 5 % (issue #20).
-    Measured: base nodes 0.56 / 0.71 mm below the true base; LV -1.1 / +1.0 %, RV +3.0 / +1.9 %
+    Measured: base nodes 0.47 / 0.38 mm below the true base; LV -2.0 / -0.7 %, RV +2.6 / +0.4 %
     (phantom01 / phantom02). Left free, the base rose 14 mm and the cavities were 20-30 % too large."""
     import json
 
@@ -252,8 +252,8 @@ def test_lv_apex_below_the_stack_reaches_the_truth(phantom_name):
     """The phantoms' stacks end 6 mm above the LV cavity's apex. The nonrigid fit moves the LV's
     cap so that the endocardial tip reaches the apex extrapolated from the sections' taper
     (apex_from_taper), the epicardium moving with it. Measured, from the true endocardial apex:
-    0.65 / 1.83 mm (phantom01 / phantom02), against 0.60 / 3.01 mm without; the epicardial tips
-    moved by -0.07 / -1.86 mm with them."""
+    0.67 / 1.19 mm (phantom01 / phantom02), against 0.87 / 2.61 mm without; the epicardial tips
+    moved by -0.17 / -2.12 mm with them."""
     from heartsteer.registration import contour_surfaces, register_mesh, register_options
 
     contours, truth = load_phantom(phantom_name)
@@ -271,3 +271,35 @@ def test_lv_apex_below_the_stack_reaches_the_truth(phantom_name):
     assert error[True] <= 2.0 and error[True] <= error[False] + 0.1, error
     moved = {k: tip[True][k] - tip[False][k] for k in ("lv_endo", "lv_epi")}
     assert moved["lv_epi"] == pytest.approx(moved["lv_endo"], abs=1.0), moved   # the cap moves as one
+
+
+def _lv_wall_area(contours, sections) -> float:
+    """Σ over the short-axis slices of (epicardial − endocardial section area), mm²: ``sections``
+    maps (slice, type) to the arcs (``points``, ``closed``) of that section."""
+    from heartsteer.clinical.discs import section_area
+
+    total = 0.0
+    for s in contours.slices("SAX", type="lv_endo"):
+        normal = contours.planes[s].normal
+        total += section_area(sections(s, "lv_epi"), normal) - section_area(sections(s, "lv_endo"), normal)
+    return total
+
+
+def test_the_fitted_wall_is_as_thick_as_the_contours(phantom_name):
+    """The bending energy weighs an edge between two wall layers by ``transmural_coupling`` (0.1)
+    and one within a layer by 1: the endo- and epicardium bend as smooth sheets, but their
+    distance follows the contours. With one uniform Laplacian (coupling 1) the fit was held
+    toward the template's thinner wall: the fitted LV wall's short-axis sections were 2.9 / 4.6 %
+    smaller than the true contours' (phantom01 / phantom02), now 1.5 / 2.1 %."""
+    from heartsteer.registration import contour_surfaces, cut_surface, register_mesh, register_options
+
+    contours, _ = load_phantom(phantom_name)
+    surf = contour_surfaces(generic_mesh())
+    truth = _lv_wall_area(contours, lambda s, typ: contours.get(0, s, typ))
+    fits = {"coupled": fitted(phantom_name),
+            "uniform": register_mesh(generic_mesh(), contours, register_options(transmural_coupling=1.0))}
+    bias = {k: _lv_wall_area(contours, lambda s, typ: cut_surface(f.mesh.points, surf[typ], contours.planes[s]))
+            / truth - 1.0 for k, f in fits.items()}
+    print(phantom_name, {k: round(100 * v, 2) for k, v in bias.items()})
+    assert abs(bias["coupled"]) <= 0.025, bias
+    assert bias["coupled"] >= bias["uniform"] + 0.01, bias
