@@ -221,7 +221,8 @@ def _tune_pilot(mesh, config: dict, contours, options, quiet: bool, timing: dict
     try:
         surfaces = contour_surfaces(mesh)
         if options.pilot_fit_method == "contraction":
-            measure = ContractionMeasure(contours, surfaces, ed_frame=options.ed_frame)
+            measure = ContractionMeasure(contours, surfaces, ed_frame=options.ed_frame,
+                                         gradient=options.pilot_fit_gradient)
             tuning = match_contraction(run_fast, pilot_coefficients(config), measure,
                                        np.linspace(0.0, period, 41)[:-1], max_runs=options.pilot_fit_runs,
                                        progress=lambda runs, best: progress(runs, options.pilot_fit_runs))

@@ -150,6 +150,11 @@ REGISTER_SCHEMA: dict[str, Any] = {
                                       "(bench/population.py: the LV EF error falls by about half on the tune "
                                       "seeds). It copies the images' contraction, our segmentation's errors "
                                       "included. false: the config's (generic) coefficients."},
+        "pilot_fit_gradient": {"type": "boolean", "default": False,
+                               "description": "pilot_fit_method contraction: also match the LV's systolic wall "
+                                              "thickening from base to apex (basal half of the short-axis "
+                                              "slices minus apical half) with the apex_to_base gain gradient. "
+                                              "Off: on the tune seeds it made the EF errors larger (README)."},
         "pilot_fit_method": {"enum": ["contraction", "compass"], "default": "contraction",
                              "description": "tune_pilot: contraction scales the LV (free wall and septum together) "
                                             "and RV (free wall) active-strain gains until the pilot's cavities "
@@ -247,6 +252,7 @@ class RegisterOptions:
     local_backoffs: int = 6
     tune_pilot: bool = True
     pilot_fit_method: str = "contraction"
+    pilot_fit_gradient: bool = False
     pilot_fit_runs: int = 16
     pilot_fit_frames: int = 8
     pilot_fit_dt: float = 0.004

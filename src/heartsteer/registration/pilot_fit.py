@@ -41,6 +41,7 @@ from typing import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 
 from heartsteer.clinical.discs import section_area
 from heartsteer.mesh import cavity_volume
@@ -48,10 +49,10 @@ from heartsteer.registration._pairs import Target, build_pairs
 from heartsteer.registration.fit import frame_targets
 from heartsteer.registration.contours import ContourSet
 from heartsteer.registration.options import RegisterOptions
-from heartsteer.registration.slicing import cut_surface
+from heartsteer.registration.slicing import cut_surface, resample_polyline
 
-__all__ = ["CHAMBER_GAINS", "PILOT_COEFFICIENTS", "ContractionMeasure", "PilotCoefficient", "PilotTuning", "fit_frames",
-           "match_contraction", "tune_pilot"]
+__all__ = ["CHAMBER_GAINS", "GRADIENT_KEY", "PILOT_COEFFICIENTS", "ContractionMeasure", "PilotCoefficient",
+           "PilotTuning", "fit_frames", "match_contraction", "tune_pilot"]
 
 _F = NDArray[np.float64]
 
@@ -298,6 +299,14 @@ def tune_pilot(run: Callable[[dict[str, float]], Callable[[float], _F] | None], 
 CHAMBER_GAINS = {"lv_endo": ("lv_free_wall", "septum"), "rv_endo": ("rv_free_wall",)}
 #: Largest change of a chamber's gain in one step of :func:`match_contraction` (a factor).
 MAX_GAIN_STEP = 1.5
+#: The key of the LV's thickening gradient in :class:`ContractionMeasure`'s figures.
+GRADIENT_KEY = "lv_thickening_gradient"
+#: The gradient is matched once within this (thickening fraction, basal minus apical).
+GRADIENT_TOLERANCE = 0.02
+#: Largest change of ``apex_to_base`` in one step of :func:`match_contraction`.
+MAX_GRADIENT_STEP = 0.6
+#: Angular sectors about the LV centre in which a section's wall thickness is measured.
+THICKNESS_SECTORS = 36
 #: A chamber's contraction is matched once within this (fraction of its end-diastolic area).
 CONTRACTION_TOLERANCE = 0.01
 #: The search stops when no gain would change by more than this fraction (small: where a
@@ -320,12 +329,27 @@ class ContractionMeasure:
     by the same planes (through-plane motion included, as the images see it), at
     the sample times given: its timing does not enter, only how far it contracts.
     A cavity with fewer than ``min_slices`` such slices is left out.
+
+    ``gradient``: also the LV's systolic wall thickening from base to apex
+    (:data:`GRADIENT_KEY`). Of the LV slices with endo- and epicardial contours at
+    end-diastole and at the LV's end-systole (at least four; an epicardium covering at least
+    a quarter of the way round), the basal and the apical half (the apex where the sections
+    are smaller) each give a thickening ``Σ t(ES) / Σ t(ED) - 1``, a section's wall
+    thickness ``t`` the mean in-plane distance from its epicardium to its endocardium over
+    the sectors (:data:`THICKNESS_SECTORS` about the LV centre) that the images'
+    end-diastolic epicardium covers: contours that leave out the septum (biv-me's, and
+    ours) and a model's cut, which does not, are measured on the same free wall. The figure
+    is the basal half's minus the apical's. A pilot's is measured on the same planes
+    between its first sample and the one where its LV sections are smallest.
     """
 
     def __init__(self, contours: ContourSet, surfaces: dict[str, NDArray[np.int64]], *, ed_frame: int,
-                 types: tuple[str, ...] = ("lv_endo", "rv_endo"), min_slices: int = 2):
+                 types: tuple[str, ...] = ("lv_endo", "rv_endo"), min_slices: int = 2, gradient: bool = False):
         self.contours, self.surfaces = contours, surfaces
         self.parts: dict[str, tuple[list[int], float]] = {}
+        self.gradient: tuple[list[int], list[int], float] | None = None
+        self.sectors: dict[int, NDArray[np.bool_]] = {}
+        es_frames: dict[str, int] = {}
         for typ in types:
             if typ not in surfaces:
                 continue
@@ -340,9 +364,79 @@ class ContractionMeasure:
                 a_ed = sum(self._image_area(ed_frame, s, typ) for s in here)
                 a_f = sum(self._image_area(f, s, typ) for s in here)
                 if a_ed > 0 and (best is None or a_f / a_ed < best[1]):
-                    best = (here, a_f / a_ed)
+                    best = (here, a_f / a_ed, f)
             if best is not None:
                 self.parts[typ] = (best[0], 1.0 - best[1])
+                es_frames[typ] = best[2]
+        if gradient and "lv_endo" in self.parts and "lv_epi" in surfaces:
+            self.gradient = self._gradient_part(self.parts["lv_endo"][0], ed_frame, es_frames["lv_endo"])
+
+    def _gradient_part(self, slices: list[int], ed: int, es: int) -> tuple[list[int], list[int], float] | None:
+        cs = self.contours
+        sectors = {}
+        for s in slices:
+            if all(cs.get(f, s, t) for f in (ed, es) for t in ("lv_endo", "lv_epi")):
+                covered = self._sectors(cs.get(ed, s, "lv_endo"), cs.get(ed, s, "lv_epi"), s)
+                if covered.sum() >= THICKNESS_SECTORS // 4:
+                    sectors[s] = covered
+        if len(sectors) < 4:
+            return None
+        usable = list(sectors)
+        normal = cs.planes[usable[0]].normal
+        height = np.array([float(np.asarray(cs.planes[s].position, float) @ normal) for s in usable])
+        order = [usable[i] for i in np.argsort(height)]
+        half = len(order) // 2
+        low, high = order[:half], order[-half:]
+        area = {s: self._image_area(ed, s, "lv_endo") for s in usable}
+        basal, apical = (low, high) if sum(area[s] for s in low) > sum(area[s] for s in high) else (high, low)
+        self.sectors = sectors
+
+        def thickening(group):
+            t = [[self._thickness(cs.get(f, s, "lv_endo"), cs.get(f, s, "lv_epi"), s) for s in group]
+                 for f in (ed, es)]
+            return sum(t[1]) / sum(t[0]) - 1.0
+
+        g = thickening(basal) - thickening(apical)
+        return (basal, apical, float(g)) if np.isfinite(g) else None
+
+    def _in_plane(self, arcs, sid: int) -> _F:
+        """Points every 0.5 mm along ``arcs`` (closed ones all the way round), in-plane (k, 2)."""
+        normal = np.asarray(self.contours.planes[sid].normal, float)
+        e1 = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(normal, e1)
+        pts = []
+        for a in arcs:
+            p = np.asarray(a.points, float)
+            if a.closed and len(p) > 2 and np.linalg.norm(p[-1] - p[0]) > 1e-9:
+                p = np.vstack([p, p[:1]])
+            pts.append(resample_polyline(p, 0.5))
+        q = np.vstack(pts) if pts else np.zeros((0, 3))
+        return np.column_stack([q @ e1, q @ e2])
+
+    def _angles(self, endo_uv: _F, uv: _F) -> NDArray[np.int64]:
+        d = uv - endo_uv.mean(axis=0)
+        th = np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * np.pi)
+        return np.minimum((th / (2 * np.pi) * THICKNESS_SECTORS).astype(np.int64), THICKNESS_SECTORS - 1)
+
+    def _sectors(self, endo, epi, sid: int) -> NDArray[np.bool_]:
+        """The sectors about the LV centre that the images' end-diastolic epicardium covers."""
+        endo_uv, epi_uv = self._in_plane(endo, sid), self._in_plane(epi, sid)
+        covered = np.zeros(THICKNESS_SECTORS, bool)
+        if len(endo_uv) and len(epi_uv):
+            covered[self._angles(endo_uv, epi_uv)] = True
+        return covered
+
+    def _thickness(self, endo, epi, sid: int) -> float:
+        """A section's wall thickness (mm): the mean distance from its epicardium (image arcs or
+        a cut), where the images' end-diastolic epicardium covers it, to its endocardium."""
+        endo_uv, epi_uv = self._in_plane(endo, sid), self._in_plane(epi, sid)
+        if len(endo_uv) < 3 or not len(epi_uv):
+            return float("nan")
+        keep = self.sectors[sid][self._angles(endo_uv, epi_uv)]
+        if not keep.any():
+            return float("nan")
+        return float(cKDTree(endo_uv).query(epi_uv[keep])[0].mean())
 
     def _image_area(self, frame: int, sid: int, typ: str) -> float:
         return section_area(self.contours.get(frame, sid, typ), self.contours.planes[sid].normal)
@@ -353,16 +447,31 @@ class ContractionMeasure:
 
     @property
     def images(self) -> dict[str, float]:
-        """The images' contraction of each cavity measured."""
-        return {typ: c for typ, (_, c) in self.parts.items()}
+        """The images' contraction of each cavity measured (and the LV's thickening gradient)."""
+        out = {typ: c for typ, (_, c) in self.parts.items()}
+        if self.gradient is not None:
+            out[GRADIENT_KEY] = self.gradient[2]
+        return out
 
     def pilot(self, positions: list[_F]) -> dict[str, float]:
         """A pilot's contraction of each cavity, from its node positions at the sample times
         (the first at end-diastole)."""
-        out = {}
+        out, smallest = {}, {}
         for typ, (slices, _) in self.parts.items():
             areas = np.array([sum(self._model_area(X, s, typ) for s in slices) for X in positions])
             out[typ] = float(1.0 - areas.min() / areas[0]) if areas[0] > 0 else float("nan")
+            smallest[typ] = int(np.argmin(areas))
+        if self.gradient is not None:
+            basal, apical, _ = self.gradient
+            X0, X1 = positions[0], positions[smallest["lv_endo"]]
+
+            def thickening(group):
+                t = [[self._thickness(cut_surface(X, self.surfaces["lv_endo"], self.contours.planes[s]),
+                                      cut_surface(X, self.surfaces["lv_epi"], self.contours.planes[s]), s)
+                      for s in group] for X in (X0, X1)]
+                return sum(t[1]) / sum(t[0]) - 1.0
+
+            out[GRADIENT_KEY] = float(thickening(basal) - thickening(apical))
         return out
 
 
@@ -382,9 +491,13 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     try goes halfway back to the last stable run. The chambers are coupled through the
     septum (a weaker LV also lets the RV contract less), so each step starts from the last
     stable run even when that one matched worse, and the search stops after
-    :data:`MAX_WORSE_STEPS` such steps in a row. Every other coefficient stays at
-    ``start``. The result is the stable run whose contractions lie nearest the
-    images' (sum of squares); all is deterministic.
+    :data:`MAX_WORSE_STEPS` such steps in a row. With the LV's thickening gradient in
+    ``measure`` (:data:`GRADIENT_KEY`), ``apex_to_base`` is matched to it alike, by steps
+    added rather than factors (the first :data:`PILOT_COEFFICIENTS`' step toward the
+    images', then secants, each at most :data:`MAX_GRADIENT_STEP`): a base that contracts
+    more than the apex thickens more. Every other coefficient stays at ``start``. The
+    result is the stable run whose figures lie nearest the images' (sum of squares); all
+    is deterministic.
 
     Parameters
     ----------
@@ -443,7 +556,7 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     worse = 0
     while counts["runs"] < max_runs and mismatch(best_c) > 0:
         cur, cur_c = stable[-1]
-        if all(abs(cur_c[t] - goal[t]) <= CONTRACTION_TOLERANCE for t in goal):
+        if all(abs(cur_c[t] - goal[t]) <= _tolerance(t) for t in goal):
             break
         trial = dict(cur)
         for typ, keys in CHAMBER_GAINS.items():
@@ -469,7 +582,9 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
                 factor = min(factor, 0.5 * (1.0 + last_failed[keys[0]] / g0))
             for k in keys:
                 trial[k] = _clip(spec[k], cur[k] * factor)
-        if all(abs(trial[k] - cur[k]) <= MIN_GAIN_CHANGE * cur[k] for k in trial):
+        if GRADIENT_KEY in goal and abs(cur_c[GRADIENT_KEY] - goal[GRADIENT_KEY]) > GRADIENT_TOLERANCE:
+            trial["apex_to_base"] = _gradient_step(stable, goal[GRADIENT_KEY], last_failed, spec["apex_to_base"])
+        if all(abs(trial[k] - cur[k]) <= MIN_GAIN_CHANGE * max(abs(cur[k]), 1e-9) for k in trial):
             break   # at the gain where the pilot fails, or matched as far as it goes
         got = evaluate(trial)
         if got is None:
@@ -483,6 +598,33 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
             if worse >= MAX_WORSE_STEPS:
                 break
     return result(best, first, best_c)
+
+
+def _tolerance(key: str) -> float:
+    return GRADIENT_TOLERANCE if key == GRADIENT_KEY else CONTRACTION_TOLERANCE
+
+
+def _gradient_step(stable: list, goal: float, last_failed: dict | None, spec: PilotCoefficient) -> float:
+    """The next ``apex_to_base`` of :func:`match_contraction`: from the last stable run, the secant
+    through it and the nearest run on the goal's other side (else the run before), or the
+    coefficient's first step toward the goal; at most :data:`MAX_GRADIENT_STEP`, and at most
+    halfway to a value that failed."""
+    cur, cur_c = stable[-1]
+    a0, g0 = cur["apex_to_base"], cur_c[GRADIENT_KEY]
+    others = [r for r in reversed(stable[:-1]) if abs(r[0]["apex_to_base"] - a0) > 1e-9]
+    across = [r for r in others if (r[1][GRADIENT_KEY] - goal) * (g0 - goal) < 0]
+    other = min(across, key=lambda r: abs(r[0]["apex_to_base"] - a0)) if across else next(iter(others), None)
+    step = None
+    if other is not None:
+        slope = (other[1][GRADIENT_KEY] - g0) / (other[0]["apex_to_base"] - a0)
+        if slope > 0:
+            step = (goal - g0) / slope
+    if step is None:
+        step = float(np.copysign(spec.step, goal - g0))
+    step = float(np.clip(step, -MAX_GRADIENT_STEP, MAX_GRADIENT_STEP))
+    if last_failed is not None and (last_failed["apex_to_base"] - a0) * step > 0:
+        step = float(np.copysign(min(abs(step), 0.5 * abs(last_failed["apex_to_base"] - a0)), step))
+    return _clip(spec, a0 + step)
 
 
 def _round(d: dict | None) -> dict | None:

@@ -13,6 +13,7 @@ from heartsteer.config import deep_merge, load_config
 from heartsteer.dynamics import simulate
 from heartsteer.registration import PilotSampler, contour_set, contour_surfaces, register_options, simulation_times
 from heartsteer.registration.pilot_fit import (
+    GRADIENT_KEY,
     PILOT_COEFFICIENTS,
     ContractionMeasure,
     fit_frames,
@@ -251,3 +252,61 @@ def test_contraction_match_keeps_inside_the_bracket_once_it_has_one():
     assert tuning.distance_mm["after"]["rv_endo"] == pytest.approx(0.3615, abs=0.01), tuning.history
     assert 1.0 < tuning.coefficients["rv_free_wall"] < 1.1
     assert tuning.coefficients["lv_free_wall"] == 1.0
+
+
+# --------------------------------------------------------------------------- thickening gradient
+
+BASE_HEAVY = {"apex_to_base": 0.8}
+
+
+@pytest.fixture(scope="module")
+def base_heavy_patient(setting):
+    """The generic heart whose base contracts more than its apex (``apex_to_base`` 0.8), cut at
+    end-diastole and at its end-systole."""
+    config, mesh, run, surfaces, _, _ = setting
+    truth = {**pilot_coefficients(config), **BASE_HEAVY}
+    patient = run(truth)
+    period = float(config["heartbeat"]["period"])
+    lv = mesh.points[mesh.node_labels == 1, 2]
+    planes = [SlicePlane(k + 1, np.array([-80.0, -80.0, h]), np.array([1.0, 0, 0, 0, 1.0, 0]), np.array([1.0, 1.0]))
+              for k, h in enumerate(np.linspace(lv.max() - 0.1 * np.ptp(lv), lv.min() + 0.15 * np.ptp(lv), 6))]
+    t_es = float(config["heartbeat"]["systole"]) * period
+    return truth, patient, _cut_contours(patient, (0.0, t_es), planes, surfaces), np.linspace(0.0, period, 41)[:-1]
+
+
+def test_the_thickening_gradient_is_measured_alike_and_follows_apex_to_base(setting, base_heavy_patient):
+    """The basal sections of a base-heavy beat thicken more than the apical ones; its own pilot,
+    measured on the same planes, gives the images' figure, and the generic beat a smaller one."""
+    config, _, run, surfaces, _, _ = setting
+    truth, patient, contours, samples = base_heavy_patient
+    measure = ContractionMeasure(contours, surfaces, ed_frame=0, gradient=True)
+    goal = measure.images[GRADIENT_KEY]
+    own = measure.pilot([patient(t) for t in samples])[GRADIENT_KEY]
+    generic = measure.pilot([run(pilot_coefficients(config))(t) for t in samples])[GRADIENT_KEY]
+    print("gradient images", round(goal, 4), "own", round(own, 4), "generic", round(generic, 4))
+    assert own == pytest.approx(goal, abs=0.01)
+    assert goal > generic + 0.05
+    assert GRADIENT_KEY not in ContractionMeasure(contours, surfaces, ed_frame=0).images   # off by default
+
+
+def test_contraction_match_recovers_the_apex_to_base_gradient(setting, base_heavy_patient):
+    config, _, run, surfaces, _, _ = setting
+    truth, _, contours, samples = base_heavy_patient
+    measure = ContractionMeasure(contours, surfaces, ed_frame=0, gradient=True)
+    from heartsteer.errors import DivergenceError
+
+    def stable(c):          # as heartsteer register runs its pilots: a failed one is None
+        try:
+            return run(c)
+        except DivergenceError:
+            return None
+
+    start = pilot_coefficients(config)
+    tuning = match_contraction(stable, start, measure, samples, max_runs=10)
+    got, images = tuning.distance_mm["after"], tuning.distance_mm["images"]
+    print(tuning.coefficients, tuning.distance_mm)
+    assert tuning.runs <= 10
+    assert abs(got[GRADIENT_KEY] - images[GRADIENT_KEY]) <= 0.02, tuning.distance_mm
+    assert tuning.coefficients["apex_to_base"] == pytest.approx(BASE_HEAVY["apex_to_base"], abs=0.2)
+    for typ in ("lv_endo", "rv_endo"):
+        assert got[typ] == pytest.approx(images[typ], abs=0.02), typ
