@@ -33,11 +33,12 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
-def fit_case(case: Path, couplings: list[float]) -> dict:
+def fit_case(case: Path, couplings: list[float], mesh) -> dict:
+    """One phantom's ED fits of the generic heart ``mesh``, one per coupling."""
     from heartsteer.clinical import heart_parts
     from heartsteer.clinical.volumes import wall_mass_g
     from heartsteer.io import gpfile
-    from heartsteer.mesh import cavity_volume, generic_heart
+    from heartsteer.mesh import cavity_volume
     from heartsteer.registration import contour_set, register_mesh, register_options
 
     folder = case / "truth" / "guidepoints"
@@ -46,7 +47,7 @@ def fit_case(case: Path, couplings: list[float]) -> dict:
     out = {"case": case.name}
     for k in couplings:
         try:
-            fit = register_mesh(generic_heart(), contours, register_options(transmural_coupling=k))
+            fit = register_mesh(mesh, contours, register_options(transmural_coupling=k))
         except Exception as exc:  # a phantom the registration refuses: say why, go on
             out[str(k)] = {"error": str(exc).splitlines()[0]}
             continue
@@ -90,12 +91,14 @@ def main() -> int:
     if args.phantoms is not None:
         population = [args.phantoms / f"pop{s:03d}" for s in _seeds(args.seeds)]
         population = [p for p in population if (p / "truth" / "guidepoints" / "SliceInfoFile.txt").is_file()]
-    cases = []
+    from heartsteer.mesh import generic_heart
+
+    mesh, cases = generic_heart(), []
     for case in samples + population:
         if not (case / "truth" / "indices.json").is_file():
             print(f"{case}: no truth, skipped", file=sys.stderr)
             continue
-        row = fit_case(case, args.coupling)
+        row = fit_case(case, args.coupling, mesh)
         print(json.dumps(row), file=sys.stderr, flush=True)
         cases.append(row)
     pop = [c for c in cases if c["case"].startswith("pop")]

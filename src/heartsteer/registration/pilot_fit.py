@@ -369,19 +369,25 @@ class ContractionMeasure:
                 self.parts[typ] = (best[0], 1.0 - best[1])
                 es_frames[typ] = best[2]
         if gradient and "lv_endo" in self.parts and "lv_epi" in surfaces:
-            self.gradient = self._gradient_part(self.parts["lv_endo"][0], ed_frame, es_frames["lv_endo"])
+            slices, es = self.parts["lv_endo"][0], es_frames["lv_endo"]
+            self.sectors = self._covered_sectors(slices, ed_frame, es)
+            if len(self.sectors) >= 4:
+                self.gradient = self._gradient_part(ed_frame, es)
 
-    def _gradient_part(self, slices: list[int], ed: int, es: int) -> tuple[list[int], list[int], float] | None:
-        cs = self.contours
-        sectors = {}
+    def _covered_sectors(self, slices: list[int], ed: int, es: int) -> dict[int, NDArray[np.bool_]]:
+        """The slices whose LV endo- and epicardium have contours at ED and ES, each with the
+        sectors its end-diastolic epicardium covers (at least a quarter of the way round)."""
+        cs, out = self.contours, {}
         for s in slices:
             if all(cs.get(f, s, t) for f in (ed, es) for t in ("lv_endo", "lv_epi")):
                 covered = self._sectors(cs.get(ed, s, "lv_endo"), cs.get(ed, s, "lv_epi"), s)
                 if covered.sum() >= THICKNESS_SECTORS // 4:
-                    sectors[s] = covered
-        if len(sectors) < 4:
-            return None
-        usable = list(sectors)
+                    out[s] = covered
+        return out
+
+    def _gradient_part(self, ed: int, es: int) -> tuple[list[int], list[int], float] | None:
+        cs = self.contours
+        usable = list(self.sectors)
         normal = cs.planes[usable[0]].normal
         height = np.array([float(np.asarray(cs.planes[s].position, float) @ normal) for s in usable])
         order = [usable[i] for i in np.argsort(height)]
@@ -389,30 +395,28 @@ class ContractionMeasure:
         low, high = order[:half], order[-half:]
         area = {s: self._image_area(ed, s, "lv_endo") for s in usable}
         basal, apical = (low, high) if sum(area[s] for s in low) > sum(area[s] for s in high) else (high, low)
-        self.sectors = sectors
 
-        def thickening(group):
-            t = [[self._thickness(cs.get(f, s, "lv_endo"), cs.get(f, s, "lv_epi"), s) for s in group]
-                 for f in (ed, es)]
-            return sum(t[1]) / sum(t[0]) - 1.0
+        def arcs(k, s, typ):
+            return cs.get((ed, es)[k], s, typ)
 
-        g = thickening(basal) - thickening(apical)
+        g = self._thickening(basal, arcs) - self._thickening(apical, arcs)
         return (basal, apical, float(g)) if np.isfinite(g) else None
+
+    def _thickening(self, group: list[int], arcs) -> float:
+        """``Σ t(ES) / Σ t(ED) - 1`` over the slices ``group``; ``arcs(k, slice, type)`` gives a
+        section's arcs (image contours or cuts) at end-diastole (``k`` 0) and end-systole (1)."""
+        t = [[self._thickness(arcs(k, s, "lv_endo"), arcs(k, s, "lv_epi"), s) for s in group] for k in (0, 1)]
+        return sum(t[1]) / sum(t[0]) - 1.0
 
     def _in_plane(self, arcs, sid: int) -> _F:
         """Points every 0.5 mm along ``arcs`` (closed ones all the way round), in-plane (k, 2)."""
-        normal = np.asarray(self.contours.planes[sid].normal, float)
-        e1 = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(normal, e1)
         pts = []
         for a in arcs:
             p = np.asarray(a.points, float)
             if a.closed and len(p) > 2 and np.linalg.norm(p[-1] - p[0]) > 1e-9:
                 p = np.vstack([p, p[:1]])
             pts.append(resample_polyline(p, 0.5))
-        q = np.vstack(pts) if pts else np.zeros((0, 3))
-        return np.column_stack([q @ e1, q @ e2])
+        return self.contours.planes[sid].to_plane(np.vstack(pts) if pts else np.zeros((0, 3)))
 
     def _angles(self, endo_uv: _F, uv: _F) -> NDArray[np.int64]:
         d = uv - endo_uv.mean(axis=0)
@@ -463,15 +467,12 @@ class ContractionMeasure:
             smallest[typ] = int(np.argmin(areas))
         if self.gradient is not None:
             basal, apical, _ = self.gradient
-            X0, X1 = positions[0], positions[smallest["lv_endo"]]
+            X = (positions[0], positions[smallest["lv_endo"]])
 
-            def thickening(group):
-                t = [[self._thickness(cut_surface(X, self.surfaces["lv_endo"], self.contours.planes[s]),
-                                      cut_surface(X, self.surfaces["lv_epi"], self.contours.planes[s]), s)
-                      for s in group] for X in (X0, X1)]
-                return sum(t[1]) / sum(t[0]) - 1.0
+            def cuts(k, s, typ):
+                return cut_surface(X[k], self.surfaces[typ], self.contours.planes[s])
 
-            out[GRADIENT_KEY] = float(thickening(basal) - thickening(apical))
+            out[GRADIENT_KEY] = float(self._thickening(basal, cuts) - self._thickening(apical, cuts))
         return out
 
 
