@@ -49,6 +49,20 @@ def polar_to_points(
     )
 
 
+def polar_centroid(
+    centre: NDArray[np.floating], angles: NDArray[np.floating], radius: NDArray[np.floating]
+) -> NDArray[np.float64]:
+    """(row, col) area centroid of the region ``r ≤ radius(θ)`` about ``centre``, for evenly
+    spaced ``angles``: ``(2/3) Σ r³ u(θ) / Σ r²``.
+
+    Not the mean of the boundary points: rays evenly spaced in angle from a point off the
+    region's centre crowd its near side, so that mean moves only part of the way.
+    """
+    r = np.asarray(radius, float)
+    u = np.stack([np.sin(angles), np.cos(angles)], axis=1)
+    return np.asarray(centre, float) + (2.0 / 3.0) * (r**3) @ u / max(float(np.sum(r**2)), 1e-12)
+
+
 def points_to_polar(
     points: NDArray[np.floating], centre: NDArray[np.floating], angles: NDArray[np.floating]
 ) -> NDArray[np.float64]:

@@ -13,10 +13,12 @@ Method
    one beside it on its LV side, across the septum, counts as the RV), and a
    RANSAC line through one candidate per slice of one run of consecutive slices
    is the LV long axis (slices with no blob on it, such as the valve plane, get no LV).
-2. *End-diastolic LV*, in polar coordinates about the LV centre. The
-   thresholded blood pool (holes filled, convex hull: papillary muscles
-   count as cavity) bounds the cavity from inside. The epicardium is the
-   outer edge of the dark myocardial ring: circular dynamic programming over
+2. *End-diastolic LV*, in polar coordinates about the LV centre, found again
+   about the cavity's area centroid until that stays put (the long axis may
+   cross a slice well off its cavity). The thresholded blood pool (holes
+   filled, convex hull: papillary muscles count as cavity) bounds the cavity
+   from inside. The epicardium is the outer edge of the dark myocardial
+   ring: circular dynamic programming over
    the rays (edge strength, a cost for passing an earlier edge, smoothness,
    a pull toward the expected wall), refined to the ``epi_level`` crossing of
    the dark-to-bright rise, or, where the outside is darker (lung), of the
@@ -70,6 +72,7 @@ from heartsteer.imaging._segment_locate import in_plane_direction, locate_long_a
 from heartsteer.imaging._segment_lv import LvFrame, segment_lv_frame
 from heartsteer.imaging._segment_polar import (
     points_to_polar,
+    polar_centroid,
     polar_sample,
     polar_to_points,
 )
@@ -576,6 +579,12 @@ def _signed_distance(mask: NDArray[np.uint8]) -> NDArray[np.float32]:
     return (inside - outside).astype(np.float32)
 
 
+#: At most this many re-centrings of the end-diastolic LV on its cavity's centroid: the first
+#: always, the others while the centroid moves RECENTRE_TOLERANCE_PX pixels or more.
+RECENTRE_ROUNDS = 3
+RECENTRE_TOLERANCE_PX = 1.0
+
+
 def _segment_slice(
     sl: Slice,
     images: NDArray[np.float32],
@@ -592,11 +601,16 @@ def _segment_slice(
                              init_radius=radius, opts=opts)
     if lv_ed is None:
         return None, "no LV blood pool at the long axis in end-diastole"
-    # re-centre on the cavity and redo, so that rays meet the walls squarely
-    c2 = polar_to_points(lv_ed.centre, angles, lv_ed.endo).mean(axis=0)
-    lv2 = segment_lv_frame(images[ed], c2, angles, px_mm=px, prior=None, wall_area=None,
-                           init_radius=float(lv_ed.endo.mean()), opts=opts)
-    if lv2 is not None:
+    # re-centre on the cavity and redo, so that rays meet the walls squarely; from a start far
+    # off the centre the cavity found is itself off, and one centroid goes only part of the way
+    for k in range(RECENTRE_ROUNDS):
+        c2 = polar_centroid(lv_ed.centre, angles, lv_ed.endo)
+        if k and np.linalg.norm(c2 - lv_ed.centre) < RECENTRE_TOLERANCE_PX:
+            break
+        lv2 = segment_lv_frame(images[ed], c2, angles, px_mm=px, prior=None, wall_area=None,
+                               init_radius=float(lv_ed.endo.mean()), opts=opts)
+        if lv2 is None:
+            break
         lv_ed = lv2
     ed_levels = (lv_ed.blood, lv_ed.myo)
     ring = _ring_fraction(sm_all[ed], lv_ed, angles, px, opts, ed_levels)
@@ -684,11 +698,20 @@ def _keep_run_through_ed(lvs: list[LvFrame | None], notes: list[str], ed: int, p
 
     A basal slice sees the LV from end-diastole until the valve plane descends through it in
     systole, then the atrium, whose wall is as dark as myocardium: a cavity that comes back
-    after the LV was lost for longer than that is the atrium, not the ventricle.
+    after the LV was lost for longer than that is the atrium, not the ventricle. Past a missing
+    frame the run goes on only through two found frames in a row: a lone frame between misses
+    is the valve plane's edge passing (the real study's basal slice, whose ring held again in
+    the frame after it broke, and broke for good in the next).
     """
     n = len(lvs)
     keep = [False] * n
     keep[ed] = lvs[ed] is not None
+
+    def found(f: int) -> bool:
+        if not periodic and not 0 <= f < n:
+            return False
+        return lvs[f % n] is not None
+
     for step in (1, -1):
         f, gap = ed, 0
         for _ in range(n - 1):
@@ -698,7 +721,7 @@ def _keep_run_through_ed(lvs: list[LvFrame | None], notes: list[str], ed: int, p
             f %= n
             if f == ed:
                 break
-            if lvs[f] is None:
+            if lvs[f] is None or (gap and not found(f + step)):
                 gap += 1
                 if gap > max_gap:
                     break

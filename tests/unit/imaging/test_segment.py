@@ -7,10 +7,13 @@ import pytest
 
 from heartsteer.errors import InputError
 from heartsteer.imaging import metrics
+from heartsteer.imaging._segment_locate import robust_scale
+from heartsteer.imaging._segment_polar import points_to_polar, polar_centroid, polar_to_points
 from heartsteer.imaging._segment_rv import fill_polygon
 from heartsteer.imaging.segment import (
     CONTOUR_KINDS,
     SegmentOptions,
+    _segment_slice,
     guide_point_records,
     mask_outline,
     produced_contours,
@@ -254,16 +257,18 @@ def test_a_cavity_found_again_after_the_lv_was_lost_is_dropped(periodic):
     from heartsteer.imaging.segment import _keep_run_through_ed
 
     # found (1) or not (0) per frame; end-diastole is frame 0. Frame 3 is one missing frame
-    # inside the run (kept on both sides); frames 9-11 come back after the LV was lost
-    # for 4 frames (5-8): the atrium of a basal slice in systole (population seed 19)
-    found = [1, 1, 1, 0, 1, 0, 0, 0, 0, 1, 1, 1, 0, 0, 0, 1]
+    # inside the run (kept on both sides: two found frames follow it); frame 7 is a lone frame
+    # between misses, the valve plane's edge (the real study's basal slice); frames 10-12 come
+    # back after the LV was lost for 2 frames (8-9): the atrium of a basal slice in systole
+    # (population seed 19)
+    found = [1, 1, 1, 0, 1, 1, 0, 1, 0, 0, 1, 1, 1, 0, 0, 1]
     lvs = [object() if v else None for v in found]
     notes = [""] * len(found)
     _keep_run_through_ed(lvs, notes, 0, periodic)
     kept = [i for i, lv in enumerate(lvs) if lv is not None]
     # across the cycle's end frame 15 is joined to end-diastole; without wrapping it is not
-    assert kept == ([0, 1, 2, 4, 15] if periodic else [0, 1, 2, 4])
-    assert all("atrium" in notes[i] for i in (9, 10, 11))
+    assert kept == ([0, 1, 2, 4, 5, 15] if periodic else [0, 1, 2, 4, 5])
+    assert all("atrium" in notes[i] for i in (7, 10, 11, 12))
 
 
 def test_a_slice_whose_cavity_is_far_greyer_than_the_stacks_is_the_tip_beyond_the_apex():
@@ -297,3 +302,36 @@ def test_a_thick_wall_is_found_whole():
     epi = [metrics.mean_contour_distance(seg.contour(sid, f, "lv_epicardium"), circle(t["centre"], t["epi"]))
            for (sid, f), t in truth.items()]
     assert np.mean(epi) < 0.3 and max(epi) < 0.6
+
+
+@pytest.mark.parametrize("offset", [(4.0, -3.0), (-7.0, 2.0)])
+def test_polar_centroid_is_the_area_centroid_from_an_off_centre_point(offset):
+    """Rays evenly spaced in angle from a point inside a circle: the mean of where they meet it
+    lies only part of the way to its centre; the area centroid is the centre."""
+    centre, radius = np.array([40.0, 50.0]), 12.0
+    start = centre + np.array(offset)
+    angles = np.arange(360) * (2 * np.pi / 360)
+    r = points_to_polar(circle(centre, radius, n=4096), start, angles)
+    assert np.linalg.norm(polar_centroid(start, angles, r) - centre) < 1e-3
+    mean = polar_to_points(start, angles, r).mean(axis=0)
+    assert np.linalg.norm(mean - centre) > 0.4 * np.linalg.norm(np.array(offset))
+
+
+def test_a_start_far_off_the_cavity_is_recentred_onto_it():
+    """The long axis can cross a slice well off the cavity's centre (a tilted heart's locator).
+    Re-centred once on the mean of the endocardium's ray points, which moves only part of the
+    way, the rays still met the wall obliquely: this slice was taken for a valve plane (a ring
+    on 89 % of the rays) and skipped, and on the population's pop014 the epicardium's path,
+    smooth about the wrong centre, cut 5 mm into the far wall. Re-centred on the cavity's
+    centroid until it stays, the centre is the ring's and the epicardium lies on its circle."""
+    stack, _, truth = ring_stack(n_slices=1, n_frames=2, shape=(112, 112), wall=12.0, rv=False)
+    sl = stack.slices[0]
+    images = np.asarray(sl.images, np.float32) / np.float32(robust_scale(sl.images))
+    t = truth[(1, 0)]
+    start = t["centre"] + np.array([0.55, 0.35]) * t["endo"]
+    work, reason = _segment_slice(sl, images, start, 0.5 * t["endo"], 0, SegmentOptions())
+    assert work is not None, reason
+    lv = work.lv[0]
+    assert np.linalg.norm(lv.centre - t["centre"]) < 1.0
+    epi = polar_to_points(lv.centre, np.arange(len(lv.epi)) * (2 * np.pi / len(lv.epi)), lv.epi)
+    assert np.abs(np.linalg.norm(epi - t["centre"], axis=1) - t["epi"]).max() < 1.0

@@ -7,8 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from heartsteer.errors import InputError
-from heartsteer.imaging._segment_locate import Candidate, _contiguous, rv_side_factor
+from heartsteer.imaging._segment_locate import Candidate, _contiguous, locate_long_axis, robust_scale, rv_side_factor
 from heartsteer.imaging.phantom import make_phantom
 from heartsteer.imaging.phantom_random import random_case
 from heartsteer.imaging.segment import SegmentOptions, reference_from_guidepoints, segment_stack
@@ -84,7 +83,19 @@ def test_a_dilated_rv_is_not_taken_for_the_lv(dilated_rv):
 
 
 def test_without_the_rv_direction_prior_the_dilated_rv_wins(dilated_rv):
-    # what the locator did before it weighed the blobs by their side: every slice skipped
-    seed, stack, _ = dilated_rv
-    with pytest.raises(InputError, match="only 0 of"):
-        segment_stack(stack, options=SegmentOptions(min_slices=1, rv_direction_lps=None))
+    """What the locator did before it weighed the blobs by their side: its axis ran through the
+    dilated RV in every slice it found. (The segmentation then skipped every slice of both
+    seeds; since it re-centres on the cavity's centroid until that stays, seed 10's walks from
+    the RV into the LV on seven slices, seed 14's still skips them all.)"""
+    _, stack, ref = dilated_rv
+    opts = SegmentOptions(rv_direction_lps=None)
+    normalized = [np.asarray(s.images, np.float32) / np.float32(robust_scale(s.images)) for s in stack.slices]
+    axis = locate_long_axis(stack, normalized, ed_frame=stack.ed_frame or 0, roi_mm=opts.roi_mm,
+                            min_radius_mm=opts.min_lv_radius_mm, max_radius_mm=opts.max_lv_radius_mm,
+                            line_tolerance_mm=opts.line_tolerance_mm, rv_direction_lps=None)
+    ed = stack.ed_frame or 0
+    found = [(s.slice_id, c) for s, c, ok in zip(stack.slices, axis.centres, axis.found) if ok]
+    assert len(found) >= 5
+    for sid, centre in found:
+        rv = ref.get((sid, ed, "rv_endocardium"))
+        assert rv is not None and _inside(rv, centre), sid
