@@ -102,6 +102,11 @@ def _contains(poly, pt) -> bool:
     return cv2.pointPolygonTest(poly[:, ::-1].astype(np.float32).reshape(-1, 1, 2), (float(pt[1]), float(pt[0])), False) > 0
 
 
+#: Where the wall's dark foot begins beyond the blood pool (fraction of the blood-to-myocardium
+#: contrast above the myocardium), for ``epicardium_dp(fall_past_foot=True)``.
+WALL_FOOT_LEVEL = 0.15
+
+
 def epicardium_dp(
     profile: NDArray[np.float32],
     radii: NDArray[np.float64],
@@ -120,6 +125,7 @@ def epicardium_dp(
     passed_edge_weight: float = 0.0,
     closed: bool = True,
     min_edge: float = 0.15,
+    fall_past_foot: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Outer edge of the dark myocardial ring by circular dynamic programming.
 
@@ -141,13 +147,24 @@ def epicardium_dp(
     the prior) was found there: a gradient of at least ``min_edge`` times the
     blood-to-myocardium contrast per pixel. ``closed=False`` treats the rays as an open
     sequence (normals along an open curve, whose ends are not neighbours).
+    ``fall_past_foot``: a falling edge counts only a pixel past the wall's dark foot (the first
+    sample beyond ``inner`` within :data:`WALL_FOOT_LEVEL` of the contrast above ``myo``), not
+    on the blood's own blurred fall into the wall.
     """
     n_a, n_r = profile.shape
     dr = radii[1] - radii[0]
     contrast = max(blood - myo, 1e-6)
     g = np.gradient(ndimage.gaussian_filter1d(profile, 1.0, axis=1), dr, axis=1) / contrast
-    edge = np.clip(g, 0, None) + falling_edge_weight * np.clip(-g, 0, None)
     t = radii[None, :] - inner[:, None]
+    fall = np.clip(-g, 0, None)
+    if fall_past_foot:
+        # the blood's fall into the myocardium, blurred, reaches on beyond the pool's edge: a
+        # falling edge counts only a pixel past the wall's dark foot, the first sample within
+        # WALL_FOOT_LEVEL of the contrast above the myocardium
+        low = (profile <= myo + WALL_FOOT_LEVEL * contrast) & (t > 0)
+        foot = np.where(low.any(axis=1), radii[np.argmax(low, axis=1)], inner)
+        fall = fall * (radii[None, :] >= foot[:, None] + 1.0)
+    edge = np.clip(g, 0, None) + falling_edge_weight * fall
     prior = prior_weight * ((radii[None, :] - expected[:, None]) / prior_scale) ** 2
     bright = np.clip((profile - threshold) / contrast, 0, None) * (t > 1.0)
     inwall = np.cumsum(bright, axis=1) * dr
@@ -195,11 +212,13 @@ def own_wall_thickness(profile, radii, inner, default: float, prior_scale: float
     that near, a thick wall's far, and there the prior won (a 16 mm wall's epicardium
     stopped 8 mm inside it, in the dark myocardium, on every ray). Near the default the
     prior stays as it is: on real images, whose rays toward the lung find no edge, a prior
-    moved out by 2-3 mm carried the epicardium out with it.
+    moved out by 2-3 mm carried the epicardium out with it. Its falling edges count only past
+    the wall's dark foot (``fall_past_foot``): the blood's own fall, blurred, reaches on past the
+    pool's edge, and taken for the lung's it held a thick apical wall at the default.
     """
     flat = dict(kw, prior_weight=OWN_WALL_PRIOR_FACTOR * kw["prior_weight"])
     epi, found = epicardium_dp(profile, radii, inner, inner + default, prior_scale=prior_scale,
-                               min_edge=OWN_WALL_MIN_EDGE, **flat)
+                               min_edge=OWN_WALL_MIN_EDGE, fall_past_foot=True, **flat)
     # a wall is myocardium all through: an edge beyond a darker band (lung, between the heart
     # and a bright chest wall) is not the epicardium
     dark = kw["myo"] - OWN_WALL_DARKER * (kw["blood"] - kw["myo"])

@@ -102,3 +102,16 @@ def test_an_edge_beyond_a_darker_band_is_not_the_wall(monkeypatch):
     assert _own(prof) == 5.0
     monkeypatch.setattr(segment_lv, "OWN_WALL_DARKER", np.inf)  # without the band's check
     assert _own(prof) == pytest.approx(14.0, abs=0.5)
+
+
+
+def test_the_blood_falling_into_the_wall_is_no_lung_edge():
+    """A 9 px wall against the lung, darker than the wall by a quarter of the blood's contrast,
+    the cavity's edge blurred (σ 1.2 px; pop014's apical slice, 10-90 % over 2.6 px, is about
+    1): the blood's fall reaches on past the pool's edge, and taken for the wall's outer edge
+    left the prior at the default (on pop014's apical slice, from its DICOM files, a 13 mm wall
+    then came out at the thinnest allowed). A fall counts only a pixel past the wall's dark foot."""
+    def step(r0, lo, hi, blur):
+        return lo + (hi - lo) * 0.5 * (1 + erf((RADII - r0) / (np.sqrt(2) * blur)))
+    ray = step(10.0, 100.0, 30.0, 1.2) + step(19.0, 0.0, -18.0, 0.8)
+    assert _own(np.tile(ray, (24, 1)).astype(np.float32)) == pytest.approx(9.0, abs=0.5)
