@@ -259,7 +259,7 @@ def test_a_cavity_found_again_after_the_lv_was_lost_is_dropped(periodic):
     # found (1) or not (0) per frame; end-diastole is frame 0. Frame 3 is one missing frame
     # inside the run (kept on both sides: two found frames follow it); frame 7 is a lone frame
     # between misses, the valve plane's edge (the real study's basal slice); frames 10-12 come
-    # back after the LV was lost for 2 frames (8-9): the atrium of a basal slice in systole
+    # back after the LV was lost for frames 7-9: the atrium of a basal slice in systole
     # (population seed 19)
     found = [1, 1, 1, 0, 1, 1, 0, 1, 0, 0, 1, 1, 1, 0, 0, 1]
     lvs = [object() if v else None for v in found]

@@ -104,7 +104,6 @@ def test_an_edge_beyond_a_darker_band_is_not_the_wall(monkeypatch):
     assert _own(prof) == pytest.approx(14.0, abs=0.5)
 
 
-
 def test_the_blood_falling_into_the_wall_is_no_lung_edge():
     """A 9 px wall against the lung, darker than the wall by a quarter of the blood's contrast,
     the cavity's edge blurred (σ 1.2 px; pop014's apical slice, 10-90 % over 2.6 px, is about
