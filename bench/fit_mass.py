@@ -20,17 +20,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from population import parse_seeds
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _seeds(text: str) -> list[int]:
-    """``1-20`` or ``1-8,10,12-14``."""
-    out = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += range(int(lo), int(hi or lo) + 1)
-    return out
 
 
 def fit_case(case: Path, couplings: list[float], mesh) -> dict:
@@ -89,7 +81,7 @@ def main() -> int:
     samples = [REPO / "sample_data" / p for p in ("phantom01", "phantom02")]
     population = []
     if args.phantoms is not None:
-        population = [args.phantoms / f"pop{s:03d}" for s in _seeds(args.seeds)]
+        population = [args.phantoms / f"pop{s:03d}" for s in parse_seeds(args.seeds)]
         population = [p for p in population if (p / "truth" / "guidepoints" / "SliceInfoFile.txt").is_file()]
     from heartsteer.mesh import generic_heart
 

@@ -410,12 +410,7 @@ class ContractionMeasure:
 
     def _in_plane(self, arcs, sid: int) -> _F:
         """Points every 0.5 mm along ``arcs`` (closed ones all the way round), in-plane (k, 2)."""
-        pts = []
-        for a in arcs:
-            p = np.asarray(a.points, float)
-            if a.closed and len(p) > 2 and np.linalg.norm(p[-1] - p[0]) > 1e-9:
-                p = np.vstack([p, p[:1]])
-            pts.append(resample_polyline(p, 0.5))
+        pts = [resample_polyline(a.polyline, 0.5) for a in arcs]
         return self.contours.planes[sid].to_plane(np.vstack(pts) if pts else np.zeros((0, 3)))
 
     def _angles(self, endo_uv: _F, uv: _F) -> NDArray[np.int64]:
