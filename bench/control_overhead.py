@@ -48,6 +48,7 @@ from control import HEART_DT, heart_300_case, heart_options, heart_pilot  # noqa
 
 from heartsteer.control import _response, _stepper, run_control  # noqa: E402
 from heartsteer.control import locally_optimal as lo  # noqa: E402
+from heartsteer.control.guards import VolumeGuard  # noqa: E402
 from heartsteer.dynamics import integrators  # noqa: E402
 
 DURATION = 0.8
@@ -117,7 +118,7 @@ def warm_start_errors(case, level) -> dict:
         def recorded(self, b, x, *args, **kwargs):
             start = x.copy()
             out = original(self, b, x, *args, **kwargs)
-            if b is self.ws.rhs:                       # the engine's own step (not a probe solve)
+            if b is self.system.rhs:                      # the engine's own step (not a probe solve)
                 solves.append(np.linalg.norm(x - start, axis=1))
             return out
         return recorded
@@ -180,7 +181,7 @@ def main() -> None:
 
     with timers({"cg": (integrators.BDF2, "solve_jacobi")}) as t_pilot:
         pilot_run(case)
-    with timers({"guard": (lo._VolumeGuard, "check"), "choose": (lo.LocallyOptimal, "choose"),
+    with timers({"guard": (VolumeGuard, "check"), "choose": (lo.LocallyOptimal, "choose"),
                  "response_setup_colouring": (_response.CoupledResponse, "__init__"),
                  "response_setup_probe": (_response.CoupledResponse, "probe"),
                  "cg": (integrators.BDF2, "solve_jacobi")}) as t_control:

@@ -12,7 +12,7 @@ import numpy as np
 
 from heartsteer.dynamics import Activation, Model, SolverOptions, active_strain, build_model
 from heartsteer.errors import ConfigError
-from heartsteer.mesh._mesh import Mesh, SpringKind
+from heartsteer.mesh import Mesh, SpringKind
 
 _KINDS = {"structural": SpringKind.STRUCTURAL, "shear": SpringKind.SHEAR,
           "bending": SpringKind.BENDING, "transmural": SpringKind.TRANSMURAL}

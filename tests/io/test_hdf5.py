@@ -78,7 +78,7 @@ def test_atomic_outputs_get_the_umask_permissions(tmp_path):
     """Outputs are as readable as a plain open() would make them (mkstemp makes them private)."""
     import os
 
-    from heartsteer.io._atomic import atomic_dir, atomic_path
+    from heartsteer.io.atomic import atomic_dir, atomic_path
 
     old = os.umask(0o022)
     try:

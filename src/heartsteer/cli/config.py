@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     import yaml
 
     from heartsteer.config import deep_merge, read_yaml
-    from heartsteer.io._atomic import atomic_path
+    from heartsteer.io.atomic import atomic_path
 
     settings = read_yaml(args.base) if args.base is not None else {}
     for i, text in enumerate(args.overrides, start=1):

@@ -109,7 +109,7 @@ def _formats(text: str) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from heartsteer.io import dicom, gpfile, nifti, png
-    from heartsteer.io._atomic import atomic_dir
+    from heartsteer.io.atomic import atomic_dir
 
     formats = _formats(args.format)
     pid = check_patient_id(args.patient_id, source="--id")

@@ -107,7 +107,7 @@ def _record_report_time(path: Path, seconds: float) -> None:
     """Put the report stage's own wall time into ``metrics.json`` when nothing has yet."""
     import json
 
-    from heartsteer.io._atomic import atomic_path
+    from heartsteer.io.atomic import atomic_path
 
     if not path.is_file():
         return

@@ -74,7 +74,7 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
 def run(args: argparse.Namespace) -> int:
     from heartsteer.cli.main import build_parser
     from heartsteer.errors import InputError
-    from heartsteer.io._atomic import atomic_path
+    from heartsteer.io.atomic import atomic_path
 
     if not args.patient.exists():
         raise InputError(f"{args.patient}: patient folder not found")

@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
     from heartsteer.config import check_patient_id
     from heartsteer.imaging.segment import SegmentOptions, guide_point_records, lax_guide_point_records
     from heartsteer.io import gpfile
-    from heartsteer.io._atomic import atomic_dir
+    from heartsteer.io.atomic import atomic_dir
 
     config = _load_config(args.config)
     method = args.method or config.pop("method", None) or "opencv"

@@ -12,7 +12,7 @@ v_r, q_pr, v_pr and x = Δv_i - Δv_j, adds ``r_s`` to row i and ``-r_s`` to row
 
 with S = b k c I + (a k_d + b k (1 - c)) n nᵀ, c = max(1 - l0/|d|, 0) (the buckling
 clamp), f_s = -(k (|d| - l0) + k_d v_r·n) n, K̃ w = -k (c w + (1 - c)(w·n) n), and C
-the second-order correction of :func:`heartsteer.dynamics._kernels.linearize`.
+the second-order correction of the engine's linearization (:mod:`heartsteer.dynamics.integrators`).
 :func:`spring_vjp` adds ``μᵀ ∂G/∂z`` for z = q, v, q_prev, v_prev, computed by hand
 (reverse mode) from these formulas; a test checks the resulting gradient against
 central finite differences. If the engine's step changes, this file must follow.

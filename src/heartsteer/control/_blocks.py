@@ -2,15 +2,23 @@
 
 The controller's per-step arithmetic is on a few hundred paths; as numpy calls
 (``einsum``, ``linalg.norm``, fancy indexing) each costs 10–90 µs of overhead, more
-than the arithmetic. These do it in one pass each. Sums run in index order.
+than the arithmetic. These do it in one pass each. Sums run in index order. The
+controller calls most through the numpy-facing wrappers at the end (:func:`mv`,
+:func:`spread_forces`, :func:`norms`, :func:`clamp_forces`), which allocate the outputs.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from numba import njit
+from numpy.typing import NDArray
+
+from heartsteer.mesh.quality import min_volume_ratio
 
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+_F = NDArray[np.float64]
+_EMPTY = np.zeros(0)
 
 
 @njit(**_OPTS)
@@ -107,7 +115,7 @@ def squares_sum_max(x):
 @njit(**_OPTS)
 def free_step(q, q_prev, v, v_prev, nodes, active, dv_control, a, scheme, out):
     """The uncontrolled next position of ``nodes`` estimated from the last step (see
-    :func:`heartsteer.control.locally_optimal._free_step`): Δv = v - v_prev -
+    :func:`heartsteer.control.locally_optimal.free_step`): Δv = v - v_prev -
     dv_control[active], then ``scheme`` 0: q + a v (first step), 1: BDF2
     (4 q - q_prev)/3 + a (v + Δv), 2: q + a (v + Δv). Returns out (A, 3)."""
     for k in range(nodes.shape[0]):
@@ -127,7 +135,7 @@ def free_step(q, q_prev, v, v_prev, nodes, active, dv_control, a, scheme, out):
 
 @njit(**_OPTS)
 def warm_start(v, v_prev, v_prev2, nodes, active, dv_control, dv_control2, moved, a, history, out):
-    """Predicted Δv of ``nodes`` (see :func:`heartsteer.control.locally_optimal._warm_start`):
+    """Predicted Δv of ``nodes`` (see :func:`heartsteer.control.locally_optimal.warm_start`):
     the free part f_j = Δv_j - dv_control_j of the last (``history`` ≥ 1) and the one
     before (``history`` 2) steps extrapolated, 2 f_1 - f_2, f_1 or 0, plus ``moved / a``.
     Returns out (A, 3)."""
@@ -302,3 +310,56 @@ def neumann_own_blocks(ptr, spring, other, springs, dinv, free, w_ptr, w_idx, w_
         tail[p] = np.sqrt(np.sum(last * last) / max(np.sum(total * total), 1e-300))
         out[p] = a * a * total
     return out
+
+
+@njit(**_OPTS)
+def pilot_guard(q, p0, v0, p1, v1, h00, h10, h01, h11, tets, ref):
+    """How far ``q`` strays from a reference motion, in one pass over the nodes and one
+    over ``tets``: the reference ``ref = h00 p0 + h10 v0 + h01 p1 + h11 v1`` (in that
+    order, as :func:`heartsteer.control._adjoint_kernels.hermite`) is written into
+    ``ref``; returns (the largest squared distance of a node from it, that node, the
+    smallest signed-volume ratio of a tetrahedron to it and that tetrahedron, as
+    :func:`heartsteer.mesh.quality.min_volume_ratio`)."""
+    dev, far = -1.0, -1
+    for i in range(q.shape[0]):
+        d2 = 0.0
+        for c in range(3):
+            r = h00 * p0[i, c] + h10 * v0[i, c] + h01 * p1[i, c] + h11 * v1[i, c]
+            ref[i, c] = r
+            e = q[i, c] - r
+            d2 += e * e
+        if d2 > dev:
+            dev, far = d2, i
+    best, worst = min_volume_ratio(q, ref, tets)
+    return dev, far, best, worst
+
+
+# -- the kernels as the controller calls them (numpy in, numpy out) --------------
+
+def mv(mats: _F, vecs: _F) -> _F:
+    """Batched 3×3 matrix-vector products, (P, 3, 3) @ (P, 3)."""
+    return matvec(mats, np.asarray(vecs, float), np.empty(np.shape(vecs)))
+
+
+def spread_forces(W, f: _F) -> _F:
+    """The forces ``W f`` (n, 3) of path forces ``f`` (P, 3) spread by ``W`` (sparse (n, P))."""
+    if sp.issparse(W) and W.format == "csc":
+        return spread(W.indptr, W.indices, W.data, np.ascontiguousarray(f, float), np.empty((W.shape[0], 3)))
+    return np.asarray(W @ f)
+
+
+def norms(vecs: _F) -> _F:
+    """|v| of each row of (P, 3)."""
+    return row_norms(vecs, np.empty(len(vecs)))
+
+
+def clamp_forces(f: _F, G: _F, *, max_force: float | None, max_shift: _F | None) -> _F:
+    """Scale each force so that ``|f| <= max_force`` and ``|G f| <= max_shift``."""
+    if max_shift is None:
+        shift = _EMPTY
+    elif np.ndim(max_shift) == 0:
+        shift = np.full(len(f), float(max_shift))
+    else:
+        shift = np.asarray(max_shift, float)
+    return clamp(np.asarray(f, float), np.asarray(G, float), np.nan if max_force is None else float(max_force),
+                 shift, np.empty((len(f), 3)))

@@ -28,8 +28,8 @@ def _mv3(m, x0, x1, x2):
 
 @njit(**_OPTS)
 def _unit_perpendicular(r0, r1, r2, n0, n1, n2, plane):
-    """A unit vector ⟂ r (and ⟂ the normal n for plane targets), trying the axes x, y, z
-    as :func:`heartsteer.control.locally_optimal._unit_perpendicular` does; zero if none."""
+    """A unit vector ⟂ r (and ⟂ the normal n for plane targets), trying the axes x, y, z in
+    turn; zero if none."""
     for axis in range(3):
         a0 = 1.0 if axis == 0 else 0.0
         a1 = 1.0 if axis == 1 else 0.0

@@ -171,7 +171,7 @@ class CoupledResponse:
 
     def _node_model(self, stepper, a: float) -> tuple[_F, _F]:
         """``a² W_cc D_c⁻¹`` and its inverse from the workspace's last matrix, (P, 3, 3) each."""
-        ws = stepper.integ.ws
+        ws = stepper.system
         base, inverse = np.empty((self.P, 3, 3)), np.empty((self.P, 3, 3))
         _blocks.node_model(ws.block, ws.dinv, self.nodes, self.own, float(a), base, inverse)
         return base, inverse
@@ -243,7 +243,7 @@ class CoupledResponse:
     def _series(self, stepper, a: float) -> bool:
         """Diagonal mode's own blocks from the Neumann series, if it converges within
         ``series_tol``; sets blocks, their inverses and the correction. Returns whether it did."""
-        ws, model = stepper.integ.ws, self.model
+        ws, model = stepper.system, self.model
         if self._series_structure is None:   # fixed for the response: made at its first series
             W = sp.csc_matrix(self.spread)
             self._series_structure = (*_blocks.node_springs(model.spring_index, model.n_nodes), ~model.fixed,

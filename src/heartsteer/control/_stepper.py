@@ -32,19 +32,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from heartsteer.dynamics import _kernels as K
-from heartsteer.dynamics.integrators import BDF2, Integrator, SolverOptions, make_integrator
+from heartsteer.dynamics.integrators import BDF2, Integrator, SolverOptions, StepSystem, make_integrator
 from heartsteer.dynamics.model import Control, Model, State
 
 _F = NDArray[np.float64]
 _NO_AX = np.zeros((0, 3))
-
-def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work) -> int:
-    """The engine's CG (:func:`heartsteer.dynamics._kernels.pcg`) on a stored matrix; returns
-    the iterations. ``ztol`` is its per-node preconditioned-residual test (0 disables it)."""
-    it, _ = K.pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work)
-    return int(it)
-
 
 class ResponseStepper:
     """The engine's integrator, with the control force's effect added exactly after the fact.
@@ -117,7 +109,7 @@ class ResponseStepper:
     def rhs_norm(self) -> float:
         """|rhs₀| of the last step (its right-hand side without the control force)."""
         if self._rhs_norm is None:
-            rhs = self.integ.ws.rhs
+            rhs = self.integ.system.rhs
             self._rhs_norm = float(np.sqrt(np.einsum("ij,ij->", rhs, rhs)))
         return self._rhs_norm
 
@@ -160,10 +152,9 @@ class ResponseStepper:
 
     def check(self, state: State) -> None:
         """The engine's divergence check (NaN, speed, inverted elements) on a state."""
-        self.integ._check(state)
+        self.integ.check(state)
 
-    def system(self) -> dict[str, _F]:
-        """Copies of the last step's matrix A (spring blocks, diagonal, preconditioner)."""
-        ws = self.integ.ws
-        return {"diag": ws.diag.copy(), "alpha": ws.alpha.copy(), "beta": ws.beta.copy(),
-                "normal": ws.normal.copy(), "dinv": ws.dinv.copy()}
+    @property
+    def system(self) -> StepSystem:
+        """The last step's matrix A (views of the engine's workspace, valid until its next step)."""
+        return self.integ.system

@@ -41,8 +41,10 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from heartsteer.control._adjoint_kernels import spring_vjp
+from heartsteer.control._stepper import ResponseStepper
 from heartsteer.control.options import ControlOptions
-from heartsteer.control._stepper import pcg
+from heartsteer.control.records import Attempt, Effort, Recorder
+from heartsteer.control.window import Group, probe_response
 from heartsteer.dynamics.integrators import SolverOptions, make_integrator
 from heartsteer.dynamics.model import Control, Model, State
 
@@ -55,7 +57,7 @@ class WindowProblem:
     Parameters
     ----------
     model : Model
-    group : the group (see :func:`heartsteer.control.locally_optimal.run_control`)
+    group : the group (:class:`heartsteer.control.window.Group`)
     state0 : State
         State at the group's first step.
     h : float
@@ -108,7 +110,6 @@ class WindowProblem:
         n = model.n_nodes
         self._mu = np.zeros((n, 3))
         self._work = np.zeros((4, n, 3))
-        self._free = ~model.fixed
 
     # -- variables ---------------------------------------------------------------
     def forces_from(self, x: _F) -> _F:
@@ -136,14 +137,12 @@ class WindowProblem:
             ctl = Control(U[k]) if np.any(self.mask[k]) else None
             self.integ.step(m, st, out, h, ctl)
             if keep:
-                ws = self.integ.ws
                 bdf2 = (not self.integ.first_order) and st.step > 0
                 rest = self.integ.rest_lengths(st.t + h)
                 tape.append({"bdf2": bdf2, "a": 2 * h / 3 if bdf2 else h,
                              "b": 4 * h * h / 9 if bdf2 else h * h, "c1": 1.0 / 3.0 if bdf2 else 0.0,
                              "dv": out.v - st.v, "rest": np.array(rest, copy=True),
-                             "diag": ws.diag.copy(), "alpha": ws.alpha.copy(), "beta": ws.beta.copy(),
-                             "normal": ws.normal.copy(), "dinv": ws.dinv.copy()})
+                             "system": self.integ.system.copy()})
             states.append(out)
             st = out
             if self.terminal:
@@ -204,8 +203,7 @@ class WindowProblem:
             lv[fixed] = 0.0
             rhs = a * lq + lv
             mu[fixed] = 0.0
-            pcg(tp["diag"], m.spring_index, tp["alpha"], tp["beta"], tp["normal"], self._free,
-                tp["dinv"], rhs, mu, opts.rtol, opts.atol, 0.0, opts.max_iterations, self._work)
+            tp["system"].solve(m, rhs, mu, opts.rtol, opts.atol, 0.0, opts.max_iterations, self._work)
             mu[fixed] = 0.0
             grad[k] = np.asarray(WT @ (a * mu))
             if self.terminal:
@@ -264,11 +262,10 @@ class WindowProblem:
                                  "gtol": o.adjoint_gtol, "maxcor": o.adjoint_memory})
 
 
-def run_adjoint_group(stepper, model: Model, group, options: ControlOptions, state: State,
-                      records, h: float):
-    """Optimize one window group with the adjoint baseline and run it (for :func:`run_control`)."""
-    from heartsteer.control.locally_optimal import _Attempt, _Effort, finish_attempt, probe_response
-
+def run_adjoint_group(stepper: ResponseStepper, model: Model, group: Group, options: ControlOptions, state: State,
+                      records: Recorder, h: float) -> tuple[Attempt, dict]:
+    """Optimize one window group with the adjoint baseline and run it (for
+    :func:`heartsteer.control.driver.run_control`); returns the attempt and the optimizer's figures."""
     pred = stepper.predict(state, h)
     G = probe_response(stepper, model, group, options).blocks
     del pred
@@ -281,7 +278,7 @@ def run_adjoint_group(stepper, model: Model, group, options: ControlOptions, sta
     t1 = _time.perf_counter()
     cost, states, U = problem.forward(f, keep=False)
     forward_run_s = _time.perf_counter() - t1
-    effort = _Effort()
+    effort = Effort()
     end_q = np.zeros((group.n_paths, 3))
     k0 = group.window.start
     iterations = []
@@ -294,8 +291,8 @@ def run_adjoint_group(stepper, model: Model, group, options: ControlOptions, sta
         iterations.append(st.cg_iterations)
     for p in range(group.n_paths):
         end_q[p] = states[group.end[p]].q[group.node[p]]
-    attempt = _Attempt(records=records, state=states[-1], end_q=end_q, effort=effort, iterations=iterations)
-    finish_attempt(attempt, group)
+    attempt = Attempt(records=records, state=states[-1], end_q=end_q, effort=effort, iterations=iterations)
+    attempt.finish(group)
     extra = {"iterations": int(res.nit), "evaluations": int(res.nfev), "cost": float(cost),
              "optimize_s": elapsed, "forward_s": problem.forward_time, "backward_s": problem.backward_time,
              "forward_run_s": forward_run_s,

@@ -15,7 +15,7 @@ from numba import njit
 from scipy.sparse.csgraph import dijkstra
 
 from heartsteer.errors import InputError
-from heartsteer.mesh._mesh import SpringKind
+from heartsteer.mesh import SpringKind
 
 FALLOFFS = ("cosine", "linear", "gaussian", "uniform")
 

@@ -6,6 +6,7 @@ from heartsteer.dynamics.integrators import (
     INTEGRATORS,
     BackwardEuler,
     SolverOptions,
+    StepSystem,
     SymplecticEuler,
     energy,
     make_integrator,
@@ -14,7 +15,7 @@ from heartsteer.dynamics.model import Control, Model, State, build_model
 from heartsteer.dynamics.simulate import Trajectory, simulate
 
 __all__ = [
-    "Activation", "active_strain", "BDF2", "BackwardEuler", "SymplecticEuler", "INTEGRATORS",
-    "SolverOptions", "energy", "make_integrator", "Control", "Model", "State", "build_model",
+    "Activation", "GAIN_KEYS", "active_strain", "regional_gains", "BDF2", "BackwardEuler", "SymplecticEuler",
+    "INTEGRATORS", "SolverOptions", "StepSystem", "energy", "make_integrator", "Control", "Model", "State", "build_model",
     "Trajectory", "simulate",
 ]

@@ -39,6 +39,7 @@ from heartsteer.dynamics import _kernels as K
 from heartsteer.dynamics import _sgs
 from heartsteer.dynamics.model import Control, Model, State
 from heartsteer.errors import DivergenceError, InputError
+from heartsteer.mesh.quality import first_inverted_tet, signed_volumes
 
 INTEGRATORS = ("bdf2", "backward_euler", "symplectic_euler")
 _NO_CONTROL = np.zeros((0, 3))
@@ -151,6 +152,48 @@ class _Workspace:
         self.hinted = np.zeros(n, np.bool_)
 
 
+@dataclass(frozen=True, eq=False)
+class StepSystem:
+    """The matrix ``A = M - a ∂F/∂v - b ∂F/∂q`` of an implicit step, and its right-hand side.
+
+    :attr:`Integrator.system` gives views of the integrator's workspace, valid until its
+    next step; :meth:`copy` keeps them. Spring ``s`` (between ``spring_index[s]``) adds
+    the block ``beta_s I + alpha_s n_s n_sᵀ`` (``normal`` n_s); ``diag`` is each node's
+    scalar part (mass, drag, anchors), ``block`` its 3×3 diagonal block in packed form
+    (xx, xy, xz, yy, yz, zz), ``dinv`` that block's inverse (the block-Jacobi
+    preconditioner), ``rhs`` the step's right-hand side without a control force.
+    ``springs`` packs (beta, alpha, nx, ny, nz) per spring, the layout of the
+    Gauss–Seidel sweeps (``alpha``, ``beta`` and ``normal`` are views of it)."""
+
+    springs: NDArray[np.float64]
+    alpha: NDArray[np.float64]
+    beta: NDArray[np.float64]
+    normal: NDArray[np.float64]
+    diag: NDArray[np.float64]
+    block: NDArray[np.float64]
+    dinv: NDArray[np.float64]
+    rhs: NDArray[np.float64]
+
+    @classmethod
+    def _of(cls, ws: "_Workspace") -> "StepSystem":
+        return cls(springs=ws.springs, alpha=ws.alpha, beta=ws.beta, normal=ws.normal, diag=ws.diag,
+                   block=ws.block, dinv=ws.dinv, rhs=ws.rhs)
+
+    def copy(self) -> "StepSystem":
+        """Contiguous copies of every array (no longer views of one another)."""
+        return StepSystem(**{name: getattr(self, name).copy() for name in self.__dataclass_fields__})
+
+    def solve(self, model: Model, b, x, rtol: float, atol: float, ztol: float, max_iterations: int,
+              work) -> int:
+        """Block-Jacobi CG for ``A x = b`` on this (kept) matrix: ``x`` holds the warm start on
+        entry and the solution on exit, ``work`` (4, n, 3) is scratch; stops at
+        ``|r| <= max(rtol |b|, atol)`` or, with ``ztol > 0``, when every node's
+        preconditioned residual is below it. Returns the iterations."""
+        it, _ = K.pcg(self.diag, model.spring_index, self.alpha, self.beta, self.normal, ~model.fixed, self.dinv,
+                      b, x, rtol, atol, ztol, max_iterations, work)
+        return int(it)
+
+
 class Integrator:
     """Base: the force composer and bookkeeping shared by every scheme."""
 
@@ -165,7 +208,7 @@ class Integrator:
         self._anchors_unique = len(np.unique(model.anchor_nodes)) == len(model.anchor_nodes)
         self._tets = model.cells if model.cells.ndim == 2 and model.cells.shape[1] == 4 else None
         if self._tets is not None:
-            self._tet_sign = np.sign(_signed_volumes(model.rest_points, self._tets))
+            self._tet_sign = np.sign(signed_volumes(model.rest_points, self._tets))
         #: Row pointer of the springs as the upper triangle (empty: Gauss–Seidel unavailable).
         self._rows = _sgs.upper_rows(model.spring_index, model.n_nodes)
         self._cols = np.ascontiguousarray(model.spring_index[:, 1], dtype=np.int32)
@@ -212,7 +255,9 @@ class Integrator:
         K.spring_forces(q, v, m.spring_index, self.rest_lengths(t), m.stiffness, m.damping, f)
         return f
 
-    def _check(self, state: State) -> None:
+    def check(self, state: State) -> None:
+        """The divergence check every step ends with: a NaN or a speed above ``speed_limit``, and
+        (every ``check_inversion_every`` steps) an inverted tetrahedron raise a DivergenceError."""
         speed, node = K.max_speed(state.v)
         if not np.isfinite(speed):
             raise DivergenceError("NaN", step=state.step, time=state.t, node=node)
@@ -222,10 +267,15 @@ class Integrator:
                 step=state.step, time=state.t, node=node)
         every = self.options.check_inversion_every
         if self._tets is not None and every and state.step % every == 0:
-            bad = K.first_inverted_tet(state.q, self._tets, self._tet_sign)
+            bad = first_inverted_tet(state.q, self._tets, self._tet_sign)
             if bad >= 0:
                 raise DivergenceError("inverted element", step=state.step, time=state.t,
                                       node=int(self._tets[bad, 0]))
+
+    @property
+    def system(self) -> StepSystem:
+        """The last implicit step's matrix and right-hand side (views, valid until the next step)."""
+        return StepSystem._of(self.ws)
 
     def step(self, model: Model, state_in: State, state_out: State, dt: float,
              control: Control | None = None) -> None:
@@ -365,7 +415,7 @@ class BDF2(Integrator):
         if self._has_fixed:
             q1[m.fixed] = q_fixed
         _commit(state_in, state_out, q1, v1, t1, it)
-        self._check(state_out)
+        self.check(state_out)
 
 
 class BackwardEuler(BDF2):
@@ -397,7 +447,7 @@ class SymplecticEuler(Integrator):
         if self._has_fixed:
             q1[m.fixed] = q_fixed
         _commit(state_in, state_out, q1, v1, state_in.t + h, 0)
-        self._check(state_out)
+        self.check(state_out)
 
 
 def _commit(state_in: State, state_out: State, q1, v1, t1: float, iterations: int) -> None:
@@ -418,12 +468,6 @@ def _commit(state_in: State, state_out: State, q1, v1, t1: float, iterations: in
     state_out.t = t1
     state_out.step = state_in.step + 1
     state_out.cg_iterations = int(iterations)
-
-
-def _signed_volumes(points, tets):
-    a = points[tets[:, 0]]
-    return np.einsum("ij,ij->i", points[tets[:, 1]] - a,
-                     np.cross(points[tets[:, 2]] - a, points[tets[:, 3]] - a))
 
 
 def make_integrator(name: str, model: Model, options: SolverOptions | None = None) -> Integrator:

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
-from heartsteer.mesh._mesh import Kinematics, Mesh, SpringKind
+from heartsteer.mesh import Kinematics, Mesh, SpringKind
 from heartsteer.dynamics.heartbeat import Activation
 
 _F = NDArray[np.float64]

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
-from heartsteer.mesh._mesh import NodeLabel
+from heartsteer.mesh import NodeLabel
 
 
 @dataclass(frozen=True)

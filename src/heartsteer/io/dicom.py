@@ -71,7 +71,7 @@ from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.imaging.stack import Slice, SliceStack, mean_normal, order_base_to_apex
-from heartsteer.io._atomic import atomic_dir
+from heartsteer.io.atomic import atomic_dir
 
 __all__ = ["DicomStudy", "read", "read_study", "write"]
 

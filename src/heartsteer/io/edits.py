@@ -50,7 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.io import yamlfile
-from heartsteer.io._atomic import atomic_path
+from heartsteer.io.atomic import atomic_path
 
 _KEYS = {"node", "nodes", "nearest_to", "nearest_in", "time", "target", "targets", "offset",
          "offsets", "window", "radius", "weight", "normal"}

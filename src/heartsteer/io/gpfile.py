@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.imaging.stack import Slice, SliceContour
-from heartsteer.io._atomic import atomic_path
+from heartsteer.io.atomic import atomic_path
 
 __all__ = [
     "GP_HEADER",

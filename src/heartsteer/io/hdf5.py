@@ -28,8 +28,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from heartsteer import __version__
 from heartsteer.errors import InputError
-from heartsteer.io._atomic import atomic_path
-from heartsteer.io._tables import TARGET_DTYPE
+from heartsteer.io.atomic import atomic_path
+from heartsteer.io.tables import TARGET_DTYPE
 
 UNITS = {"length": "mm", "time": "s", "mass": "g", "force": "g*mm/s^2"}
 

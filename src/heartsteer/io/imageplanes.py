@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.imaging.stack import check_slice_geometry
-from heartsteer.io._atomic import atomic_dir, atomic_path
+from heartsteer.io.atomic import atomic_dir, atomic_path
 from heartsteer.io._vtkxml import write_xml
 
 __all__ = ["ImagePlane", "detect_format", "plane_corners", "planes_from_segment", "planes_from_stack",

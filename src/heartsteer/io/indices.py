@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 
 from heartsteer.errors import InputError
-from heartsteer.io._atomic import atomic_path
+from heartsteer.io.atomic import atomic_path
 
 __all__ = ["read", "write"]
 

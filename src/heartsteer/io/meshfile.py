@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
-from heartsteer.mesh._mesh import Mesh
+from heartsteer.mesh import Mesh
 from heartsteer.mesh.springs import springs_from_cells
 
 #: meshio cell types kept, by dimension, with the number of corner nodes used

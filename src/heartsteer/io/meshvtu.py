@@ -27,7 +27,7 @@ import meshio
 import numpy as np
 
 from heartsteer.errors import InputError
-from heartsteer.io._atomic import atomic_path
+from heartsteer.io.atomic import atomic_path
 from heartsteer.io._vtkxml import read_mesh, unstructured_grid, write_xml
 from heartsteer.mesh import Mesh
 from heartsteer.mesh.springs import springs_from_cells

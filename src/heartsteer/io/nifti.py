@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.imaging.stack import Slice, SliceStack, order_base_to_apex
-from heartsteer.io._atomic import atomic_dir
+from heartsteer.io.atomic import atomic_dir
 
 __all__ = ["find_image", "read", "read_info", "read_label_volume", "read_labels", "write", "write_label_volume"]
 
@@ -440,7 +440,7 @@ def write_label_volume(
     The array is stored as (x = row, y = column, slice, frame), uint8, with the
     affine of :func:`write` and pixdim[4] the frame step in ms.
     """
-    from heartsteer.io._atomic import atomic_path
+    from heartsteer.io.atomic import atomic_path
 
     nib = _nib()
     lab = np.asarray(labels)

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from heartsteer import __version__
 from heartsteer.errors import InputError
 from heartsteer.io import edits
-from heartsteer.io._atomic import atomic_path
+from heartsteer.io.atomic import atomic_path
 
 __all__ = ["read_frame_times", "read_targets", "write_targets"]
 

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
-from heartsteer.io._atomic import atomic_dir, atomic_path
+from heartsteer.io.atomic import atomic_dir, atomic_path
 from heartsteer.io._vtkxml import read_mesh, unstructured_grid, write_xml
 
 

@@ -50,7 +50,7 @@ def load(path: str | os.PathLike[str], *, what: str = "config",
 
 def write(path: str | os.PathLike[str], data: dict, *, header: str = "") -> Path:
     """Write a mapping as block YAML (keys in order), atomically; ``header`` as ``#`` comment lines."""
-    from heartsteer.io._atomic import atomic_path
+    from heartsteer.io.atomic import atomic_path
 
     lines = "".join(f"# {line}\n" for line in header.splitlines()) if header else ""
     with atomic_path(path) as tmp:

@@ -61,6 +61,7 @@ from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.mesh._mesh import Mesh, NodeLabel
+from heartsteer.mesh.quality import signed_volumes
 from heartsteer.mesh.springs import springs_from_cells
 
 #: Edge length of the surface meshes (LV mid-wall, RV rows) at resolution 1, mm: about
@@ -669,7 +670,7 @@ def _prisms_to_tets(points: NDArray[np.float64], bottom: NDArray[np.int64],
     expected = np.repeat(hand, 3) * ref
     proper = _proper(tets)
     tets, expected = tets[proper], expected[proper]
-    vol = _signed_volumes(points, tets)
+    vol = signed_volumes(points, tets)
     bad = (vol * expected <= 1e-9 * np.abs(vol).mean()) | (expected == 0)
     if bad.any():  # pragma: no cover - guards the construction
         raise RuntimeError(
@@ -734,8 +735,3 @@ def _kuhn(ids: NDArray[np.int64], *, periodic: bool) -> NDArray[np.int64]:
     tets = np.concatenate(parts)
     s = np.sort(tets, axis=1)
     return tets[(s[:, 1:] != s[:, :-1]).all(axis=1)]
-
-
-def _signed_volumes(points: NDArray[np.float64], tets: NDArray[np.int64]) -> NDArray[np.float64]:
-    p = points[tets]
-    return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) / 6.0

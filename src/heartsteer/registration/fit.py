@@ -239,7 +239,7 @@ def smallest_volume_ratio(positions, reference: _F, tets: NDArray[np.int64]) -> 
     """The smallest signed-volume ratio of any tetrahedron in any of ``positions`` (a sequence
     of (n, 3) node positions) to its volume in ``reference``: (ratio, index of that sample,
     index of that tetrahedron). Tetrahedra degenerate or inverted in ``reference`` are skipped."""
-    from heartsteer.dynamics._kernels import min_volume_ratio
+    from heartsteer.mesh.quality import min_volume_ratio
 
     tets = np.ascontiguousarray(tets, np.int64)
     reference = np.ascontiguousarray(reference, float)

@@ -15,7 +15,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from heartsteer import __version__
-from heartsteer.io._atomic import atomic_path
+from heartsteer.io.atomic import atomic_path
 
 __all__ = ["environment", "render", "write_page"]
 

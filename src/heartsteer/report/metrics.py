@@ -328,7 +328,7 @@ def _clinical(mesh, samplers, frame_times, contours, segment: dict) -> dict:
 
 def _windows(attrs) -> dict:
     """How the control windows ran, from the controlled file's attributes."""
-    from heartsteer.control.locally_optimal import FALLBACK_LABELS
+    from heartsteer.control.fallbacks import FALLBACK_LABELS
 
     count = int(len(np.atleast_1d(attrs["control_attempts"])))
     fallbacks = list(json.loads(attrs.get("control_fallbacks_json", "{}")).values())
@@ -341,7 +341,7 @@ def _windows(attrs) -> dict:
 
 def write_metrics(results: str | os.PathLike[str], **kwargs) -> dict:
     """:func:`patient_metrics`, written to ``results/metrics.json`` (atomically); returns it."""
-    from heartsteer.io._atomic import atomic_path
+    from heartsteer.io.atomic import atomic_path
 
     metrics = patient_metrics(results, **kwargs)
     path = Path(results) / "metrics.json"

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from heartsteer.io._atomic import atomic_path
+from heartsteer.io.atomic import atomic_path
 
 #: BGR colours of the contour kinds drawn.
 COLOURS = {

@@ -8,7 +8,7 @@ import pytest
 from heartsteer.control import PilotMotion, control_options, plan_windows, resolve_edits, run_control
 from heartsteer.control._stepper import ResponseStepper
 from heartsteer.control.adjoint import WindowProblem
-from heartsteer.control.locally_optimal import _make_group, _node_edge_lengths, probe_response
+from heartsteer.control.window import make_group, node_edge_lengths, probe_response
 from heartsteer.dynamics import SolverOptions, State, make_integrator, simulate
 
 from ._models import small_sheet
@@ -27,7 +27,7 @@ def _problem(start_step: int, objective: str):
     ts = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points)
     planned, groups = plan_windows(ts)
     opts = control_options({"adjoint": {"objective": objective}, "spread": {"radius": 6.0}})
-    group = _make_group(model, pilot, planned, groups[0], opts, _node_edge_lengths(model), 6.0)
+    group = make_group(model, pilot, planned, groups[0], opts, node_edge_lengths(model), 6.0)
     state = State.at_rest(model, q=pilot.positions[0], v=pilot.velocities[0])
     integ = make_integrator("bdf2", model, TIGHT)
     for _ in range(groups[0].start):

@@ -3,7 +3,7 @@
 import numpy as np
 
 from heartsteer.control import _blocks
-from heartsteer.control.locally_optimal import clamp_forces
+from heartsteer.control._blocks import clamp_forces
 
 
 def test_batched_products_and_norms_match_numpy():
@@ -77,11 +77,11 @@ def test_free_step_and_warm_start_match_their_formulas():
 def test_spread_kernel_is_scipys_product():
     import scipy.sparse as sp
 
-    from heartsteer.control.locally_optimal import _spread
+    from heartsteer.control._blocks import spread_forces
 
     rng = np.random.default_rng(5)
     rows, cols = rng.integers(0, 30, 80), rng.integers(0, 7, 80)      # repeats included
     W = sp.csc_matrix((rng.uniform(0.0, 1.0, 80), (rows, cols)), shape=(30, 7))
     f = rng.normal(size=(7, 3))
-    np.testing.assert_array_equal(_spread(W, f), W @ f)
-    np.testing.assert_array_equal(_spread(W.tocsr(), f), W @ f)
+    np.testing.assert_array_equal(spread_forces(W, f), W @ f)
+    np.testing.assert_array_equal(spread_forces(W.tocsr(), f), W @ f)

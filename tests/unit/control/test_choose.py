@@ -12,7 +12,7 @@ import pytest
 
 from heartsteer.control import image_targets, run_control
 from heartsteer.control import locally_optimal as lo
-from heartsteer.control.locally_optimal import _mv
+from heartsteer.control._blocks import mv
 
 from ._models import shell_slice_targets
 
@@ -48,7 +48,7 @@ def reference_choose(self, k, active, q, qh, Ginv):
     c = g.node[active]
     qi, qd = q[c], g.target[active]
     proj, plane = g.proj[active], g.plane[active]
-    e = _mv(proj, qd - qi)
+    e = mv(proj, qd - qi)
     dist = np.linalg.norm(e, axis=1)
     # Radius vector length and direction.
     rpar = self.rpar[k, active]
@@ -97,7 +97,7 @@ def reference_choose(self, k, active, q, qh, Ginv):
     dirs = (np.cos(theta)[:, :, None] * r_hat[:, None, :]
             + np.sin(theta)[:, :, None] * perp_hat[:, None, :])
     # Out of the slice plane the node follows its free motion.
-    free_part = (qh - qi) - _mv(proj, qh - qi)
+    free_part = (qh - qi) - mv(proj, qh - qi)
     cand = qi[:, None] + R_len[:, None, None] * dirs + free_part[:, None]
     du = cand - qh[:, None]
     u = np.einsum("pij,pkj->pki", Ginv, du)

@@ -205,7 +205,7 @@ def test_neumann_own_blocks_sum_the_series_exactly():
     model = small_sheet(n=5)
     stepper = ResponseStepper(model, "bdf2", SolverOptions(rtol=1e-12, max_iterations=5000))
     stepper.predict(State.at_rest(model), 1e-3)
-    ws, n, free = stepper.integ.ws, model.n_nodes, ~model.fixed
+    ws, n, free = stepper.system, model.n_nodes, ~model.fixed
     A = np.zeros((3 * n, 3 * n))
     for i in range(n):
         b = ws.block[i]

@@ -131,9 +131,9 @@ def test_volume_guard_between_samples_matches_the_interpolated_pilot():
 
     from scipy.spatial import Delaunay
 
-    from heartsteer.control.locally_optimal import _VolumeGuard
+    from heartsteer.control.guards import VolumeGuard
     from heartsteer.dynamics import State
-    from heartsteer.dynamics._kernels import min_volume_ratio
+    from heartsteer.mesh.quality import min_volume_ratio
     from heartsteer.errors import DivergenceError
 
     rng = np.random.default_rng(11)
@@ -150,14 +150,14 @@ def test_volume_guard_between_samples_matches_the_interpolated_pilot():
         q = pilot.all_at_step(step) + 0.2 * rng.normal(size=points.shape)
         expected = min_volume_ratio(q, np.ascontiguousarray(pilot.all_at_step(step)), tets)
         state = State(step * dt, q, q, q, q, step)
-        _VolumeGuard(model, pilot, expected[0]).check(state)      # at the threshold: passes
+        VolumeGuard(model, pilot, expected[0]).check(state)      # at the threshold: passes
         with pytest.raises(DivergenceError) as err:
-            _VolumeGuard(model, pilot, np.nextafter(expected[0], np.inf)).check(state)
+            VolumeGuard(model, pilot, np.nextafter(expected[0], np.inf)).check(state)
         assert err.value.node == int(tets[expected[1], 0])
         dist = np.linalg.norm(q - pilot.all_at_step(step), axis=1)
-        _VolumeGuard(model, pilot, None, dist.max() * (1 + 1e-9)).check(state)
+        VolumeGuard(model, pilot, None, dist.max() * (1 + 1e-9)).check(state)
         with pytest.raises(DivergenceError, match="off its pilot position") as err:
-            _VolumeGuard(model, pilot, None, dist.max() * (1 - 1e-9)).check(state)
+            VolumeGuard(model, pilot, None, dist.max() * (1 - 1e-9)).check(state)
         assert err.value.node == int(np.argmax(dist))
 
 

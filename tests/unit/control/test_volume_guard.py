@@ -1,5 +1,7 @@
 """A drag whose pushes crush elements beyond the guard is run again more gently, not fatally."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -84,109 +86,149 @@ def test_a_drag_past_the_deviation_guard_is_retried_gently_and_reported():
     assert control_options({"image": {"max_pilot_deviation": None}}).for_image_targets().max_pilot_deviation is None
 
 
-def test_a_window_that_keeps_diverging_is_steered_back_to_the_pilot_before_it_is_let_go(fig3, monkeypatch):
-    """The fallbacks of a window whose first attempt diverges, in order: max_deviation × 0.25,
-    × 0.05, then the same nodes steered onto their pilot positions (× 0.25), and only then
-    no control; the first that runs is kept and the window's targets count as missed."""
-    from heartsteer.control import locally_optimal as lo
+def test_the_fallback_ladder_in_its_order():
+    """The ladder is data: a window whose planned control diverged is run again with
+    max_deviation × 0.25, then × 0.05, then its nodes steered onto their pilot positions
+    (× 0.25), then uncontrolled, then pulled onto the pilot, all guarded; its last-resort walk
+    skips the uncontrolled and the guarded pull and ends pulled onto the pilot past the guard.
+    The tail after the last window is pulled, guarded and then not."""
+    from heartsteer.control.fallbacks import FALLBACK_LABELS, LADDER, TAIL_RUNGS, rungs
+
+    def settings(walk):
+        return [(r.run, r.deviation_scale, r.guarded) for r in walk]
+
+    assert settings(rungs("first")) == [("steer", 0.25, True), ("steer", 0.05, True), ("home", 0.25, True),
+                                        ("free", None, True), ("pull", None, True)]
+    assert settings(rungs("last resort")) == [("steer", 0.25, True), ("steer", 0.05, True), ("home", 0.25, True),
+                                              ("pull", None, False)]
+    assert settings(TAIL_RUNGS) == [("pull", None, True), ("pull", None, False)]
+    assert FALLBACK_LABELS == tuple(r.label for r in LADDER) and len(set(FALLBACK_LABELS)) == len(LADDER)
+    assert [r.label for r in rungs("first")][-2:] == ["uncontrolled", "pulled onto the pilot"]
+
+
+def _window_setup(distance_mm: float, **section):
+    """The heart drag's window as the ladder's rungs get it: its group, the state at its start
+    (the engine's own steps from the pilot's first sample) and the first attempt's settings."""
+    from heartsteer.control import plan_windows
+    from heartsteer.control._stepper import ResponseStepper
+    from heartsteer.control.fallbacks import AttemptSetup
+    from heartsteer.control.records import Recorder
+    from heartsteer.control.window import make_group, node_edge_lengths
+    from heartsteer.dynamics import State
+
+    scene, model, pilot, edits = _heart_drag(distance_mm)
+    options = control_options({"retries": {"max": 0}, **section})
+    targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
+                            radius=options.radius, alpha=options.alpha, min_window_steps=options.min_window_steps)
+    planned, groups = plan_windows(targets)
+    group = make_group(model, pilot, planned, groups[0], options, node_edge_lengths(model), None, {})
+    stepper = ResponseStepper(model, "bdf2", scene.solver)
+    h = pilot.dt
+    state = State.at_rest(model, t=pilot.t0, q=pilot.positions[0], v=pilot.velocities[0])
+    for _ in range(int(groups[0].start)):
+        state = stepper.step(state, h, None)
+    P = group.n_paths
+    records = Recorder(np.ones(pilot.n_steps + 1, bool), False, np.unique(planned.node))
+    return AttemptSetup(stepper, model, group, options, state, records, np.full(P, np.deg2rad(options.seek_max_deg)),
+                        np.full(P, options.delta), None, h), pilot
+
+
+def test_each_rung_runs_the_window_as_its_data_says():
+    """Run directly, each rung does what its entry says: the gentler steering rungs push less
+    the smaller their scale, the home rung ends the node at its pilot position (the drag's
+    offset missed), the uncontrolled one applies no force, and the pulls keep the node on the
+    pilot (what they take out of a state off the pilot is the test of the pull below)."""
+    from heartsteer.control.fallbacks import LADDER
+    from heartsteer.control.locally_optimal import run_attempt
+
+    # max_deviation 0.1 spring lengths a step does not bind the planned push, × 0.25 and × 0.05 do
+    setup, pilot = _window_setup(12.0, min_volume_ratio=None, max_deviation=0.1)
+    by_label = {r.label: r for r in LADDER}
+    s = setup
+    planned = run_attempt(s.stepper, s.model, s.group, s.options, s.state, s.records.child(), s.theta_max, s.delta,
+                          s.factor, s.h).finish(s.group)
+    gentle = by_label["max_deviation x0.25"].attempt(setup).finish(s.group)
+    gentler = by_label["max_deviation x0.05"].attempt(setup).finish(s.group)
+    print(f"max |u|: planned {planned.effort.max_u:.4g}, x0.25 {gentle.effort.max_u:.4g}, "
+          f"x0.05 {gentler.effort.max_u:.4g} µN; errors {planned.error[0]:.2f}, {gentle.error[0]:.2f}, "
+          f"{gentler.error[0]:.2f} mm")
+    assert planned.reached[0]
+    assert gentler.effort.max_u < gentle.effort.max_u < planned.effort.max_u
+    assert gentler.error[0] > gentle.error[0] > planned.error[0]
+    node, due = int(s.group.node[0]), int(s.group.window.start + s.group.end[0])
+    at_pilot = pilot.at_steps([node], [due])[0, 0]
+    home = by_label["steered to the pilot"].attempt(setup).finish(s.group)
+    assert np.linalg.norm(home.end_q[0] - at_pilot) < 0.5 and home.error[0] > 10.0
+    free = by_label["uncontrolled"].attempt(setup).finish(s.group)
+    assert free.effort.sum_u2_h == 0.0 and not free.records.applied
+    for label in ("pulled onto the pilot", "pulled onto the pilot, past the volume guard"):
+        pulled = by_label[label].attempt(setup).finish(s.group)
+        assert np.linalg.norm(pulled.end_q[0] - at_pilot) < 0.5    # started on the pilot: stays on it
+
+
+def test_the_guarded_rungs_are_guarded_at_every_step_and_the_walk_takes_the_first_that_runs():
+    """With a volume guard no step can pass (1.5 of each element's pilot volume), every
+    guarded rung diverges: the uncontrolled one too, although nothing steers (a wall
+    collapsing on its own was handed over broken), while the same window uncontrolled without
+    the guard at every step runs. The first walk then fails with what stopped its last rung;
+    the last-resort walk ends with the unguarded pull."""
+    from heartsteer.control.fallbacks import LADDER, run_ladder, rungs
+    from heartsteer.control.locally_optimal import run_attempt
     from heartsteer.errors import DivergenceError
 
-    seen = []
-    real = lo._run_lo_attempt
-
-    def attempt(stepper, model, group, options, *args, **kwargs):
-        home = np.allclose(group.target, group.pilot[group.end, np.arange(group.n_paths)])
-        seen.append((options.max_deviation, bool(home), int((group.weight > 0).sum())))
-        if not home:
-            raise DivergenceError("test", step=0, time=0.0, node=0)
-        return real(stepper, model, group, options, *args, **kwargs)
-
-    monkeypatch.setattr(lo, "_run_lo_attempt", attempt)
-    ts = fig3.targets(edits=fig3.edits[:1])
-    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
-    assert seen == [(0.5, False, 1), (0.125, False, 1), (0.025, False, 1), (0.125, True, 1)]
-    assert not run.reached[0]
-    # steered back home: the node ends at its pilot position, the drag's offset (20 mm) missed
-    assert run.error_mm[0] > 19.0
-    np.testing.assert_allclose(run.final_positions[0], fig3.pilot.at_steps([ts.node[0]], [ts.end[0]])[0, 0],
-                               atol=0.5)
-    assert run.info["fallbacks"] == {int(ts.start[0]): "steered to the pilot"}
+    setup, _ = _window_setup(12.0, min_volume_ratio=1.5)
+    s = setup
+    for rung in LADDER:
+        if rung.guarded:
+            with pytest.raises(DivergenceError, match="crushed an element"):
+                rung.attempt(setup)
+    idle = replace(s.group, weight=np.zeros_like(s.group.weight))
+    run_attempt(s.stepper, s.model, idle, s.options, s.state, s.records.child(), s.theta_max, s.delta, s.factor, s.h)
+    planned_failure = DivergenceError("planned", step=0, time=0.0, node=0)
+    with pytest.raises(DivergenceError) as failed:
+        run_ladder(setup, planned_failure)
+    assert failed.value is planned_failure and "crushed an element" in failed.value.last_resort_failure.reason
+    last = run_ladder(setup, DivergenceError("planned", step=0, time=0.0, node=0), last_resort=True)
+    assert last.fallback == rungs("last resort")[-1].label == "pulled onto the pilot, past the volume guard"
 
 
-def test_the_uncontrolled_fallback_is_guarded_too(fig3, monkeypatch):
-    """The last fallback, the window without control, still checks every step against the
-    volume guard (a wall collapsing on its own was handed over broken), so that the window
-    before is redone; with a guard it keeps, it is kept and recorded as uncontrolled."""
-    from heartsteer.control import locally_optimal as lo
-    from heartsteer.errors import DivergenceError
-
-    seen = []
-    real = lo._run_lo_attempt
-
-    def attempt(stepper, model, group, options, *args, guard_every_step=False, **kwargs):
-        seen.append((int((group.weight > 0).sum()), guard_every_step))
-        if group.weight.any():
-            raise DivergenceError("test", step=0, time=0.0, node=0)
-        return real(stepper, model, group, options, *args, guard_every_step=guard_every_step, **kwargs)
-
-    monkeypatch.setattr(lo, "_run_lo_attempt", attempt)
-    ts = fig3.targets(edits=fig3.edits[:1])
-    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
-    assert seen[-1] == (0, True) and len(seen) == 5
-    assert run.info["fallbacks"] == {int(ts.start[0]): "uncontrolled"} and not run.reached[0]
-    # and the guard was asked at every step of that uncontrolled window
-    checks = []
-    monkeypatch.setattr(lo._VolumeGuard, "check", lambda self, state, margin=0.0: checks.append(state.step))
-    run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
-    assert checks == list(range(int(ts.start[0]) + 1, int(ts.end[0]) + 1))
-
-
-def test_when_going_back_cannot_mend_a_window_it_runs_pulled_onto_the_pilot_past_the_guard(fig3, monkeypatch):
-    """The last resort: every guarded run of the window fails (the pull onto the pilot
-    too) and there is no window to go back to, so it runs pulled onto the pilot without
-    the guard, and the run says so. If that diverges too, the error stands and says why."""
-    from heartsteer.control import locally_optimal as lo
-    from heartsteer.errors import DivergenceError
-
-    seen = []
-    real, real_pull = lo._run_lo_attempt, lo._run_pilot_pull
-
-    def attempt(stepper, model, group, options, *args, guard_every_step=False, **kwargs):
-        seen.append(("steered" if group.weight.any() else "uncontrolled", guard_every_step))
-        raise DivergenceError("test", step=0, time=0.0, node=0)
-
-    def pull(*args, guarded, **kwargs):
-        seen.append(("pulled", guarded))
-        if guarded:
-            raise DivergenceError("test", step=0, time=0.0, node=0)
-        return real_pull(*args, guarded=guarded, **kwargs)
-
-    monkeypatch.setattr(lo, "_run_lo_attempt", attempt)
-    monkeypatch.setattr(lo, "_run_pilot_pull", pull)
-    ts = fig3.targets(edits=fig3.edits[:1])
-    run = run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
-    guarded_chain = [("steered", False)] * 4 + [("uncontrolled", True), ("pulled", True)]
-    assert seen == guarded_chain + [("steered", False)] * 4 + [("pulled", False)]
-    assert run.info["fallbacks"] == {int(ts.start[0]): "pulled onto the pilot, past the volume guard"}
+def test_when_going_back_cannot_mend_a_window_it_runs_pulled_onto_the_pilot_past_the_guard():
+    """The last resort: every guarded run of the window fails (the guard at 1.5 of the pilot's
+    volumes lets no step pass) and there is no window to go back to, so it runs pulled onto
+    the pilot without the guard, and the run says so."""
+    scene, model, pilot, edits = _heart_drag(12.0)
+    options = control_options({"retries": {"max": 0}, "min_volume_ratio": 1.5})
+    targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
+                            radius=options.radius, alpha=options.alpha, min_window_steps=options.min_window_steps)
+    run = run_control(model, pilot, targets, options, solver=scene.solver)
+    assert run.info["fallbacks"] == {int(run.targets.start[0]): "pulled onto the pilot, past the volume guard"}
     assert not run.reached[0] and run.info["redone_with_margin"] == [] and np.all(np.diff(run.steps) > 0)
 
-    def never(stepper, model, group, options, *args, **kwargs):
-        # the controlled attempts crush; the pull onto the pilot inverts an element
-        raise DivergenceError("crushed", step=int(group.window.start) + 2, time=0.5, node=7)
+
+def test_a_window_whose_last_resort_fails_too_ends_the_run_saying_why(monkeypatch):
+    """If even the unguarded pull onto the pilot diverges (here made to invert an element), the
+    error says which window, what stopped it even pulled onto the pilot, and what its
+    controlled attempts ran into first."""
+    from heartsteer.control import fallbacks
+    from heartsteer.errors import DivergenceError
+
+    scene, model, pilot, edits = _heart_drag(12.0)
+    options = control_options({"retries": {"max": 0}, "min_volume_ratio": 1.5})
+    targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
+                            radius=options.radius, alpha=options.alpha, min_window_steps=options.min_window_steps)
 
     def inverts(stepper, model, group, *args, **kwargs):
         raise DivergenceError("inverted element", step=int(group.window.start) + 5, time=0.6, node=9)
 
-    monkeypatch.setattr(lo, "_run_lo_attempt", never)
-    monkeypatch.setattr(lo, "_run_pilot_pull", inverts)
+    monkeypatch.setattr(fallbacks, "run_pilot_pull", inverts)
     with pytest.raises(DivergenceError) as failed:
-        run_control(fig3.model, fig3.pilot, ts, fig3.options(max_deviation=0.5), solver=fig3.solver)
-    # the error says which window, what stopped it even pulled onto the pilot, and what came first
-    h, t0 = fig3.pilot.dt, fig3.pilot.t0
-    span = f"{t0 + ts.start[0] * h:.3f}-{t0 + ts.end[0] * h:.3f} s"
+        run_control(model, pilot, targets, options, solver=scene.solver)
+    h, t0 = pilot.dt, pilot.t0
+    start, end = int(targets.start[0]), int(targets.end[0])
+    span = f"{t0 + start * h:.3f}-{t0 + end * h:.3f} s"
     assert f"window {span}, not even pulled onto the pilot (inverted element)" in str(failed.value)
-    assert "its controlled attempts failed first: crushed at t = 0.5 s" in str(failed.value)
-    assert (failed.value.step, failed.value.node) == (int(ts.start[0]) + 5, 9)
+    assert "its controlled attempts failed first: control crushed an element" in str(failed.value)
+    assert (failed.value.step, failed.value.node) == (start + 5, 9)
 
 
 def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_margin(fig3, monkeypatch):
@@ -195,14 +237,14 @@ def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_
     guard, then the failing one; the record holds each step once. Without the margin the first
     failure raises."""
     from heartsteer.control import image_targets
-    from heartsteer.control import locally_optimal as lo
+    from heartsteer.control import driver
     from heartsteer.errors import DivergenceError
 
     from ._models import shell_slice_targets
 
     ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
     calls = []
-    real = lo._run_lo_group
+    real = driver.steer_group
 
     def group_run(stepper, model, group, options, state, records, h, end_margin=0.0, **kwargs):
         calls.append((int(group.window.start), end_margin))
@@ -211,7 +253,7 @@ def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_
             raise DivergenceError("test", step=int(group.window.start), time=0.0, node=0)
         return real(stepper, model, group, options, state, records, h, end_margin, **kwargs)
 
-    monkeypatch.setattr(lo, "_run_lo_group", group_run)
+    monkeypatch.setattr(driver, "steer_group", group_run)
     options = fig3.options().for_image_targets()
     run = run_control(fig3.model, fig3.pilot, ts, options, solver=fig3.solver)
     starts = sorted({c[0] for c in calls})
@@ -231,14 +273,14 @@ def test_a_window_still_failing_after_the_one_before_was_redone_reaches_one_wind
     second is redone, then (the third failing again) the first and the second, then the
     third runs. With ``backtrack_windows`` 1 the second failure is final."""
     from heartsteer.control import image_targets
-    from heartsteer.control import locally_optimal as lo
+    from heartsteer.control import driver
     from heartsteer.errors import DivergenceError
 
     from ._models import shell_slice_targets
 
     ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
     calls = []
-    real = lo._run_lo_group
+    real = driver.steer_group
 
     def group_run(stepper, model, group, options, state, records, h, end_margin=0.0, **kwargs):
         start = int(group.window.start)
@@ -248,7 +290,7 @@ def test_a_window_still_failing_after_the_one_before_was_redone_reaches_one_wind
             raise DivergenceError("test", step=start, time=0.0, node=0)
         return real(stepper, model, group, options, state, records, h, end_margin, **kwargs)
 
-    monkeypatch.setattr(lo, "_run_lo_group", group_run)
+    monkeypatch.setattr(driver, "steer_group", group_run)
     options = fig3.options().for_image_targets()
     assert options.backtrack_windows == 3
     run = run_control(fig3.model, fig3.pilot, ts, options, solver=fig3.solver)
@@ -269,15 +311,18 @@ def test_the_pull_onto_the_pilot_takes_out_a_deviation_and_its_momentum(fig3):
     moving away): pulled onto the pilot, the deviation falls to a small part of itself by
     the window's end while, left alone, it does not; the forces the recorder keeps are the
     ones the engine was given."""
-    from heartsteer.control import locally_optimal as lo
+    from heartsteer.control import plan_windows
     from heartsteer.control._stepper import ResponseStepper
+    from heartsteer.control.fallbacks import run_pilot_pull
+    from heartsteer.control.records import Recorder
+    from heartsteer.control.window import make_group, node_edge_lengths
     from heartsteer.dynamics import State
 
     model, pilot, h = fig3.model, fig3.pilot, fig3.pilot.dt
     ts = fig3.targets(edits=fig3.edits[:1])
     options = fig3.options()
-    planned, groups = lo.plan_windows(ts)
-    group = lo._make_group(model, pilot, planned, groups[0], options, lo._node_edge_lengths(model), None, {})
+    planned, groups = plan_windows(ts)
+    group = make_group(model, pilot, planned, groups[0], options, node_edge_lengths(model), None, {})
     k0, k1 = int(groups[0].start), int(groups[0].end)
     stepper = ResponseStepper(model, "bdf2", fig3.solver)
     state = State.at_rest(model, t=pilot.t0, q=pilot.positions[0], v=pilot.velocities[0])
@@ -301,8 +346,8 @@ def test_the_pull_onto_the_pilot_takes_out_a_deviation_and_its_momentum(fig3):
         return real_respond(forces, x, **kwargs)
 
     stepper.respond = respond
-    records = lo._Recorder(np.ones(pilot.n_steps + 1, bool), False, np.unique(ts.node))
-    pulled = lo._run_pilot_pull(stepper, model, group, options, state, records, h, guarded=True)
+    records = Recorder(np.ones(pilot.n_steps + 1, bool), False, np.unique(ts.node))
+    pulled = run_pilot_pull(stepper, model, group, options, state, records, h, guarded=True)
     assert deviation(state) > 1.0                                   # mm, at the window start
     print(f"deviation from the pilot: {deviation(state):.2f} mm at the start, {deviation(pulled.state):.3f} mm "
           f"pulled, {deviation(alone):.2f} mm left alone")

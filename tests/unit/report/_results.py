@@ -64,7 +64,7 @@ def _pilot(mesh_path: Path, out: Path) -> None:
 def _controlled(pilot_path: Path, targets_path: Path, out: Path) -> dict:
     """The synthetic controlled run; returns what was built (for the tests' expectations)."""
     from heartsteer.io import hdf5, targets
-    from heartsteer.io._tables import TARGET_DTYPE
+    from heartsteer.io.tables import TARGET_DTYPE
     from heartsteer.report.data import positions_at
 
     pilot = hdf5.read(pilot_path)
