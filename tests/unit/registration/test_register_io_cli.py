@@ -122,22 +122,21 @@ def test_register_writes_the_mesh_targets_and_summary(registered):
 
 
 def test_a_configured_heart_shape_is_registered_as_it_is():
-    from heartsteer.cli.register import _generic_heart
     from heartsteer.config import load_config
+    from heartsteer.mesh import generic_heart
     from heartsteer.registration import register_options
+    from heartsteer.registration.pipeline import template_heart
 
     from ._phantoms import load_phantom
 
     contours, _ = load_phantom("phantom01")
     config = load_config(None, scene="heart", overrides={"mesh": {"rv_arc_apex_deg": 80.0}})
-    mesh, how = _generic_heart(config, contours, register_options())
+    mesh, how = template_heart(config, contours, register_options())
     assert how == {"chosen_by": "config", "rv_arc_apex_deg": 80.0}
-    from heartsteer.mesh import generic_heart
-
     assert np.array_equal(mesh.points, generic_heart(rv_arc_apex_deg=80.0).points)
     # an empty candidate list keeps the configured (default) heart too
-    mesh, how = _generic_heart(load_config(None, scene="heart"), contours,
-                               register_options({"template_rv_arc_apex_deg": []}))
+    mesh, how = template_heart(load_config(None, scene="heart"), contours,
+                                register_options({"template_rv_arc_apex_deg": []}))
     assert how["chosen_by"] == "config" and np.array_equal(mesh.points, generic_heart().points)
 
 
@@ -303,16 +302,16 @@ def test_a_pilot_that_leaves_rv_contours_unreached_is_registered_again_with_a_lo
 
 
 def test_rv_apex_heights_tried():
-    from heartsteer.cli.register import _rv_apex_heights
+    from heartsteer.registration.pipeline import rv_apex_heights
     from heartsteer.config import load_config
     from heartsteer.registration import register_options
 
     heart = load_config(None, scene="heart")
-    assert _rv_apex_heights(heart, register_options(), False) == [0.2, 0.14]
-    assert _rv_apex_heights(heart, register_options(), True) == [0.2]          # --pilot fixes the mesh
-    assert _rv_apex_heights(heart, register_options({"template_rv_apex_fraction": []}), False) == [None]
+    assert rv_apex_heights(heart, register_options(), False) == [0.2, 0.14]
+    assert rv_apex_heights(heart, register_options(), True) == [0.2]          # --pilot fixes the mesh
+    assert rv_apex_heights(heart, register_options({"template_rv_apex_fraction": []}), False) == [None]
     fixed = load_config(None, scene="heart", overrides={"mesh": {"rv_apex_fraction": 0.1}})
-    assert _rv_apex_heights(fixed, register_options(), False) == [None]         # configured: as it is
+    assert rv_apex_heights(fixed, register_options(), False) == [None]         # configured: as it is
 
 
 def test_register_without_tuning_writes_the_configs_own_pilot_coefficients(registered):
