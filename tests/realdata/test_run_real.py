@@ -49,7 +49,7 @@ def _run(data_dir, tmp_path_factory, name: str, reference_as_input: bool):
 
 
 def _assert_healthy(mesh: dict) -> None:
-    """As on the phantoms (tests/unit/cli/test_run_cli.py)."""
+    """As on the phantoms (tests/integration/cli/test_run_cli.py)."""
     assert mesh["inverted"] == 0
     assert mesh["min_volume_ratio"] >= 0.5 * mesh["min_volume_ratio_pilot"], mesh
     assert mesh["max_spring_strain"] <= 1.25 * mesh["max_spring_strain_pilot"], mesh

@@ -143,17 +143,3 @@ def test_time_left_leaves_out_the_cost_of_the_first_update(clock, capsys):
     first, second = (LINE.match(line) for line in _lines(capsys))
     assert first["left"] == "33 min 00 s"  # 99 more steps at the only pace known yet
     assert second["left"] == "10 s"  # 49 × 0.2 s
-
-
-def test_a_stage_logs_plain_lines(tmp_path, capsys):
-    """What a Snakemake log gets from a real stage (stderr is not a terminal under capsys)."""
-    from heartsteer.cli.main import main
-
-    assert main(["simulate", "--scene", "thin_shell", "--duration", "0.05",
-                 "--out", str(tmp_path / "shell.h5")]) == 0
-    err = capsys.readouterr().err
-    assert "\r" not in err
-    lines = [LINE.match(line) for line in err.splitlines() if "%" in line]
-    assert lines and all(lines), err
-    assert (lines[0]["desc"], lines[0]["total"], lines[0]["unit"]) == ("simulate thin_shell", "50", "steps")
-    assert lines[-1]["done"] == "50" and lines[-1]["pct"] == "100"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ from heartsteer.io import edits as edits_io
 from heartsteer.io import hdf5
 from heartsteer.scenes import build_scene
 
-from .conftest import SCENES
+SCENES = Path(__file__).resolve().parents[3] / "configs" / "scenes"
 
 
 def _run(capsys, *argv):

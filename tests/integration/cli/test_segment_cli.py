@@ -10,8 +10,7 @@ import pytest
 from heartsteer.cli.main import main
 from heartsteer.imaging import metrics
 from heartsteer.io import gpfile, nifti, png
-
-from ..imaging._synthetic import ellipsoid_study, ring_stack
+from tests.unit.imaging._synthetic import ellipsoid_study, ring_stack
 
 
 def _run(capsys, *argv):
