@@ -10,7 +10,7 @@ export VTK_DEFAULT_OPENGL_WINDOW ?= vtkOSOpenGLRenderWindow
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 export MPLBACKEND ?= Agg
 
-.PHONY: demo test setup system-deps sample-data clean
+.PHONY: demo test lint setup system-deps sample-data clean
 
 setup: $(STAMP)
 
@@ -41,9 +41,14 @@ system-deps:
 demo: system-deps $(STAMP)
 	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/snakemake --profile workflow/profiles/local
 
-# Two workers (the CI machine's two cores), each test module kept on one worker so that its
-# fixtures are built once.
-test: system-deps $(STAMP)
+# ruff (pinned in requirements.lock, configured in pyproject.toml) over every Python file;
+# workflow/ holds only Snakemake rules, which ruff does not read.
+lint: $(STAMP)
+	$(BIN)/ruff check src tests bench
+
+# Lint first, then two workers (the CI machine's two cores), each test module kept on one
+# worker so that its fixtures are built once.
+test: system-deps $(STAMP) lint
 	$(BIN)/python -m pytest -q -n 2 --dist loadscope
 
 # sample_data/ holds only what `heartsteer phantom` makes (see README.md).
