@@ -36,8 +36,17 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from heartsteer.config import load_config  # noqa: E402
-from heartsteer.registration import (PilotSampler, compare_frame, contour_set, contour_surfaces,  # noqa: E402
-                                     cut_surface, first_stable, image_targets, register_mesh, summarize_distances)
+from heartsteer.registration import (  # noqa: E402
+    PilotSampler,
+    compare_frame,
+    contour_set,
+    contour_surfaces,
+    cut_surface,
+    first_stable,
+    image_targets,
+    register_mesh,
+    summarize_distances,
+)
 from heartsteer.scenes import build_mesh, build_scene  # noqa: E402
 
 

@@ -14,7 +14,6 @@ from heartsteer.io import edits, gpfile, meshvtu
 from heartsteer.io.targets import read_frame_times
 from tests.unit.registration._phantoms import truth_folder
 
-
 QUICK = "simulation:\n  dt: 2.0e-3\n  output_dt: 0.02\n"
 
 

@@ -12,8 +12,19 @@ tolerance.
 import numpy as np
 import pytest
 
-from heartsteer.clinical import (aha_segments, deformation_gradients, green_lagrange, heart_parts, local_directions,
-                                 lv_frame, resolved_strain, segment_means, strain_field, tet_volumes, twist_deg)
+from heartsteer.clinical import (
+    aha_segments,
+    deformation_gradients,
+    green_lagrange,
+    heart_parts,
+    local_directions,
+    lv_frame,
+    resolved_strain,
+    segment_means,
+    strain_field,
+    tet_volumes,
+    twist_deg,
+)
 from heartsteer.mesh import generic_heart
 
 

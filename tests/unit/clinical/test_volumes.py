@@ -8,8 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heartsteer.clinical import (aha_segments, cavity_volumes_ml, choose_ed_es, disc_volumes_ml, heart_parts,
-                                 lv_frame, volume_indices, wall_mass_g, wall_thickness)
+from heartsteer.clinical import (
+    aha_segments,
+    cavity_volumes_ml,
+    choose_ed_es,
+    disc_volumes_ml,
+    heart_parts,
+    lv_frame,
+    volume_indices,
+    wall_mass_g,
+    wall_thickness,
+)
 from heartsteer.errors import InputError
 from heartsteer.mesh import generic_heart
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -11,7 +12,6 @@ from heartsteer.control import PilotMotion, control_options, resolve_edits
 from heartsteer.dynamics import simulate
 from heartsteer.io import edits as edits_io
 from heartsteer.scenes import build_scene
-from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[3]
 

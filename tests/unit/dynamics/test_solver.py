@@ -5,9 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from heartsteer.dynamics import Control, SolverOptions, State, build_model, simulate
+from heartsteer.dynamics import Control, SolverOptions, State, _sgs, build_model, simulate
 from heartsteer.dynamics import _kernels as K
-from heartsteer.dynamics import _sgs
 from heartsteer.dynamics.integrators import make_integrator
 from heartsteer.errors import InputError
 from heartsteer.mesh import thin_shell

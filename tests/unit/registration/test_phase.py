@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from heartsteer.dynamics.heartbeat import Activation
-from heartsteer.registration import (PilotSampler, contour_surfaces, image_targets, phase_alignment,
-                                     register_options, simulation_times)
+from heartsteer.registration import (
+    PilotSampler,
+    contour_surfaces,
+    image_targets,
+    phase_alignment,
+    register_options,
+    simulation_times,
+)
 from heartsteer.registration.phase import image_area_curve, phase_landmarks
 
 from ._phantoms import fitted, load_phantom

@@ -11,6 +11,7 @@ import pytest
 
 from heartsteer.config import deep_merge, load_config
 from heartsteer.dynamics import simulate
+from heartsteer.imaging.stack import SliceContour
 from heartsteer.registration import PilotSampler, contour_set, contour_surfaces, register_options, simulation_times
 from heartsteer.registration.pilot_fit import (
     GRADIENT_KEY,
@@ -21,7 +22,6 @@ from heartsteer.registration.pilot_fit import (
     tune_pilot,
 )
 from heartsteer.registration.slicing import SlicePlane, cut_surface
-from heartsteer.imaging.stack import SliceContour
 from heartsteer.scenes import build_scene, pilot_coefficients, pilot_overrides
 
 TRUE = {"lv_free_wall": 0.8, "septum": 1.0, "rv_free_wall": 1.2, "apex_to_base": 0.4,

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from heartsteer.errors import InputError
-from heartsteer.registration import SlicePlane, contour_distance, contour_surfaces, cut_surface, is_closed, model_contours
+from heartsteer.registration import (
+    SlicePlane,
+    contour_distance,
+    contour_surfaces,
+    cut_surface,
+    is_closed,
+    model_contours,
+)
 from heartsteer.registration.slicing import closest_on_polylines, resample_polyline
 
 from ._phantoms import generic_mesh

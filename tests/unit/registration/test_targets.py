@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 
 from heartsteer.errors import ConfigError, InputError
-from heartsteer.registration import (REGISTER_SCHEMA, PilotSampler, RegisterOptions, compare_frame, contour_surfaces,
-                                     image_targets, register_options, simulation_times, summarize_distances)
+from heartsteer.registration import (
+    REGISTER_SCHEMA,
+    PilotSampler,
+    RegisterOptions,
+    compare_frame,
+    contour_surfaces,
+    image_targets,
+    register_options,
+    simulation_times,
+    summarize_distances,
+)
 
 from ._phantoms import fitted, load_phantom
 
