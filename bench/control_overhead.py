@@ -194,8 +194,8 @@ def main() -> None:
     steps = np.arange(len(run.cg_iterations))
     since = steps - starts[np.clip(np.searchsorted(starts, steps, side="right") - 1, 0, None)]
     phases = [(0, 10), (10, 20), (20, 40), (40, 10**9)]
-    by_phase = {f"{lo_}-{hi if hi < 10**9 else 'end'}": round(float(run.cg_iterations[(since >= lo_) & (since < hi)].mean()), 3)
-                for lo_, hi in phases}
+    by_phase = {f"{lo_}-{hi if hi < 10**9 else 'end'}":
+                round(float(run.cg_iterations[(since >= lo_) & (since < hi)].mean()), 3) for lo_, hi in phases}
 
     result = {
         "nodes": model.n_nodes, "control_nodes": int(len(control_nodes)), "runs": args.runs,

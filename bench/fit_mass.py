@@ -63,10 +63,12 @@ def summarize(cases: list[dict], couplings: list[float]) -> dict:
         entry = {"n": len(rows)}
         for key in ("lv_mass_error_percent", "lv_edv_error_percent"):
             v = np.abs([r[key] for r in rows])
-            entry[key] = {"median_size": round(float(np.median(v)), 2), "worst_size": round(float(v.max()), 2)} if len(v) else None
+            entry[key] = ({"median_size": round(float(np.median(v)), 2), "worst_size": round(float(v.max()), 2)}
+                          if len(v) else None)
         for t in ("lv_endo", "lv_epi", "rv_endo"):
             v = [r["distance_mm"][t] for r in rows if t in r["distance_mm"]]
-            entry[f"{t}_mm"] = {"median": round(float(np.median(v)), 3), "worst": round(float(max(v)), 3)} if v else None
+            entry[f"{t}_mm"] = ({"median": round(float(np.median(v)), 3), "worst": round(float(max(v)), 3)}
+                                if v else None)
         out[str(k)] = entry
     return out
 

@@ -123,7 +123,8 @@ def drawn_in_brief(truth: dict) -> dict:
         "slice_spacing_mm": a["slice_thickness"] + a["slice_gap"], "pixel_mm": a["pixel_spacing"],
         "matrix": a["matrix"][0], "tilt_deg": a["plane_tilt"], "roll_deg": a["roll"],
         "breath_hold_max_mm": d["breath_hold_max_mm"], "noise": a["noise"], "bias": a["bias"],
-        "lv_edv_ml": d["true_lv_edv_ml"], "lv_ef_percent": 100 * d["true_lv_ef"], "lv_wall_mm": case["anatomy"]["lv_wall"],
+        "lv_edv_ml": d["true_lv_edv_ml"], "lv_ef_percent": 100 * d["true_lv_ef"],
+        "lv_wall_mm": case["anatomy"]["lv_wall"],
         "rv_edv_ml": d["true_rv_edv_ml"], "rv_ef_percent": 100 * d["true_rv_ef"], "rv_size": d["rv_size"],
         "heart_rate_bpm": d["heart_rate_bpm"],
     }, 2)
@@ -207,7 +208,8 @@ def model_distances(results: Path, reference: Path) -> dict:
     contours = contour_set(gpfile.read_gpfiles(reference), gpfile.read_slice_info(reference / "SliceInfoFile.txt"))
     times = read_frame_times(results / "register" / "targets.h5")
     out = {}
-    for name, path in (("pilot", results / "simulate" / "pilot.h5"), ("controlled", results / "control" / "controlled.h5")):
+    for name, path in (("pilot", results / "simulate" / "pilot.h5"),
+                       ("controlled", results / "control" / "controlled.h5")):
         if not path.is_file():
             continue
         traj = hdf5.read(path)

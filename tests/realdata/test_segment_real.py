@@ -61,7 +61,8 @@ def test_contour_distance_and_coverage(result, kind):
     s = summary[kind]
     per_slice = {k: round(v["symmetric_mm"], 2) for k, v in s["per_slice"].items() if v["symmetric_mm"] is not None}
     assert s["coverage"] >= MIN_COVERAGE, f"{convention} {kind}: coverage {s['coverage']:.3f}"
-    assert s["symmetric_mm"] <= TARGET_MM[kind], f"{convention} {kind}: {s['symmetric_mm']:.2f} mm; per slice {per_slice}"
+    assert s["symmetric_mm"] <= TARGET_MM[kind], (f"{convention} {kind}: {s['symmetric_mm']:.2f} mm; "
+                                                  f"per slice {per_slice}")
 
 
 def test_no_ventricles_invented_at_the_valves(result):
@@ -106,7 +107,8 @@ def test_long_axis_lv_contours_lie_on_the_reference(long_axis):
     the reference's basal part was 3.1-3.7 mm from ours); epicardium (where the view's RV septum
     does not replace it) ours → reference 1.89 / 1.39 / 1.22."""
     views, results, ref = long_axis
-    limits = {"lv_endocardium": ("LAX_LV_ENDOCARDIAL", 1.5, 2.0), "lv_epicardium_free": ("LAX_LV_EPICARDIAL", 2.5, None)}
+    limits = {"lv_endocardium": ("LAX_LV_ENDOCARDIAL", 1.5, 2.0),
+              "lv_epicardium_free": ("LAX_LV_EPICARDIAL", 2.5, None)}
     for sid in (7, 8, 9):
         assert results[sid].ok, (sid, results[sid].reason)
         for kind, (gp, to_ref, from_ref) in limits.items():

@@ -266,22 +266,22 @@ def nifti_two_images(d: Path):
 
 def nifti_info_nbframe(d: Path):
     text = (d / "Info.cfg").read_text()
-    (d / "Info.cfg").write_text("\n".join("NbFrame: 9" if l.startswith("NbFrame") else l
-                                          for l in text.splitlines()) + "\n")
+    (d / "Info.cfg").write_text("\n".join("NbFrame: 9" if line.startswith("NbFrame") else line
+                                          for line in text.splitlines()) + "\n")
     return ["Info.cfg", "NbFrame 9"]
 
 
 def nifti_info_not_integer(d: Path):
     text = (d / "Info.cfg").read_text()
-    (d / "Info.cfg").write_text("\n".join("ED: first" if l.startswith("ED") else l
-                                          for l in text.splitlines()) + "\n")
+    (d / "Info.cfg").write_text("\n".join("ED: first" if line.startswith("ED") else line
+                                          for line in text.splitlines()) + "\n")
     return ["Info.cfg", "ED", "'first'"]
 
 
 def nifti_info_es_outside(d: Path):
     text = (d / "Info.cfg").read_text()
-    (d / "Info.cfg").write_text("\n".join("ES: 40" if l.startswith("ES") else l
-                                          for l in text.splitlines()) + "\n")
+    (d / "Info.cfg").write_text("\n".join("ES: 40" if line.startswith("ES") else line
+                                          for line in text.splitlines()) + "\n")
     return ["Info.cfg", "ES 40"]
 
 

@@ -110,7 +110,7 @@ def job_counts(text: str) -> dict[str, int]:
 def shell_commands(text: str) -> list[str]:
     """The shell commands a ``-p`` (dry) run printed, one string each."""
     commands, lines = [], text.splitlines()
-    for i, line in enumerate(lines):
+    for line in lines:
         if line.startswith("Shell command:"):
             command = line[len("Shell command:"):].strip()
             if command and command != "None":

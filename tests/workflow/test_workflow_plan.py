@@ -46,7 +46,8 @@ def test_dry_run_plans_every_patient_through_every_stage(checkout):
         run = f"results/{patient}"
         config = f"{run}/config.yaml"
         seg = _command(commands, "segment", f"--patient-id {patient}")
-        assert (_option(seg, "--input"), _option(seg, "--format"), _option(seg, "--out")) == (path, fmt, f"{run}/segment")
+        assert (_option(seg, "--input"), _option(seg, "--format"), _option(seg, "--out")) == \
+            (path, fmt, f"{run}/segment")
         assert _option(seg, "--config") == config
         reg = _command(commands, "register", f"{run}/")
         assert _option(reg, "--contours") == f"{run}/segment/guidepoints"

@@ -44,7 +44,8 @@ def test_run_writes_the_stage_layout(run_dir):
     # control nodes are tracked at every step
     steps, track = controlled.extra["steps"], controlled.extra["control_track/steps"]
     assert len(steps) <= len(pilot.time) + 20 and np.array_equal(track, np.arange(track[-1] + 1))
-    assert controlled.extra["control_track/positions"].shape == (len(track), len(controlled.extra["control_track/nodes"]), 3)
+    assert controlled.extra["control_track/positions"].shape == (len(track),
+                                                                  len(controlled.extra["control_track/nodes"]), 3)
     # one attempt per window; no window had to be redone with the volume margin
     assert np.all(controlled.attrs["control_attempts"] >= 1)
     assert controlled.attrs["control_redone_with_margin"].shape == (0,)
@@ -75,7 +76,8 @@ def test_metrics_have_the_contract_keys(run_dir):
     # ringing after each path opens dominates (182x)
     p = m["pattern"]
     assert p["sampled_dt_s"] == pytest.approx(0.01)
-    assert 1.0 < p["jerk_ratio_sampled"] < 0.25 * p["jerk_ratio"] and p["jerk_ratio_sampled_max"] >= p["jerk_ratio_sampled"], p
+    assert (1.0 < p["jerk_ratio_sampled"] < 0.25 * p["jerk_ratio"]
+            and p["jerk_ratio_sampled_max"] >= p["jerk_ratio_sampled"]), p
     assert set(m["timing_s"]) == {"segment", "register", "simulate", "control", "report"}
     assert all(m["timing_s"][k] > 0 for k in ("segment", "register", "simulate", "control"))
     # how the windows ran: each one as planned or by one fallback, all of phantom01's 19 counted

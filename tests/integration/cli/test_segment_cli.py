@@ -40,7 +40,8 @@ def test_png_patient_gives_every_output(tmp_path, capsys, tiny):
     written = nifti.read_label_volume(out / "labels.nii.gz")
     assert written.shape == labels.shape
     assert metrics.dice(written, labels, 3) > 0.95
-    assert sorted(p.name for p in (out / "overlays").glob("*.png")) == ["slice_001.png", "slice_002.png", "slice_003.png"]
+    assert sorted(p.name for p in (out / "overlays").glob("*.png")) == ["slice_001.png", "slice_002.png",
+                                                                          "slice_003.png"]
     summary = json.loads((out / "segment.json").read_text())
     assert summary["patient"] == "p01" and summary["method"] == "opencv"
     assert [s["status"] for s in summary["slices"]] == ["ok"] * 3

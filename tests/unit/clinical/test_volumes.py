@@ -50,7 +50,8 @@ def _cap_volume(a, c, zc, zb):
     return math.pi * a * a * ((hi - lo) - ((hi - zc) ** 3 - (lo - zc) ** 3) / (3 * c * c))
 
 
-@pytest.mark.parametrize("a, c, zc, top", [(25.0, 60.0, 60.0, 70.0), (20.0, 45.0, 45.0, 45.0), (30.0, 50.0, 40.0, 80.0)])
+@pytest.mark.parametrize("a, c, zc, top", [(25.0, 60.0, 60.0, 70.0), (20.0, 45.0, 45.0, 45.0),
+                                           (30.0, 50.0, 40.0, 80.0)])
 def test_truncated_ellipsoid_volume(a, c, zc, top):
     pts, tri = _cup(a, c, zc, top)
     want = _cap_volume(a, c, zc, top) / 1000

@@ -77,7 +77,7 @@ def test_prediction_plus_response_is_the_engine_step_with_the_force():
     integ = make_integrator("bdf2", model, tight)
     rng = np.random.default_rng(2)
     state = State.at_rest(model)
-    for k in range(6):
+    for _ in range(6):
         forces = rng.normal(size=(model.n_nodes, 3)) * 50.0
         pred = stepper.predict(state, 1e-3)
         x = np.zeros_like(forces)
@@ -265,8 +265,8 @@ def test_diagonal_response_is_probed_once_then_tracks_the_nodes_own_block():
     np.testing.assert_allclose(diag.blocks, full.blocks, rtol=1e-9, atol=1e-18)
     np.testing.assert_allclose(np.einsum("pij,pjk->pik", diag.blocks, diag.diag_inverse),
                                np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-9)
-    for _ in range(2):
-        for _ in range(10 if _ == 0 else 15):
+    for rnd in range(2):
+        for _ in range(10 if rnd == 0 else 15):
             state = stepper.step(state, 1e-3)
         iterations = stepper.response_iterations
         diag.track(stepper, stepper.a)

@@ -149,7 +149,7 @@ def test_when_going_back_cannot_mend_a_window_it_runs_pulled_onto_the_pilot_past
     from heartsteer.errors import DivergenceError
 
     seen = []
-    real, real_pull = lo._run_lo_attempt, lo._run_pilot_pull
+    real_pull = lo._run_pilot_pull
 
     def attempt(stepper, model, group, options, *args, guard_every_step=False, **kwargs):
         seen.append(("steered" if group.weight.any() else "uncontrolled", guard_every_step))

@@ -140,8 +140,9 @@ def ellipsoid_study(
     The cavity is ``(x² + y²)/a² + z²/c² < 1`` (z < 0), the epicardium the same with
     the wall added to both semi-axes; above the base (the valves' annulus, z = 0) a
     blood-filled cylinder of the cavity's radius with an ``atrial_wall`` mm wall (an atrium)
-    sits in grey tissue, so a long-axis view's cavity is open toward it. Short-axis slices lie at ``z = sax_z`` (base to apex), long-axis views in
-    the planes ``y = lax_y`` (rows run toward the apex). Pixel values are area fractions.
+    sits in grey tissue, so a long-axis view's cavity is open toward it. Short-axis slices lie
+    at ``z = sax_z`` (base to apex), long-axis views in the planes ``y = lax_y`` (rows run
+    toward the apex). Pixel values are area fractions.
 
     Returns
     -------

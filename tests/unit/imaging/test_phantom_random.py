@@ -236,7 +236,8 @@ def _shows_ventricles(case, shift_mm: float) -> np.ndarray:
     cos_t = math.cos(math.radians(acq["plane_tilt"]))
     bo = acq["base_offset"] - shift_mm / cos_t
     offsets = acq["breath_hold_offsets"]
-    _, labels, _ = _small(case, base_offset=bo, n_slices=1, breath_hold_offsets=None if offsets is None else offsets[:1])
+    _, labels, _ = _small(case, base_offset=bo, n_slices=1,
+                          breath_hold_offsets=None if offsets is None else offsets[:1])
     return np.isin(labels[0, 0], LABEL_VENTRICLES).sum()
 
 

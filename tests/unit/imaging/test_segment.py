@@ -134,7 +134,8 @@ def test_rings_every_slice_and_frame_is_segmented(rings):
     assert [s.status for s in seg.slices] == ["ok"] * len(stack)
     for s in seg.slices:
         for f, c in enumerate(s.contours):
-            assert {"lv_endocardium", "lv_epicardium", "rv_endocardium", "rv_freewall", "rv_septum"} <= set(c), (s.slice_id, f)
+            assert {"lv_endocardium", "lv_epicardium", "rv_endocardium", "rv_freewall", "rv_septum"} <= set(c), \
+                (s.slice_id, f)
             assert set(c) <= set(CONTOUR_KINDS)
 
 
@@ -154,7 +155,8 @@ def test_rings_contours_lie_on_the_circles(rings):
     stack, labels, truth, seg = rings
     endo, epi = [], []
     for (sid, f), t in truth.items():
-        endo.append(metrics.mean_contour_distance(seg.contour(sid, f, "lv_endocardium"), circle(t["centre"], t["endo"])))
+        endo.append(metrics.mean_contour_distance(seg.contour(sid, f, "lv_endocardium"),
+                                                  circle(t["centre"], t["endo"])))
         epi.append(metrics.mean_contour_distance(seg.contour(sid, f, "lv_epicardium"), circle(t["centre"], t["epi"])))
     # subpixel edges on exact partial volume: mean error well under half a pixel
     assert np.mean(endo) < 0.3 and max(endo) < 0.6
@@ -187,7 +189,8 @@ def test_labels_give_contours_on_the_label_edges(rings):
     from_labels = segmentation_from_labels(stack, list(labels))
     d = []
     for (sid, f), t in truth.items():
-        d.append(metrics.mean_contour_distance(from_labels.contour(sid, f, "lv_endocardium"), circle(t["centre"], t["endo"])))
+        d.append(metrics.mean_contour_distance(from_labels.contour(sid, f, "lv_endocardium"),
+                                               circle(t["centre"], t["endo"])))
     # a label map's edge is the circle to within its pixel steps
     assert np.mean(d) < 0.35
 

@@ -156,7 +156,8 @@ def test_slice_info_variants(tmp_path):
 
 def test_slice_info_errors(tmp_path):
     p = tmp_path / "SliceInfoFile.txt"
-    good = "a\tsliceID: \t1\tImagePositionPatient\t1\t2\t3\tImageOrientationPatient\t1\t0\t0\t0\t1\t0\tPixelSpacing\t1\t1"
+    good = ("a\tsliceID: \t1\tImagePositionPatient\t1\t2\t3\tImageOrientationPatient\t1\t0\t0\t0\t1\t0"
+            "\tPixelSpacing\t1\t1")
     moved = good.replace("\t1\t2\t3\t", "\t1\t2.5\t3\t")
     p.write_text(good + "\n" + moved + "\n")
     with pytest.raises(InputError, match=r"line 2: slice id 1 given on line 1 with another position \(0\.5 apart"):

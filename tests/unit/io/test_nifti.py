@@ -16,8 +16,11 @@ LPS = np.diag([-1.0, -1.0, 1.0])
 def oblique_affine_ras(*, toward_apex: bool = True) -> np.ndarray:
     """A RAS affine whose slice axis k runs toward the apex (or the base)."""
     # a short-axis frame in LPS like the real study's; normal points to the base
-    x = np.array([0.792067, 0.0, 0.610434]); x /= np.linalg.norm(x)
-    y = np.array([0.377686, 0.785613, -0.490067]); y -= (y @ x) * x; y /= np.linalg.norm(y)
+    x = np.array([0.792067, 0.0, 0.610434])
+    x /= np.linalg.norm(x)
+    y = np.array([0.377686, 0.785613, -0.490067])
+    y -= (y @ x) * x
+    y /= np.linalg.norm(y)
     n = np.cross(x, y)
     step = (-10.0 if toward_apex else 10.0) * n
     a_lps = np.eye(4)
@@ -97,7 +100,9 @@ def test_frame_times_fall_back_to_the_period(tmp_path):
 
 
 def make_stack(n_slices=3, n_frames=4, shape=(9, 7), floats=False) -> SliceStack:
-    a = oblique_affine_ras() ; a_lps = a.copy(); a_lps[:3, :] = LPS @ a[:3, :]
+    a = oblique_affine_ras()
+    a_lps = a.copy()
+    a_lps[:3, :] = LPS @ a[:3, :]
     rng = np.random.default_rng(2)
     slices = []
     for k in range(n_slices):
@@ -164,7 +169,8 @@ def test_single_frame_names_the_file(tmp_path):
 
 
 def test_nbframe_mismatch_names_info_cfg(tmp_path):
-    write_acdc(tmp_path / "p", np.zeros((4, 4, 2, 5), np.int16), oblique_affine_ras(), info="ED: 1\nES: 2\nNbFrame: 30\n")
+    write_acdc(tmp_path / "p", np.zeros((4, 4, 2, 5), np.int16), oblique_affine_ras(),
+               info="ED: 1\nES: 2\nNbFrame: 30\n")
     with pytest.raises(InputError, match="Info.cfg: NbFrame 30"):
         nifti.read(tmp_path / "p")
     (tmp_path / "p" / "Info.cfg").write_text("ED: one\n")

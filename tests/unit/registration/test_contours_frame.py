@@ -104,7 +104,7 @@ def test_base_of_a_stack_tilted_from_the_long_axis_is_above_its_highest_ring():
         planes.append(SlicePlane(sid, R @ np.array([-100.0, -100.0 * c, z0 - 100.0 * s]),
                                  np.r_[R @ [1.0, 0, 0], R @ [0, c, s]], [1.0, 1.0]))
 
-        def on_plane(x, y):
+        def on_plane(x, y, z0=z0):
             return np.c_[x, y, z0 + np.tan(tilt) * y] @ R.T
 
         if z0 + 30.0 * np.tan(tilt) > 100.0:
@@ -122,7 +122,7 @@ def test_base_of_a_stack_tilted_from_the_long_axis_is_above_its_highest_ring():
     assert fr.slice_levels[2] == pytest.approx(-(base - (100.0 - 8.0 - step)), abs=1e-6)
 
 
-def _ellipsoid_stack(levels, *, endo=(25.0, 70.0), epi=(35.0, 78.0), epi_arc=np.radians(300.0)):
+def _ellipsoid_stack(levels, *, endo=(25.0, 70.0), epi=(35.0, 78.0), epi_arc=np.radians(300.0)):  # noqa: B008 (a float)
     """Sections of two prolate ellipsoids of revolution (radius, semi-axis) about z sharing
     the centre z = 0 (apices at -70 and -78 mm); the epicardium given as an open arc, as a
     segmentation that leaves out the septum gives it."""

@@ -261,7 +261,8 @@ def test_lv_apex_below_the_stack_reaches_the_truth(phantom_name):
                                                              register_options(apex_from_taper=False))}
     assert fits[False].iterations["apex"] == {}
     surf = contour_surfaces(fits[True].mesh)
-    tip = {on: {k: float(f.frame.to_frame(f.mesh.points[np.unique(surf[k])])[:, 2].min()) for k in ("lv_endo", "lv_epi")}
+    tip = {on: {k: float(f.frame.to_frame(f.mesh.points[np.unique(surf[k])])[:, 2].min())
+                for k in ("lv_endo", "lv_epi")}
            for on, f in fits.items()}
     apex = fits[True].iterations["apex"]
     for k in ("lv_endo", "lv_epi"):
@@ -298,7 +299,7 @@ def test_the_fitted_wall_is_as_thick_as_the_contours(phantom_name):
     truth = _lv_wall_area(contours, lambda s, typ: contours.get(0, s, typ))
     fits = {"coupled": fitted(phantom_name),
             "uniform": register_mesh(generic_mesh(), contours, register_options(transmural_coupling=1.0))}
-    bias = {k: _lv_wall_area(contours, lambda s, typ: cut_surface(f.mesh.points, surf[typ], contours.planes[s]))
+    bias = {k: _lv_wall_area(contours, lambda s, typ, f=f: cut_surface(f.mesh.points, surf[typ], contours.planes[s]))
             / truth - 1.0 for k, f in fits.items()}
     print(phantom_name, {k: round(100 * v, 2) for k, v in bias.items()})
     assert abs(bias["coupled"]) <= 0.025, bias

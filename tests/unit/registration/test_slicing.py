@@ -46,7 +46,7 @@ def icosphere(radius=30.0, levels=4):
     for _ in range(levels):
         mid = {}
 
-        def m(a, b):
+        def m(a, b, mid=mid):
             key = (min(a, b), max(a, b))
             if key not in mid:
                 p = v[a] + v[b]

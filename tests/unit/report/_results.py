@@ -101,7 +101,8 @@ def _controlled(pilot_path: Path, targets_path: Path, out: Path) -> dict:
     rec["error_mm"], rec["reached"] = error, error <= 0.5
     sq = np.einsum("tni,tni->tn", forces, forces)
     hdf5.write(out, mesh=pilot.mesh, springs=pilot.springs, time=time, positions=q, velocities=v, dt=dt,
-               integrator=pilot.attrs["integrator"], wall_time_s=0.0, config={**pilot.config, "control": {"radius": 0.5}},
+               integrator=pilot.attrs["integrator"], wall_time_s=0.0,
+               config={**pilot.config, "control": {"radius": 0.5}},
                control_forces=forces, targets=rec,
                extra={"frames/time": frame_times, "control_paths/normal": normal,
                       "control_paths/radius": np.full(len(rows), 0.5)},

@@ -103,7 +103,8 @@ def test_viewer_payload_round_trips_the_surface_nodes():
     assert np.all(np.abs(got - want) <= 0.5 * step + 1e-12)
     assert decode(p["runs"]["controlled"]["b64"], "uint16").size == want.size   # 2 bytes a coordinate
     want = dev[:, [2, 5, 7, 9]]
-    np.testing.assert_allclose(decode_array(p["deviation"]).reshape(3, 4), want, atol=0.5 * np.ptp(want) / 65535 + 1e-12)
+    np.testing.assert_allclose(decode_array(p["deviation"]).reshape(3, 4), want,
+                               atol=0.5 * np.ptp(want) / 65535 + 1e-12)
     np.testing.assert_allclose(decode_array(p["contours"]["points"]).reshape(-1, 3)[-1], [1, 1, 1])
     assert p["contours"]["lengths"] == [[3], [], [2]]     # points 0, 2, 4 of five; both of two
     with pytest.raises(ValueError, match="do not fit"):
