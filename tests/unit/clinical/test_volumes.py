@@ -8,8 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heartsteer.clinical import (aha_segments, cavity_volumes_ml, choose_ed_es, disc_volumes_ml, heart_parts,
-                                 lv_frame, volume_indices, wall_mass_g, wall_thickness)
+from heartsteer.clinical import (
+    aha_segments,
+    cavity_volumes_ml,
+    choose_ed_es,
+    disc_volumes_ml,
+    heart_parts,
+    lv_frame,
+    volume_indices,
+    wall_mass_g,
+    wall_thickness,
+)
 from heartsteer.errors import InputError
 from heartsteer.mesh import generic_heart
 
@@ -41,7 +50,8 @@ def _cap_volume(a, c, zc, zb):
     return math.pi * a * a * ((hi - lo) - ((hi - zc) ** 3 - (lo - zc) ** 3) / (3 * c * c))
 
 
-@pytest.mark.parametrize("a, c, zc, top", [(25.0, 60.0, 60.0, 70.0), (20.0, 45.0, 45.0, 45.0), (30.0, 50.0, 40.0, 80.0)])
+@pytest.mark.parametrize("a, c, zc, top", [(25.0, 60.0, 60.0, 70.0), (20.0, 45.0, 45.0, 45.0),
+                                           (30.0, 50.0, 40.0, 80.0)])
 def test_truncated_ellipsoid_volume(a, c, zc, top):
     pts, tri = _cup(a, c, zc, top)
     want = _cap_volume(a, c, zc, top) / 1000

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from heartsteer.errors import InputError
-from heartsteer.registration import SlicePlane, contour_distance, contour_surfaces, cut_surface, is_closed, model_contours
+from heartsteer.registration import (
+    SlicePlane,
+    contour_distance,
+    contour_surfaces,
+    cut_surface,
+    is_closed,
+    model_contours,
+)
 from heartsteer.registration.slicing import closest_on_polylines, resample_polyline
 
 from ._phantoms import generic_mesh
@@ -39,7 +46,7 @@ def icosphere(radius=30.0, levels=4):
     for _ in range(levels):
         mid = {}
 
-        def m(a, b):
+        def m(a, b, mid=mid):
             key = (min(a, b), max(a, b))
             if key not in mid:
                 p = v[a] + v[b]
