@@ -49,16 +49,30 @@ SCHEMA: dict[str, Any] = {
     "properties": {
         "scene": {"enum": list(SCENES), "description": "Built-in scene, or 'mesh' for mesh.file."},
         "mesh": {
-            "type": "object", "additionalProperties": False,
+            "type": "object",
+            "additionalProperties": False,
             "description": "Geometry of the object.",
             "properties": {
-                "file": {"type": ["string", "null"], "description": "Mesh file (VTU, VTK, OBJ, STL, ...) for scene 'mesh'; for scene 'heart', a heartsteer heart VTU (register/mesh_ed.vtu) to beat instead of the generic heart."},
+                "file": {
+                    "type": ["string", "null"],
+                    "description": "Mesh file (VTU, VTK, OBJ, STL, ...) for scene 'mesh'; for scene 'heart', a "
+                                   "heartsteer heart VTU (register/mesh_ed.vtu) to beat instead of the generic heart.",
+                },
                 "scale": {**_POS, "description": "Factor from file units to mm."},
-                "thickness": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Shell thickness (mm) for lumped masses of triangle meshes."},
+                "thickness": {
+                    "type": ["number", "null"],
+                    "exclusiveMinimum": 0,
+                    "description": "Shell thickness (mm) for lumped masses of triangle meshes.",
+                },
                 "resolution": {**_POS, "description": "Heart: node density relative to the default 3372-node mesh."},
                 "layers": {"type": "integer", "minimum": 2, "description": "Heart: wall layers."},
-                **{k: {**_POS, "description": f"Heart: {d} (heartsteer.mesh.generic_heart's {k}; its default when absent)."}
-                   for k, d in HEART_SHAPE_KEYS.items()},
+                **{
+                    k: {
+                        **_POS,
+                        "description": f"Heart: {d} (heartsteer.mesh.generic_heart's {k}; its default when absent).",
+                    }
+                    for k, d in HEART_SHAPE_KEYS.items()
+                },
                 "nx": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along x."},
                 "ny": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along y."},
                 "spacing": {**_POS, "description": "Thin shell: node spacing, mm."},
@@ -67,79 +81,151 @@ SCHEMA: dict[str, Any] = {
             },
         },
         "material": {
-            "type": "object", "additionalProperties": False,
+            "type": "object",
+            "additionalProperties": False,
             "description": "Mass and spring parameters.",
             "properties": {
                 "density": {**_POS, "description": "g/mm^3 (1.06e-3 for myocardium)."},
-                "youngs_modulus": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Pa; springs get k = E * l0 * kind weight. Overrides 'stiffness'."},
+                "youngs_modulus": {
+                    "type": ["number", "null"],
+                    "exclusiveMinimum": 0,
+                    "description": "Pa; springs get k = E * l0 * kind weight. Overrides 'stiffness'.",
+                },
                 "stiffness": {
-                    "type": "object", "additionalProperties": False,
+                    "type": "object",
+                    "additionalProperties": False,
                     "description": "Spring stiffness per kind, g/s^2 (used when youngs_modulus is null).",
-                    "properties": {k: {"type": ["number", "null"], "exclusiveMinimum": 0, "description": f"{k} springs, g/s^2 (null: none of them)"} for k in ("structural", "shear", "bending", "transmural")},
+                    "properties": {
+                        k: {
+                            "type": ["number", "null"],
+                            "exclusiveMinimum": 0,
+                            "description": f"{k} springs, g/s^2 (null: none of them)",
+                        }
+                        for k in ("structural", "shear", "bending", "transmural")
+                    },
                 },
                 "kind_weights": {
-                    "type": "object", "additionalProperties": False,
+                    "type": "object",
+                    "additionalProperties": False,
                     "description": "Relative stiffness per kind under youngs_modulus.",
-                    "properties": {k: {**_NONNEG, "description": f"weight of {k} springs"} for k in ("structural", "shear", "bending", "transmural")},
+                    "properties": {
+                        k: {**_NONNEG, "description": f"weight of {k} springs"}
+                        for k in ("structural", "shear", "bending", "transmural")
+                    },
                 },
                 "damping_ratio": {**_NONNEG, "description": "Spring damping as a fraction of critical."},
             },
         },
         "simulation": {
-            "type": "object", "additionalProperties": False,
+            "type": "object",
+            "additionalProperties": False,
             "description": "Time stepping.",
             "properties": {
                 "dt": {**_POS, "description": "Step, s."},
                 "duration": {**_POS, "description": "Simulated time, s."},
-                "integrator": {"enum": ["bdf2", "backward_euler", "symplectic_euler"], "description": "Time integrator."},
-                "output_dt": {"type": ["number", "null"], "exclusiveMinimum": 0, "description": "Interval between stored samples, s (null: every step)."},
+                "integrator": {
+                    "enum": ["bdf2", "backward_euler", "symplectic_euler"],
+                    "description": "Time integrator.",
+                },
+                "output_dt": {
+                    "type": ["number", "null"],
+                    "exclusiveMinimum": 0,
+                    "description": "Interval between stored samples, s (null: every step).",
+                },
                 "gravity": {**_VEC3, "description": "mm/s^2."},
                 "drag": {**_NONNEG, "description": "Viscous drag on every node, 1/s."},
             },
         },
         "anchors": {
-            "type": "object", "additionalProperties": False,
+            "type": "object",
+            "additionalProperties": False,
             "description": "Springs tying the heart's base ring (or apex) to its rest position.",
             "properties": {
                 "stiffness": {**_NONNEG, "description": "g/s^2 per anchored node."},
                 "damping_ratio": {**_NONNEG, "description": "Fraction of critical damping."},
-                "region": {"enum": ["base", "apex"], "description": "Which nodes are anchored: the base ring, "
-                           "or the epicardium within apex_radius of the apex (the apex stays still and "
-                           "the base descends, as in cine images)."},
+                "region": {
+                    "enum": ["base", "apex"],
+                    "description": "Which nodes are anchored: the base ring, "
+                    "or the epicardium within apex_radius of the apex (the apex stays still and "
+                    "the base descends, as in cine images).",
+                },
                 "apex_radius": {**_POS, "description": "mm: the apical patch anchored when region is apex."},
             },
         },
         "heartbeat": {
-            "type": "object", "additionalProperties": False,
+            "type": "object",
+            "additionalProperties": False,
             "description": "Active strain of the myocardium in the pilot.",
             "properties": {
                 "enabled": {"type": "boolean", "description": "Beat the heart."},
                 "period": {**_POS, "description": "Cardiac cycle, s."},
-                "systole": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1, "description": "Phase of peak contraction (fraction of the cycle)."},
-                "relaxation": {"type": "number", "exclusiveMinimum": 0, "maximum": 1, "description": "Phase at which relaxation ends."},
-                "fibre": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain along the fibres."},
+                "systole": {
+                    "type": "number",
+                    "exclusiveMinimum": 0,
+                    "exclusiveMaximum": 1,
+                    "description": "Phase of peak contraction (fraction of the cycle).",
+                },
+                "relaxation": {
+                    "type": "number",
+                    "exclusiveMinimum": 0,
+                    "maximum": 1,
+                    "description": "Phase at which relaxation ends.",
+                },
+                "fibre": {
+                    "type": "number",
+                    "exclusiveMinimum": -1,
+                    "maximum": 0,
+                    "description": "Active strain along the fibres.",
+                },
                 "sheet": {"type": "number", "minimum": 0, "description": "Active strain across the wall."},
-                "cross": {"type": "number", "exclusiveMinimum": -1, "maximum": 0, "description": "Active strain across the fibres in the wall plane."},
-                "transmural": {"type": "number", "exclusiveMinimum": -1, "exclusiveMaximum": 1, "description": "Gradient of the active strain across the wall: its scale is 1 + transmural at the endocardium and 1 - transmural at the epicardium, linear in the wall layer between (heart meshes with wall layers; one without them beats evenly). Hearts shorten about twice as much at the endocardium; without it the pilot squeezes its endocardial elements flat before the LV ejects 65 % (issue #21)."},
+                "cross": {
+                    "type": "number",
+                    "exclusiveMinimum": -1,
+                    "maximum": 0,
+                    "description": "Active strain across the fibres in the wall plane.",
+                },
+                "transmural": {
+                    "type": "number",
+                    "exclusiveMinimum": -1,
+                    "exclusiveMaximum": 1,
+                    "description": "Gradient of the active strain across the wall: its scale is 1 + transmural at the "
+                                   "endocardium and 1 - transmural at the epicardium, linear in the wall layer "
+                                   "between (heart meshes with wall layers; one without them beats evenly). Hearts "
+                                   "shorten about twice as much at the endocardium; without it the pilot squeezes its "
+                                   "endocardial elements flat before the LV ejects 65 % (issue #21).",
+                },
                 "gains": {
-                    "type": "object", "additionalProperties": False,
-                    "description": "Regional scale of the active strain (a patient-tuned pilot sets these; heart scene only).",
+                    "type": "object",
+                    "additionalProperties": False,
+                    "description": "Regional scale of the active strain (a patient-tuned pilot sets these; heart scene "
+                                   "only).",
                     "properties": {
                         "lv_free_wall": {**_NONNEG, "description": "Gain of the LV free wall."},
                         "septum": {**_NONNEG, "description": "Gain of the septum."},
                         "rv_free_wall": {**_NONNEG, "description": "Gain of the RV free wall."},
-                        "apex_to_base": {"type": "number", "minimum": -2, "maximum": 2, "description": "Gradient of the gain along the long axis, from apex (height 0) to base (height 1): g·(1 + apex_to_base·(h - 1/2))."},
+                        "apex_to_base": {
+                            "type": "number",
+                            "minimum": -2,
+                            "maximum": 2,
+                            "description": "Gradient of the gain along the long axis, from apex (height 0) to base "
+                                           "(height 1): g·(1 + apex_to_base·(h - 1/2)).",
+                        },
                     },
                 },
             },
         },
         "solver": {
-            "type": "object", "additionalProperties": False,
+            "type": "object",
+            "additionalProperties": False,
             "description": "Linear solver and divergence detection.",
             "properties": {
                 "rtol": {**_POS, "description": "CG relative residual."},
                 "atol": {**_NONNEG, "description": "CG absolute residual floor."},
-                "position_tol": {**_NONNEG, "description": "Also stop CG once the estimated error of every node's next position is below this, mm (0: off)."},
+                "position_tol": {
+                    **_NONNEG,
+                    "description": "Also stop CG once the estimated error of every node's next position is below this, "
+                                   "mm (0: off).",
+                },
                 "max_iterations": {"type": "integer", "minimum": 1, "description": "CG iteration cap per step."},
                 "speed_limit": {**_POS, "description": "A node faster than this (mm/s) means divergence."},
             },
@@ -149,36 +235,52 @@ SCHEMA: dict[str, Any] = {
 
 _COMMON = {
     "simulation": {"integrator": "bdf2", "drag": 0.0, "gravity": [0.0, 0.0, 0.0], "output_dt": None},
-    "solver": {"rtol": 1e-6, "atol": 0.0, "position_tol": 0.0, "max_iterations": 500,
-               "speed_limit": 1e5},
+    "solver": {"rtol": 1e-6, "atol": 0.0, "position_tol": 0.0, "max_iterations": 500, "speed_limit": 1e5},
 }
 
 #: Defaults of each built-in scene.
 SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
     "thin_shell": {
         "mesh": {"nx": 20, "ny": 20, "spacing": 5.0, "thickness": 1.0},
-        "material": {"density": 1.0e-3, "youngs_modulus": None,
-                     "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
-                     "damping_ratio": 0.05},
+        "material": {
+            "density": 1.0e-3,
+            "youngs_modulus": None,
+            "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
+            "damping_ratio": 0.05,
+        },
         "simulation": {"dt": 1e-3, "duration": 0.5, "gravity": [0.0, 0.0, -9810.0], "output_dt": 0.01},
     },
     "skirt": {
         "mesh": {"n_around": 36, "n_rings": 55, "thickness": 1.0},
-        "material": {"density": 3.0e-4, "youngs_modulus": None,
-                     "stiffness": {"structural": 2.0e5, "shear": 2.0e4, "bending": 1.0e3},
-                     "damping_ratio": 0.05},
-        "simulation": {"dt": 2e-3, "duration": 2.0, "gravity": [0.0, 0.0, -9810.0],
-                       "drag": 0.5, "output_dt": 0.02},
+        "material": {
+            "density": 3.0e-4,
+            "youngs_modulus": None,
+            "stiffness": {"structural": 2.0e5, "shear": 2.0e4, "bending": 1.0e3},
+            "damping_ratio": 0.05,
+        },
+        "simulation": {"dt": 2e-3, "duration": 2.0, "gravity": [0.0, 0.0, -9810.0], "drag": 0.5, "output_dt": 0.02},
     },
     "heart": {
         "mesh": {"resolution": 1.0, "layers": 4},
-        "material": {"density": 1.06e-3, "youngs_modulus": 2.0e4, "damping_ratio": 0.2,
-                     "kind_weights": {"structural": 1.0, "shear": 0.5, "bending": 0.25, "transmural": 1.0}},
+        "material": {
+            "density": 1.06e-3,
+            "youngs_modulus": 2.0e4,
+            "damping_ratio": 0.2,
+            "kind_weights": {"structural": 1.0, "shear": 0.5, "bending": 0.25, "transmural": 1.0},
+        },
         "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
         "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 30.0},
-        "heartbeat": {"enabled": True, "period": 0.8, "systole": 0.35, "relaxation": 0.6,
-                      "fibre": -0.18, "sheet": 0.50, "cross": -0.15, "transmural": 0.2,
-                      "gains": {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0}},
+        "heartbeat": {
+            "enabled": True,
+            "period": 0.8,
+            "systole": 0.35,
+            "relaxation": 0.6,
+            "fibre": -0.18,
+            "sheet": 0.50,
+            "cross": -0.15,
+            "transmural": 0.2,
+            "gains": {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0},
+        },
         # CG also stops once no node's next position is off by more than 0.01 µm: at 1 ms
         # that is 1 iteration instead of 3, and the beat moves 3.5 µm from the rtol-only
         # run over 0.8 s (bench/step.py).
@@ -186,9 +288,12 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
     },
     "mesh": {
         "mesh": {"file": None, "scale": 1.0, "thickness": 2.0},
-        "material": {"density": 1.06e-3, "youngs_modulus": None,
-                     "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
-                     "damping_ratio": 0.1},
+        "material": {
+            "density": 1.06e-3,
+            "youngs_modulus": None,
+            "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
+            "damping_ratio": 0.1,
+        },
         "simulation": {"dt": 1e-3, "duration": 0.5, "gravity": [0.0, 0.0, -9810.0], "output_dt": 0.01},
     },
 }
@@ -203,8 +308,10 @@ PATIENT_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 def check_patient_id(value: str, *, source: str = "--patient-id") -> str:
     """``value`` if it is a safe patient id (:data:`PATIENT_ID_PATTERN`), else InputError naming ``source``."""
     if not isinstance(value, str) or not PATIENT_ID_PATTERN.fullmatch(value):
-        raise InputError(f"{source} {value!r}: use 1-64 letters, digits, '.', '_' or '-', starting with a "
-                         f"letter or digit (it names files)")
+        raise InputError(
+            f"{source} {value!r}: use 1-64 letters, digits, '.', '_' or '-', starting with a "
+            f"letter or digit (it names files)"
+        )
     return value
 
 
@@ -282,8 +389,12 @@ def _refuse_non_finite(config: dict) -> None:
         raise ConfigError(f"config key {key}: {value} is not a finite number")
 
 
-def load_config(path: str | os.PathLike[str] | list | tuple | None = None, *, scene: str | None = None,
-                overrides: dict | None = None) -> dict:
+def load_config(
+    path: str | os.PathLike[str] | list | tuple | None = None,
+    *,
+    scene: str | None = None,
+    overrides: dict | None = None,
+) -> dict:
     """Scene defaults, then the file at ``path`` (or the files of a list, each over the one
     before), then ``overrides``; validated."""
     if path is None:

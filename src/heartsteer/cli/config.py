@@ -54,13 +54,12 @@ def _parse(text: str, index: int) -> dict:
 
 def check(settings: dict) -> None:
     """Raise ConfigError naming the first key a stage would reject."""
+    from heartsteer.cli.segment import METHODS
     from heartsteer.config import SCHEMA, validate
     from heartsteer.control import control_options
     from heartsteer.errors import ConfigError
     from heartsteer.imaging.segment import SegmentOptions
     from heartsteer.registration import register_options
-
-    from heartsteer.cli.segment import METHODS
 
     for key in settings:
         if key == "scene":

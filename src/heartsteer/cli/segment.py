@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from heartsteer.errors import InputError
@@ -142,7 +142,10 @@ def _check_guidepoints(stack, records, infos, folder: Path) -> None:
     for info in infos or []:
         if info.slice_id in sax_ids:
             sl = stack.by_id(info.slice_id)
-            if np.abs(info.position - sl.position).max() > 0.5 or np.abs(info.orientation - sl.orientation).max() > 1e-3:
+            if (
+                np.abs(info.position - sl.position).max() > 0.5
+                or np.abs(info.orientation - sl.orientation).max() > 1e-3
+            ):
                 raise InputError(
                     f"{folder}/SliceInfoFile.txt: slice {info.slice_id} does not match the images' geometry"
                 )

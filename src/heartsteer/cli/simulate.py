@@ -33,9 +33,8 @@ def run(args: argparse.Namespace) -> int:
     from heartsteer.dynamics import simulate
     from heartsteer.dynamics.simulate import output_stride
     from heartsteer.io import hdf5
-    from heartsteer.scenes import build_scene, model_arrays
-
     from heartsteer.io.meshvtu import is_heart_mesh
+    from heartsteer.scenes import build_scene, model_arrays
 
     overrides: dict = {"simulation": {}}
     scene_name = args.scene

@@ -14,14 +14,36 @@ Arrays in, arrays and dicts out (ARCHITECTURE §12); no file I/O. Units mm, s, g
 from heartsteer.clinical.aha import AHA_NAMES, LVFrame, aha_segments, lv_frame, open_rim_nodes
 from heartsteer.clinical.discs import close_arcs, disc_volumes_ml, loop_area
 from heartsteer.clinical.indices import choose_ed_es, volume_indices
-from heartsteer.clinical.strain import (COMPONENTS, deformation_gradients, green_lagrange, local_directions,
-                                        resolved_strain, ring_rotation_deg, segment_means, tets_to_nodes,
-                                        twist_deg)
-from heartsteer.clinical.summary import (CONVENTIONS, INDEX_KEYS, StrainField, clinical_indices, image_indices,
-                                         indices_row, model_indices, strain_field)
+from heartsteer.clinical.strain import (
+                                        COMPONENTS,
+                                        deformation_gradients,
+                                        green_lagrange,
+                                        local_directions,
+                                        resolved_strain,
+                                        ring_rotation_deg,
+                                        segment_means,
+                                        tets_to_nodes,
+                                        twist_deg,
+)
+from heartsteer.clinical.summary import (
+                                        CONVENTIONS,
+                                        INDEX_KEYS,
+                                        StrainField,
+                                        clinical_indices,
+                                        image_indices,
+                                        indices_row,
+                                        model_indices,
+                                        strain_field,
+)
 from heartsteer.clinical.thickness import surface_samples, wall_thickness
-from heartsteer.clinical.volumes import (MYOCARDIAL_DENSITY_G_PER_ML, HeartParts, cavity_volumes_ml, heart_parts,
-                                         tet_volumes, wall_mass_g)
+from heartsteer.clinical.volumes import (
+                                        MYOCARDIAL_DENSITY_G_PER_ML,
+                                        HeartParts,
+                                        cavity_volumes_ml,
+                                        heart_parts,
+                                        tet_volumes,
+                                        wall_mass_g,
+)
 
 __all__ = [
     "AHA_NAMES", "COMPONENTS", "CONVENTIONS", "INDEX_KEYS", "MYOCARDIAL_DENSITY_G_PER_ML", "HeartParts", "LVFrame",

@@ -78,8 +78,8 @@ def local_directions(reference: ArrayLike, cells: ArrayLike, frame: LVFrame, *,
         r = np.where(ok[:, None], normal, planar)
     c = np.cross(ez, r)
     c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-12)
-    l = np.cross(r, c)
-    return np.stack([c, r, l], axis=1)
+    axial = np.cross(r, c)
+    return np.stack([c, r, axial], axis=1)
 
 
 def resolved_strain(E: ArrayLike, directions: ArrayLike) -> NDArray[np.float64]:
@@ -119,7 +119,9 @@ def tets_to_nodes(values: ArrayLike, cells: ArrayLike, weights: ArrayLike, n_nod
         return acc / wsum[:, None]
 
 
-def ring_rotation_deg(reference: ArrayLike, current: ArrayLike, nodes: ArrayLike, frame: LVFrame) -> NDArray[np.float64]:
+def ring_rotation_deg(
+    reference: ArrayLike, current: ArrayLike, nodes: ArrayLike, frame: LVFrame
+) -> NDArray[np.float64]:
     """Mean rotation (degrees, counterclockwise seen from the apex) of ``nodes`` about their
     centroid and the reference long axis, for each pose of ``current`` (T, n, 3)."""
     X = np.asarray(reference, float)[nodes]

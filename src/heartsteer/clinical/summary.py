@@ -10,11 +10,24 @@ from numpy.typing import ArrayLike, NDArray
 from heartsteer.clinical.aha import LVFrame, aha_segments, lv_frame
 from heartsteer.clinical.discs import disc_volumes_ml, loop_area
 from heartsteer.clinical.indices import choose_ed_es, volume_indices
-from heartsteer.clinical.strain import (COMPONENTS, deformation_gradients, green_lagrange, local_directions,
-                                        resolved_strain, segment_means, tets_to_nodes, twist_deg)
+from heartsteer.clinical.strain import (
+    COMPONENTS,
+    deformation_gradients,
+    green_lagrange,
+    local_directions,
+    resolved_strain,
+    segment_means,
+    tets_to_nodes,
+    twist_deg,
+)
 from heartsteer.clinical.thickness import wall_thickness
-from heartsteer.clinical.volumes import (MYOCARDIAL_DENSITY_G_PER_ML, HeartParts, cavity_volumes_ml, tet_volumes,
-                                         wall_mass_g)
+from heartsteer.clinical.volumes import (
+    MYOCARDIAL_DENSITY_G_PER_ML,
+    HeartParts,
+    cavity_volumes_ml,
+    tet_volumes,
+    wall_mass_g,
+)
 from heartsteer.errors import InputError
 
 __all__ = ["CONVENTIONS", "INDEX_KEYS", "StrainField", "clinical_indices", "image_indices", "indices_row",

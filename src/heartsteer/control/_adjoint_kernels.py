@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
 

@@ -322,7 +322,8 @@ def unrecoverable(failure: DivergenceError, window, h: float, t0: float, went_ba
     how far back the run went, and what its controlled attempts ran into first."""
     last = getattr(failure, "last_resort_failure", failure)
     span = f"{t0 + window.start * h:.3f}-{t0 + window.end * h:.3f} s"
-    first = "" if last is failure else f"; its controlled attempts failed first: {failure.reason} at t = {failure.time:.4g} s"
+    first = ("" if last is failure else
+             f"; its controlled attempts failed first: {failure.reason} at t = {failure.time:.4g} s")
     return DivergenceError(
         f"control cannot run the window {span}, not even pulled onto the pilot ({last.reason}), "
         f"after redoing {went_back} window(s) before it{first}",

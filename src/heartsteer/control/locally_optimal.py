@@ -194,8 +194,8 @@ def run_attempt(stepper: ResponseStepper, model: Model, group: Group, options: C
                     h: float, end_margin: float = 0.0, guard_every_step: bool = False,
                     feedforward: _F | None = None) -> Attempt:
     """One run of the window steered by :class:`LocallyOptimal`. ``feedforward`` (S, P, 3):
-    a force added to each path's at every local step (:func:`heartsteer.control.feedforward.refine`); the controller then
-    steers off the free motion with it (``group.pilot`` should be that motion)."""
+    a force added to each path's at every local step (:func:`heartsteer.control.feedforward.refine`);
+    the controller then steers off the free motion with it (``group.pilot`` should be that motion)."""
     ctl = LocallyOptimal(model, group, options, theta_max, delta, factor)
     response = group.response
     if not options.reuse_response:

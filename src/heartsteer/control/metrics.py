@@ -120,12 +120,20 @@ def pattern_metrics(controlled: ArrayLike, pilot: ArrayLike, dt: float, nodes: A
             ratio_mj.append(jc / ref if ref > 0 else float("inf"))
         else:
             ratio_mj.append(float("nan"))
-    return {"step_length_correlation": float(min(corr)) if corr else 1.0,
-            "jerk_ratio": float(max(ratio)) if ratio else 1.0,
-            "jerk_ratio_min_jerk": float(np.nanmax(ratio_mj)) if ratio_mj and not np.all(np.isnan(ratio_mj)) else float("nan"),
-            "per_path": {"step_length_correlation": corr, "jerk_ratio": ratio,
-                         "jerk_ratio_min_jerk": ratio_mj, "rms_jerk_controlled": jc_all,
-                         "rms_jerk_pilot": jp_all}}
+    return {
+        "step_length_correlation": float(min(corr)) if corr else 1.0,
+        "jerk_ratio": float(max(ratio)) if ratio else 1.0,
+        "jerk_ratio_min_jerk": float(np.nanmax(ratio_mj))
+        if ratio_mj and not np.all(np.isnan(ratio_mj))
+        else float("nan"),
+        "per_path": {
+            "step_length_correlation": corr,
+            "jerk_ratio": ratio,
+            "jerk_ratio_min_jerk": ratio_mj,
+            "rms_jerk_controlled": jc_all,
+            "rms_jerk_pilot": jp_all,
+        },
+    }
 
 
 def sampled_jerk_ratio(t_controlled: ArrayLike, q_controlled: ArrayLike, t_pilot: ArrayLike,

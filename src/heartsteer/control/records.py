@@ -152,7 +152,7 @@ class Recorder:
 
     _LISTS = ("steps", "t", "q", "v", "f", "track_steps", "track_q", "applied")
 
-    def extend(self, other: "Recorder") -> None:
+    def extend(self, other: Recorder) -> None:
         for name in self._LISTS:
             getattr(self, name).extend(getattr(other, name))
 
@@ -164,7 +164,7 @@ class Recorder:
         for name, n in zip(self._LISTS, lengths):
             del getattr(self, name)[n:]
 
-    def child(self) -> "Recorder":
+    def child(self) -> Recorder:
         return Recorder(self.keep, self.store_controlled, self.track_nodes)
 
 
@@ -204,7 +204,7 @@ class Attempt:
         """(targets missed, total error): the retries keep the attempt with the smallest."""
         return (int(np.sum(~self.reached)), float(np.sum(self.error)))
 
-    def finish(self, group: "Group") -> "Attempt":
+    def finish(self, group: Group) -> Attempt:
         """Set :attr:`error` and :attr:`reached` from ``end_q`` against the group's targets."""
         self.error = np.linalg.norm(mv(group.proj, self.end_q - group.target), axis=1)
         self.reached = self.error <= group.radius

@@ -64,7 +64,7 @@ class PilotMotion:
             raise InputError(f"pilot: dt must be > 0 s, got {self.dt}")
 
     @classmethod
-    def from_trajectory(cls, traj) -> "PilotMotion":
+    def from_trajectory(cls, traj) -> PilotMotion:
         """From a :class:`~heartsteer.dynamics.Trajectory` or an HDF5 ``TrajectoryFile``."""
         dt = getattr(traj, "dt", None)
         if dt is None:
@@ -210,15 +210,15 @@ class TargetSet:
         """Distance of ``positions`` (P, 3) to each target, in-plane for slice targets, mm."""
         return target_error(positions, self.target, self.normal)
 
-    def select(self, index: ArrayLike) -> "TargetSet":
+    def select(self, index: ArrayLike) -> TargetSet:
         idx = np.asarray(index)
         return TargetSet(**{f: getattr(self, f)[idx] for f in _FIELDS})
 
-    def with_(self, **changes) -> "TargetSet":
+    def with_(self, **changes) -> TargetSet:
         return replace(self, **changes)
 
     @classmethod
-    def concatenate(cls, sets: list["TargetSet"]) -> "TargetSet":
+    def concatenate(cls, sets: list[TargetSet]) -> TargetSet:
         if not sets:
             return empty_target_set()
         return cls(**{f: np.concatenate([getattr(s, f) for s in sets]) for f in _FIELDS})

@@ -15,7 +15,22 @@ from heartsteer.dynamics.model import Control, Model, State, build_model
 from heartsteer.dynamics.simulate import Trajectory, simulate
 
 __all__ = [
-    "Activation", "GAIN_KEYS", "active_strain", "regional_gains", "BDF2", "BackwardEuler", "SymplecticEuler",
-    "INTEGRATORS", "SolverOptions", "StepSystem", "energy", "make_integrator", "Control", "Model", "State", "build_model",
-    "Trajectory", "simulate",
+    "Activation",
+    "GAIN_KEYS",
+    "active_strain",
+    "regional_gains",
+    "BDF2",
+    "BackwardEuler",
+    "SymplecticEuler",
+    "INTEGRATORS",
+    "SolverOptions",
+    "StepSystem",
+    "energy",
+    "make_integrator",
+    "Control",
+    "Model",
+    "State",
+    "build_model",
+    "Trajectory",
+    "simulate",
 ]

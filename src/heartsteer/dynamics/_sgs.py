@@ -44,8 +44,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from heartsteer.dynamics._kernels import (_cg_start, _free_rows, _new_direction, _rhs_norm, _update,
-                                          apply_block, apply_inverse, spring_block)
+from heartsteer.dynamics._kernels import (
+    _cg_start,
+    _free_rows,
+    _new_direction,
+    _rhs_norm,
+    _update,
+    apply_block,
+    apply_inverse,
+    spring_block,
+)
 
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 

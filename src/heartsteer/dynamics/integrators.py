@@ -29,7 +29,6 @@ lengths at t_{n+1}), gravity, drag, anchors, then the control forces.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
 from time import perf_counter as _perf
 
 import numpy as np
@@ -175,11 +174,11 @@ class StepSystem:
     rhs: NDArray[np.float64]
 
     @classmethod
-    def _of(cls, ws: "_Workspace") -> "StepSystem":
+    def _of(cls, ws: _Workspace) -> StepSystem:
         return cls(springs=ws.springs, alpha=ws.alpha, beta=ws.beta, normal=ws.normal, diag=ws.diag,
                    block=ws.block, dinv=ws.dinv, rhs=ws.rhs)
 
-    def copy(self) -> "StepSystem":
+    def copy(self) -> StepSystem:
         """Contiguous copies of every array (no longer views of one another)."""
         return StepSystem(**{name: getattr(self, name).copy() for name in self.__dataclass_fields__})
 

@@ -10,9 +10,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from heartsteer.dynamics.heartbeat import Activation
 from heartsteer.errors import InputError
 from heartsteer.mesh import Kinematics, Mesh, SpringKind
-from heartsteer.dynamics.heartbeat import Activation
 
 _F = NDArray[np.float64]
 
@@ -96,7 +96,7 @@ class Model:
     def activation_at(self, t: float) -> float:
         return 0.0 if self.activation is None else float(self.activation(t))
 
-    def with_(self, **changes) -> "Model":
+    def with_(self, **changes) -> Model:
         """A copy with some fields replaced (the model itself stays frozen)."""
         return replace(self, **changes)
 
@@ -124,7 +124,7 @@ class State:
 
     @classmethod
     def at_rest(cls, model: Model, *, t: float = 0.0, q: ArrayLike | None = None,
-                v: ArrayLike | None = None) -> "State":
+                v: ArrayLike | None = None) -> State:
         q0 = np.array(model.rest_points if q is None else q, dtype=float)
         v0 = np.zeros_like(q0) if v is None else np.array(v, dtype=float)
         if q0.shape != (model.n_nodes, 3) or v0.shape != q0.shape:
@@ -135,7 +135,7 @@ class State:
             v0[model.fixed] = pv
         return cls(t=t, q=q0, v=v0, q_prev=q0.copy(), v_prev=v0.copy(), step=0)
 
-    def copy(self) -> "State":
+    def copy(self) -> State:
         def copy(a):
             return None if a is None else a.copy()
 

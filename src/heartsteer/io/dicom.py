@@ -129,7 +129,9 @@ class _Group:
     def where(self) -> str:
         sn = self.first.series_number
         series = f"series {sn}" if sn is not None else "series without SeriesNumber"
-        return f"slice {self.slice_id} ({series}, {self.first.rel})" if self.slice_id else f"{series} ({self.first.rel})"
+        if self.slice_id:
+            return f"slice {self.slice_id} ({series}, {self.first.rel})"
+        return f"{series} ({self.first.rel})"
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,12 +238,14 @@ def _header_images(path: Path, rel: str, ds) -> list[_Image]:
             ori = _float_list(_frame_value(pf, shared, "PlaneOrientationSequence", "ImageOrientationPatient"), 6)
             sp = _float_list(_frame_value(pf, shared, "PixelMeasuresSequence", "PixelSpacing"), 2)
             _check_geometry(where + f" frame {f + 1}", pos, ori, sp)
-            tt = _opt_float(_frame_value(pf, shared, "CardiacSynchronizationSequence", "NominalCardiacTriggerDelayTime"))
+            tt = _opt_float(_frame_value(pf, shared, "CardiacSynchronizationSequence",
+                                         "NominalCardiacTriggerDelayTime"))
             temporal = _opt_int(_frame_value(pf, shared, "FrameContentSequence", "TemporalPositionIndex"))
             th = _opt_float(_frame_value(pf, shared, "PixelMeasuresSequence", "SliceThickness"))
             out.append(
-                _Image(path, f"{rel}#{f + 1}", f, series_key, series_number, temporal if temporal is not None else f + 1,
-                       pos, ori, sp, rows, cols, tt, th, _opt_float(ds.get("NominalInterval")), non_cine)
+                _Image(path, f"{rel}#{f + 1}", f, series_key, series_number,
+                       temporal if temporal is not None else f + 1, pos, ori, sp, rows, cols, tt, th,
+                       _opt_float(ds.get("NominalInterval")), non_cine)
             )
         return out
     pos = _float_list(ds.get("ImagePositionPatient"), 3)

@@ -4,9 +4,10 @@
 tab-separated, under the header ``x y z contour type frameID weight time frame``:
 patient coordinates in mm (LPS), the contour type, the slice id of
 SliceInfoFile.txt, a fitting weight and the frame number.
-``SliceInfoFile.txt`` has one line per slice::
+``SliceInfoFile.txt`` has one line per slice (fields separated by tabs, ``\\t``)::
 
-    {image file}\\tsliceID: \\t{id}\\tImagePositionPatient\\tx\\ty\\tz\\tImageOrientationPatient\\t(6 numbers)\\tPixelSpacing\\tΔr\\tΔc
+    {image file}  sliceID:  {id}  ImagePositionPatient  x  y  z
+        ImageOrientationPatient  (6 numbers)  PixelSpacing  Δr  Δc
 
 Records are :class:`~heartsteer.imaging.stack.SliceContour`: one per run of
 consecutive lines with the same slice id and contour type, so the order of the

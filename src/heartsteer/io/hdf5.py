@@ -182,7 +182,7 @@ def write(
             f.attrs["heartsteer_version"] = __version__
             f.attrs["config_sha256"] = config_sha256(config)
             f.attrs["config_json"] = json.dumps(config, sort_keys=True, default=str)
-            f.attrs["created_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+            f.attrs["created_utc"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
             f.attrs["wall_time_s"] = float(wall_time_s)
             for key, value in (attrs or {}).items():
                 f.attrs[key] = value

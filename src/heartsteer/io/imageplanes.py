@@ -35,8 +35,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
 from heartsteer.imaging.stack import check_slice_geometry
-from heartsteer.io.atomic import atomic_dir, atomic_path
 from heartsteer.io._vtkxml import write_xml
+from heartsteer.io.atomic import atomic_dir, atomic_path
 
 __all__ = ["ImagePlane", "detect_format", "plane_corners", "planes_from_segment", "planes_from_stack",
            "read", "read_planes", "write"]
@@ -237,7 +237,9 @@ def _image_data(plane: ImagePlane, frame: int, dtype=None):
     grid.origin = plane.position - 0.5 * dc * axes[:, 0] - 0.5 * dr * axes[:, 1]
     # cells run with the column index fastest: exactly images[frame] in C order
     values = plane.images[frame].reshape(-1)
-    grid.cell_data[plane.kind] = values.astype(np.int32) if plane.kind == "label" else values.astype(dtype or values.dtype)
+    grid.cell_data[plane.kind] = (
+        values.astype(np.int32) if plane.kind == "label" else values.astype(dtype or values.dtype)
+    )
     grid.cell_data["slice_id"] = np.full(rows * cols, plane.slice_id, np.int32)
     return grid
 

@@ -27,8 +27,8 @@ import meshio
 import numpy as np
 
 from heartsteer.errors import InputError
-from heartsteer.io.atomic import atomic_path
 from heartsteer.io._vtkxml import read_mesh, unstructured_grid, write_xml
+from heartsteer.io.atomic import atomic_path
 from heartsteer.mesh import Mesh
 from heartsteer.mesh.springs import springs_from_cells
 

@@ -281,9 +281,14 @@ def _stack_affine_lps(slices: list[Slice], grid_tolerance: float = 0.01) -> NDAr
     s0 = slices[0]
     for s in slices[1:]:
         if s.shape != s0.shape:
-            raise ValueError(f"NIfTI needs one matrix size: slice {s.slice_id} is {s.shape}, slice {s0.slice_id} {s0.shape}")
-        if np.abs(s.orientation - s0.orientation).max() > 1e-6 or np.abs(s.pixel_spacing - s0.pixel_spacing).max() > 1e-6:
-            raise ValueError(f"NIfTI needs parallel slices of one pixel grid: slice {s.slice_id} differs from {s0.slice_id}")
+            raise ValueError(f"NIfTI needs one matrix size: slice {s.slice_id} is {s.shape}, slice {s0.slice_id} "
+                             f"{s0.shape}")
+        if (
+            np.abs(s.orientation - s0.orientation).max() > 1e-6
+            or np.abs(s.pixel_spacing - s0.pixel_spacing).max() > 1e-6
+        ):
+            raise ValueError(f"NIfTI needs parallel slices of one pixel grid: slice {s.slice_id} differs from "
+                             f"{s0.slice_id}")
     origin = s0.position
     if len(slices) > 1:
         # least-squares grid: DICOM positions are rounded to a few micrometres
@@ -342,8 +347,8 @@ def write(
     ----------
     stack : SliceStack
         Parallel, evenly spaced slices of one pixel grid (positions within
-        0.01 mm of a regular grid); slice k of the file is ``stack.slices[k]``. NIfTI has one time axis: the first slice's mean
-        frame step is written as pixdim[4] (ms).
+        0.01 mm of a regular grid); slice k of the file is ``stack.slices[k]``. NIfTI has one
+        time axis: the first slice's mean frame step is written as pixdim[4] (ms).
     out_dir : path-like
     patient_id : str
         The ``{id}`` of the file names.
@@ -404,7 +409,9 @@ def write(
             if not 0 <= f < nt:
                 raise ValueError(f"labels given for frame {f}, outside 0..{nt - 1}")
             if lab.shape != (len(slices), *slices[0].shape):
-                raise ValueError(f"labels of frame {f} have shape {lab.shape}, expected {(len(slices), *slices[0].shape)}")
+                raise ValueError(
+                    f"labels of frame {f} have shape {lab.shape}, expected {(len(slices), *slices[0].shape)}"
+                )
             if lab.min() < 0 or lab.max() > 3:
                 raise ValueError(f"labels of frame {f} must be in 0..3")
             _save_gz(image(np.moveaxis(lab, 0, 2), four_d=False, dtype_=np.uint8),

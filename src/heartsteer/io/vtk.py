@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from heartsteer.errors import InputError
-from heartsteer.io.atomic import atomic_dir, atomic_path
 from heartsteer.io._vtkxml import read_mesh, unstructured_grid, write_xml
+from heartsteer.io.atomic import atomic_dir, atomic_path
 
 
 def _cell_block(cells: NDArray[np.int64]) -> list[tuple[str, NDArray]]:

@@ -21,17 +21,35 @@ Lengths in mm (patient LPS coordinates), times in s.
 from heartsteer.registration.accuracy import contour_distances_over_time
 from heartsteer.registration.compare import compare_frame, summarize_distances
 from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageContour, contour_set
-from heartsteer.registration.fit import (LOCAL_RADIUS_MM, WARP_FRACTIONS, FitResult, Similarity, first_stable, rank_templates, register_mesh,
-                                         smallest_volume_ratio, tet_quality, warp_directions)
+from heartsteer.registration.fit import (
+                                         LOCAL_RADIUS_MM,
+                                         WARP_FRACTIONS,
+                                         FitResult,
+                                         Similarity,
+                                         first_stable,
+                                         rank_templates,
+                                         register_mesh,
+                                         smallest_volume_ratio,
+                                         tet_quality,
+                                         warp_directions,
+)
 from heartsteer.registration.frame import PatientFrame, patient_frame
 from heartsteer.registration.options import REGISTER_SCHEMA, RegisterOptions, register_options
 from heartsteer.registration.phase import PhaseAlignment, phase_alignment
-from heartsteer.registration.slicing import (SlicePlane, SurfaceCut, as_plane, contour_distance, cut_surface,
-                                             is_closed, model_contours)
+from heartsteer.registration.slicing import (
+                                         SlicePlane,
+                                         SurfaceCut,
+                                         as_plane,
+                                         contour_distance,
+                                         cut_surface,
+                                         is_closed,
+                                         model_contours,
+)
 from heartsteer.registration.surfaces import contour_surfaces
 from heartsteer.registration.targets import ImageTargets, PilotSampler, image_targets, simulation_times
 
 __all__ = [
+    "rank_templates",
     "PhaseAlignment",
     "phase_alignment",
     "contour_distances_over_time",

@@ -201,7 +201,9 @@ def _beyond_end_weight(d_img, p, which, seg, ts, cuts, step: float) -> NDArray[n
     return weight
 
 
-def _interpolated_normals(vn: NDArray[np.float64], nodes: NDArray[np.int64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+def _interpolated_normals(
+    vn: NDArray[np.float64], nodes: NDArray[np.int64], w: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Unit normals at surface points ``Σ w_k x[nodes_k]``: the vertex normals blended with
     the same weights (Phong), so a point's normal moves continuously as it slides from one
     face to the next, and with it its in-plane distance and its pull."""

@@ -94,6 +94,8 @@ def summarize_distances(results: dict, *, types: tuple[str, ...] = CONTOUR_TYPES
             per_slice = {}
             for k, v in got:
                 per_slice.setdefault(str(k[-2]), []).append(v["symmetric"])
-            entry["per_slice_mm"] = {s: float(np.mean(x)) for s, x in sorted(per_slice.items(), key=lambda i: int(i[0]))}
+            entry["per_slice_mm"] = {
+                s: float(np.mean(x)) for s, x in sorted(per_slice.items(), key=lambda i: int(i[0]))
+            }
         summary[typ] = entry
     return summary

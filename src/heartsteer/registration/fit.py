@@ -445,7 +445,9 @@ def fit_similarity(mesh: Mesh, surfaces: dict, targets: list[Target], frame: Pat
     def energy(st):
         X, D = place(*st)
         r = np.abs(residual(X))
-        data = float(pairs.omega @ np.where(r <= options.huber_mm, r * r, 2 * options.huber_mm * r - options.huber_mm**2))
+        data = float(
+            pairs.omega @ np.where(r <= options.huber_mm, r * r, 2 * options.huber_mm * r - options.huber_mm**2)
+        )
         return data + priors(X, D, st[2], st[3], wp)[0]
 
     refinements = 0
@@ -611,7 +613,7 @@ class _TetBarrier:
                 hi = mid
         return lo
 
-    def linearize(self, X: _F) -> tuple[_F, "_RankOnes"]:
+    def linearize(self, X: _F) -> tuple[_F, _RankOnes]:
         """The energy's gradient (n, 3) and half its Gauss-Newton Hessian (the normal
         equations of the fit take ``∇²/2``, as they take its quadratic terms whole)."""
         x, (u, sv, vt, det), _ = self._measures(X)
@@ -780,7 +782,7 @@ def _heights(X: _F, tri: NDArray[np.int64], frame: PatientFrame) -> tuple[NDArra
 
 
 def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
-                 options: RegisterOptions, *, pulls: "AxialPulls | None" = None) -> tuple[_F, dict]:
+                 options: RegisterOptions, *, pulls: AxialPulls | None = None) -> tuple[_F, dict]:
     """Smooth displacement of every node from ``X0`` (n, 3) toward the contours.
 
     Minimizes the pairs' squared in-plane distances plus ``α E_bend(U) + γ E_membrane(U)
@@ -1076,7 +1078,9 @@ def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WA
             local_step = k < local_tries and 0 <= node < n
             if local_step:
                 d = np.linalg.norm(rest - rest[node], axis=1)
-                local *= 1.0 - 0.5 * np.where(d < local_radius_mm, 0.5 * (1.0 + np.cos(np.pi * d / local_radius_mm)), 0.0)
+                local *= 1.0 - 0.5 * np.where(
+                    d < local_radius_mm, 0.5 * (1.0 + np.cos(np.pi * d / local_radius_mm)), 0.0
+                )
                 centres.append(node)
                 k += 1
             else:

@@ -36,8 +36,8 @@ stays where the pilot is stable. Everything is deterministic.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,8 +46,8 @@ from scipy.spatial import cKDTree
 from heartsteer.clinical.discs import section_area
 from heartsteer.mesh import cavity_volume
 from heartsteer.registration._pairs import Target, build_pairs
-from heartsteer.registration.fit import frame_targets
 from heartsteer.registration.contours import ContourSet
+from heartsteer.registration.fit import frame_targets
 from heartsteer.registration.options import RegisterOptions
 from heartsteer.registration.slicing import cut_surface, resample_polyline
 

@@ -46,8 +46,14 @@ from heartsteer.errors import DivergenceError, InputError
 from heartsteer.mesh import Mesh
 from heartsteer.registration.compare import compare_frame, summarize_distances
 from heartsteer.registration.contours import ContourSet
-from heartsteer.registration.fit import (FitResult, first_stable, rank_templates, register_mesh, smallest_volume_ratio,
-                                         tet_quality)
+from heartsteer.registration.fit import (
+    FitResult,
+    first_stable,
+    rank_templates,
+    register_mesh,
+    smallest_volume_ratio,
+    tet_quality,
+)
 from heartsteer.registration.options import RegisterOptions
 from heartsteer.registration.pilot_fit import ContractionMeasure, match_contraction, tune_pilot
 from heartsteer.registration.surfaces import contour_surfaces

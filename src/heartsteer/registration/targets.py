@@ -531,7 +531,9 @@ def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[st
     spacing = slice_spacing(contours)
     band = options.band_mm if options.band_mm is not None else options.band * spacing
     if not (np.isfinite(band) and band > 0):
-        raise InputError("targets: the band around the slices is undefined (one short-axis slice; set register.band_mm)")
+        raise InputError(
+            "targets: the band around the slices is undefined (one short-axis slice; set register.band_mm)"
+        )
     cols: dict[str, list] = {k: [] for k in ("node", "time", "target", "frame", "slice", "weight", "normal", "shift")}
     per_frame: dict[str, int] = {}
     matched = unmatched = dropped = 0

@@ -152,7 +152,9 @@ def agreement(model: Sequence[float], reference: Sequence[float]) -> dict:
     return {"n": n, "bias": bias, "loa_low": bias - 1.96 * sd, "loa_high": bias + 1.96 * sd, "r": r}
 
 
-def bland_altman(pairs: Mapping[str, tuple[Sequence[float], Sequence[float]]], unit: Mapping[str, str]) -> Picture | None:
+def bland_altman(
+    pairs: Mapping[str, tuple[Sequence[float], Sequence[float]]], unit: Mapping[str, str]
+) -> Picture | None:
     """For each index: a Bland-Altman plot (difference against mean, bias and limits of agreement)
     and a correlation plot (model against reference, identity line, r)."""
     keys = [k for k, (a, b) in pairs.items() if agreement(a, b)["n"] > 0]

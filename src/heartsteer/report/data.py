@@ -281,7 +281,8 @@ def load_results(results_dir: str | os.PathLike[str], *, images: str | os.PathLi
         for name in ("pilot", "controlled"):
             traj = getattr(res, name)
             if traj is not None and traj.positions.shape[1] != res.mesh.n_nodes:
-                notes.append(f"{name}: {traj.positions.shape[1]} nodes but mesh_ed.vtu has {res.mesh.n_nodes}; not shown")
+                notes.append(f"{name}: {traj.positions.shape[1]} nodes but mesh_ed.vtu has {res.mesh.n_nodes}; not "
+                             f"shown")
                 setattr(res, name, None)
     res.frame_times = _frame_times(root, res.controlled, res.pilot, res.n_frames, registration)
     targets = root / "register" / "targets.h5"

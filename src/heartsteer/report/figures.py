@@ -166,8 +166,14 @@ def contour_overlays(
     for j, sid in enumerate(slice_ids):
         plane = planes.get(sid)
         # one crop per slice, around every contour shown in its column
-        px = [p for f in frames for lines in [image_arcs.get((f, sid), {})] + [m.get((f, sid), {}) for m in model_lines.values()]
-              for polys in lines.values() for p in polys if len(p)]
+        px = [
+            p
+            for f in frames
+            for lines in [image_arcs.get((f, sid), {})] + [m.get((f, sid), {}) for m in model_lines.values()]
+            for polys in lines.values()
+            for p in polys
+            if len(p)
+        ]
         shape = plane.images.shape[1:] if plane is not None else (256, 256)
         r0, r1, c0, c1 = _crop(px, shape, margin)
         if plane is not None:
@@ -177,7 +183,9 @@ def contour_overlays(
             ra, rb = max(int(r0) - 1, 0), min(int(r1) + 2, shape[0])
             ca, cb = max(int(c0) - 1, 0), min(int(c1) + 2, shape[1])
             block = plane.images[:, max(int(r0), 0):int(r1) + 1, max(int(c0), 0):int(c1) + 1]
-            lo, hi = (0.0, 3.0) if image_kind == "label" else np.percentile(block, [0.5, 99.5]) if block.size else (0, 1)
+            lo, hi = (
+                (0.0, 3.0) if image_kind == "label" else np.percentile(block, [0.5, 99.5]) if block.size else (0, 1)
+            )
         for i, f in enumerate(frames):
             ax = axes[i, j]
             ax.set_facecolor("black")
@@ -186,7 +194,7 @@ def contour_overlays(
                     ax.imshow(plane.images[f, ra:rb, ca:cb], cmap="gray", vmin=lo, vmax=hi if hi > lo else lo + 1,
                               interpolation="bilinear", origin="upper",
                               extent=(ca - 0.5, cb - 0.5, rb - 0.5, ra - 0.5))
-            for typ, polys in image_arcs.get((f, sid), {}).items():
+            for polys in image_arcs.get((f, sid), {}).values():
                 for p in polys:
                     ax.plot(p[:, 1], p[:, 0], color="white", linewidth=2.4, alpha=0.55, solid_capstyle="round")
             for run, lines in model_lines.items():
@@ -258,8 +266,8 @@ def distance_per_slice(
     handles, labels = axes[0].get_legend_handles_labels()
     seen = {}
     for ax in axes[: len(slices)]:
-        for h, l in zip(*ax.get_legend_handles_labels()):
-            seen.setdefault(l, h)
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(label, handle)
     fig.legend(list(seen.values()), list(seen.keys()), loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=11)
     return _save(fig, title)
@@ -304,7 +312,9 @@ def node_paths(
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
         ax = axes[1, k]
-        ax.plot(np.asarray(p["pilot_time"]) * 1000, p["pilot_distance"], color="0.45", label="pilot", **RUN_STYLES["pilot"])
+        ax.plot(
+            np.asarray(p["pilot_time"]) * 1000, p["pilot_distance"], color="0.45", label="pilot", **RUN_STYLES["pilot"]
+        )
         ax.plot(np.asarray(p["controlled_time"]) * 1000, p["controlled_distance"], color="#d9480f", label="controlled",
                 **RUN_STYLES["controlled"])
         for t in np.asarray(p["target_times"]).reshape(-1):
@@ -314,8 +324,8 @@ def node_paths(
         ax.set_ylabel("in-plane distance to target (mm)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    h, l = axes[0, 0].get_legend_handles_labels()
-    fig.legend(h, l, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=11)
     return _save(fig, title)
 
@@ -360,7 +370,10 @@ def error_effort(
     axes = fig.subplots(1, panels, squeeze=False)[0]
     ax = axes[0]
     times = np.unique(np.round(np.asarray(target_time, float), 9))
-    for name, err, colour, dx in (("pilot", error_pilot, "0.45", -0.004), ("controlled", error_controlled, "#d9480f", 0.004)):
+    for name, err, colour, dx in (
+        ("pilot", error_pilot, "0.45", -0.004),
+        ("controlled", error_controlled, "#d9480f", 0.004),
+    ):
         if err is None:
             continue
         err = np.asarray(err, float)
@@ -379,7 +392,9 @@ def error_effort(
     ax = axes[1]
     if force_time is not None and len(force_time):
         ax.plot(np.asarray(force_time) * 1000, force_sq_sum, color="#5f3dc4", linewidth=1, label="Σ|u|² over nodes")
-        ax.set_yscale("symlog", linthresh=max(1.0, float(np.max(force_sq_sum)) * 1e-4) if np.max(force_sq_sum) > 0 else 1.0)
+        ax.set_yscale(
+            "symlog", linthresh=max(1.0, float(np.max(force_sq_sum)) * 1e-4) if np.max(force_sq_sum) > 0 else 1.0
+        )
         ax.set_ylabel("Σ|u|² (µN²)", fontsize=8)
         ax2 = ax.twinx()
         ax2.plot(np.asarray(force_time) * 1000, force_max, color="#e67700", linewidth=1, label="max |u|")
@@ -393,8 +408,11 @@ def error_effort(
     ax.grid(alpha=0.3)
     if deviation_time is not None:
         ax = axes[2]
-        ax.plot(np.asarray(deviation_time) * 1000, deviation_max, color="#c2255c", linewidth=1.2, label="max over nodes")
-        ax.plot(np.asarray(deviation_time) * 1000, deviation_mean, color="#1098ad", linewidth=1.2, label="mean over nodes")
+        ax.plot(
+            np.asarray(deviation_time) * 1000, deviation_max, color="#c2255c", linewidth=1.2, label="max over nodes"
+        )
+        ax.plot(np.asarray(deviation_time) * 1000, deviation_mean, color="#1098ad", linewidth=1.2, label="mean over "
+                                                                                                         "nodes")
         ax.set_xlabel("time (ms)", fontsize=8)
         ax.set_ylabel("|q − q_pilot| (mm)", fontsize=8)
         ax.set_title("deviation from the pilot", fontsize=9)

@@ -38,7 +38,7 @@ def environment():
 def render(template: str, **context) -> str:
     """Render a template with ``version`` and ``created`` (UTC) added to the context."""
     context.setdefault("version", __version__)
-    context.setdefault("created", _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"))
+    context.setdefault("created", _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"))
     return environment().get_template(template).render(**context)
 
 

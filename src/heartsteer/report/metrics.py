@@ -283,7 +283,10 @@ def patient_metrics(results: str | os.PathLike[str], *, timing: dict | None = No
                           "error_mm_median": float(np.median(table["error_mm"][m]))}
             for f in np.unique(table["frame"]) for m in [table["frame"] == f]}
     attrs = controlled.attrs
-    out["effort"] = {"sum_u2_h": float(attrs.get("control_sum_u2_h", 0.0)), "max_u": float(attrs.get("control_max_u", 0.0))}
+    out["effort"] = {
+        "sum_u2_h": float(attrs.get("control_sum_u2_h", 0.0)),
+        "max_u": float(attrs.get("control_max_u", 0.0)),
+    }
 
     out["pattern"] = _pattern(controlled, pilot, table, float(attrs["dt"]))
     if "control_attempts" in attrs:

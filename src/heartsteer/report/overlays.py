@@ -36,7 +36,9 @@ _CLOSED = {"lv_endocardium", "lv_epicardium"}
 PNG_LEVEL = 6
 
 
-def _crop_box(contours: Sequence[Mapping[str, NDArray]], shape: tuple[int, int], margin: int) -> tuple[int, int, int, int]:
+def _crop_box(
+    contours: Sequence[Mapping[str, NDArray]], shape: tuple[int, int], margin: int
+) -> tuple[int, int, int, int]:
     pts = [p for d in contours for k, p in d.items() if len(p)]
     if not pts:
         r0, c0 = shape[0] // 4, shape[1] // 4

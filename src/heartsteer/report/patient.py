@@ -22,8 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from heartsteer.report import figures
-from heartsteer.report.data import (REPORT_TYPES, PatientResults, contour_distance_per_frame, control_nodes,
-                                    load_results, positions_at)
+from heartsteer.report.data import (
+    REPORT_TYPES,
+    PatientResults,
+    contour_distance_per_frame,
+    control_nodes,
+    load_results,
+    positions_at,
+)
 from heartsteer.report.figures import TYPE_NAMES, Picture
 from heartsteer.report.options import ReportOptions
 
@@ -224,7 +230,7 @@ def _node_path_data(res: PatientResults, nodes: list[int]) -> list[dict]:
         tgt = table["target"][same]
         ttime = table["time"][same]
 
-        def dist(time, q):
+        def dist(time, q, plane=plane, tgt=tgt, ttime=ttime):
             k = np.argmin(np.abs(time[:, None] - ttime[None, :]), axis=1)
             return np.linalg.norm(plane.to_plane(q) - plane.to_plane(tgt[k]), axis=1)
 

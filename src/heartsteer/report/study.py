@@ -92,12 +92,17 @@ def study_columns() -> list[tuple[str, str, str, str | None, str]]:
     for run in ("pilot", "controlled"):
         for t in REPORT_TYPES:
             cols.append((f"{TYPE_NAMES[t]}, {run}", "contour_distance_mm", t, run, "mm"))
-    cols += [("targets", "targets", "count", None, ""), ("reached", "targets", "reached_fraction", None, "%"),
-             ("error median", "targets", "error_mm_median", None, "mm"), ("error max", "targets", "error_mm_max", None, "mm"),
-             ("Σ|u|²h", "effort", "sum_u2_h", None, "µN²·s"), ("max |u|", "effort", "max_u", None, "µN"),
-             ("step-length correlation", "pattern", "step_length_correlation", None, ""),
-             ("jerk ratio", "pattern", "jerk_ratio", None, ""),
-             ("jerk ratio, 10 ms", "pattern", "jerk_ratio_sampled", None, "")]
+    cols += [
+        ("targets", "targets", "count", None, ""),
+        ("reached", "targets", "reached_fraction", None, "%"),
+        ("error median", "targets", "error_mm_median", None, "mm"),
+        ("error max", "targets", "error_mm_max", None, "mm"),
+        ("Σ|u|²h", "effort", "sum_u2_h", None, "µN²·s"),
+        ("max |u|", "effort", "max_u", None, "µN"),
+        ("step-length correlation", "pattern", "step_length_correlation", None, ""),
+        ("jerk ratio", "pattern", "jerk_ratio", None, ""),
+        ("jerk ratio, 10 ms", "pattern", "jerk_ratio_sampled", None, ""),
+    ]
     cols += [(f"time {s}", "timing_s", s, None, "s") for s in TIMING_STAGES]
     return cols
 
@@ -124,18 +129,35 @@ def _panels(runs: list[StudyRun]) -> list[tuple]:
         return [None if (v := r.get(group, key, run)) is None else v * scale for r in runs]
 
     panels = [
-        ("Contour distance, pilot", "mm", {TYPE_NAMES[t]: series("contour_distance_mm", t, "pilot") for t in REPORT_TYPES}),
-        ("Contour distance, controlled", "mm",
-         {TYPE_NAMES[t]: series("contour_distance_mm", t, "controlled") for t in REPORT_TYPES}),
+        (
+            "Contour distance, pilot",
+            "mm",
+            {TYPE_NAMES[t]: series("contour_distance_mm", t, "pilot") for t in REPORT_TYPES},
+        ),
+        (
+            "Contour distance, controlled",
+            "mm",
+            {TYPE_NAMES[t]: series("contour_distance_mm", t, "controlled") for t in REPORT_TYPES},
+        ),
         ("Targets reached", "%", {"reached": series("targets", "reached_fraction", scale=100.0)}),
-        ("Target error", "mm", {"median": series("targets", "error_mm_median"), "max": series("targets", "error_mm_max")}),
+        (
+            "Target error",
+            "mm",
+            {"median": series("targets", "error_mm_median"), "max": series("targets", "error_mm_max")},
+        ),
         ("Control effort Σ|u|²h", "µN²·s", {"Σ|u|²h": series("effort", "sum_u2_h")}),
         ("Largest control force", "µN", {"max |u|": series("effort", "max_u")}),
         # a correlation (at most 1) and jerk ratios (tens to hundreds) on axes of their own
         ("Step-length correlation with the pilot", "", {"correlation": series("pattern", "step_length_correlation")}),
-        ("RMS jerk, controlled / pilot", "", {"step by step": series("pattern", "jerk_ratio"),
-                                              "at the output samples": series("pattern", "jerk_ratio_sampled")},
-         True),
+        (
+            "RMS jerk, controlled / pilot",
+            "",
+            {
+                "step by step": series("pattern", "jerk_ratio"),
+                "at the output samples": series("pattern", "jerk_ratio_sampled"),
+            },
+            True,
+        ),
         ("Wall time", "s", {s: series("timing_s", s) for s in TIMING_STAGES}),
     ]
     return panels

@@ -123,10 +123,21 @@ def viewer_payload(
     allpts = np.vstack(allpts)
     centre = 0.5 * (allpts.min(axis=0) + allpts.max(axis=0))
     radius = float(np.linalg.norm(allpts - centre, axis=1).max()) or 1.0
-    out = {"n_nodes": int(len(used)), "n_frames": int(len(t)), "triangles": _indices(local),
-           "runs": packed, "run_names": list(packed), "times": [round(float(x), 6) for x in t], "centre": centre.round(4).tolist(),
-           "radius": round(radius, 4), "view": np.asarray(view, float).tolist(), "up": np.asarray(up, float).tolist(),
-           "deviation": None, "deviation_max": 0.0, "contours": None}
+    out = {
+        "n_nodes": int(len(used)),
+        "n_frames": int(len(t)),
+        "triangles": _indices(local),
+        "runs": packed,
+        "run_names": list(packed),
+        "times": [round(float(x), 6) for x in t],
+        "centre": centre.round(4).tolist(),
+        "radius": round(radius, 4),
+        "view": np.asarray(view, float).tolist(),
+        "up": np.asarray(up, float).tolist(),
+        "deviation": None,
+        "deviation_max": 0.0,
+        "contours": None,
+    }
     if deviation is not None:
         d = np.asarray(deviation, float)
         if d.shape[0] != len(t):

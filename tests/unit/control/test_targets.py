@@ -133,8 +133,8 @@ def test_volume_guard_between_samples_matches_the_interpolated_pilot():
 
     from heartsteer.control.guards import VolumeGuard
     from heartsteer.dynamics import State
-    from heartsteer.mesh.quality import min_volume_ratio
     from heartsteer.errors import DivergenceError
+    from heartsteer.mesh.quality import min_volume_ratio
 
     rng = np.random.default_rng(11)
     points = rng.uniform(0.0, 10.0, size=(60, 3))

@@ -236,8 +236,7 @@ def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_
     the window before is run again ending every tetrahedron ``min_volume_margin`` above the
     guard, then the failing one; the record holds each step once. Without the margin the first
     failure raises."""
-    from heartsteer.control import image_targets
-    from heartsteer.control import driver
+    from heartsteer.control import driver, image_targets
     from heartsteer.errors import DivergenceError
 
     from ._models import shell_slice_targets
@@ -272,8 +271,7 @@ def test_a_window_still_failing_after_the_one_before_was_redone_reaches_one_wind
     """The third window diverges until the first one has been redone with the margin: the
     second is redone, then (the third failing again) the first and the second, then the
     third runs. With ``backtrack_windows`` 1 the second failure is final."""
-    from heartsteer.control import image_targets
-    from heartsteer.control import driver
+    from heartsteer.control import driver, image_targets
     from heartsteer.errors import DivergenceError
 
     from ._models import shell_slice_targets

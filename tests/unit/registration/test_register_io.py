@@ -86,9 +86,9 @@ def test_a_configured_heart_shape_is_registered_as_it_is():
 
 
 def test_rv_apex_heights_tried():
-    from heartsteer.registration.pipeline import rv_apex_heights
     from heartsteer.config import load_config
     from heartsteer.registration import register_options
+    from heartsteer.registration.pipeline import rv_apex_heights
 
     heart = load_config(None, scene="heart")
     assert rv_apex_heights(heart, register_options(), False) == [0.2, 0.14]
