@@ -277,7 +277,7 @@ REGISTER_SCHEMA: dict[str, Any] = {
             "description": "pilot_fit_method contraction: also match the LV's systolic wall "
             "thickening from base to apex (basal half of the short-axis "
             "slices minus apical half) with the apex_to_base gain gradient. "
-            "Off: on the tune seeds it made the EF errors larger (README).",
+            "Off: on the tune seeds it made the EF errors larger.",
         },
         "pilot_fit_method": {
             "enum": ["contraction", "compass"],
