@@ -23,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def commit() -> str:
-    """The checkout's commit, ``-dirty`` if src/, bench/ or configs/ have uncommitted changes."""
+    """The checkout's commit, ``-dirty`` if src/, bench/ or configs/ have uncommitted changes (taken
+    when the benchmark starts)."""
     head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=ROOT, capture_output=True,
                           text=True).stdout.strip() or "unknown"
     dirty = subprocess.run(["git", "status", "--porcelain", "--", "src", "bench", "configs"], cwd=ROOT,
@@ -39,13 +40,13 @@ def main() -> None:
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
     if not command:
         ap.error("give the benchmark after --")
-    started = dt.datetime.now(dt.UTC)
+    started, measured_on = dt.datetime.now(dt.UTC), commit()
     run = subprocess.run([sys.executable, *command], cwd=ROOT, stdout=subprocess.PIPE, text=True,
                          env={**os.environ, "PYTHONHASHSEED": "0"})
     lines = [line for line in run.stdout.splitlines() if line.strip()]
     if run.returncode != 0 or not lines:
         sys.exit(f"bench/record.py: {' '.join(command)} failed (exit {run.returncode})")
-    record = {"name": args.name, "command": " ".join(command), "commit": commit(),
+    record = {"name": args.name, "command": " ".join(command), "commit": measured_on,
               "date_utc": started.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.machine()}, "
               f"{os.cpu_count()} cores, Python {platform.python_version()}", "result": json.loads(lines[-1])}
     out = ROOT / "bench" / "results" / f"{args.name}.json"

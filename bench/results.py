@@ -72,6 +72,20 @@ def _clinical(r: dict) -> list[str]:
                              _f(entry.get("truth", entry.get("images"))), f"{_f(err)} {unit}",
                              _f(entry.get("ok")) if "ok" in entry else "–"])
     lines += _table(["case", "", "index", "model", "truth", "error", "within target"], rows)
+    real = [(name, case) for name, case in r.items()
+            if isinstance(case, dict) and "images" in (case.get("lv") or {})]
+    for name, case in real:
+        rows = []
+        for side in ("lv", "rv"):
+            part = case[side]
+            for key in ("edv_ml", "esv_ml", "ef_percent", "mass_g"):
+                rows.append([side.upper(), key, _f(part["controlled"].get(key)), _f(part.get("pilot", {}).get(key)),
+                             _f(part["images"].get(key))])
+            rows.append([side.upper(), "EF difference, points / EDV difference, %",
+                         _f(part.get("ef_difference_points")), "", _f(part.get("edv_difference_percent"))])
+        lines += [f"{name} (a real study): the controlled heart and the pilot against the images' own "
+                  "indices (summation of discs).", ""]
+        lines += _table(["", "index", "controlled", "pilot", "images"], rows)
     for name, case in r.items():
         per = (case.get("thickening_controlled") or {}).get("per_segment") if isinstance(case, dict) else None
         if per:
