@@ -7,13 +7,12 @@ import pytest
 
 from heartsteer.errors import InputError
 from heartsteer.imaging import metrics
-from heartsteer.imaging._segment_locate import robust_scale
-from heartsteer.imaging._segment_polar import points_to_polar, polar_centroid, polar_to_points
-from heartsteer.imaging._segment_rv import fill_polygon
+from heartsteer.imaging.segment.locate import robust_scale
+from heartsteer.imaging.segment.polar import points_to_polar, polar_centroid, polar_to_points
+from heartsteer.imaging.segment.rv import fill_polygon
 from heartsteer.imaging.segment import (
     CONTOUR_KINDS,
     SegmentOptions,
-    _segment_slice,
     guide_point_records,
     mask_outline,
     produced_contours,
@@ -23,6 +22,7 @@ from heartsteer.imaging.segment import (
     segmentation_from_guidepoints,
     segmentation_from_labels,
 )
+from heartsteer.imaging.segment.pipeline import _segment_slice
 from heartsteer.imaging.stack import SliceStack
 
 from ._synthetic import circle, ring_stack
@@ -254,7 +254,7 @@ def test_phantom_no_ventricle_is_invented_above_the_base(phantom):
 
 @pytest.mark.parametrize("periodic", [True, False])
 def test_a_cavity_found_again_after_the_lv_was_lost_is_dropped(periodic):
-    from heartsteer.imaging.segment import _keep_run_through_ed
+    from heartsteer.imaging.segment.pipeline import _keep_run_through_ed
 
     # found (1) or not (0) per frame; end-diastole is frame 0. Frame 3 is one missing frame
     # inside the run (kept on both sides: two found frames follow it); frame 7 is a lone frame
@@ -274,7 +274,7 @@ def test_a_cavity_found_again_after_the_lv_was_lost_is_dropped(periodic):
 def test_a_slice_whose_cavity_is_far_greyer_than_the_stacks_is_the_tip_beyond_the_apex():
     from types import SimpleNamespace
 
-    from heartsteer.imaging.segment import _drop_grey_cavities
+    from heartsteer.imaging.segment.pipeline import _drop_grey_cavities
 
     def work(blood, myo=0.2):
         return SimpleNamespace(lv=[SimpleNamespace(blood=blood, myo=myo)]), ""

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from heartsteer.imaging import _segment_lv as segment_lv
-from heartsteer.imaging._segment_lv import own_wall_thickness, refine_falling_edge, refine_rising_edge
+from heartsteer.imaging.segment import lv as segment_lv
+from heartsteer.imaging.segment.lv import own_wall_thickness, refine_falling_edge, refine_rising_edge
 
 RADII = np.arange(0.0, 40.0, 0.25)  # px
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heartsteer.imaging._segment_lax import Crossings, plane_crossings
+from heartsteer.imaging.segment.lax import Crossings, plane_crossings
 from heartsteer.imaging.metrics import point_to_polyline
 from heartsteer.imaging.segment import (
     SegmentOptions,

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from heartsteer.imaging._segment_locate import Candidate, _contiguous, locate_long_axis, robust_scale, rv_side_factor
+from heartsteer.imaging.segment.locate import Candidate, _contiguous, locate_long_axis, robust_scale, rv_side_factor
 from heartsteer.imaging.phantom import make_phantom
 from heartsteer.imaging.phantom_random import random_case
 from heartsteer.imaging.segment import SegmentOptions, reference_from_guidepoints, segment_stack

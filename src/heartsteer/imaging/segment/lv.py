@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from heartsteer.imaging._segment_polar import (
+from heartsteer.imaging.segment.polar import (
     circular_dp,
     points_to_polar,
     polar_sample,
@@ -37,7 +37,7 @@ class LvFrame:
 
 
 def _disc_mask(shape, centre, pts):
-    from heartsteer.imaging._segment_rv import fill_polygon
+    from heartsteer.imaging.segment.rv import fill_polygon
 
     return fill_polygon(shape, pts)
 

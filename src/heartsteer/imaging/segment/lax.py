@@ -20,7 +20,7 @@ Per frame (:func:`segment_lax_frame`):
    the short axis); its boundary without the cut is an open curve from one wall round
    the apex to the other.
 2. *Walls.* Along that curve's outward normals, the outer edge of the dark wall by
-   dynamic programming (:func:`~heartsteer.imaging._segment_lv.epicardium_dp`, open),
+   dynamic programming (:func:`~heartsteer.imaging.segment.lv.epicardium_dp`, open),
    pulled toward the wall thickness the short-axis crossings measure, and refined onto
    the dark-to-bright rise; the endocardium is the compact wall's inner edge below it,
    as on the short axis. Above the basal ring each wall is followed while a
@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from heartsteer.imaging._segment_lv import _endo_from_epi, epicardium_dp, refine_rising_edge
+from heartsteer.imaging.segment.lv import _endo_from_epi, epicardium_dp, refine_rising_edge
 from heartsteer.imaging.metrics import point_to_polyline
 from heartsteer.imaging.stack import Slice
 
@@ -193,7 +193,7 @@ def _sample(image, pts) -> NDArray[np.float64]:
 
 def _open_boundary(polygon, origin, normal, *, cut_px: float, spacing: float = 0.5):
     """The part of a closed convex polygon off the cut line, as one open curve (or None)."""
-    from heartsteer.imaging.segment import resample_closed
+    from heartsteer.imaging.segment.pipeline import resample_closed
 
     ring = resample_closed(polygon, spacing)
     off = (ring - origin) @ normal > cut_px
@@ -341,7 +341,7 @@ def _rv(sm, pairs, epi, endo, myo, px_mm, opts):
     pool = _hull_mask(sm.shape, np.vstack([np.stack([ys, xs], axis=1).astype(float), *pairs]))
     pool &= _half_plane(sm.shape, q0, normal).astype(np.uint8)
     pool[lv_wall.astype(bool)] = 0
-    from heartsteer.imaging.segment import mask_outline
+    from heartsteer.imaging.segment.pipeline import mask_outline
 
     outline = mask_outline(pool)
     if outline is None or len(outline) < 8:

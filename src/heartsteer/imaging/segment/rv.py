@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from heartsteer.imaging._segment_polar import polar_sample, polar_to_points
+from heartsteer.imaging.segment.polar import polar_sample, polar_to_points
 
 
 @dataclass

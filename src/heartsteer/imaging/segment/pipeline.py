@@ -43,7 +43,7 @@ Method
    frame's short-axis contours cross a view, they seed its LV cavity and measure its
    blood, myocardium and wall; the view adds the apex beyond the last short-axis
    slice, the walls between slices and the walls above the most basal one up to
-   the valves' annulus (:mod:`heartsteer.imaging._segment_lax`).
+   the valves' annulus (:mod:`heartsteer.imaging.segment.lax`).
 6. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
    tract) or whose cavity wandered off gets no contours, and so does one that
    is not joined to end-diastole by found frames (a basal slice's atrium in
@@ -68,15 +68,15 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from heartsteer.errors import InputError
-from heartsteer.imaging._segment_locate import in_plane_direction, locate_long_axis, robust_scale
-from heartsteer.imaging._segment_lv import LvFrame, segment_lv_frame
-from heartsteer.imaging._segment_polar import (
+from heartsteer.imaging.segment.locate import in_plane_direction, locate_long_axis, robust_scale
+from heartsteer.imaging.segment.lv import LvFrame, segment_lv_frame
+from heartsteer.imaging.segment.polar import (
     points_to_polar,
     polar_centroid,
     polar_sample,
     polar_to_points,
 )
-from heartsteer.imaging._segment_rv import fill_polygon, segment_rv_frame, split_outline
+from heartsteer.imaging.segment.rv import fill_polygon, segment_rv_frame, split_outline
 from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
 
 #: Contour kinds of a frame. Closed: lv_endocardium, lv_epicardium, rv_endocardium.
@@ -930,7 +930,7 @@ def segment_long_axis(
     """Segment long-axis cine views guided by a short-axis segmentation.
 
     Each view's frame ``f`` is segmented from where the short-axis contours of
-    frame ``f`` cross it (:mod:`heartsteer.imaging._segment_lax`): the LV
+    frame ``f`` cross it (:mod:`heartsteer.imaging.segment.lax`): the LV
     endocardium and epicardium as open curves round the apex, their walls followed
     above the most basal short-axis ring to the valves' annulus (``lax_base_reach_mm``),
     and the RV septum and free wall, up to the most basal RV ring, where the
@@ -951,7 +951,7 @@ def segment_long_axis(
         the view (kinds ``lv_endocardium``, ``lv_epicardium``, ``lv_epicardium_free``,
         ``rv_endocardium``, ``rv_freewall``, ``rv_septum``), all open.
     """
-    from heartsteer.imaging._segment_lax import Crossings, segment_lax_frame
+    from heartsteer.imaging.segment.lax import Crossings, segment_lax_frame
 
     opts = options or SegmentOptions()
     stack = segmentation.stack
