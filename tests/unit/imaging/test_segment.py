@@ -7,9 +7,6 @@ import pytest
 
 from heartsteer.errors import InputError
 from heartsteer.imaging import metrics
-from heartsteer.imaging.segment.locate import robust_scale
-from heartsteer.imaging.segment.polar import points_to_polar, polar_centroid, polar_to_points
-from heartsteer.imaging.segment.rv import fill_polygon
 from heartsteer.imaging.segment import (
     CONTOUR_KINDS,
     SegmentOptions,
@@ -22,7 +19,10 @@ from heartsteer.imaging.segment import (
     segmentation_from_guidepoints,
     segmentation_from_labels,
 )
+from heartsteer.imaging.segment.locate import robust_scale
+from heartsteer.imaging.segment.masks import fill_polygon
 from heartsteer.imaging.segment.pipeline import _segment_slice
+from heartsteer.imaging.segment.polar import points_to_polar, polar_centroid, polar_to_points
 from heartsteer.imaging.stack import SliceStack
 
 from ._synthetic import circle, ring_stack

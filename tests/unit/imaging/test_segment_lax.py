@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heartsteer.imaging.segment.lax import Crossings, plane_crossings
 from heartsteer.imaging.metrics import point_to_polyline
 from heartsteer.imaging.segment import (
     SegmentOptions,
@@ -19,6 +18,7 @@ from heartsteer.imaging.segment import (
     segment_long_axis,
     segment_stack,
 )
+from heartsteer.imaging.segment.lax import Crossings, plane_crossings
 from heartsteer.imaging.stack import Slice
 from tests.unit.imaging._synthetic import ellipsoid_study
 

@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from heartsteer.imaging.segment.locate import Candidate, _contiguous, locate_long_axis, robust_scale, rv_side_factor
 from heartsteer.imaging.phantom import make_phantom
 from heartsteer.imaging.phantom_random import random_case
 from heartsteer.imaging.segment import SegmentOptions, reference_from_guidepoints, segment_stack
+from heartsteer.imaging.segment.locate import Candidate, _contiguous, locate_long_axis, robust_scale, rv_side_factor
 
 RIGHT = np.array([0.0, 1.0])  # RV direction (row, col) of the analytic cases: toward +col
 

@@ -46,8 +46,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from heartsteer.imaging.segment.lv import _endo_from_epi, epicardium_dp, refine_rising_edge
+from heartsteer.imaging.contours import resample_closed
 from heartsteer.imaging.metrics import point_to_polyline
+from heartsteer.imaging.segment.lv import endo_from_epi, epicardium_dp, refine_rising_edge
+from heartsteer.imaging.segment.masks import mask_outline
 from heartsteer.imaging.stack import Slice
 
 __all__ = ["Crossings", "plane_crossings", "segment_lax_frame"]
@@ -193,8 +195,6 @@ def _sample(image, pts) -> NDArray[np.float64]:
 
 def _open_boundary(polygon, origin, normal, *, cut_px: float, spacing: float = 0.5):
     """The part of a closed convex polygon off the cut line, as one open curve (or None)."""
-    from heartsteer.imaging.segment.pipeline import resample_closed
-
     ring = resample_closed(polygon, spacing)
     off = (ring - origin) @ normal > cut_px
     if off.all() or not off.any():
@@ -275,7 +275,7 @@ def segment_lax_frame(
               prior_weight=opts.epi_prior_weight, smooth_weight=opts.epi_smoothness,
               falling_edge_weight=opts.falling_edge_weight, passed_edge_weight=opts.passed_edge_weight, closed=False)
     t_epi, _ = epicardium_dp(prof, offsets, zero, expected, prior_scale=2 * opts.epi_prior_px, **kw)
-    t_endo, myo, _ = _endo_from_epi(prof, offsets, t_epi, zero, blood, myo, False, mn, opts, None, closed=False)
+    t_endo, myo, _ = endo_from_epi(prof, offsets, t_epi, zero, blood, myo, False, mn, opts, None, closed=False)
     kw["myo"] = myo
     expected = t_endo + ndimage.gaussian_filter1d(t_epi - t_endo, 6.0, mode="nearest")
     t_epi, _ = epicardium_dp(prof, offsets, t_endo, expected, prior_scale=2 * opts.epi_prior_px, **kw)
@@ -341,8 +341,6 @@ def _rv(sm, pairs, epi, endo, myo, px_mm, opts):
     pool = _hull_mask(sm.shape, np.vstack([np.stack([ys, xs], axis=1).astype(float), *pairs]))
     pool &= _half_plane(sm.shape, q0, normal).astype(np.uint8)
     pool[lv_wall.astype(bool)] = 0
-    from heartsteer.imaging.segment.pipeline import mask_outline
-
     outline = mask_outline(pool)
     if outline is None or len(outline) < 8:
         return {}, "no RV cavity beyond the basal short-axis RV ring"

@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from heartsteer.imaging.segment.masks import fill_polygon
 from heartsteer.imaging.segment.polar import (
     circular_dp,
     points_to_polar,
@@ -37,8 +38,6 @@ class LvFrame:
 
 
 def _disc_mask(shape, centre, pts):
-    from heartsteer.imaging.segment.rv import fill_polygon
-
     return fill_polygon(shape, pts)
 
 
@@ -437,7 +436,7 @@ def segment_lv_frame(
         expected = rh + own_wall_thickness(prof, radii, rh, opts.wall_mm / px_mm, 2 * opts.epi_prior_px, kw)
     epi, found = epicardium_dp(prof, radii, rh, expected, prior_scale=2 * opts.epi_prior_px, **kw)
     width = prior.edge_width if prior is not None else None
-    endo, myo, width = _endo_from_epi(prof, radii, epi, rh, blood, myo, prior is not None, mn, opts, width)
+    endo, myo, width = endo_from_epi(prof, radii, epi, rh, blood, myo, prior is not None, mn, opts, width)
     if prior is not None and wall_area is not None:
         # the epicardium moves little, and the myocardium keeps its area: use both
         prior_epi = points_to_polar(polar_to_points(prior.centre, angles, prior.epi), centre, angles)
@@ -449,7 +448,7 @@ def segment_lv_frame(
     rising = refine_rising_edge(prof, radii, epi, level=opts.epi_level, min_rise=0.25 * (blood - myo),
                                 window=opts.epi_refine_px)
     smooth_epi = smooth_periodic(np.maximum(rising, endo + mn), opts.angular_smoothing)
-    endo, myo, width = _endo_from_epi(prof, radii, smooth_epi, rh, blood, myo, prior is not None, mn, opts, width)
+    endo, myo, width = endo_from_epi(prof, radii, smooth_epi, rh, blood, myo, prior is not None, mn, opts, width)
     # then the rays that met no rising edge, onto a falling one (lung); the endocardium stays
     # the one found below the epicardium of the edges that rise
     falling = refine_falling_edge(prof, radii, rising, lower=endo + 0.5 * mn, level=opts.epi_level,
@@ -458,7 +457,7 @@ def segment_lv_frame(
     return LvFrame(centre, endo, epi, blood, myo, found, float(pool.sum()), width)
 
 
-def _endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width, closed=True):
+def endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width, closed=True):
     """The compact wall's inner edge below the epicardium ``epi``: the smooth upper envelope
     of how far blood reaches out, at the convention's level; returns (endo, myo, edge width)."""
     # compact myocardium level: the outer part of the wall is compact for sure

@@ -68,15 +68,19 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from heartsteer.errors import InputError
+from heartsteer.imaging.contours import resample_closed, resample_open
+from heartsteer.imaging.metrics import join_open_arcs
+from heartsteer.imaging.segment.lax import Crossings, segment_lax_frame
 from heartsteer.imaging.segment.locate import in_plane_direction, locate_long_axis, robust_scale
 from heartsteer.imaging.segment.lv import LvFrame, segment_lv_frame
+from heartsteer.imaging.segment.masks import fill_polygon, mask_outline
 from heartsteer.imaging.segment.polar import (
     points_to_polar,
     polar_centroid,
     polar_sample,
     polar_to_points,
 )
-from heartsteer.imaging.segment.rv import fill_polygon, segment_rv_frame, split_outline
+from heartsteer.imaging.segment.rv import segment_rv_frame, split_outline
 from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
 
 #: Contour kinds of a frame. Closed: lv_endocardium, lv_epicardium, rv_endocardium.
@@ -430,61 +434,6 @@ class Segmentation:
                     if kind in d:
                         p = d[kind]
                         yield s.slice_id, f, kind, (sl.pixel_to_patient(p) if space == "patient" else p)
-
-
-# --------------------------------------------------------------------------- geometry helpers
-
-
-def resample_closed(points: ArrayLike, spacing: float = 1.0) -> NDArray[np.float64]:
-    """Resample a closed polyline to points ``spacing`` apart along its arc (at least 3)."""
-    p = np.asarray(points, float)
-    if len(p) < 2:
-        return p
-    q = np.vstack([p, p[:1]])
-    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    total = s[-1]
-    if total <= 0:
-        return p[:1]
-    n = max(3, int(round(total / spacing)))
-    t = np.arange(n) * (total / n)
-    return np.stack([np.interp(t, s, q[:, k]) for k in range(p.shape[1])], axis=1)
-
-
-def resample_open(points: ArrayLike, spacing: float = 1.0) -> NDArray[np.float64]:
-    """Resample an open polyline to points about ``spacing`` apart, endpoints kept."""
-    p = np.asarray(points, float)
-    if len(p) < 2:
-        return p
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    total = s[-1]
-    if total <= 0:
-        return p[:1]
-    n = max(2, int(round(total / spacing)) + 1)
-    t = np.linspace(0.0, total, n)
-    return np.stack([np.interp(t, s, p[:, k]) for k in range(p.shape[1])], axis=1)
-
-
-def mask_outline(mask: NDArray, *, upsample: int = 4) -> NDArray[np.float64] | None:
-    """Subpixel closed outline (row, col) of the largest region of a binary mask.
-
-    The mask is bilinearly upsampled and cut at 0.5, so the outline runs along
-    the region's edge (half a pixel outside its boundary pixels' centres).
-    """
-    m = (np.asarray(mask) > 0).astype(np.float32)
-    if m.sum() == 0:
-        return None
-    big = cv2.resize(m, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_LINEAR)
-    # INTER_LINEAR maps destination pixel u to source (u + 0.5) / k - 0.5; the edge of
-    # the unit-valued pixels is at 0.5 of the interpolated ramp, so threshold there.
-    binary = (big >= 0.5).astype(np.uint8)
-    cnts, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not cnts:
-        return None
-    c = max(cnts, key=cv2.contourArea).reshape(-1, 2)[:, ::-1].astype(float)
-    pts = (c + 0.5) / upsample - 0.5
-    return pts
 
 
 # --------------------------------------------------------------------------- per-slice pipeline
@@ -951,8 +900,6 @@ def segment_long_axis(
         the view (kinds ``lv_endocardium``, ``lv_epicardium``, ``lv_epicardium_free``,
         ``rv_endocardium``, ``rv_freewall``, ``rv_septum``), all open.
     """
-    from heartsteer.imaging.segment.lax import Crossings, segment_lax_frame
-
     opts = options or SegmentOptions()
     stack = segmentation.stack
     kinds = ("lv_endocardium", "lv_epicardium", "rv_endocardium")
@@ -1182,8 +1129,6 @@ def reference_from_guidepoints(stack: SliceStack, records: Iterable[SliceContour
     septum contour) and ``rv_endocardium`` (SAX_RV_FREEWALL joined with
     SAX_RV_SEPTUM when both exist), for the slices of ``stack``.
     """
-    from heartsteer.imaging.metrics import join_open_arcs
-
     ids = {s.slice_id for s in stack.slices}
     parts: dict[tuple[int, int], dict[str, list[NDArray[np.float64]]]] = {}
     for r in records:
