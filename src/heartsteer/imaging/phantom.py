@@ -57,6 +57,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize
 
+from heartsteer.imaging.contours import resample_closed, resample_open
 from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
 
 __all__ = ["PRESETS", "PhantomAnatomy", "anatomical_contours", "ed_es_times", "make_phantom", "phantom_indices",
@@ -640,23 +641,6 @@ def _ray_ellipse(ell: _Ellipsoid, o: NDArray, ex: NDArray, ey: NDArray, uv0: NDA
     return uv0 + r[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])
 
 
-def _resample(poly: NDArray, spacing: float, *, closed: bool) -> NDArray:
-    """Points about ``spacing`` apart along a polyline (n, 2)."""
-    pts = np.vstack([poly, poly[:1]]) if closed else poly
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    total = s[-1]
-    if total <= 0:
-        return poly[:1]
-    if closed:
-        n = max(3, int(round(total / spacing)))
-        t = np.arange(n) * total / n
-    else:
-        n = max(1, int(round(total / spacing)))
-        t = np.linspace(0, total, n + 1)
-    return np.column_stack([np.interp(t, s, pts[:, 0]), np.interp(t, s, pts[:, 1])])
-
-
 def _runs(mask: NDArray[np.bool_]) -> list[NDArray[np.intp]]:
     """Index runs of True in a circular mask, each in order."""
     n = len(mask)
@@ -716,7 +700,7 @@ def _plane_contours(shape: _Shape, o: NDArray, ex: NDArray, ey: NDArray, spacing
         mask = keep(to_h(uv))
         for run in _runs(mask):
             if len(run) == len(mask):
-                pts = _resample(uv, spacing, closed=True)
+                pts = resample_closed(uv, spacing, product_first=True)
             else:
                 n = len(mask)
                 first = refine(ell, uv0, run[0], (run[0] - 1) % n, keep)
@@ -724,7 +708,7 @@ def _plane_contours(shape: _Shape, o: NDArray, ex: NDArray, ey: NDArray, spacing
                 poly = np.vstack([first, uv[run], last])
                 if np.linalg.norm(np.diff(poly, axis=0), axis=1).sum() < spacing:
                     continue
-                pts = _resample(poly, spacing, closed=False)
+                pts = resample_open(poly, spacing)
             if len(pts) >= 2:
                 out.setdefault(kind, []).append(pts)
 
