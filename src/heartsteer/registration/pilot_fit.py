@@ -44,12 +44,13 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from heartsteer.clinical.discs import section_area
+from heartsteer.imaging.contours import resample_polyline
 from heartsteer.mesh import cavity_volume
 from heartsteer.registration._pairs import Target, build_pairs
 from heartsteer.registration.fit import frame_targets
 from heartsteer.registration.contours import ContourSet
 from heartsteer.registration.options import RegisterOptions
-from heartsteer.registration.slicing import cut_surface, resample_polyline
+from heartsteer.registration.slicing import cut_surface
 
 __all__ = ["CHAMBER_GAINS", "GRADIENT_KEY", "PILOT_COEFFICIENTS", "ContractionMeasure", "PilotCoefficient",
            "PilotTuning", "fit_frames", "match_contraction", "tune_pilot"]

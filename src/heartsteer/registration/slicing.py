@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
+from heartsteer.imaging.contours import is_closed, resample_polyline
 from heartsteer.imaging.metrics import angular_extent_mask
 from heartsteer.imaging.stack import check_slice_geometry
 from heartsteer.registration._kernels import chain_segments
@@ -325,29 +326,6 @@ def model_contours(points: ArrayLike, surfaces: dict[str, ArrayLike], slice, *, 
         if lines:
             out[name] = [plane.patient_to_pixel(p) for p in lines] if pixel else lines
     return out
-
-
-def is_closed(polyline: ArrayLike) -> bool:
-    """Whether a polyline repeats its first point at the end (the convention of this module)."""
-    p = np.asarray(polyline)
-    return len(p) >= 4 and bool(np.all(p[0] == p[-1]))
-
-
-def resample_polyline(polyline: ArrayLike, step: float) -> _F:
-    """Points every ``step`` (units of the coordinates) of arc length along a polyline,
-    its ends included (a closed one, repeating its first point, is resampled around)."""
-    p = np.asarray(polyline, float)
-    if len(p) < 2:
-        return p.copy()
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    s = np.r_[0.0, np.cumsum(seg)]
-    if s[-1] <= 0:
-        return p[:1].copy()
-    m = max(2, int(np.ceil(s[-1] / step)) + 1)
-    si = np.linspace(0.0, s[-1], m)
-    if is_closed(p):
-        si = si[:-1]
-    return np.stack([np.interp(si, s, p[:, k]) for k in range(p.shape[1])], axis=1)
 
 
 def closest_on_polylines(query: ArrayLike, polylines: list[ArrayLike]) -> tuple[_F, _I, _I, _F, _F]:
