@@ -15,7 +15,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.errors import InputError
 
-
 #: Pixel spacings (mm) outside this range are refused: no cardiac image has 10 µm or 10 cm pixels,
 #: and every mm-based option (ROI, radii, wall widths) would be meaningless on such a grid.
 PIXEL_SPACING_RANGE_MM = (0.01, 100.0)

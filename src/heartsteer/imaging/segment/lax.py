@@ -91,7 +91,7 @@ class Crossings:
 
     @classmethod
     def from_rings(cls, view: Slice, rings: list[dict[str, NDArray[np.float64]]], *,
-                   max_offset: float = 0.6) -> "Crossings":
+                   max_offset: float = 0.6) -> Crossings:
         """``rings``: per short-axis level (base to apex) kind -> closed 3-D contour (patient mm).
 
         An LV ring whose centre lies farther than ``max_offset`` of its radius from the view's

@@ -98,7 +98,8 @@ def hull_radii(pool: NDArray[np.uint8], centre, angles) -> NDArray[np.float64] |
 
 
 def _contains(poly, pt) -> bool:
-    return cv2.pointPolygonTest(poly[:, ::-1].astype(np.float32).reshape(-1, 1, 2), (float(pt[1]), float(pt[0])), False) > 0
+    contour = poly[:, ::-1].astype(np.float32).reshape(-1, 1, 2)
+    return cv2.pointPolygonTest(contour, (float(pt[1]), float(pt[0])), False) > 0
 
 
 #: Where the wall's dark foot begins beyond the blood pool (fraction of the blood-to-myocardium
@@ -357,7 +358,7 @@ def segment_lv_frame(
     angles: NDArray[np.float64],
     *,
     px_mm: float,
-    prior: "LvFrame | None",
+    prior: LvFrame | None,
     wall_area: NDArray[np.float64] | None,
     init_radius: float,
     opts,

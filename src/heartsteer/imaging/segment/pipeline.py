@@ -322,11 +322,13 @@ class SegmentOptions:
         if isinstance(self.ed_frame, bool):
             raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
         if self.contour_convention not in ("edge", "bivme"):
-            raise InputError(f"segment option contour_convention must be 'edge' or 'bivme', got {self.contour_convention!r}")
+            raise InputError(f"segment option contour_convention must be 'edge' or 'bivme', got "
+                             f"{self.contour_convention!r}")
         if self.rv_direction_lps is not None:
             d = np.asarray(self.rv_direction_lps, float)
             if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
-                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got {self.rv_direction_lps!r}")
+                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got "
+                                 f"{self.rv_direction_lps!r}")
 
     @property
     def endo_blur_correction(self) -> float:
@@ -339,13 +341,14 @@ class SegmentOptions:
         return 0.5 if self.contour_convention == "edge" else 0.2
 
     @classmethod
-    def from_mapping(cls, values: dict | None) -> "SegmentOptions":
+    def from_mapping(cls, values: dict | None) -> SegmentOptions:
         """Options from a config mapping (unknown keys are an error naming them)."""
         values = dict(values or {})
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            renamed = " (temporal_sigma, in frames, is now temporal_sigma_ms, in ms)" if "temporal_sigma" in unknown else ""
+            renamed = (" (temporal_sigma, in frames, is now temporal_sigma_ms, in ms)"
+                       if "temporal_sigma" in unknown else "")
             raise InputError(f"unknown segment option(s) {', '.join(unknown)}{renamed}; "
                              f"known: {', '.join(sorted(known))}")
         rv = values.get("rv_direction_lps")
@@ -990,7 +993,8 @@ def segmentation_from_labels(
     for sl, lab in zip(stack.slices, labels):
         lab = np.asarray(lab)
         if lab.shape != (sl.n_frames,) + sl.shape:
-            raise InputError(f"slice {sl.slice_id}: labels have shape {lab.shape}, expected {(sl.n_frames,) + sl.shape}")
+            raise InputError(f"slice {sl.slice_id}: labels have shape {lab.shape}, "
+                             f"expected {(sl.n_frames,) + sl.shape}")
         if not np.isin(lab, [0, 1, 2, 3]).all():
             raise InputError(f"slice {sl.slice_id}: labels must be 0, 1, 2 or 3 (ACDC codes)")
         px = float(np.mean(sl.pixel_spacing))
@@ -1081,7 +1085,8 @@ def segmentation_from_guidepoints(
         if r.slice_id not in ids or r.kind not in _GP_TO_KIND or not 0 <= r.frame < stack.n_frames:
             continue
         sl = stack.by_id(r.slice_id)
-        per.setdefault((r.slice_id, r.frame), {}).setdefault(_GP_TO_KIND[r.kind], []).append(sl.patient_to_pixel(r.points))
+        kinds = per.setdefault((r.slice_id, r.frame), {})
+        kinds.setdefault(_GP_TO_KIND[r.kind], []).append(sl.patient_to_pixel(r.points))
     results = []
     for sl in stack.slices:
         labels = np.zeros((sl.n_frames,) + sl.shape, np.uint8)

@@ -104,7 +104,8 @@ def segment_rv_frame(
             continue
         if prior is not None:
             # it must hold some of the end-diastolic cavity's core, not just graze its rim
-            score[k] = float((prior_core[lab == k] > 0).sum()) + 1e-3 * contact[k] if prior_core[lab == k].any() else 0.0
+            held = prior_core[lab == k]
+            score[k] = float((held > 0).sum()) + 1e-3 * contact[k] if held.any() else 0.0
             continue
         s = contact[k] * area[k] ** 0.25  # the region lying along the septum
         if direction is not None:
