@@ -43,7 +43,7 @@ Method
    frame's short-axis contours cross a view, they seed its LV cavity and measure its
    blood, myocardium and wall; the view adds the apex beyond the last short-axis
    slice, the walls between slices and the walls above the most basal one up to
-   the valves' annulus (:mod:`heartsteer.imaging._segment_lax`).
+   the valves' annulus (:mod:`heartsteer.imaging.segment.lax`).
 6. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
    tract) or whose cavity wandered off gets no contours, and so does one that
    is not joined to end-diastole by found frames (a basal slice's atrium in
@@ -68,15 +68,19 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from heartsteer.errors import InputError
-from heartsteer.imaging._segment_locate import in_plane_direction, locate_long_axis, robust_scale
-from heartsteer.imaging._segment_lv import LvFrame, segment_lv_frame
-from heartsteer.imaging._segment_polar import (
+from heartsteer.imaging.contours import resample_closed, resample_open
+from heartsteer.imaging.metrics import join_open_arcs
+from heartsteer.imaging.segment.lax import Crossings, segment_lax_frame
+from heartsteer.imaging.segment.locate import in_plane_direction, locate_long_axis, robust_scale
+from heartsteer.imaging.segment.lv import LvFrame, segment_lv_frame
+from heartsteer.imaging.segment.masks import fill_polygon, mask_outline
+from heartsteer.imaging.segment.polar import (
     points_to_polar,
     polar_centroid,
     polar_sample,
     polar_to_points,
 )
-from heartsteer.imaging._segment_rv import fill_polygon, segment_rv_frame, split_outline
+from heartsteer.imaging.segment.rv import segment_rv_frame, split_outline
 from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
 
 #: Contour kinds of a frame. Closed: lv_endocardium, lv_epicardium, rv_endocardium.
@@ -318,11 +322,13 @@ class SegmentOptions:
         if isinstance(self.ed_frame, bool):
             raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
         if self.contour_convention not in ("edge", "bivme"):
-            raise InputError(f"segment option contour_convention must be 'edge' or 'bivme', got {self.contour_convention!r}")
+            raise InputError(f"segment option contour_convention must be 'edge' or 'bivme', got "
+                             f"{self.contour_convention!r}")
         if self.rv_direction_lps is not None:
             d = np.asarray(self.rv_direction_lps, float)
             if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
-                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got {self.rv_direction_lps!r}")
+                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got "
+                                 f"{self.rv_direction_lps!r}")
 
     @property
     def endo_blur_correction(self) -> float:
@@ -335,13 +341,14 @@ class SegmentOptions:
         return 0.5 if self.contour_convention == "edge" else 0.2
 
     @classmethod
-    def from_mapping(cls, values: dict | None) -> "SegmentOptions":
+    def from_mapping(cls, values: dict | None) -> SegmentOptions:
         """Options from a config mapping (unknown keys are an error naming them)."""
         values = dict(values or {})
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            renamed = " (temporal_sigma, in frames, is now temporal_sigma_ms, in ms)" if "temporal_sigma" in unknown else ""
+            renamed = (" (temporal_sigma, in frames, is now temporal_sigma_ms, in ms)"
+                       if "temporal_sigma" in unknown else "")
             raise InputError(f"unknown segment option(s) {', '.join(unknown)}{renamed}; "
                              f"known: {', '.join(sorted(known))}")
         rv = values.get("rv_direction_lps")
@@ -430,61 +437,6 @@ class Segmentation:
                     if kind in d:
                         p = d[kind]
                         yield s.slice_id, f, kind, (sl.pixel_to_patient(p) if space == "patient" else p)
-
-
-# --------------------------------------------------------------------------- geometry helpers
-
-
-def resample_closed(points: ArrayLike, spacing: float = 1.0) -> NDArray[np.float64]:
-    """Resample a closed polyline to points ``spacing`` apart along its arc (at least 3)."""
-    p = np.asarray(points, float)
-    if len(p) < 2:
-        return p
-    q = np.vstack([p, p[:1]])
-    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    total = s[-1]
-    if total <= 0:
-        return p[:1]
-    n = max(3, int(round(total / spacing)))
-    t = np.arange(n) * (total / n)
-    return np.stack([np.interp(t, s, q[:, k]) for k in range(p.shape[1])], axis=1)
-
-
-def resample_open(points: ArrayLike, spacing: float = 1.0) -> NDArray[np.float64]:
-    """Resample an open polyline to points about ``spacing`` apart, endpoints kept."""
-    p = np.asarray(points, float)
-    if len(p) < 2:
-        return p
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    total = s[-1]
-    if total <= 0:
-        return p[:1]
-    n = max(2, int(round(total / spacing)) + 1)
-    t = np.linspace(0.0, total, n)
-    return np.stack([np.interp(t, s, p[:, k]) for k in range(p.shape[1])], axis=1)
-
-
-def mask_outline(mask: NDArray, *, upsample: int = 4) -> NDArray[np.float64] | None:
-    """Subpixel closed outline (row, col) of the largest region of a binary mask.
-
-    The mask is bilinearly upsampled and cut at 0.5, so the outline runs along
-    the region's edge (half a pixel outside its boundary pixels' centres).
-    """
-    m = (np.asarray(mask) > 0).astype(np.float32)
-    if m.sum() == 0:
-        return None
-    big = cv2.resize(m, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_LINEAR)
-    # INTER_LINEAR maps destination pixel u to source (u + 0.5) / k - 0.5; the edge of
-    # the unit-valued pixels is at 0.5 of the interpolated ramp, so threshold there.
-    binary = (big >= 0.5).astype(np.uint8)
-    cnts, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not cnts:
-        return None
-    c = max(cnts, key=cv2.contourArea).reshape(-1, 2)[:, ::-1].astype(float)
-    pts = (c + 0.5) / upsample - 0.5
-    return pts
 
 
 # --------------------------------------------------------------------------- per-slice pipeline
@@ -930,7 +882,7 @@ def segment_long_axis(
     """Segment long-axis cine views guided by a short-axis segmentation.
 
     Each view's frame ``f`` is segmented from where the short-axis contours of
-    frame ``f`` cross it (:mod:`heartsteer.imaging._segment_lax`): the LV
+    frame ``f`` cross it (:mod:`heartsteer.imaging.segment.lax`): the LV
     endocardium and epicardium as open curves round the apex, their walls followed
     above the most basal short-axis ring to the valves' annulus (``lax_base_reach_mm``),
     and the RV septum and free wall, up to the most basal RV ring, where the
@@ -951,8 +903,6 @@ def segment_long_axis(
         the view (kinds ``lv_endocardium``, ``lv_epicardium``, ``lv_epicardium_free``,
         ``rv_endocardium``, ``rv_freewall``, ``rv_septum``), all open.
     """
-    from heartsteer.imaging._segment_lax import Crossings, segment_lax_frame
-
     opts = options or SegmentOptions()
     stack = segmentation.stack
     kinds = ("lv_endocardium", "lv_epicardium", "rv_endocardium")
@@ -1043,7 +993,8 @@ def segmentation_from_labels(
     for sl, lab in zip(stack.slices, labels):
         lab = np.asarray(lab)
         if lab.shape != (sl.n_frames,) + sl.shape:
-            raise InputError(f"slice {sl.slice_id}: labels have shape {lab.shape}, expected {(sl.n_frames,) + sl.shape}")
+            raise InputError(f"slice {sl.slice_id}: labels have shape {lab.shape}, "
+                             f"expected {(sl.n_frames,) + sl.shape}")
         if not np.isin(lab, [0, 1, 2, 3]).all():
             raise InputError(f"slice {sl.slice_id}: labels must be 0, 1, 2 or 3 (ACDC codes)")
         px = float(np.mean(sl.pixel_spacing))
@@ -1134,7 +1085,8 @@ def segmentation_from_guidepoints(
         if r.slice_id not in ids or r.kind not in _GP_TO_KIND or not 0 <= r.frame < stack.n_frames:
             continue
         sl = stack.by_id(r.slice_id)
-        per.setdefault((r.slice_id, r.frame), {}).setdefault(_GP_TO_KIND[r.kind], []).append(sl.patient_to_pixel(r.points))
+        kinds = per.setdefault((r.slice_id, r.frame), {})
+        kinds.setdefault(_GP_TO_KIND[r.kind], []).append(sl.patient_to_pixel(r.points))
     results = []
     for sl in stack.slices:
         labels = np.zeros((sl.n_frames,) + sl.shape, np.uint8)
@@ -1182,8 +1134,6 @@ def reference_from_guidepoints(stack: SliceStack, records: Iterable[SliceContour
     septum contour) and ``rv_endocardium`` (SAX_RV_FREEWALL joined with
     SAX_RV_SEPTUM when both exist), for the slices of ``stack``.
     """
-    from heartsteer.imaging.metrics import join_open_arcs
-
     ids = {s.slice_id for s in stack.slices}
     parts: dict[tuple[int, int], dict[str, list[NDArray[np.float64]]]] = {}
     for r in records:
