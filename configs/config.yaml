@@ -30,7 +30,7 @@ settings:
   # weight), seek_angle: {max_deg: ...} (Θ_max), spread: {radius: ...} (mm). Sweep these
   # in a study (configs/studies/) rather than editing them here.
   control: {}
-  # Options of `heartsteer report`, passed through.
+  # Options of `heartsteer report` (heartsteer.report.options.REPORT_SCHEMA).
   report: {}
 
 # A study runs the patients under several settings and compares them on one page;

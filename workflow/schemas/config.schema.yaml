@@ -54,7 +54,7 @@ $defs:
         default: {}
       report:
         type: object
-        description: Options of `heartsteer report`, passed through unchecked.
+        description: Options of `heartsteer report` (heartsteer.report.options.REPORT_SCHEMA).
         default: {}
 properties:
   heartsteer:

@@ -12,7 +12,7 @@ that a typo fails the run before any stage starts. Sections:
     segment:          method and heartsteer.imaging.segment.SegmentOptions fields
     register:         heartsteer.registration.REGISTER_SCHEMA
     control:          heartsteer.control.options.CONTROL_SCHEMA
-    report:           passed through to ``heartsteer report`` unchecked
+    report:           heartsteer.report.options.REPORT_SCHEMA
 
 ``scene`` is not accepted: each stage decides its scene (the patient heart).
 """
@@ -60,6 +60,7 @@ def check(settings: dict) -> None:
     from heartsteer.errors import ConfigError
     from heartsteer.imaging.segment import SegmentOptions
     from heartsteer.registration import register_options
+    from heartsteer.report.options import report_options
 
     for key in settings:
         if key == "scene":
@@ -81,6 +82,7 @@ def check(settings: dict) -> None:
         raise ConfigError(f"config key segment: {exc}") from None
     register_options(settings.get("register") or {})
     control_options(settings.get("control") or {})
+    report_options(settings.get("report") or {})
 
 
 def run(args: argparse.Namespace) -> int:

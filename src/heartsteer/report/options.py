@@ -10,6 +10,10 @@ report:
   interactive: true       # embed the interactive 3D view
   overlay_width: 900      # px: segmentation overlays are scaled down to this width
 ```
+
+:class:`ReportOptions` declares the keys (:func:`heartsteer.options.opt`),
+:data:`REPORT_SCHEMA` is generated from it and :func:`report_options` reads the
+section with :func:`heartsteer.options.from_mapping`.
 """
 
 from __future__ import annotations
@@ -17,46 +21,34 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from heartsteer.errors import ConfigError
+from heartsteer.options import from_mapping, json_schema, opt
 
-__all__ = ["ReportOptions", "read_report_config", "report_options"]
+__all__ = ["REPORT_SCHEMA", "ReportOptions", "read_report_config", "report_options"]
 
-_KEYS = ("frames", "nodes", "n_nodes", "snapshot_frames", "snapshots", "interactive", "overlay_width")
+_FRAMES = {"nullable": True, "min_items": 1, "items": {"minimum": 0}}
 
 
 @dataclass(frozen=True)
 class ReportOptions:
-    """Validated ``report:`` options (see the module docstring)."""
+    """What the report pages show (the ``report:`` section)."""
 
-    frames: tuple[int, ...] | None = None
-    nodes: tuple[int, ...] | None = None
-    n_nodes: int = 4
-    snapshot_frames: tuple[int, ...] | None = None
-    snapshots: bool = True
-    interactive: bool = True
-    overlay_width: int = 900
-
-
-def _int_list(key: str, value) -> tuple[int, ...] | None:
-    if value is None:
-        return None
-    if not isinstance(value, (list, tuple)) or not value or not all(
-            isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
-        raise ConfigError(f"config key report.{key}: expected a non-empty list of integers >= 0, got {value!r}")
-    return tuple(int(v) for v in value)
+    frames: tuple[int, ...] | None = opt(
+        None, "Image frames of the contour overlays (null: ED, ES and the target frames, at most 4).", **_FRAMES)
+    nodes: tuple[int, ...] | None = opt(
+        None, "Control nodes whose paths are drawn (null: n_nodes of them, chosen).", **_FRAMES)
+    n_nodes: int = opt(4, "How many control nodes to choose when nodes is not given.", minimum=1)
+    snapshot_frames: tuple[int, ...] | None = opt(
+        None, "Frames of the 3D snapshots (null: ED and ES).", **_FRAMES)
+    snapshots: bool = opt(True, "Render 3D snapshots off screen (pyvista).")
+    interactive: bool = opt(True, "Embed the interactive 3D view.")
+    overlay_width: int = opt(900, "px: segmentation overlays are scaled down to this width.", minimum=100)
 
 
-def _positive_int(key: str, value, lo: int = 1) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < lo:
-        raise ConfigError(f"config key report.{key}: expected an integer >= {lo}, got {value!r}")
-    return int(value)
-
-
-def _bool(key: str, value) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(f"config key report.{key}: expected true or false, got {value!r}")
-    return value
+#: JSON-Schema of the ``report:`` section, generated from :class:`ReportOptions`.
+REPORT_SCHEMA: dict[str, Any] = json_schema(ReportOptions, title="report")
 
 
 def report_options(section: dict | None = None) -> ReportOptions:
@@ -65,24 +57,10 @@ def report_options(section: dict | None = None) -> ReportOptions:
     Raises
     ------
     ConfigError
-        An unknown key or a value of the wrong kind, naming the key.
+        An unknown key or a value of the wrong kind, naming the key
+        (``config key report.n_nodes: 0 is less than the minimum of 1``).
     """
-    if section is not None and not isinstance(section, dict):
-        raise ConfigError("config key report: expected a mapping")
-    section = dict(section or {})
-    unknown = sorted(set(section) - set(_KEYS))
-    if unknown:
-        raise ConfigError(f"config key report.{unknown[0]}: unknown key (known: {', '.join(_KEYS)})")
-    d = ReportOptions()
-    return ReportOptions(
-        frames=_int_list("frames", section.get("frames")),
-        nodes=_int_list("nodes", section.get("nodes")),
-        n_nodes=_positive_int("n_nodes", section.get("n_nodes", d.n_nodes)),
-        snapshot_frames=_int_list("snapshot_frames", section.get("snapshot_frames")),
-        snapshots=_bool("snapshots", section.get("snapshots", d.snapshots)),
-        interactive=_bool("interactive", section.get("interactive", d.interactive)),
-        overlay_width=_positive_int("overlay_width", section.get("overlay_width", d.overlay_width), 100),
-    )
+    return from_mapping(ReportOptions, section, "report")
 
 
 def read_report_config(path: str | os.PathLike[str] | None) -> ReportOptions:
