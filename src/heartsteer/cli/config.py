@@ -9,7 +9,7 @@ checks the result the way the stages will read it, and writes it (all or nothing
 that a typo fails the run before any stage starts. Sections:
 
     simulation keys   mesh, material, simulation, anchors, heartbeat, solver (heartsteer.config.SCHEMA)
-    segment:          method and heartsteer.imaging.segment.SegmentOptions fields
+    segment:          method and heartsteer.imaging.segment.SEGMENT_SCHEMA
     register:         heartsteer.registration.REGISTER_SCHEMA
     control:          heartsteer.control.options.CONTROL_SCHEMA
     report:           heartsteer.report.options.REPORT_SCHEMA
@@ -76,10 +76,7 @@ def check(settings: dict) -> None:
     method = segment.pop("method", None)
     if method is not None and method not in METHODS:
         raise ConfigError(f"config key segment.method: {method!r} is not one of {', '.join(METHODS)}")
-    try:
-        SegmentOptions.from_mapping(segment)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"config key segment: {exc}") from None
+    SegmentOptions.from_mapping(segment)
     register_options(settings.get("register") or {})
     control_options(settings.get("control") or {})
     report_options(settings.get("report") or {})

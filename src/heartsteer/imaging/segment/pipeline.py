@@ -67,7 +67,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
-from heartsteer.errors import InputError
+from heartsteer.errors import ConfigError, InputError
 from heartsteer.imaging.contours import resample_closed, resample_open
 from heartsteer.imaging.metrics import join_open_arcs
 from heartsteer.imaging.segment.lax import Crossings, segment_lax_frame
@@ -82,6 +82,7 @@ from heartsteer.imaging.segment.polar import (
 )
 from heartsteer.imaging.segment.rv import segment_rv_frame, split_outline
 from heartsteer.imaging.stack import Slice, SliceContour, SliceStack
+from heartsteer.options import check, from_mapping, json_schema, opt
 
 #: Contour kinds of a frame. Closed: lv_endocardium, lv_epicardium, rv_endocardium.
 #: Open: lv_epicardium_free (the epicardium without the septal arc, biv-me's
@@ -112,223 +113,167 @@ LABEL_RV, LABEL_MYO, LABEL_LV = 1, 2, 3
 
 @dataclass(frozen=True)
 class SegmentOptions:
-    """Parameters of :func:`segment_stack`; every one has a default that suits cine bSSFP.
+    """Parameters of :func:`segment_stack` (the ``segment:`` section); every one has a default that suits cine bSSFP.
 
     Lengths are in mm unless the name says px; levels are fractions of the
-    blood-to-myocardium intensity contrast (0 = myocardium, 1 = blood).
-
-    Attributes
-    ----------
-    ed_frame : int or None
-        End-diastolic frame; None uses ``stack.ed_frame`` (else 0).
-    n_angles : int
-        Rays of the polar analysis (96: 3.75° steps).
-    smoothing_px : float
-        Gaussian σ applied to each frame before analysis.
-    roi_mm : float
-        Radius around the beating region searched for the LV.
-    min_lv_radius_mm, max_lv_radius_mm : float
-        Plausible end-diastolic LV blood-pool radii.
-    line_tolerance_mm : float
-        Largest distance of a slice's LV centre from the fitted long axis.
-    blood_level : float
-        Threshold that separates blood from myocardium.
-    endo_level : float
-        Level below which a sample counts as compact myocardium (endocardium).
-    endo_quantile : float
-        Envelope quantile of the endocardium: how strongly it follows the
-        outermost reach of the blood rather than papillary indentations.
-    endo_smoothness : float
-        Smoothness weight of the endocardium along the angles.
-    contour_convention : {"edge", "bivme"}
-        Where the myocardial contours lie. ``"edge"``: on the tissue
-        boundaries (half height of the blurred intensity step), as label maps
-        and the phantom's exact contours do. ``"bivme"``: on the outermost
-        pixels of the myocardium, as biv-me's guide points lie (about half to
-        one pixel toward the myocardium: the LV endocardium at the dark foot
-        of the blood-to-myocardium edge, the epicardium at 20 % of the outer
-        rise).
-    min_wall_mm, max_wall_mm, wall_mm : float
-        Bounds and initial guess of the LV wall thickness.
-    epi_prior_weight, epi_prior_px : float
-        Weight and scale (px) of the pull toward the expected epicardium.
-    epi_smoothness : float
-        Smoothness weight of the epicardium along the angles.
-    falling_edge_weight : float
-        Weight of bright-to-dark epicardial edges (lung) relative to dark-to-bright ones (fat, RV).
-    passed_edge_weight : float
-        Cost of placing the epicardium beyond an edge, per unit of that edge's
-        strength: the epicardium is the first clear edge outside the wall.
-    epi_refine_px : float
-        Search half-width (px) of the epicardium's refinement onto the rise.
-    angular_smoothing : float
-        Gaussian σ (in rays) of the final radii.
-    track_px : float
-        How far beyond the end-diastolic cavities any frame's cavities may reach.
-    temporal_sigma_ms : float
-        Gaussian σ, in ms of the images' own frame times, of the smoothing over the
-        cycle (0 to disable). In time, not frames: frames further apart than 4 σ
-        (the end-diastole and end-systole of a two-frame study) do not mix. It smooths
-        shape, not size: each frame's LV endo- and epicardium and RV cavity keep the
-        area they had before (so end-systole is not pulled toward its neighbours).
-    periodic : bool
-        Whether time wraps around the image cycle (:attr:`Slice.cycle`: DICOM
-        NominalInterval, else the frames' count times their interval), so that the
-        last frames of the cycle and the first smooth each other.
-    min_ring_fraction : float
-        Fraction of rays that must find a dark myocardial wall beyond the
-        cavity; below it the frame is at the valves or outflow tract.
-    max_centre_shift : float
-        Largest in-plane move of the LV cavity centre from end-diastole, as a
-        fraction of the end-diastolic cavity radius.
-    min_blood_contrast : float
-        A cavity at least half its end-diastolic area must be this bright
-        (fraction of the end-diastolic blood-to-myocardium contrast); greyer,
-        it is a chamber cut across the valve plane.
-    min_slice_contrast : float
-        A slice's end-diastolic blood-to-myocardium contrast must be at least this
-        fraction of the median over the stack's segmented slices (three or more);
-        greyer, its cavity is the partial-volumed tip beyond the apex and the slice is skipped.
-    rv_level : float
-        Threshold that separates RV blood from the walls.
-    rv_min_peak : float
-        Level that the brightest tenth of an RV candidate must reach (blood,
-        not partial-volumed wall or fat).
-    max_rv_extent_mm : float
-        Largest distance of RV blood from the LV epicardium.
-    septum_contact_mm : float
-        Gap between the RV septum and the LV epicardium below which the LV
-        epicardium is moved onto the septum's RV side (one curve for both).
-    min_septum_contact_px : int
-        Least contact (pixels, within ``rv_gap_mm`` of the LV) of an
-        end-diastolic RV candidate with the septum.
-    min_rv_area_mm2 : float
-        Smallest RV cavity.
-    rv_closing_mm : float
-        Closing radius that merges RV trabeculae into the cavity.
-    rv_gap_mm, rv_gap_level : float
-        RV blood within ``rv_gap_mm`` of the LV epicardium meets the septum;
-        a band between them brighter than ``rv_gap_level`` (not compact
-        myocardium: trabeculae, septal band) is RV cavity.
-    rv_contour_smoothing_px : float
-        Gaussian σ along the RV outline, px.
-    rv_direction_lps : tuple of 3 floats or None
-        Expected direction from the LV to the RV in patient coordinates
-        (anatomy: right-anterior, ``(-1, -1, 0)`` in LPS); only a soft prior
-        at end-diastole. None disables it.
-    min_slices : int
-        Fewest usable slices before :func:`segment_stack` raises InputError.
-    long_axis : bool
-        Also segment the long-axis views the input has (DICOM studies), guided by the
-        short-axis result (:func:`segment_long_axis`).
-    lax_apex_reach_mm : float
-        How far beyond the most apical short-axis ring a long-axis view's LV (or RV)
-        may reach.
-    lax_base_reach_mm : float
-        How far above the most basal short-axis ring a long-axis view's LV walls are
-        followed toward the valves' annulus, where the dark myocardium ends (0: the
-        contours stop at the ring).
-    lax_agreement_mm : float
-        Largest distance of a short-axis crossing from the long-axis contour found;
-        farther, the frame's contour is dropped (a leak or a wrong edge). The views and
-        the short-axis stack come from different breath-holds: on the real study they
-        disagree by up to about 6 mm where both contours are right.
-    lax_rv_agreement_mm : float
-        The same for the RV, whose long-axis cavity (trabeculated, greyer toward its
-        apex) is found less reliably: a partial region must not pass.
+    blood-to-myocardium intensity contrast (0 = myocardium, 1 = blood). Each field's
+    meaning and bounds are given where it is declared (:func:`heartsteer.options.opt`);
+    :data:`SEGMENT_SCHEMA` is generated from them. Building the options checks them
+    (:class:`~heartsteer.errors.ConfigError` naming ``segment.<key>``).
     """
 
-    ed_frame: int | None = None
-    n_angles: int = 96
-    smoothing_px: float = 0.7
-    roi_mm: float = 70.0
-    min_lv_radius_mm: float = 4.0
-    max_lv_radius_mm: float = 45.0
-    line_tolerance_mm: float = 12.0
-    blood_level: float = 0.5
-    endo_level: float = 0.2
-    endo_quantile: float = 0.9
-    endo_smoothness: float = 1.0
-    contour_convention: str = "edge"
-    min_wall_mm: float = 3.0
-    max_wall_mm: float = 20.0
-    wall_mm: float = 8.0
-    epi_prior_weight: float = 0.3
-    epi_prior_px: float = 3.0
-    epi_smoothness: float = 0.3
-    falling_edge_weight: float = 0.5
-    passed_edge_weight: float = 0.5
-    epi_refine_px: float = 2.0
-    angular_smoothing: float = 1.5
-    track_px: float = 3.0
-    temporal_sigma_ms: float = 30.0
-    periodic: bool = True
-    min_ring_fraction: float = 0.95
-    max_centre_shift: float = 0.5
-    min_blood_contrast: float = 0.7
-    min_slice_contrast: float = 0.5
-    rv_level: float = 0.3
-    rv_min_peak: float = 0.55
-    max_rv_extent_mm: float = 70.0
-    septum_contact_mm: float = 3.0
-    min_septum_contact_px: int = 4
-    min_rv_area_mm2: float = 20.0
-    rv_closing_mm: float = 3.0
-    rv_gap_mm: float = 6.0
-    rv_gap_level: float = 0.2
-    rv_contour_smoothing_px: float = 1.5
-    rv_direction_lps: tuple[float, float, float] | None = (-1.0, -1.0, 0.0)
-    min_slices: int = 3
-    long_axis: bool = True
-    lax_apex_reach_mm: float = 40.0
-    lax_base_reach_mm: float = 25.0
-    lax_agreement_mm: float = 8.0
-    lax_rv_agreement_mm: float = 6.0
+    ed_frame: int | None = opt(None,
+        "End-diastolic frame; None uses ``stack.ed_frame`` (else 0).",
+        minimum=0, nullable=True)
+    n_angles: int = opt(96,
+        "Rays of the polar analysis (96: 3.75° steps).",
+        minimum=16)
+    smoothing_px: float = opt(0.7,
+        "Gaussian σ applied to each frame before analysis.")
+    roi_mm: float = opt(70.0,
+        "Radius around the beating region searched for the LV.",
+        exclusive_minimum=0)
+    min_lv_radius_mm: float = opt(4.0,
+        "Smallest plausible end-diastolic LV blood-pool radius.")
+    max_lv_radius_mm: float = opt(45.0,
+        "Largest plausible end-diastolic LV blood-pool radius.",
+        exclusive_minimum=0)
+    line_tolerance_mm: float = opt(12.0,
+        "Largest distance of a slice's LV centre from the fitted long axis.",
+        exclusive_minimum=0)
+    blood_level: float = opt(0.5,
+        "Threshold that separates blood from myocardium.",
+        minimum=0, maximum=1)
+    endo_level: float = opt(0.2,
+        "Level below which a sample counts as compact myocardium (endocardium).",
+        minimum=0, maximum=1)
+    endo_quantile: float = opt(0.9,
+        "Envelope quantile of the endocardium: how strongly it follows the outermost reach of the blood rather "
+        "than papillary indentations.",
+        minimum=0, maximum=1)
+    endo_smoothness: float = opt(1.0,
+        "Smoothness weight of the endocardium along the angles.")
+    contour_convention: str = opt("edge",
+        "Where the myocardial contours lie. ``\"edge\"``: on the tissue boundaries (half height of the blurred "
+        "intensity step), as label maps and the phantom's exact contours do. ``\"bivme\"``: on the outermost pixels"
+        " of the myocardium, as biv-me's guide points lie (about half to one pixel toward the myocardium: the LV "
+        "endocardium at the dark foot of the blood-to-myocardium edge, the epicardium at 20 % of the outer rise).",
+        choices=("edge", "bivme"))
+    min_wall_mm: float = opt(3.0,
+        "Smallest LV wall thickness (below max_wall_mm).",
+        exclusive_minimum=0)
+    max_wall_mm: float = opt(20.0,
+        "Largest LV wall thickness.",
+        exclusive_minimum=0)
+    wall_mm: float = opt(8.0,
+        "Initial guess of the LV wall thickness.",
+        exclusive_minimum=0)
+    epi_prior_weight: float = opt(0.3,
+        "Weight of the pull toward the expected epicardium.")
+    epi_prior_px: float = opt(3.0,
+        "Scale (px) of the pull toward the expected epicardium.",
+        exclusive_minimum=0)
+    epi_smoothness: float = opt(0.3,
+        "Smoothness weight of the epicardium along the angles.")
+    falling_edge_weight: float = opt(0.5,
+        "Weight of bright-to-dark epicardial edges (lung) relative to dark-to-bright ones (fat, RV).")
+    passed_edge_weight: float = opt(0.5,
+        "Cost of placing the epicardium beyond an edge, per unit of that edge's strength: the epicardium is the "
+        "first clear edge outside the wall.")
+    epi_refine_px: float = opt(2.0,
+        "Search half-width (px) of the epicardium's refinement onto the rise.")
+    angular_smoothing: float = opt(1.5,
+        "Gaussian σ (in rays) of the final radii.")
+    track_px: float = opt(3.0,
+        "How far beyond the end-diastolic cavities any frame's cavities may reach.")
+    temporal_sigma_ms: float = opt(30.0,
+        "Gaussian σ, in ms of the images' own frame times, of the smoothing over the cycle (0 to disable). In "
+        "time, not frames: frames further apart than 4 σ (the end-diastole and end-systole of a two-frame study) "
+        "do not mix. It smooths shape, not size: each frame's LV endo- and epicardium and RV cavity keep the area"
+        " they had before (so end-systole is not pulled toward its neighbours).",
+        minimum=0)
+    periodic: bool = opt(True,
+        "Whether time wraps around the image cycle (:attr:`Slice.cycle`: DICOM NominalInterval, else the frames' "
+        "count times their interval), so that the last frames of the cycle and the first smooth each other.")
+    min_ring_fraction: float = opt(0.95,
+        "Fraction of rays that must find a dark myocardial wall beyond the cavity; below it the frame is at the "
+        "valves or outflow tract.",
+        minimum=0, maximum=1)
+    max_centre_shift: float = opt(0.5,
+        "Largest in-plane move of the LV cavity centre from end-diastole, as a fraction of the end-diastolic "
+        "cavity radius.")
+    min_blood_contrast: float = opt(0.7,
+        "A cavity at least half its end-diastolic area must be this bright (fraction of the end-diastolic blood-"
+        "to-myocardium contrast); greyer, it is a chamber cut across the valve plane.",
+        minimum=0, maximum=1)
+    min_slice_contrast: float = opt(0.5,
+        "A slice's end-diastolic blood-to-myocardium contrast must be at least this fraction of the median over "
+        "the stack's segmented slices (three or more); greyer, its cavity is the partial-volumed tip beyond the "
+        "apex and the slice is skipped.",
+        minimum=0, maximum=1)
+    rv_level: float = opt(0.3,
+        "Threshold that separates RV blood from the walls.",
+        minimum=0, maximum=1)
+    rv_min_peak: float = opt(0.55,
+        "Level that the brightest tenth of an RV candidate must reach (blood, not partial-volumed wall or fat).",
+        minimum=0, maximum=1)
+    max_rv_extent_mm: float = opt(70.0,
+        "Largest distance of RV blood from the LV epicardium.",
+        exclusive_minimum=0)
+    septum_contact_mm: float = opt(3.0,
+        "Gap between the RV septum and the LV epicardium below which the LV epicardium is moved onto the septum's"
+        " RV side (one curve for both).",
+        exclusive_minimum=0)
+    min_septum_contact_px: int = opt(4,
+        "Least contact (pixels, within ``rv_gap_mm`` of the LV) of an end-diastolic RV candidate with the septum.")
+    min_rv_area_mm2: float = opt(20.0,
+        "Smallest RV cavity.")
+    rv_closing_mm: float = opt(3.0,
+        "Closing radius that merges RV trabeculae into the cavity.")
+    rv_gap_mm: float = opt(6.0,
+        "RV blood within ``rv_gap_mm`` of the LV epicardium meets the septum; a band between them brighter than "
+        "``rv_gap_level`` (not compact myocardium: trabeculae, septal band) is RV cavity.")
+    rv_gap_level: float = opt(0.2,
+        "RV blood within ``rv_gap_mm`` of the LV epicardium meets the septum; a band between them brighter than "
+        "``rv_gap_level`` (not compact myocardium: trabeculae, septal band) is RV cavity.",
+        minimum=0, maximum=1)
+    rv_contour_smoothing_px: float = opt(1.5,
+        "Gaussian σ along the RV outline, px.")
+    rv_direction_lps: tuple[float, float, float] | None = opt((-1.0, -1.0, 0.0),
+        "Expected direction from the LV to the RV in patient coordinates (anatomy: right-anterior, ``(-1, -1, "
+        "0)`` in LPS); only a soft prior at end-diastole. None disables it.",
+        nullable=True)
+    min_slices: int = opt(3,
+        "Fewest usable slices before :func:`segment_stack` raises InputError.",
+        minimum=1)
+    long_axis: bool = opt(True,
+        "Also segment the long-axis views the input has (DICOM studies), guided by the short-axis result "
+        "(:func:`segment_long_axis`).")
+    lax_apex_reach_mm: float = opt(40.0,
+        "How far beyond the most apical short-axis ring a long-axis view's LV (or RV) may reach.",
+        exclusive_minimum=0)
+    lax_base_reach_mm: float = opt(25.0,
+        "How far above the most basal short-axis ring a long-axis view's LV walls are followed toward the valves'"
+        " annulus, where the dark myocardium ends (0: the contours stop at the ring).",
+        minimum=0)
+    lax_agreement_mm: float = opt(8.0,
+        "Largest distance of a short-axis crossing from the long-axis contour found; farther, the frame's contour"
+        " is dropped (a leak or a wrong edge). The views and the short-axis stack come from different breath-"
+        "holds: on the real study they disagree by up to about 6 mm where both contours are right.",
+        exclusive_minimum=0)
+    lax_rv_agreement_mm: float = opt(6.0,
+        "The same for the RV, whose long-axis cavity (trabeculated, greyer toward its apex) is found less "
+        "reliably: a partial region must not pass.",
+        exclusive_minimum=0)
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name in ("ed_frame", "rv_direction_lps", "periodic", "contour_convention", "long_axis"):
-                continue
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
-                raise InputError(f"segment option {f.name} must be a number, got {v!r}")
-        positive = ("n_angles", "roi_mm", "max_lv_radius_mm", "line_tolerance_mm", "max_wall_mm",
-                    "wall_mm", "epi_prior_px", "max_rv_extent_mm", "septum_contact_mm", "lax_apex_reach_mm",
-                    "lax_agreement_mm", "lax_rv_agreement_mm")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise InputError(f"segment option {name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("blood_level", "endo_level", "endo_quantile", "rv_level", "rv_min_peak", "rv_gap_level",
-                     "min_ring_fraction", "min_blood_contrast", "min_slice_contrast"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise InputError(f"segment option {name} must be in [0, 1], got {getattr(self, name)!r}")
-        if self.temporal_sigma_ms < 0:
-            raise InputError(f"segment option temporal_sigma_ms must be >= 0, got {self.temporal_sigma_ms!r}")
-        if self.lax_base_reach_mm < 0:
-            raise InputError(f"segment option lax_base_reach_mm must be >= 0, got {self.lax_base_reach_mm!r}")
-        if self.min_wall_mm <= 0 or self.min_wall_mm >= self.max_wall_mm:
-            raise InputError(
-                f"segment options need 0 < min_wall_mm < max_wall_mm, got {self.min_wall_mm}, {self.max_wall_mm}"
-            )
-        if self.n_angles < 16 or int(self.n_angles) != self.n_angles:
-            raise InputError(f"segment option n_angles must be an integer >= 16, got {self.n_angles!r}")
-        if self.min_slices < 1 or int(self.min_slices) != self.min_slices:
-            raise InputError(f"segment option min_slices must be an integer >= 1, got {self.min_slices!r}")
-        if self.ed_frame is not None and (not isinstance(self.ed_frame, int) or self.ed_frame < 0):
-            raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
-        for name in ("periodic", "long_axis"):
-            if not isinstance(getattr(self, name), bool):
-                raise InputError(f"segment option {name} must be true or false, got {getattr(self, name)!r}")
-        if isinstance(self.ed_frame, bool):
-            raise InputError(f"segment option ed_frame must be a frame index >= 0 or None, got {self.ed_frame!r}")
-        if self.contour_convention not in ("edge", "bivme"):
-            raise InputError(f"segment option contour_convention must be 'edge' or 'bivme', got "
-                             f"{self.contour_convention!r}")
-        if self.rv_direction_lps is not None:
-            d = np.asarray(self.rv_direction_lps, float)
-            if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
-                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got "
-                                 f"{self.rv_direction_lps!r}")
+        check(self, "segment")
+        if self.min_wall_mm >= self.max_wall_mm:
+            raise ConfigError(f"config key segment.min_wall_mm: {self.min_wall_mm!r} must be below max_wall_mm "
+                              f"({self.max_wall_mm!r})")
+        if self.rv_direction_lps is not None and not any(self.rv_direction_lps):
+            raise ConfigError(f"config key segment.rv_direction_lps: {list(self.rv_direction_lps)!r} has no "
+                              f"direction (null disables it)")
 
     @property
     def endo_blur_correction(self) -> float:
@@ -342,22 +287,22 @@ class SegmentOptions:
 
     @classmethod
     def from_mapping(cls, values: dict | None) -> SegmentOptions:
-        """Options from a config mapping (unknown keys are an error naming them)."""
-        values = dict(values or {})
+        """Options from a ``segment:`` mapping (:func:`heartsteer.options.from_mapping`; unknown keys are an
+        error naming them)."""
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
+        unknown = sorted(str(k) for k in set(values or {}) - known)
         if unknown:
             renamed = (" (temporal_sigma, in frames, is now temporal_sigma_ms, in ms)"
                        if "temporal_sigma" in unknown else "")
-            raise InputError(f"unknown segment option(s) {', '.join(unknown)}{renamed}; "
-                             f"known: {', '.join(sorted(known))}")
-        rv = values.get("rv_direction_lps")
-        if rv is not None:
-            try:
-                values["rv_direction_lps"] = tuple(float(x) for x in rv)
-            except (TypeError, ValueError):
-                raise InputError(f"segment option rv_direction_lps must be 3 numbers or None, got {rv!r}") from None
-        return cls(**values)
+            raise ConfigError(f"config key segment.{unknown[0]}: unknown segment option(s) {', '.join(unknown)}"
+                              f"{renamed}; "
+                              f"known: {', '.join(sorted(known))}")
+        return from_mapping(cls, values, "segment")
+
+
+#: JSON-Schema of the ``segment:`` options (besides the CLI's method and guidepoints), generated from
+#: :class:`SegmentOptions`.
+SEGMENT_SCHEMA = json_schema(SegmentOptions, title="segment")
 
 
 @dataclass(frozen=True, eq=False)
