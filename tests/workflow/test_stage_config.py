@@ -36,7 +36,7 @@ def test_merges_base_and_overrides_in_order(tmp_path, capsys):
 
     assert load_config(out, scene="heart")["simulation"]["dt"] == 5e-4
     options = control_options(written["control"])
-    assert (options.gamma_relative, options.seek_max_deg, options.spread_radius) == (0.01, 120.0, 3.0)
+    assert (options.gamma_relative, options.seek_angle.max_deg, options.spread.radius) == (0.01, 120.0, 3.0)
 
 
 def test_no_settings_write_an_empty_config(tmp_path, capsys):

@@ -145,7 +145,7 @@ def test_stage_settings_become_the_run_config_file(tmp_path):
     from heartsteer.config import load_config
     from heartsteer.control import control_options
 
-    assert control_options(written["control"]).seek_max_deg == 90.0
+    assert control_options(written["control"]).seek_angle.max_deg == 90.0
     assert load_config(work / "results/phantom01/config.yaml", scene="heart")["simulation"]["dt"] == 1.0e-3
 
 

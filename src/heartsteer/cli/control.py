@@ -68,9 +68,9 @@ def load_targets(args_edits, args_targets, edits_inline, pilot, model, options):
         from heartsteer.control.targets import near_nodes
 
         table = edits_io.read_targets(args_targets)
-        passive = near_nodes(model.rest_points, model.anchor_nodes, options.image_anchor_clearance)
+        passive = near_nodes(model.rest_points, model.anchor_nodes, options.image.anchor_clearance)
         return image_targets(table, pilot, fixed=model.fixed, radius=options.radius,
-                             window=options.image_window, passive=passive)
+                             window=options.window.image_window, passive=passive)
     if args_edits is not None:
         edits = edits_io.read(args_edits)
     elif edits_inline is not None:
@@ -78,8 +78,8 @@ def load_targets(args_edits, args_targets, edits_inline, pilot, model, options):
     else:
         raise InputError("no edits: give --edits FILE (or an edits: list in the config)")
     return resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
-                         radius=options.radius, alpha=options.alpha,
-                         min_window_steps=options.min_window_steps)
+                         radius=options.radius, alpha=options.window.alpha,
+                         min_window_steps=options.window.min_steps)
 
 
 def write_controlled(out: Path, model, run, config: dict, *, t0: float, frame_times=None) -> Path:
@@ -133,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method:
         control = deep_merge(control, {"method": args.method})
     options = control_options(control)
+    section = options.section  # as configured: the image settings below are applied, not written over it
     scene = build_scene(config)
     model = scene.model
     if model.n_nodes != traj.positions.shape[1]:
@@ -154,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         from heartsteer.io.targets import read_frame_times
 
         frame_times = read_frame_times(args.targets)
-    write_controlled(args.out, model, result, {**config, "control": options.section}, t0=pilot.t0,
+    write_controlled(args.out, model, result, {**config, "control": section}, t0=pilot.t0,
                      frame_times=frame_times)
     if args.vtk is not None:
         from heartsteer.cli.export import export_trajectory

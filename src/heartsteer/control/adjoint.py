@@ -92,10 +92,10 @@ class WindowProblem:
         N = np.maximum(group.end - group.start, 1) * self.h
         self.f_ref = self.m_eff * self.D / N ** 2
         self.E_ref = float(np.sum(3.0 * self.m_eff ** 2 * self.D ** 2 / N ** 3))
-        self.terminal = options.adjoint_objective == "terminal"
+        self.terminal = options.adjoint.objective == "terminal"
         if self.terminal:
-            self.beta = options.adjoint_target_weight / group.radius ** 2
-            self.gamma = options.adjoint_effort_weight / self.E_ref
+            self.beta = options.adjoint.target_weight / group.radius ** 2
+            self.gamma = options.adjoint.effort_weight / self.E_ref
         else:
             # The locally optimal J, per path and step: β w |e|² + γ |f|² (f the node's force).
             self.beta = options.beta * group.weight
@@ -258,8 +258,8 @@ class WindowProblem:
             lim = np.repeat(lim, 3)
             bounds = list(zip(-lim, lim))
         return minimize(self.evaluate, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                        options={"maxiter": o.adjoint_max_iterations, "ftol": o.adjoint_ftol,
-                                 "gtol": o.adjoint_gtol, "maxcor": o.adjoint_memory})
+                        options={"maxiter": o.adjoint.max_iterations, "ftol": o.adjoint.ftol,
+                                 "gtol": o.adjoint.gtol, "maxcor": o.adjoint.memory})
 
 
 def run_adjoint_group(stepper: ResponseStepper, model: Model, group: Group, options: ControlOptions, state: State,

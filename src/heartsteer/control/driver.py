@@ -111,9 +111,9 @@ def run_control(
     state = State.at_rest(model, t=pilot.t0, q=pilot.positions[0], v=pilot.velocities[0])
     records.add(0, state, None)
     edges = node_edge_lengths(model)
-    spread_radius = options.spread_radius
-    if options.spread and spread_radius is None:
-        spread_radius = options.spread_radius_edges * median_edge_length(model)
+    spread_radius = options.spread.radius
+    if options.spread.enabled and spread_radius is None:
+        spread_radius = options.spread.radius_edges * median_edge_length(model)
     P = len(planned)
     error = np.zeros(P)
     final = np.zeros((P, 3))
@@ -283,13 +283,13 @@ def steer_group(stepper: ResponseStepper, model: Model, group: Group, options: C
     attempt that diverges walks the fallback ladder (:func:`heartsteer.control.fallbacks.run_ladder`,
     ``lenient``: its last-resort walk); a retry that diverges is dropped. Returns the
     attempt kept and the attempts run."""
-    theta_max = np.full(group.n_paths, np.deg2rad(options.seek_max_deg))
-    delta = np.full(group.n_paths, options.delta)
-    factor = None if options.seek_max_factor is None else np.full(group.n_paths, options.seek_max_factor)
+    theta_max = np.full(group.n_paths, np.deg2rad(options.seek_angle.max_deg))
+    delta = np.full(group.n_paths, options.length_ratio.delta)
+    factor = None if options.seek_angle.max_factor is None else np.full(group.n_paths, options.seek_angle.max_factor)
     best = None
     best_settings = None
     n = 0
-    for _ in range(options.max_retries + 1):
+    for _ in range(options.retries.max + 1):
         try:
             result = run_attempt(stepper, model, group, options, state, records.child(), theta_max, delta,
                                  factor, h, end_margin)
@@ -308,11 +308,12 @@ def steer_group(stepper: ResponseStepper, model: Model, group: Group, options: C
         miss = ~result.reached & (group.weight > 0)
         if not miss.any():
             break
-        theta_max = np.where(miss, np.minimum(np.pi, theta_max + np.deg2rad(options.retry_angle_deg)), theta_max)
-        delta = np.where(miss, delta * options.retry_length_factor, delta)
+        theta_max = np.where(miss, np.minimum(np.pi, theta_max + np.deg2rad(options.retries.angle_increase_deg)),
+                             theta_max)
+        delta = np.where(miss, delta * options.retries.length_factor, delta)
         if factor is not None:
-            factor = np.where(miss, factor * options.retry_factor_increase, factor)
-    if options.feedforward:
+            factor = np.where(miss, factor * options.retries.factor_increase, factor)
+    if options.feedforward.enabled:
         best = refine(stepper, model, group, options, state, records, best, *best_settings, h, end_margin)
     return best, n
 

@@ -106,7 +106,7 @@ class LocallyOptimal:
         self.L_cap = np.full(P, np.inf)
         self.turn0 = np.full(P, np.pi)
         self.chosen = np.zeros((P, 3))
-        K = options.candidates
+        K = options.seek_angle.candidates
         self._base = np.linspace(-1.0, 1.0, K) if K > 1 else np.zeros(1)
 
     def start_paths(self, new: NDArray[np.int64], q: _F) -> None:
@@ -117,20 +117,20 @@ class LocallyOptimal:
         D0 = np.linalg.norm(mv(proj, g.target[new] - q0), axis=1)
         S_tot = self.S_total[new]
         N = self.N[new]
-        static = S_tot < o.static_guard * D0
-        floor = o.static_guard * np.maximum(S_tot, D0) / N
+        static = S_tot < o.length_ratio.static_guard * D0
+        floor = o.length_ratio.static_guard * np.maximum(S_tot, D0) / N
         ell = self.ell[:, new]
         eff = np.where(static[None], (D0 / N)[None], np.maximum(ell, floor[None]))
         eff = np.where(self.mask[:, new], eff, 0.0)
         self.ell_eff[:, new] = eff
         self.s_rem[:-1, new] = np.cumsum(eff[::-1], axis=0)[::-1]
         disp = np.linalg.norm(mv(proj, q0 - self.pilot_end[new]), axis=1)
-        denom = np.where(static, eff.sum(axis=0), np.maximum(disp, o.loop_guard * S_tot))
+        denom = np.where(static, eff.sum(axis=0), np.maximum(disp, o.length_ratio.loop_guard * S_tot))
         self.L_window[new] = np.where(denom > 0, self.delta[new] * D0 / np.where(denom > 0, denom, 1.0), 1.0)
         self.D0[new] = D0
         self.static[new] = static
         L0 = self.delta[new] * D0 / self._denominator(g.start[new], new)
-        self.L_cap[new] = o.max_growth * np.maximum(L0, 1e-12)
+        self.L_cap[new] = o.length_ratio.max_growth * np.maximum(L0, 1e-12)
         if self.factor is not None:
             self.turn0[new] = self._turn(g.start[new], new, q0)
 
@@ -148,12 +148,12 @@ class LocallyOptimal:
     def _denominator(self, k, sel) -> _F:
         """The pilot's remaining motion that L maps onto the remaining distance."""
         rem_path = self.s_rem[k, sel]
-        if self.o.length_mode == "path":
+        if self.o.length_ratio.mode == "path":
             den = rem_path
         else:
             g = self.g
             disp = np.linalg.norm(mv(g.proj[sel], self.pilot_end[sel] - g.pilot[k, sel]), axis=1)
-            den = np.where(self.static[sel], rem_path, np.maximum(disp, self.o.loop_guard * rem_path))
+            den = np.where(self.static[sel], rem_path, np.maximum(disp, self.o.length_ratio.loop_guard * rem_path))
         return np.where(den > 0, den, np.inf)
 
     def choose(self, k: int, active: NDArray[np.int64], q: _F, qh: _F, Ginv: _F) -> _F:
@@ -169,12 +169,12 @@ class LocallyOptimal:
             k, np.ascontiguousarray(active, np.int64), g.node, np.ascontiguousarray(q),
             np.ascontiguousarray(qh, float), np.ascontiguousarray(Ginv, float), g.target, g.proj,
             g.plane, g.normal, self.rpar[k], self.ell[k], self.ell_eff[k], self.static,
-            o.length_mode == "window", o.length_mode == "path", self.L_window, self.delta,
-            self.s_rem[k], self.pilot_end, g.pilot[k], o.loop_guard, self.L_cap, g.start, self.N,
-            o.seek_ramp, np.deg2rad(o.seek_start_deg), self.theta_max,
+            o.length_ratio.mode == "window", o.length_ratio.mode == "path", self.L_window, self.delta,
+            self.s_rem[k], self.pilot_end, g.pilot[k], o.length_ratio.loop_guard, self.L_cap, g.start, self.N,
+            o.seek_angle.ramp, np.deg2rad(o.seek_angle.start_deg), self.theta_max,
             self.factor if self.factor is not None else _EMPTY, self.turn0, self._base, o.beta,
             g.weight, np.nan if o.gamma is None else float(o.gamma), o.gamma_relative,
-            o.length_ramp, self.chosen, du)
+            o.length_ratio.ramp, self.chosen, du)
         return du
 
     def clamp(self, rows, f: _F, G: _F) -> _F:
@@ -211,7 +211,7 @@ def run_attempt(stepper: ResponseStepper, model: Model, group: Group, options: C
     end_q[due_now] = state.q[group.node[due_now]]
     iterations = []
     path_forces = np.zeros((group.n_steps, P, 3))
-    exact = options.step_mode == "exact"
+    exact = options.step == "exact"
     dv_control = np.zeros((P, 3))     # velocity the last step's control gave each path's node
     dv_control2 = np.zeros((P, 3))   # and the step before's
     fresh = False                     # does the workspace hold the previous step's matrix?

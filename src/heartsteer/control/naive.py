@@ -37,8 +37,8 @@ def run_naive_group(stepper: ResponseStepper, model: Model, group: Group, option
         if stiff is None:
             G = probe_response(stepper, model, group, options).blocks
             m_eff = stepper.a ** 2 / np.maximum(np.trace(G, axis1=1, axis2=2) / 3.0, 1e-300)
-            stiff = np.full(P, options.naive_stiffness) if options.naive_stiffness else m_eff * (2 * np.pi / W) ** 2
-            damp = options.naive_damping_ratio * 2.0 * np.sqrt(stiff * m_eff)
+            stiff = np.full(P, options.naive.stiffness) if options.naive.stiffness else m_eff * (2 * np.pi / W) ** 2
+            damp = options.naive.damping_ratio * 2.0 * np.sqrt(stiff * m_eff)
         active = (group.start <= k) & (k < group.end) & (group.weight > 0)
         forces = None
         if active.any():

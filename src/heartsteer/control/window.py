@@ -91,15 +91,15 @@ def make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGrou
             pilot=pilot.at_steps(ts.node, steps), edge=group.edge, spread_radius=group.spread_radius,
             response=group.response, motion=pilot)
     radii = None
-    if options.spread and spread_radius:
-        radii = neighbour_limited_radii(model, ts.node, spread_radius, options.spread_neighbour_fraction)
+    if options.spread.enabled and spread_radius:
+        radii = neighbour_limited_radii(model, ts.node, spread_radius, options.spread.neighbour_fraction)
     group = Group(
         window=window, paths=p, node=ts.node, start=ts.start - window.start,
         end=ts.end - window.start, target=ts.target, proj=ts.projectors(), normal=ts.normal,
         plane=ts.is_plane,
         radius=ts.radius, weight=ts.weight,
-        spread=spread_matrix(model, ts.node, radius=radii, falloff=options.spread_falloff,
-                             enabled=options.spread),
+        spread=spread_matrix(model, ts.node, radius=radii, falloff=options.spread.falloff,
+                             enabled=options.spread.enabled),
         pilot=pilot.at_steps(ts.node, steps), edge=edge_lengths[ts.node],
         spread_radius=float(radii.max()) if radii is not None else 0.0, motion=pilot)
     group.response = coupled_response(model, group, options)

@@ -31,7 +31,7 @@ class ScenePilot:
         o = control_options(self.control)
         return resolve_edits(self.edits if edits is None else edits, self.pilot, fixed=self.model.fixed,
                              rest_points=self.model.rest_points, radius=kw.get("radius", o.radius),
-                             alpha=o.alpha, min_window_steps=o.min_window_steps)
+                             alpha=o.window.alpha, min_window_steps=o.window.min_steps)
 
     def options(self, **section):
         from heartsteer.config import deep_merge

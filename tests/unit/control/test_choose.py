@@ -55,12 +55,12 @@ def reference_choose(self, k, active, q, qh, Ginv):
     ell = self.ell[k, active]
     eff = self.ell_eff[k, active]
     static = self.static[active]
-    if o.length_mode == "window":
+    if o.length_ratio.mode == "window":
         L = self.L_window[active]
     else:
         L = np.clip(self.delta[active] * dist / self._denominator(k, active), 0.0, self.L_cap[active])
-    if o.length_ramp > 0:
-        L = 1.0 + (L - 1.0) * np.minimum(1.0, (k - g.start[active] + 1) / (o.length_ramp * self.N[active]))
+    if o.length_ratio.ramp > 0:
+        L = 1.0 + (L - 1.0) * np.minimum(1.0, (k - g.start[active] + 1) / (o.length_ratio.ramp * self.N[active]))
     R_len = L * eff
     e_hat = e / np.where(dist > 0, dist, 1.0)[:, None]
     normal = g.normal[active]
@@ -81,8 +81,8 @@ def reference_choose(self, k, active, q, qh, Ginv):
     phi = np.arctan2(np.where(tiny, 0.0, pn), ecomp)
     # Seek-angle range growing over the window.
     i = k - g.start[active]
-    frac = np.minimum(1.0, (i + 1) / (o.seek_ramp * self.N[active]))
-    t0 = np.deg2rad(o.seek_start_deg)
+    frac = np.minimum(1.0, (i + 1) / (o.seek_angle.ramp * self.N[active]))
+    t0 = np.deg2rad(o.seek_angle.start_deg)
     theta_max = self.theta_max[active]
     if self.factor is not None:
         # At most `factor` times the turn the drag needs (at the start or now, whichever
@@ -90,7 +90,7 @@ def reference_choose(self, k, active, q, qh, Ginv):
         turn = np.maximum(self.turn0[active], self._turn(k, active, qi))
         theta_max = np.minimum(theta_max, np.maximum(self.factor[active] * turn, max(t0, 1e-5)))
     theta_i = t0 + (np.maximum(theta_max, t0) - t0) * frac
-    K = o.candidates
+    K = o.seek_angle.candidates
     base = np.linspace(-1.0, 1.0, K) if K > 1 else np.zeros(1)
     theta = np.concatenate([base[None] * theta_i[:, None],
                             np.clip(phi, -theta_i, theta_i)[:, None]], axis=1)   # (A, K+1)

@@ -199,7 +199,7 @@ def test_length_ratio_eases_in_so_a_drag_starts_without_a_jolt(fig3):
                               fig3.options(length_ratio={"ramp": ramp}, feedforward={"enabled": False}),
                               solver=fig3.solver) for ramp in (0.0, 0.05)}
     at_once, eased = runs[0.0], runs[0.05]
-    assert fig3.options().length_ramp == 0.05
+    assert fig3.options().length_ratio.ramp == 0.05
     n = fig3.pilot.n_steps
     first = slice(int(ts.start[0]), int(ts.start[0]) + 3)
 

@@ -32,7 +32,7 @@ def test_heart_drag_reaches_D_and_stays_local():
     run = run_control(heart.model, heart.pilot, ts, opts, solver=heart.solver)
     assert run.reached.all(), run.error_mm
     drag = 5.0
-    radius = opts.spread_radius_edges * median_edge_length(heart.model)
+    radius = opts.spread.radius_edges * median_edge_length(heart.model)
     end = int(ts.end[0])
     k = int(np.searchsorted(run.steps, end))
     before = run.steps < ts.start[0]

@@ -46,8 +46,8 @@ def test_a_drag_past_the_volume_guard_is_retried_gently_and_reported():
     def run(ratio):
         options = control_options({"max_deviation": None, "retries": {"max": 0}, "min_volume_ratio": ratio})
         targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
-                                radius=options.radius, alpha=options.alpha,
-                                min_window_steps=options.min_window_steps)
+                                radius=options.radius, alpha=options.window.alpha,
+                                min_window_steps=options.window.min_steps)
         return run_control(model, pilot, targets, options, solver=scene.solver)
 
     free = run(None)
@@ -69,8 +69,8 @@ def test_a_drag_past_the_deviation_guard_is_retried_gently_and_reported():
         options = control_options({"max_deviation": None, "retries": {"max": 0}, "min_volume_ratio": None,
                                    "max_pilot_deviation": limit})
         targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
-                                radius=options.radius, alpha=options.alpha,
-                                min_window_steps=options.min_window_steps)
+                                radius=options.radius, alpha=options.window.alpha,
+                                min_window_steps=options.window.min_steps)
         out = run_control(model, pilot, targets, options, solver=scene.solver)
         worst = max(float(np.linalg.norm(q - pilot.at_steps(everyone, [k])[0], axis=1).max())
                     for k, q in zip(out.steps, out.positions))
@@ -119,7 +119,8 @@ def _window_setup(distance_mm: float, **section):
     scene, model, pilot, edits = _heart_drag(distance_mm)
     options = control_options({"retries": {"max": 0}, **section})
     targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
-                            radius=options.radius, alpha=options.alpha, min_window_steps=options.min_window_steps)
+                            radius=options.radius, alpha=options.window.alpha,
+                            min_window_steps=options.window.min_steps)
     planned, groups = plan_windows(targets)
     group = make_group(model, pilot, planned, groups[0], options, node_edge_lengths(model), None, {})
     stepper = ResponseStepper(model, "bdf2", scene.solver)
@@ -129,8 +130,9 @@ def _window_setup(distance_mm: float, **section):
         state = stepper.step(state, h, None)
     P = group.n_paths
     records = Recorder(np.ones(pilot.n_steps + 1, bool), False, np.unique(planned.node))
-    return AttemptSetup(stepper, model, group, options, state, records, np.full(P, np.deg2rad(options.seek_max_deg)),
-                        np.full(P, options.delta), None, h), pilot
+    theta_max = np.full(P, np.deg2rad(options.seek_angle.max_deg))
+    return AttemptSetup(stepper, model, group, options, state, records, theta_max,
+                        np.full(P, options.length_ratio.delta), None, h), pilot
 
 
 def test_each_rung_runs_the_window_as_its_data_says():
@@ -199,7 +201,8 @@ def test_when_going_back_cannot_mend_a_window_it_runs_pulled_onto_the_pilot_past
     scene, model, pilot, edits = _heart_drag(12.0)
     options = control_options({"retries": {"max": 0}, "min_volume_ratio": 1.5})
     targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
-                            radius=options.radius, alpha=options.alpha, min_window_steps=options.min_window_steps)
+                            radius=options.radius, alpha=options.window.alpha,
+                            min_window_steps=options.window.min_steps)
     run = run_control(model, pilot, targets, options, solver=scene.solver)
     assert run.info["fallbacks"] == {int(run.targets.start[0]): "pulled onto the pilot, past the volume guard"}
     assert not run.reached[0] and run.info["redone_with_margin"] == [] and np.all(np.diff(run.steps) > 0)
@@ -215,7 +218,8 @@ def test_a_window_whose_last_resort_fails_too_ends_the_run_saying_why(monkeypatc
     scene, model, pilot, edits = _heart_drag(12.0)
     options = control_options({"retries": {"max": 0}, "min_volume_ratio": 1.5})
     targets = resolve_edits(edits, pilot, fixed=model.fixed, rest_points=model.rest_points,
-                            radius=options.radius, alpha=options.alpha, min_window_steps=options.min_window_steps)
+                            radius=options.radius, alpha=options.window.alpha,
+                            min_window_steps=options.window.min_steps)
 
     def inverts(stepper, model, group, *args, **kwargs):
         raise DivergenceError("inverted element", step=int(group.window.start) + 5, time=0.6, node=9)
