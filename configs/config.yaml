@@ -15,7 +15,7 @@ patients: configs/patients.tsv
 # to results/<patient>/config.yaml, which every stage reads (--config). An empty section
 # (or a missing one) means the stage's built-in defaults. Changing a key reruns the run.
 settings:
-  # Segmentation (heartsteer.imaging.segment.SegmentOptions). method: opencv segments the
+  # Segmentation (heartsteer.imaging.segment.SEGMENT_SCHEMA). method: opencv segments the
   # images; labels takes given ACDC label maps (NIfTI only); guidepoints takes given GP files.
   # long_axis: false keeps a DICOM study's long-axis views out (default: segmented too).
   segment: {}

@@ -42,7 +42,7 @@ $defs:
         default: {}
       segment:
         type: object
-        description: Segmentation method (opencv, labels, guidepoints) and heartsteer.imaging.segment.SegmentOptions.
+        description: Segmentation method (opencv, labels, guidepoints) and the options of heartsteer.imaging.segment.SEGMENT_SCHEMA.
         default: {}
       register:
         type: object
