@@ -85,9 +85,9 @@ def opt(default: Any, description: str, *, minimum: float | None = None, exclusi
     if isinstance(default, list):
         default = tuple(default)
     spec = {"description": description, "nullable": nullable, "choices": None if choices is None else list(choices),
-            "items": dict(items or {}), "min_items": min_items, "max_items": max_items, "unique": unique}
-    for name, _ in _BOUNDS:
-        spec[name] = locals()[name]
+            "items": dict(items or {}), "min_items": min_items, "max_items": max_items, "unique": unique,
+            "minimum": minimum, "exclusive_minimum": exclusive_minimum, "maximum": maximum,
+            "exclusive_maximum": exclusive_maximum}
     return dataclasses.field(default=default, metadata={_META: spec})
 
 
