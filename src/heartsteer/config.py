@@ -4,6 +4,10 @@ The core packages never see a file: the CLI calls :func:`load_config`, which
 merges a user's YAML over the scene defaults, validates the result against
 :data:`SCHEMA` (JSON-Schema 2020-12) and returns a plain dict. Errors name the
 key, e.g. ``config key simulation.dt: -1 is less than or equal to the minimum of 0``.
+Each built-in scene's defaults are :data:`SCENE_DEFAULTS` (``configs/scenes/<scene>.yaml``
+shows them; tests/unit/test_config.py keeps the two equal). The other stages' sections
+(``segment:``, ``register:``, ``control:``, ``report:``) are option dataclasses read by
+:mod:`heartsteer.options`.
 """
 
 from __future__ import annotations
