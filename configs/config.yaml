@@ -15,7 +15,7 @@ patients: configs/patients.tsv
 # to results/<patient>/config.yaml, which every stage reads (--config). An empty section
 # (or a missing one) means the stage's built-in defaults. Changing a key reruns the run.
 settings:
-  # Segmentation (heartsteer.imaging.segment.SegmentOptions). method: opencv segments the
+  # Segmentation (heartsteer.imaging.segment.SEGMENT_SCHEMA). method: opencv segments the
   # images; labels takes given ACDC label maps (NIfTI only); guidepoints takes given GP files.
   # long_axis: false keeps a DICOM study's long-axis views out (default: segmented too).
   segment: {}
@@ -30,7 +30,7 @@ settings:
   # weight), seek_angle: {max_deg: ...} (Θ_max), spread: {radius: ...} (mm). Sweep these
   # in a study (configs/studies/) rather than editing them here.
   control: {}
-  # Options of `heartsteer report`, passed through.
+  # Options of `heartsteer report` (heartsteer.report.options.REPORT_SCHEMA).
   report: {}
 
 # A study runs the patients under several settings and compares them on one page;
