@@ -23,11 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def commit() -> str:
-    """The checkout's commit, ``-dirty`` if src/, bench/ or configs/ have uncommitted changes (taken
-    when the benchmark starts)."""
+    """The checkout's commit, ``-dirty`` if src/, bench/ (its stored results aside) or configs/ have
+    uncommitted changes (taken when the benchmark starts)."""
     head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=ROOT, capture_output=True,
                           text=True).stdout.strip() or "unknown"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--", "src", "bench", "configs"], cwd=ROOT,
+    paths = ["src", "bench", "configs", ":(exclude)bench/results"]
+    dirty = subprocess.run(["git", "status", "--porcelain", "--", *paths], cwd=ROOT,
                            capture_output=True, text=True).stdout.strip()
     return head + ("-dirty" if dirty else "")
 
