@@ -1,0 +1,98 @@
+"""The package layering holds: no module imports another package's private module, no package's
+modules import each other in a cycle (function-level imports included), and the core packages
+neither parse arguments nor exit."""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2] / "src"
+CORE = ("imaging", "mesh", "dynamics", "control", "registration", "clinical")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in (ROOT / "heartsteer").rglob("*.py"):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def _imports(path: Path, modules: dict[str, Path]) -> set[str]:
+    """The heartsteer modules ``path`` imports anywhere in it (``from X import Y`` counts X, and
+    X.Y when Y is a module)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("heartsteer"):
+            found.add(node.module)
+            found.update(f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in modules)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.startswith("heartsteer"))
+    return found
+
+
+def _package(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_no_module_imports_another_packages_private_module():
+    modules = _modules()
+    bad = []
+    for name, path in modules.items():
+        for target in _imports(path, modules):
+            private = [p for p in target.split(".")[2:] if p.startswith("_")]
+            if private and _package(target) != _package(name):
+                bad.append(f"{name} imports {target}")
+    assert bad == []
+
+
+def test_no_package_has_an_import_cycle():
+    modules = _modules()
+    graph = {name: {t for t in _imports(path, modules) if t in modules and t != name}
+             for name, path in modules.items()}
+    cycles = []
+    for package in {_package(m) for m in modules if _package(m)}:
+        members = {m for m in modules if _package(m) == package and m != f"heartsteer.{package}"}
+        state: dict[str, int] = {}
+
+        def visit(m, stack, members=members, state=state):
+            state[m] = 1
+            stack.append(m)
+            for d in sorted(graph[m] & members):
+                if state.get(d) == 1:
+                    cycles.append(" -> ".join(stack[stack.index(d):] + [d]))
+                elif d not in state:
+                    visit(d, stack)
+            stack.pop()
+            state[m] = 2
+
+        for m in sorted(members):
+            if m not in state:
+                visit(m, [])
+    assert cycles == []
+
+
+def test_core_packages_neither_parse_arguments_nor_exit():
+    bad = []
+    for name, path in _modules().items():
+        if _package(name) not in CORE:
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] + ([node.module] if isinstance(node, ast.ImportFrom) else [])
+                if "argparse" in names or any(n and (n == "heartsteer.cli" or n.startswith("heartsteer.cli."))
+                                              for n in names):
+                    bad.append(f"{name}: imports {names}")
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "exit" \
+                    and isinstance(node.func.value, ast.Name) and node.func.value.id == "sys":
+                bad.append(f"{name}: sys.exit")
+    assert bad == []
+
+
+def test_the_checks_see_what_they_look_for():
+    """The walk finds imports inside functions, and a private module by its path."""
+    modules = _modules()
+    assert "heartsteer.control._blocks" in _imports(modules["heartsteer.control.locally_optimal"], modules)
+    assert any(p.startswith("_") for p in "heartsteer.control._blocks".split(".")[2:])
+    assert len([m for m in modules if _package(m) == "control"]) >= 15
