@@ -13,15 +13,13 @@ shows them; tests/unit/test_config.py keeps the two equal). The other stages' se
 from __future__ import annotations
 
 import copy
-import math
 import os
 import re
 from typing import Any
 
-import jsonschema
-
 from heartsteer.errors import ConfigError, InputError
 from heartsteer.io import yamlfile
+from heartsteer.options import refuse_non_finite, shown_key, validate_mapping
 
 SCENES = ("thin_shell", "skirt", "heart", "mesh")
 
@@ -346,51 +344,12 @@ def read_yaml(path: str | os.PathLike[str]) -> dict:
     return data
 
 
-def _shown_key(key: Any) -> str:
-    """A key as messages show it: plain words as they are, anything odder quoted (one line)."""
-    text = str(key)
-    return text if re.fullmatch(r"[\w-]+", text) else repr(text)
-
-
-def _first_non_finite(value: Any, path: tuple = ()) -> tuple | None:
-    """Path of the first NaN or infinite number in nested dicts and lists (None: there is none)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return path
-    if isinstance(value, dict):
-        items = value.items()
-    elif isinstance(value, (list, tuple)):
-        items = enumerate(value)
-    else:
-        return None
-    for key, item in items:
-        found = _first_non_finite(item, (*path, key))
-        if found is not None:
-            return found
-    return None
-
-
 def validate(config: dict, schema: dict | None = None) -> None:
     """Raise ConfigError naming the first offending key.
 
     NaN and infinity are refused everywhere (JSON-Schema bounds let NaN through;
     an option that can be switched off takes null)."""
-    validator = jsonschema.Draft202012Validator(schema or SCHEMA)
-    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
-    if errors:
-        err = errors[0]
-        key = ".".join(_shown_key(p) for p in err.absolute_path) or "(top level)"
-        raise ConfigError(f"config key {key}: {err.message}")
-    _refuse_non_finite(config)
-
-
-def _refuse_non_finite(config: dict) -> None:
-    bad = _first_non_finite(config)
-    if bad is not None:
-        key = ".".join(_shown_key(p) for p in bad)
-        value = config
-        for p in bad:
-            value = value[p]
-        raise ConfigError(f"config key {key}: {value} is not a finite number")
+    validate_mapping(config, SCHEMA if schema is None else schema)
 
 
 def load_config(
@@ -410,11 +369,11 @@ def load_config(
     else:
         user = read_yaml(path)
     # the other stages' sections too: their own validators may let NaN through
-    _refuse_non_finite(user)
+    refuse_non_finite(user)
     # Keys of the other stages may share the file; anything else is a typo.
     for key in user:
         if key not in SCHEMA["properties"] and key not in OTHER_STAGE_KEYS:
-            raise ConfigError(f"config key {_shown_key(key)}: unknown key")
+            raise ConfigError(f"config key {shown_key(key)}: unknown key")
     user = {k: v for k, v in user.items() if k in SCHEMA["properties"]}
     scene = scene or user.get("scene") or "heart"
     if user.get("scene") not in (None, scene):

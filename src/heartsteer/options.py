@@ -32,7 +32,8 @@ Example::
 The JSON type of a field comes from its annotation: ``bool`` boolean, ``int`` integer,
 ``float`` number, ``str`` string (``choices``: an enum), ``tuple[X, ...]`` an array of X
 (``tuple[X, X, X]``: of exactly three), ``X | None`` also null, an options class an
-object. Only the standard library is used.
+object. The checks are jsonschema's, on the generated schema (:func:`validate_mapping`, which
+the scene config's :func:`heartsteer.config.validate` uses too).
 """
 
 from __future__ import annotations
@@ -46,9 +47,12 @@ from collections.abc import Mapping
 from functools import cache
 from typing import Any
 
+import jsonschema
+
 from heartsteer.errors import ConfigError
 
-__all__ = ["SCHEMA_DIALECT", "check", "from_mapping", "is_options", "json_schema", "opt", "sub", "to_mapping"]
+__all__ = ["SCHEMA_DIALECT", "check", "from_mapping", "is_options", "json_schema", "opt", "refuse_non_finite",
+           "shown_key", "sub", "to_mapping", "validate_mapping"]
 
 SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -218,84 +222,67 @@ def _object_schema(cls: type, description: str | None) -> dict:
 
 # ----------------------------------------------------------------------------- checks
 
-def _shown(key: Any) -> str:
-    """A key as messages show it: plain words as they are, anything odder quoted."""
+def shown_key(key: Any) -> str:
+    """A key as messages show it: plain words as they are, anything odder quoted (one line)."""
     text = str(key)
     return text if re.fullmatch(r"[\w-]+", text) else repr(text)
 
 
-def _is(json_type: str, value: Any) -> bool:
-    if json_type == "boolean":
-        return isinstance(value, bool)
-    if json_type == "integer":
-        return (isinstance(value, int) and not isinstance(value, bool)) or (
-            isinstance(value, float) and value.is_integer())
-    if json_type == "number":
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if json_type == "string":
-        return isinstance(value, str)
-    if json_type == "array":
-        return isinstance(value, (list, tuple))
-    return isinstance(value, Mapping)
-
-
-def _problem(value: Any, kind: _Kind, spec: Mapping[str, Any]) -> tuple[tuple, str] | None:
-    """(path below the key, message) of the first thing wrong with ``value``, or None.
-
-    The messages are those of jsonschema for the same schema (:func:`json_schema`); a
-    NaN or infinity, which JSON-Schema bounds let through, is refused too."""
-    if value is None:
-        if kind.nullable:
-            return None
-        if spec.get("choices") is not None:
-            return (), f"{value!r} is not one of {spec['choices']!r}"
-        return (), f"{value!r} is not of type {_type_names(kind)}"
-    if spec.get("choices") is not None:
-        choices = list(spec["choices"]) + ([None] if kind.nullable else [])
-        if not any(value == c and isinstance(value, bool) == isinstance(c, bool) for c in choices):
-            return (), f"{value!r} is not one of {choices!r}"
-        return None
-    if not _is(kind.json, value):
-        return (), f"{value!r} is not of type {_type_names(kind)}"
+def _first_non_finite(value: Any, path: tuple = ()) -> tuple | None:
+    """Path of the first NaN or infinite number in nested mappings and lists (None: there is none)."""
     if isinstance(value, float) and not math.isfinite(value):
-        return (), f"{value} is not a finite number"
-    if kind.json in ("integer", "number"):
-        for name, text in (("minimum", "is less than the minimum of"),
-                           ("exclusive_minimum", "is less than or equal to the minimum of"),
-                           ("maximum", "is greater than the maximum of"),
-                           ("exclusive_maximum", "is greater than or equal to the maximum of")):
-            bound = spec.get(name)
-            if bound is None:
-                continue
-            bad = {"minimum": value < bound, "exclusive_minimum": value <= bound,
-                   "maximum": value > bound, "exclusive_maximum": value >= bound}[name]
-            if bad:
-                return (), f"{value!r} {text} {bound!r}"
-    if kind.json == "array":
-        item_spec = spec.get("items") or {}
-        for i, item in enumerate(value):
-            found = _problem(item, kind.item, item_spec)
-            if found is not None:
-                return (i, *found[0]), found[1]
-        lo, hi = _item_counts(kind, spec)
-        shown = list(value)
-        if lo is not None and len(value) < lo:
-            return (), f"{shown!r} should be non-empty" if lo == 1 else f"{shown!r} is too short"
-        if hi is not None and len(value) > hi:
-            return (), f"{shown!r} is expected to be empty" if hi == 0 else f"{shown!r} is too long"
-        if spec.get("unique") and len({repr(v) for v in value}) < len(value):
-            return (), f"{shown!r} has non-unique elements"
+        return path
+    if isinstance(value, Mapping):
+        items = value.items()
+    elif isinstance(value, (list, tuple)):
+        items = enumerate(value)
+    else:
+        return None
+    for key, item in items:
+        found = _first_non_finite(item, (*path, key))
+        if found is not None:
+            return found
     return None
 
 
-def _type_names(kind: _Kind) -> str:
-    names = [kind.json, "null"] if kind.nullable else [kind.json]
-    return ", ".join(repr(n) for n in names)
+def _key(path: str, below) -> str:
+    return ".".join([*([path] if path else []), *(shown_key(p) for p in below)]) or "(top level)"
 
 
-def _fail(path: str, below: tuple, message: str) -> ConfigError:
-    key = ".".join([path, *(_shown(p) for p in below)])
-    return ConfigError(f"config key {key}: {message}")
+def validate_mapping(mapping: Any, schema: Mapping | jsonschema.protocols.Validator, path: str = "") -> None:
+    """Raise ConfigError naming the first key of ``mapping`` (dotted, under ``path``) that ``schema``
+    (a JSON-Schema or a validator made of one) refuses, with jsonschema's message; NaN and infinity
+    are refused everywhere (JSON-Schema bounds let them through)."""
+    validator = schema if hasattr(schema, "iter_errors") else jsonschema.Draft202012Validator(schema)
+    errors = sorted(validator.iter_errors(mapping), key=lambda e: list(e.absolute_path))
+    if errors:
+        raise ConfigError(f"config key {_key(path, errors[0].absolute_path)}: {errors[0].message}")
+    refuse_non_finite(mapping, path)
+
+
+def refuse_non_finite(mapping: Any, path: str = "") -> None:
+    """Raise ConfigError naming the first NaN or infinite number in ``mapping`` (nested)."""
+    bad = _first_non_finite(mapping)
+    if bad is not None:
+        value = mapping
+        for p in bad:
+            value = value[p]
+        raise ConfigError(f"config key {_key(path, bad)}: {value} is not a finite number")
+
+
+@cache
+def _validator(cls: type) -> jsonschema.Draft202012Validator:
+    return jsonschema.Draft202012Validator(json_schema(cls))
+
+
+def _refuse_unknown(cls: type, mapping: Mapping, path: str) -> None:
+    """ConfigError naming the first key of ``mapping`` (and of its subsections) that ``cls`` has not."""
+    kinds = {name: kind for name, kind, _, _ in _fields(cls)}
+    for key, value in mapping.items():
+        if key not in kinds:
+            raise ConfigError(f"config key {path}.{shown_key(key)}: unknown key")
+        if kinds[key].json == "object" and isinstance(value, Mapping):
+            _refuse_unknown(kinds[key].cls, value, f"{path}.{key}")
 
 
 def _convert(value: Any, kind: _Kind) -> Any:
@@ -332,37 +319,25 @@ def from_mapping(cls: type, mapping: Mapping | None, path: str = "control") -> A
         mapping = {}
     if not isinstance(mapping, Mapping):
         raise ConfigError(f"config key {path}: a mapping is expected, got {type(mapping).__name__}")
-    specs = {name: (kind, spec) for name, kind, spec, _ in _fields(cls)}
-    for key in mapping:
-        if key not in specs:
-            raise ConfigError(f"config key {path}.{_shown(key)}: unknown key")
-    values = {}
-    for key, value in mapping.items():
-        kind, spec = specs[key]
-        if kind.json == "object":
-            if not isinstance(value, Mapping):
-                raise _fail(path, (key,), f"{value!r} is not of type 'object'")
-            values[key] = from_mapping(kind.cls, value, f"{path}.{key}")
-            continue
-        found = _problem(value, kind, spec)
-        if found is not None:
-            raise _fail(path, (key, *found[0]), found[1])
-        values[key] = _convert(value, kind)
-    return cls(**values)
+    _refuse_unknown(cls, mapping, path)
+    validate_mapping(mapping, _validator(cls), path)
+    return _build(cls, mapping)
+
+
+def _build(cls: type, mapping: Mapping) -> Any:
+    """The options of a checked ``mapping``."""
+    kinds = {name: kind for name, kind, _, _ in _fields(cls)}
+    return cls(**{key: _build(kinds[key].cls, value) if kinds[key].json == "object" else _convert(value, kinds[key])
+                  for key, value in mapping.items()})
 
 
 def check(obj: Any, path: str) -> None:
     """Raise ConfigError naming the first field of options object ``obj`` that :func:`from_mapping` would refuse."""
-    for name, kind, spec, _ in _fields(type(obj)):
+    for name, kind, _, _ in _fields(type(obj)):
         value = getattr(obj, name)
-        if kind.json == "object":
-            if not isinstance(value, kind.cls):
-                raise _fail(path, (name,), f"{value!r} is not a {kind.cls.__name__}")
-            check(value, f"{path}.{name}")
-            continue
-        found = _problem(value, kind, spec)
-        if found is not None:
-            raise _fail(path, (name, *found[0]), found[1])
+        if kind.json == "object" and not isinstance(value, kind.cls):
+            raise ConfigError(f"config key {_key(path, (name,))}: {value!r} is not a {kind.cls.__name__}")
+    validate_mapping(to_mapping(obj), _validator(type(obj)), path)
 
 
 def to_mapping(obj: Any) -> dict:
