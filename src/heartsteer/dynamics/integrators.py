@@ -174,13 +174,15 @@ class StepSystem:
     rhs: NDArray[np.float64]
 
     @classmethod
-    def _of(cls, ws: _Workspace) -> StepSystem:
-        return cls(springs=ws.springs, alpha=ws.alpha, beta=ws.beta, normal=ws.normal, diag=ws.diag,
-                   block=ws.block, dinv=ws.dinv, rhs=ws.rhs)
+    def over(cls, springs, diag, block, dinv, rhs) -> StepSystem:
+        """The system over these arrays, ``alpha``, ``beta`` and ``normal`` as views of ``springs``."""
+        return cls(springs=springs, alpha=springs[:, 1], beta=springs[:, 0], normal=springs[:, 2:5], diag=diag,
+                   block=block, dinv=dinv, rhs=rhs)
 
     def copy(self) -> StepSystem:
-        """Contiguous copies of every array (no longer views of one another)."""
-        return StepSystem(**{name: getattr(self, name).copy() for name in self.__dataclass_fields__})
+        """A copy that keeps the matrix past the integrator's next step (the same layout)."""
+        return StepSystem.over(self.springs.copy(), self.diag.copy(), self.block.copy(), self.dinv.copy(),
+                               self.rhs.copy())
 
     def solve(self, model: Model, b, x, rtol: float, atol: float, ztol: float, max_iterations: int,
               work) -> int:
@@ -202,6 +204,8 @@ class Integrator:
         self.model = model
         self.options = options or SolverOptions()
         self.ws = _Workspace(model.n_nodes, model.n_springs)
+        ws = self.ws
+        self._system = StepSystem.over(ws.springs, ws.diag, ws.block, ws.dinv, ws.rhs)
         self.free = ~model.fixed
         self._has_fixed = bool(model.fixed.any())
         self._anchors_unique = len(np.unique(model.anchor_nodes)) == len(model.anchor_nodes)
@@ -274,7 +278,7 @@ class Integrator:
     @property
     def system(self) -> StepSystem:
         """The last implicit step's matrix and right-hand side (views, valid until the next step)."""
-        return StepSystem._of(self.ws)
+        return self._system
 
     def step(self, model: Model, state_in: State, state_out: State, dt: float,
              control: Control | None = None) -> None:
