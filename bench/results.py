@@ -86,11 +86,12 @@ def _clinical(r: dict) -> list[str]:
         lines += [f"{name} (a real study): the controlled heart and the pilot against the images' own "
                   "indices (summation of discs).", ""]
         lines += _table(["", "index", "controlled", "pilot", "images"], rows)
+    limit = r.get("targets", {}).get("thickening_relative_percent", 15.0)
     for name, case in r.items():
         per = (case.get("thickening_controlled") or {}).get("per_segment") if isinstance(case, dict) else None
         if per:
-            within = sum(1 for s in per.values() if abs(s.get("relative_error_percent", 1e9)) <= 15.0)
-            lines += [f"{name}: systolic thickening within 15 % relative of the truth in {within} of "
+            within = sum(1 for s in per.values() if abs(s.get("relative_error_percent", 1e9)) <= limit)
+            lines += [f"{name}: systolic thickening within {limit:g} % relative of the truth in {within} of "
                       f"{len(per)} AHA segments.", ""]
     return lines
 

@@ -185,8 +185,8 @@ def simulate_pilot(mesh: Mesh, config: dict, min_volume_ratio: float | None = No
     return PilotSampler(traj.time, traj.positions, traj.velocities), period
 
 
-def _simulate_with_progress(mesh, config, min_volume_ratio, progress_factory, quiet: bool = False):
-    progress = _no_progress("") if quiet else progress_factory("register: pilot")
+def _simulate_with_progress(mesh, config, min_volume_ratio, progress_factory):
+    progress = progress_factory("register: pilot")
     try:
         return simulate_pilot(mesh, config, min_volume_ratio, progress=progress)
     finally:
