@@ -4,10 +4,14 @@ The core packages never see a file: the CLI calls :func:`load_config`, which
 merges a user's YAML over the scene defaults, validates the result against
 :data:`SCHEMA` (JSON-Schema 2020-12) and returns a plain dict. Errors name the
 key, e.g. ``config key simulation.dt: -1 is less than or equal to the minimum of 0``.
-Each built-in scene's defaults are :data:`SCENE_DEFAULTS` (``configs/scenes/<scene>.yaml``
-shows them; tests/unit/test_config.py keeps the two equal). The other stages' sections
-(``segment:``, ``register:``, ``control:``, ``report:``) are option dataclasses read by
-:mod:`heartsteer.options`.
+
+The scene config is option dataclasses (:class:`SceneConfig` and its sections) made
+with :mod:`heartsteer.options`, like every other stage's: each field holds its
+description, its bounds and its default in each scene. :data:`SCHEMA` and
+:data:`SCENE_DEFAULTS` are generated from them; ``configs/scenes/<scene>.yaml`` shows
+the defaults and tests/unit/test_config.py keeps the two equal. The other stages'
+sections (``segment:``, ``register:``, ``control:``, ``report:``) are read by
+:func:`heartsteer.options.from_mapping` into their own option classes.
 """
 
 from __future__ import annotations
@@ -15,290 +19,258 @@ from __future__ import annotations
 import copy
 import os
 import re
+from dataclasses import dataclass
 from typing import Any
 
 from heartsteer.errors import ConfigError, InputError
 from heartsteer.io import yamlfile
-from heartsteer.options import refuse_non_finite, shown_key, validate_mapping
+from heartsteer.options import (
+    field_extra,
+    json_schema,
+    opt,
+    option_fields,
+    refuse_non_finite,
+    shown_key,
+    sub,
+    validate_mapping,
+)
 
 SCENES = ("thin_shell", "skirt", "heart", "mesh")
 
 #: Top-level keys that belong to other stages' configs and may share a file.
 OTHER_STAGE_KEYS = frozenset({"segment", "register", "control", "report", "study", "edits", "patient"})
 
-_POS = {"type": "number", "exclusiveMinimum": 0}
+# ----------------------------------------------------------------------------- the scene config
+
+_ALL = "*"  # a default every scene shares
+
+
+def _o(description: str, defaults: dict[str, Any] | None = None, *, shape: bool = False, **bounds: Any) -> Any:
+    """An option of the scene config with its default in each scene that has one.
+
+    ``defaults`` maps a scene (``"*"``: every scene not named) to its default; a scene that
+    has none leaves the key out of its defaults. The field's own default, which the schema
+    shows, is the heart scene's (the default scene). ``shape``: a shape parameter of
+    :func:`heartsteer.mesh.generic_heart`, passed on when the config sets it."""
+    scenes = dict(defaults or {})
+    if shape:
+        description = f"Heart: {description} (heartsteer.mesh.generic_heart's default when absent)."
+    return opt(scenes.get("heart", scenes.get(_ALL)), description, extra={"scenes": scenes, "shape": shape},
+               **bounds)
+
+
+_THIN, _SKIRT, _HEART, _MESH = SCENES[0], SCENES[1], SCENES[2], SCENES[3]
+_SPRINGS = ("structural", "shear", "bending", "transmural")
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """Geometry of the object."""
+
+    file: str | None = _o("Mesh file (VTU, VTK, OBJ, STL, ...) for scene 'mesh'; for scene 'heart', a heartsteer "
+                          "heart VTU (register/mesh_ed.vtu) to beat instead of the generic heart.",
+                          {_MESH: None}, nullable=True)
+    scale: float = _o("Factor from file units to mm.", {_MESH: 1.0}, exclusive_minimum=0)
+    nx: int = _o("Thin shell: nodes along x.", {_THIN: 20}, minimum=2)
+    ny: int = _o("Thin shell: nodes along y.", {_THIN: 20}, minimum=2)
+    spacing: float = _o("Thin shell: node spacing, mm.", {_THIN: 5.0}, exclusive_minimum=0)
+    n_around: int = _o("Skirt: nodes around.", {_SKIRT: 36}, minimum=3)
+    n_rings: int = _o("Skirt: rings from waist to hem.", {_SKIRT: 55}, minimum=2)
+    thickness: float | None = _o("Shell thickness (mm) for lumped masses of triangle meshes.",
+                                 {_THIN: 1.0, _SKIRT: 1.0, _MESH: 2.0}, exclusive_minimum=0, nullable=True)
+    resolution: float = _o("Heart: node density relative to the default 3372-node mesh.", {_HEART: 1.0},
+                           exclusive_minimum=0)
+    layers: int = _o("Heart: wall layers.", {_HEART: 4}, minimum=2)
+    length: float = _o("apex to base plane, mm", shape=True, exclusive_minimum=0)
+    lv_radius: float = _o("LV endocardial short semi-axis, mm", shape=True, exclusive_minimum=0)
+    lv_semi_axis: float = _o("LV endocardial long semi-axis, mm", shape=True, exclusive_minimum=0)
+    lv_wall: float = _o("LV wall thickness at the equator, mm", shape=True, exclusive_minimum=0)
+    rv_depth: float = _o("largest RV cavity width, septum to free wall, mm", shape=True, exclusive_minimum=0)
+    rv_wall: float = _o("RV free-wall thickness, mm", shape=True, exclusive_minimum=0)
+    rv_arc_deg: float = _o("angle between the anterior and posterior RV insertion lines at the base, degrees",
+                           shape=True, exclusive_minimum=0)
+    rv_arc_apex_deg: float = _o("the same angle on the RV apex ring (linear in between), degrees", shape=True,
+                                exclusive_minimum=0)
+    rv_apex_fraction: float = _o("height of the RV apex as a fraction of the LV meridian from apex to base",
+                                 shape=True, exclusive_minimum=0)
+
+
+@dataclass(frozen=True)
+class Stiffness:
+    """Spring stiffness per kind, g/s^2 (used when youngs_modulus is null)."""
+
+    structural: float | None = _o("structural springs, g/s^2 (null: none of them)",
+                                  {_THIN: 2.0e4, _SKIRT: 2.0e5, _MESH: 2.0e4}, exclusive_minimum=0, nullable=True)
+    shear: float | None = _o("shear springs, g/s^2 (null: none of them)",
+                             {_THIN: 5.0e3, _SKIRT: 2.0e4, _MESH: 5.0e3}, exclusive_minimum=0, nullable=True)
+    bending: float | None = _o("bending springs, g/s^2 (null: none of them)",
+                               {_THIN: 1.0e3, _SKIRT: 1.0e3, _MESH: 1.0e3}, exclusive_minimum=0, nullable=True)
+    transmural: float | None = _o("transmural springs, g/s^2 (null: none of them)", exclusive_minimum=0,
+                                  nullable=True)
+
+
+@dataclass(frozen=True)
+class KindWeights:
+    """Relative stiffness per kind under youngs_modulus."""
+
+    structural: float = _o("weight of structural springs", {_HEART: 1.0}, minimum=0)
+    shear: float = _o("weight of shear springs", {_HEART: 0.5}, minimum=0)
+    bending: float = _o("weight of bending springs", {_HEART: 0.25}, minimum=0)
+    transmural: float = _o("weight of transmural springs", {_HEART: 1.0}, minimum=0)
+
+
+@dataclass(frozen=True)
+class Material:
+    """Mass and spring parameters."""
+
+    density: float = _o("g/mm^3 (1.06e-3 for myocardium).",
+                        {_THIN: 1.0e-3, _SKIRT: 3.0e-4, _HEART: 1.06e-3, _MESH: 1.06e-3}, exclusive_minimum=0)
+    youngs_modulus: float | None = _o("Pa; springs get k = E * l0 * kind weight. Overrides 'stiffness'.",
+                                      {_THIN: None, _SKIRT: None, _HEART: 2.0e4, _MESH: None},
+                                      exclusive_minimum=0, nullable=True)
+    stiffness: Stiffness = sub(Stiffness, "Spring stiffness per kind, g/s^2 (used when youngs_modulus is null).")
+    damping_ratio: float = _o("Spring damping as a fraction of critical.",
+                              {_THIN: 0.05, _SKIRT: 0.05, _HEART: 0.2, _MESH: 0.1}, minimum=0)
+    kind_weights: KindWeights = sub(KindWeights, "Relative stiffness per kind under youngs_modulus.")
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """Time stepping."""
+
+    integrator: str = _o("Time integrator.", {_ALL: "bdf2"}, choices=("bdf2", "backward_euler", "symplectic_euler"))
+    drag: float = _o("Viscous drag on every node, 1/s.", {_ALL: 0.0, _SKIRT: 0.5, _HEART: 5.0}, minimum=0)
+    gravity: tuple[float, float, float] = _o("mm/s^2.", {_ALL: [0.0, 0.0, 0.0], _THIN: [0.0, 0.0, -9810.0],
+                                                         _SKIRT: [0.0, 0.0, -9810.0], _MESH: [0.0, 0.0, -9810.0]})
+    output_dt: float | None = _o("Interval between stored samples, s (null: every step).",
+                                 {_ALL: None, _THIN: 0.01, _SKIRT: 0.02, _HEART: 0.01, _MESH: 0.01},
+                                 exclusive_minimum=0, nullable=True)
+    dt: float = _o("Step, s.", {_THIN: 1e-3, _SKIRT: 2e-3, _HEART: 1e-3, _MESH: 1e-3}, exclusive_minimum=0)
+    duration: float = _o("Simulated time, s.", {_THIN: 0.5, _SKIRT: 2.0, _HEART: 0.8, _MESH: 0.5},
+                         exclusive_minimum=0)
+
+
+@dataclass(frozen=True)
+class Anchors:
+    """Springs tying the heart's base ring (or apex) to its rest position."""
+
+    stiffness: float = _o("g/s^2 per anchored node.", {_HEART: 2.0e4}, minimum=0)
+    damping_ratio: float = _o("Fraction of critical damping.", {_HEART: 0.5}, minimum=0)
+    region: str = _o("Which nodes are anchored: the base ring, or the epicardium within apex_radius of the apex "
+                     "(the apex stays still and the base descends, as in cine images).", {_HEART: "apex"},
+                     choices=("base", "apex"))
+    apex_radius: float = _o("mm: the apical patch anchored when region is apex.", {_HEART: 30.0},
+                            exclusive_minimum=0)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Regional scale of the active strain (a patient-tuned pilot sets these; heart scene only)."""
+
+    lv_free_wall: float = _o("Gain of the LV free wall.", {_HEART: 1.0}, minimum=0)
+    septum: float = _o("Gain of the septum.", {_HEART: 1.0}, minimum=0)
+    rv_free_wall: float = _o("Gain of the RV free wall.", {_HEART: 1.0}, minimum=0)
+    apex_to_base: float = _o("Gradient of the gain along the long axis, from apex (height 0) to base (height 1): "
+                             "g·(1 + apex_to_base·(h - 1/2)).", {_HEART: 0.0}, minimum=-2, maximum=2)
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """Active strain of the myocardium in the pilot."""
+
+    enabled: bool = _o("Beat the heart.", {_HEART: True})
+    period: float = _o("Cardiac cycle, s.", {_HEART: 0.8}, exclusive_minimum=0)
+    systole: float = _o("Phase of peak contraction (fraction of the cycle).", {_HEART: 0.35},
+                        exclusive_minimum=0, exclusive_maximum=1)
+    relaxation: float = _o("Phase at which relaxation ends.", {_HEART: 0.6}, exclusive_minimum=0, maximum=1)
+    fibre: float = _o("Active strain along the fibres.", {_HEART: -0.18}, exclusive_minimum=-1, maximum=0)
+    sheet: float = _o("Active strain across the wall.", {_HEART: 0.50}, minimum=0)
+    cross: float = _o("Active strain across the fibres in the wall plane.", {_HEART: -0.15},
+                      exclusive_minimum=-1, maximum=0)
+    transmural: float = _o("Gradient of the active strain across the wall: its scale is 1 + transmural at the "
+                           "endocardium and 1 - transmural at the epicardium, linear in the wall layer between "
+                           "(heart meshes with wall layers; one without them beats evenly). Hearts shorten more at "
+                           "the endocardium; without it the pilot squeezes its endocardial elements flat before the "
+                           "LV ejects a normal stroke volume (issue #21).", {_HEART: 0.2},
+                           exclusive_minimum=-1, exclusive_maximum=1)
+    gains: Gains = sub(Gains, "Regional scale of the active strain (a patient-tuned pilot sets these; heart scene "
+                              "only).")
+
+
+@dataclass(frozen=True)
+class Solver:
+    """Linear solver and divergence detection."""
+
+    rtol: float = _o("CG relative residual.", {_ALL: 1e-6}, exclusive_minimum=0)
+    atol: float = _o("CG absolute residual floor.", {_ALL: 0.0}, minimum=0)
+    # The heart's CG also stops once no node's next position is off by more than 0.01 µm, which
+    # saves most iterations at 1 ms for a beat that moves far below the images' precision
+    # (bench/step.py measures both).
+    position_tol: float = _o("Also stop CG once the estimated error of every node's next position is below this, "
+                             "mm (0: off).", {_ALL: 0.0, _HEART: 1e-5}, minimum=0)
+    max_iterations: int = _o("CG iteration cap per step.", {_ALL: 500}, minimum=1)
+    speed_limit: float = _o("A node faster than this (mm/s) means divergence.", {_ALL: 1e5}, exclusive_minimum=0)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """A simulation config: the scene and its sections."""
+
+    scene: str = opt(_HEART, "Built-in scene, or 'mesh' for mesh.file.", choices=SCENES)
+    simulation: Simulation = sub(Simulation, "Time stepping.")
+    solver: Solver = sub(Solver, "Linear solver and divergence detection.")
+    mesh: Mesh = sub(Mesh, "Geometry of the object.")
+    material: Material = sub(Material, "Mass and spring parameters.")
+    anchors: Anchors = sub(Anchors, "Springs tying the heart's base ring (or apex) to its rest position.")
+    heartbeat: Heartbeat = sub(Heartbeat, "Active strain of the myocardium in the pilot.")
+
+
+def _scene_defaults(cls: type, scene: str) -> dict[str, Any]:
+    """The defaults of ``scene`` in options class ``cls``: the keys that scene has a default for."""
+    out: dict[str, Any] = {}
+    for name, section in option_fields(cls):
+        if section is not None:
+            inner = _scene_defaults(section, scene)
+            if inner:
+                out[name] = inner
+            continue
+        scenes = field_extra(cls, name).get("scenes", {})
+        if scene in scenes:
+            out[name] = copy.deepcopy(scenes[scene])
+        elif _ALL in scenes:
+            out[name] = copy.deepcopy(scenes[_ALL])
+    return out
+
+
+def _shape_keys(cls: type) -> tuple[str, ...]:
+    return tuple(name for name, section in option_fields(cls) if section is None and field_extra(cls, name)["shape"])
+
+
+#: Defaults of each built-in scene, from the option classes (each field holds its default per scene).
+SCENE_DEFAULTS: dict[str, dict[str, Any]] = {scene: _scene_defaults(SceneConfig, scene) for scene in SCENES}
 
 #: Shape parameters of the generic heart a config may set (``mesh:`` of scene heart).
-HEART_SHAPE_KEYS = {
-    "length": "apex to base plane, mm",
-    "lv_radius": "LV endocardial short semi-axis, mm",
-    "lv_semi_axis": "LV endocardial long semi-axis, mm",
-    "lv_wall": "LV wall thickness at the equator, mm",
-    "rv_depth": "largest RV cavity width, septum to free wall, mm",
-    "rv_wall": "RV free-wall thickness, mm",
-    "rv_arc_deg": "angle between the anterior and posterior RV insertion lines at the base, degrees",
-    "rv_arc_apex_deg": "the same angle on the RV apex ring (linear in between), degrees",
-    "rv_apex_fraction": "height of the RV apex as a fraction of the LV meridian from apex to base",
-}
-_NONNEG = {"type": "number", "minimum": 0}
-_VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+HEART_SHAPE_KEYS: tuple[str, ...] = _shape_keys(Mesh)
 
-#: JSON-Schema of a simulation config. Every key has a description.
-SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "type": "object",
-    "additionalProperties": False,
-    "properties": {
-        "scene": {"enum": list(SCENES), "description": "Built-in scene, or 'mesh' for mesh.file."},
-        "mesh": {
-            "type": "object",
-            "additionalProperties": False,
-            "description": "Geometry of the object.",
-            "properties": {
-                "file": {
-                    "type": ["string", "null"],
-                    "description": "Mesh file (VTU, VTK, OBJ, STL, ...) for scene 'mesh'; for scene 'heart', a "
-                                   "heartsteer heart VTU (register/mesh_ed.vtu) to beat instead of the generic heart.",
-                },
-                "scale": {**_POS, "description": "Factor from file units to mm."},
-                "thickness": {
-                    "type": ["number", "null"],
-                    "exclusiveMinimum": 0,
-                    "description": "Shell thickness (mm) for lumped masses of triangle meshes.",
-                },
-                "resolution": {**_POS, "description": "Heart: node density relative to the default 3372-node mesh."},
-                "layers": {"type": "integer", "minimum": 2, "description": "Heart: wall layers."},
-                **{
-                    k: {
-                        **_POS,
-                        "description": f"Heart: {d} (heartsteer.mesh.generic_heart's {k}; its default when absent).",
-                    }
-                    for k, d in HEART_SHAPE_KEYS.items()
-                },
-                "nx": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along x."},
-                "ny": {"type": "integer", "minimum": 2, "description": "Thin shell: nodes along y."},
-                "spacing": {**_POS, "description": "Thin shell: node spacing, mm."},
-                "n_around": {"type": "integer", "minimum": 3, "description": "Skirt: nodes around."},
-                "n_rings": {"type": "integer", "minimum": 2, "description": "Skirt: rings from waist to hem."},
-            },
-        },
-        "material": {
-            "type": "object",
-            "additionalProperties": False,
-            "description": "Mass and spring parameters.",
-            "properties": {
-                "density": {**_POS, "description": "g/mm^3 (1.06e-3 for myocardium)."},
-                "youngs_modulus": {
-                    "type": ["number", "null"],
-                    "exclusiveMinimum": 0,
-                    "description": "Pa; springs get k = E * l0 * kind weight. Overrides 'stiffness'.",
-                },
-                "stiffness": {
-                    "type": "object",
-                    "additionalProperties": False,
-                    "description": "Spring stiffness per kind, g/s^2 (used when youngs_modulus is null).",
-                    "properties": {
-                        k: {
-                            "type": ["number", "null"],
-                            "exclusiveMinimum": 0,
-                            "description": f"{k} springs, g/s^2 (null: none of them)",
-                        }
-                        for k in ("structural", "shear", "bending", "transmural")
-                    },
-                },
-                "kind_weights": {
-                    "type": "object",
-                    "additionalProperties": False,
-                    "description": "Relative stiffness per kind under youngs_modulus.",
-                    "properties": {
-                        k: {**_NONNEG, "description": f"weight of {k} springs"}
-                        for k in ("structural", "shear", "bending", "transmural")
-                    },
-                },
-                "damping_ratio": {**_NONNEG, "description": "Spring damping as a fraction of critical."},
-            },
-        },
-        "simulation": {
-            "type": "object",
-            "additionalProperties": False,
-            "description": "Time stepping.",
-            "properties": {
-                "dt": {**_POS, "description": "Step, s."},
-                "duration": {**_POS, "description": "Simulated time, s."},
-                "integrator": {
-                    "enum": ["bdf2", "backward_euler", "symplectic_euler"],
-                    "description": "Time integrator.",
-                },
-                "output_dt": {
-                    "type": ["number", "null"],
-                    "exclusiveMinimum": 0,
-                    "description": "Interval between stored samples, s (null: every step).",
-                },
-                "gravity": {**_VEC3, "description": "mm/s^2."},
-                "drag": {**_NONNEG, "description": "Viscous drag on every node, 1/s."},
-            },
-        },
-        "anchors": {
-            "type": "object",
-            "additionalProperties": False,
-            "description": "Springs tying the heart's base ring (or apex) to its rest position.",
-            "properties": {
-                "stiffness": {**_NONNEG, "description": "g/s^2 per anchored node."},
-                "damping_ratio": {**_NONNEG, "description": "Fraction of critical damping."},
-                "region": {
-                    "enum": ["base", "apex"],
-                    "description": "Which nodes are anchored: the base ring, "
-                    "or the epicardium within apex_radius of the apex (the apex stays still and "
-                    "the base descends, as in cine images).",
-                },
-                "apex_radius": {**_POS, "description": "mm: the apical patch anchored when region is apex."},
-            },
-        },
-        "heartbeat": {
-            "type": "object",
-            "additionalProperties": False,
-            "description": "Active strain of the myocardium in the pilot.",
-            "properties": {
-                "enabled": {"type": "boolean", "description": "Beat the heart."},
-                "period": {**_POS, "description": "Cardiac cycle, s."},
-                "systole": {
-                    "type": "number",
-                    "exclusiveMinimum": 0,
-                    "exclusiveMaximum": 1,
-                    "description": "Phase of peak contraction (fraction of the cycle).",
-                },
-                "relaxation": {
-                    "type": "number",
-                    "exclusiveMinimum": 0,
-                    "maximum": 1,
-                    "description": "Phase at which relaxation ends.",
-                },
-                "fibre": {
-                    "type": "number",
-                    "exclusiveMinimum": -1,
-                    "maximum": 0,
-                    "description": "Active strain along the fibres.",
-                },
-                "sheet": {"type": "number", "minimum": 0, "description": "Active strain across the wall."},
-                "cross": {
-                    "type": "number",
-                    "exclusiveMinimum": -1,
-                    "maximum": 0,
-                    "description": "Active strain across the fibres in the wall plane.",
-                },
-                "transmural": {
-                    "type": "number",
-                    "exclusiveMinimum": -1,
-                    "exclusiveMaximum": 1,
-                    "description": "Gradient of the active strain across the wall: its scale is 1 + transmural at the "
-                                   "endocardium and 1 - transmural at the epicardium, linear in the wall layer "
-                                   "between (heart meshes with wall layers; one without them beats evenly). Hearts "
-                                   "shorten about twice as much at the endocardium; without it the pilot squeezes its "
-                                   "endocardial elements flat before the LV ejects 65 % (issue #21).",
-                },
-                "gains": {
-                    "type": "object",
-                    "additionalProperties": False,
-                    "description": "Regional scale of the active strain (a patient-tuned pilot sets these; heart scene "
-                                   "only).",
-                    "properties": {
-                        "lv_free_wall": {**_NONNEG, "description": "Gain of the LV free wall."},
-                        "septum": {**_NONNEG, "description": "Gain of the septum."},
-                        "rv_free_wall": {**_NONNEG, "description": "Gain of the RV free wall."},
-                        "apex_to_base": {
-                            "type": "number",
-                            "minimum": -2,
-                            "maximum": 2,
-                            "description": "Gradient of the gain along the long axis, from apex (height 0) to base "
-                                           "(height 1): g·(1 + apex_to_base·(h - 1/2)).",
-                        },
-                    },
-                },
-            },
-        },
-        "solver": {
-            "type": "object",
-            "additionalProperties": False,
-            "description": "Linear solver and divergence detection.",
-            "properties": {
-                "rtol": {**_POS, "description": "CG relative residual."},
-                "atol": {**_NONNEG, "description": "CG absolute residual floor."},
-                "position_tol": {
-                    **_NONNEG,
-                    "description": "Also stop CG once the estimated error of every node's next position is below this, "
-                                   "mm (0: off).",
-                },
-                "max_iterations": {"type": "integer", "minimum": 1, "description": "CG iteration cap per step."},
-                "speed_limit": {**_POS, "description": "A node faster than this (mm/s) means divergence."},
-            },
-        },
-    },
-}
 
-_COMMON = {
-    "simulation": {"integrator": "bdf2", "drag": 0.0, "gravity": [0.0, 0.0, 0.0], "output_dt": None},
-    "solver": {"rtol": 1e-6, "atol": 0.0, "position_tol": 0.0, "max_iterations": 500, "speed_limit": 1e5},
-}
+def _heart_defaults_shown(schema: dict, values: Any) -> dict:
+    """``schema`` with each key's default the heart scene's, and none where the heart has none."""
+    for key, sub_schema in schema.get("properties", {}).items():
+        value = values.get(key, _MISSING) if isinstance(values, dict) else _MISSING
+        if value is _MISSING:
+            sub_schema.pop("default", None)
+        else:
+            sub_schema["default"] = copy.deepcopy(value)
+        if "properties" in sub_schema:
+            _heart_defaults_shown(sub_schema, {} if value is _MISSING else value)
+    return schema
 
-#: Defaults of each built-in scene.
-SCENE_DEFAULTS: dict[str, dict[str, Any]] = {
-    "thin_shell": {
-        "mesh": {"nx": 20, "ny": 20, "spacing": 5.0, "thickness": 1.0},
-        "material": {
-            "density": 1.0e-3,
-            "youngs_modulus": None,
-            "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
-            "damping_ratio": 0.05,
-        },
-        "simulation": {"dt": 1e-3, "duration": 0.5, "gravity": [0.0, 0.0, -9810.0], "output_dt": 0.01},
-    },
-    "skirt": {
-        "mesh": {"n_around": 36, "n_rings": 55, "thickness": 1.0},
-        "material": {
-            "density": 3.0e-4,
-            "youngs_modulus": None,
-            "stiffness": {"structural": 2.0e5, "shear": 2.0e4, "bending": 1.0e3},
-            "damping_ratio": 0.05,
-        },
-        "simulation": {"dt": 2e-3, "duration": 2.0, "gravity": [0.0, 0.0, -9810.0], "drag": 0.5, "output_dt": 0.02},
-    },
-    "heart": {
-        "mesh": {"resolution": 1.0, "layers": 4},
-        "material": {
-            "density": 1.06e-3,
-            "youngs_modulus": 2.0e4,
-            "damping_ratio": 0.2,
-            "kind_weights": {"structural": 1.0, "shear": 0.5, "bending": 0.25, "transmural": 1.0},
-        },
-        "simulation": {"dt": 1e-3, "duration": 0.8, "drag": 5.0, "output_dt": 0.01},
-        "anchors": {"stiffness": 2.0e4, "damping_ratio": 0.5, "region": "apex", "apex_radius": 30.0},
-        "heartbeat": {
-            "enabled": True,
-            "period": 0.8,
-            "systole": 0.35,
-            "relaxation": 0.6,
-            "fibre": -0.18,
-            "sheet": 0.50,
-            "cross": -0.15,
-            "transmural": 0.2,
-            "gains": {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base": 0.0},
-        },
-        # CG also stops once no node's next position is off by more than 0.01 µm: at 1 ms
-        # that is 1 iteration instead of 3, and the beat moves 3.5 µm from the rtol-only
-        # run over 0.8 s (bench/step.py).
-        "solver": {"position_tol": 1e-5},
-    },
-    "mesh": {
-        "mesh": {"file": None, "scale": 1.0, "thickness": 2.0},
-        "material": {
-            "density": 1.06e-3,
-            "youngs_modulus": None,
-            "stiffness": {"structural": 2.0e4, "shear": 5.0e3, "bending": 1.0e3},
-            "damping_ratio": 0.1,
-        },
-        "simulation": {"dt": 1e-3, "duration": 0.5, "gravity": [0.0, 0.0, -9810.0], "output_dt": 0.01},
-    },
-}
+
+_MISSING = object()
+
+#: JSON-Schema (draft 2020-12) of a simulation config, generated from :class:`SceneConfig`:
+#: every key with its description, bounds and the heart scene's default.
+SCHEMA: dict[str, Any] = _heart_defaults_shown(json_schema(SceneConfig), {**SCENE_DEFAULTS[_HEART], "scene": _HEART})
 
 
 #: A patient id: 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit. It names
@@ -331,7 +303,7 @@ def deep_merge(base: dict, over: dict) -> dict:
 def defaults(scene: str) -> dict:
     if scene not in SCENE_DEFAULTS:
         raise ConfigError(f"config key scene: unknown scene {scene!r}; expected one of {', '.join(SCENES)}")
-    return deep_merge(deep_merge(_COMMON, SCENE_DEFAULTS[scene]), {"scene": scene})
+    return deep_merge(SCENE_DEFAULTS[scene], {"scene": scene})
 
 
 def read_yaml(path: str | os.PathLike[str]) -> dict:

@@ -51,8 +51,8 @@ import jsonschema
 
 from heartsteer.errors import ConfigError
 
-__all__ = ["SCHEMA_DIALECT", "check", "from_mapping", "is_options", "json_schema", "opt", "refuse_non_finite",
-           "shown_key", "sub", "to_mapping", "validate_mapping"]
+__all__ = ["SCHEMA_DIALECT", "check", "field_extra", "from_mapping", "is_options", "json_schema", "opt",
+           "option_fields", "refuse_non_finite", "shown_key", "sub", "to_mapping", "validate_mapping"]
 
 SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -64,7 +64,7 @@ _BOUNDS = (("minimum", "minimum"), ("exclusive_minimum", "exclusiveMinimum"),
 def opt(default: Any, description: str, *, minimum: float | None = None, exclusive_minimum: float | None = None,
         maximum: float | None = None, exclusive_maximum: float | None = None, choices: typing.Sequence | None = None,
         nullable: bool = False, items: Mapping[str, Any] | None = None, min_items: int | None = None,
-        max_items: int | None = None, unique: bool = False) -> Any:
+        max_items: int | None = None, unique: bool = False, extra: Mapping[str, Any] | None = None) -> Any:
     """A dataclass field holding one option.
 
     Parameters
@@ -85,19 +85,35 @@ def opt(default: Any, description: str, *, minimum: float | None = None, exclusi
         For an array: fewest and most items.
     unique : bool
         For an array: no item twice.
+    extra : mapping, optional
+        Whatever else the owner of the class keeps with the field (:func:`field_extra` reads it
+        back), e.g. the scene config's default in each scene.
     """
     if isinstance(default, list):
         default = tuple(default)
     spec = {"description": description, "nullable": nullable, "choices": None if choices is None else list(choices),
             "items": dict(items or {}), "min_items": min_items, "max_items": max_items, "unique": unique,
             "minimum": minimum, "exclusive_minimum": exclusive_minimum, "maximum": maximum,
-            "exclusive_maximum": exclusive_maximum}
+            "exclusive_maximum": exclusive_maximum, "extra": dict(extra or {})}
     return dataclasses.field(default=default, metadata={_META: spec})
 
 
 def sub(cls: type, description: str) -> Any:
     """A dataclass field holding a subsection: an instance of the options class ``cls``."""
     return dataclasses.field(default_factory=cls, metadata={_META: {"description": description, "section": True}})
+
+
+def field_extra(cls: type, name: str) -> dict:
+    """The ``extra`` mapping given to :func:`opt` for field ``name`` of options class ``cls`` (empty for a section)."""
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return dict(f.metadata[_META].get("extra") or {})
+    raise KeyError(f"{cls.__name__} has no option {name!r}")
+
+
+def option_fields(cls: type) -> tuple[tuple[str, type | None], ...]:
+    """(name, options class of a section or None) of each option of ``cls``, in order."""
+    return tuple((name, kind.cls if kind.json == "object" else None) for name, kind, _, _ in _fields(cls))
 
 
 def is_options(cls: Any) -> bool:

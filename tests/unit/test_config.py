@@ -70,3 +70,31 @@ def test_stage_schema_defaults_are_valid(name):
     schema = STAGE_SCHEMAS[name]
     default = {k: v["default"] for k, v in schema["properties"].items()}
     jsonschema.Draft202012Validator(schema).validate(default)
+
+
+@pytest.mark.parametrize("scene", ["thin_shell", "skirt", "heart", "mesh"])
+def test_each_scene_default_is_valid_and_is_the_schema_default_for_the_heart(scene):
+    """The per-scene defaults the option classes hold pass the schema generated from the same classes; the
+    schema shows the heart scene's (the default scene) and no default for a key the heart scene has not."""
+    config = defaults(scene)
+    jsonschema.Draft202012Validator(SCHEMA).validate(config)
+    heart = defaults("heart")
+
+    def walk(schema, values, path):
+        for key, sub in schema["properties"].items():
+            if key in values:
+                assert sub["default"] == values[key], ".".join((*path, key))
+            else:
+                assert "default" not in sub, f"{'.'.join((*path, key))} shows a default the heart has not"
+            if "properties" in sub:
+                walk(sub, values.get(key, {}), (*path, key))
+
+    walk(SCHEMA, heart, ())
+    assert heart["scene"] == "heart" and SCHEMA["properties"]["scene"]["default"] == "heart"
+
+
+def test_a_scene_keeps_out_the_keys_it_has_no_default_for():
+    assert set(defaults("heart")["mesh"]) == {"resolution", "layers"}
+    assert set(defaults("thin_shell")) == {"scene", "simulation", "solver", "mesh", "material"}
+    assert defaults("skirt")["simulation"]["drag"] == 0.5 and defaults("thin_shell")["simulation"]["drag"] == 0.0
+    assert defaults("heart")["solver"]["position_tol"] > 0 == defaults("mesh")["solver"]["position_tol"]

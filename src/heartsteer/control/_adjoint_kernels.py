@@ -120,32 +120,3 @@ def spring_vjp(q, v, qp, vp, dv, mu, index, rest, stiffness, damping, a, b, bdf2
             g_vp = -a * Gp[c3]
             gvp[i, c3] += g_vp
             gvp[j, c3] -= g_vp
-
-
-@njit(**_OPTS)
-def hermite(p0, v0, p1, v1, h00, h10, h01, h11, out):
-    """out = h00 p0 + h10 v0 + h01 p1 + h11 v1, in that order (as the numpy expression
-    of :meth:`heartsteer.control.targets.PilotMotion.at_times`)."""
-    for i in range(p0.shape[0]):
-        for c in range(3):
-            out[i, c] = h00 * p0[i, c] + h10 * v0[i, c] + h01 * p1[i, c] + h11 * v1[i, c]
-
-
-@njit(**_OPTS)
-def hermite_rows(positions, velocities, i, h00, h10, h01, h11, exact, nodes, out):
-    """For each time t and node k: ``out[t, k] = h00 p0 + h10 v0 + h01 p1 + h11 v1`` of node
-    ``nodes[k]`` between samples ``i[t]`` and ``i[t] + 1`` (the numpy expression of
-    :meth:`heartsteer.control.targets.PilotMotion.at_times`, in its order), or the sample
-    itself where ``exact[t]`` is 0 (p0) or 1 (p1)."""
-    for t in range(i.shape[0]):
-        a = i[t]
-        for k in range(nodes.shape[0]):
-            c = nodes[k]
-            for d in range(3):
-                if exact[t] == 0:
-                    out[t, k, d] = positions[a, c, d]
-                elif exact[t] == 1:
-                    out[t, k, d] = positions[a + 1, c, d]
-                else:
-                    out[t, k, d] = (h00[t] * positions[a, c, d] + h10[t] * velocities[a, c, d]
-                                    + h01[t] * positions[a + 1, c, d] + h11[t] * velocities[a + 1, c, d])

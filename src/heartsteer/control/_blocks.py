@@ -316,7 +316,7 @@ def neumann_own_blocks(ptr, spring, other, springs, dinv, free, w_ptr, w_idx, w_
 def pilot_guard(q, p0, v0, p1, v1, h00, h10, h01, h11, tets, ref):
     """How far ``q`` strays from a reference motion, in one pass over the nodes and one
     over ``tets``: the reference ``ref = h00 p0 + h10 v0 + h01 p1 + h11 v1`` (in that
-    order, as :func:`heartsteer.control._adjoint_kernels.hermite`) is written into
+    order, as :func:`heartsteer.dynamics.motion.combine`) is written into
     ``ref``; returns (the largest squared distance of a node from it, that node, the
     smallest signed-volume ratio of a tetrahedron to it and that tetrahedron, as
     :func:`heartsteer.mesh.quality.min_volume_ratio`)."""

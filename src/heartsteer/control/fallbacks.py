@@ -23,7 +23,7 @@ controlled file's ``control_fallbacks_json`` give its label.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,8 +39,9 @@ from heartsteer.errors import DivergenceError
 
 _F = NDArray[np.float64]
 
-#: ``max_deviation`` the gentler rungs scale when the options have none, mm per spring length.
-DEFAULT_DEVIATION = 0.5
+#: ``max_deviation`` the gentler rungs scale when the options have none (switched off): the
+#: option's default, spring lengths per step.
+DEFAULT_DEVIATION: float = next(f.default for f in fields(ControlOptions) if f.name == "max_deviation")
 
 
 @dataclass(frozen=True)

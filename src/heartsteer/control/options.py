@@ -18,7 +18,6 @@ set radius ``r_D``.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -26,7 +25,7 @@ from heartsteer.options import from_mapping, json_schema, opt, sub, to_mapping
 
 __all__ = ["CONTROL_SCHEMA", "AdjointOptions", "ControlOptions", "FeedforwardOptions", "ImageOptions",
            "LengthRatioOptions", "NaiveOptions", "RetryOptions", "SeekAngleOptions", "SpreadOptions",
-           "WindowOptions", "control_options", "schema_defaults"]
+           "WindowOptions", "control_options"]
 
 
 @dataclass(frozen=True)
@@ -380,15 +379,6 @@ class ControlOptions:
 #: JSON-Schema of the ``control:`` section, generated from :class:`ControlOptions`.
 #: Every key has a description and a default.
 CONTROL_SCHEMA: dict[str, Any] = json_schema(ControlOptions)
-
-
-def schema_defaults(schema: dict = CONTROL_SCHEMA) -> dict:
-    """The defaults of every key of ``schema``, as a nested dict."""
-    out = {}
-    for key, sub_schema in schema["properties"].items():
-        out[key] = (schema_defaults(sub_schema) if sub_schema.get("type") == "object"
-                    else copy.deepcopy(sub_schema["default"]))
-    return out
 
 
 def control_options(section: dict | None = None, **overrides: Any) -> ControlOptions:

@@ -1,8 +1,8 @@
 """Targets of the controlled run: the pilot's motion, target sets, edits, windows.
 
 * :class:`PilotMotion` holds the pilot trajectory and evaluates it at any step
-  (cubic Hermite between stored samples, using the stored velocities; exact at
-  the samples, so a pilot stored every step is used as is).
+  (:mod:`heartsteer.dynamics.motion`: cubic Hermite between stored samples, using the
+  stored velocities; exact at the samples, so a pilot stored every step is used as is).
 * :class:`TargetSet` is a flat, vectorized table of *paths*: one control node, a
   window of steps ``[start, end)``, a target position reached at the end of the
   window, a target set D (a ball of radius r_D, or for slice targets the in-plane
@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from heartsteer.dynamics.motion import combine, hermite_weights, interpolate
 from heartsteer.errors import InputError
 
 _F = NDArray[np.float64]
@@ -101,22 +102,7 @@ class PilotMotion:
         Cubic Hermite between the samples around each time (positions and
         velocities), exact at a sample. Times are clamped to the pilot's span.
         """
-        from heartsteer.control._adjoint_kernels import hermite_rows
-
-        nodes = np.asarray(nodes, np.int64)
-        times = np.atleast_1d(np.asarray(times, float))
-        t = self.time
-        i = np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(t) - 2)
-        span = t[i + 1] - t[i]
-        s = np.clip((times - t[i]) / span, 0.0, 1.0)
-        tol = 1e-9 * self.dt / span
-        s = np.where(s < tol, 0.0, np.where(s > 1.0 - tol, 1.0, s))
-        s2, s3 = s * s, s * s * s
-        exact = np.where(s == 0.0, 0, np.where(s == 1.0, 1, -1))
-        out = np.empty((len(times), len(nodes), 3))
-        hermite_rows(self.positions, self.velocities, i, 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span,
-                     -2 * s3 + 3 * s2, (s3 - s2) * span, exact, nodes, out)
-        return out
+        return interpolate(self.time, self.positions, self.velocities, times, nodes, snap=1e-9 * self.dt)
 
     def hermite_at(self, step: int) -> tuple[int, tuple[float, float, float, float] | None]:
         """Where one integration step lies among the samples, as :meth:`at_times` puts it:
@@ -133,8 +119,7 @@ class PilotMotion:
             return i, None
         if s > 1.0 - tol:
             return i + 1, None
-        s2, s3 = s * s, s * s * s
-        return i, (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * span, -2 * s3 + 3 * s2, (s3 - s2) * span)
+        return i, hermite_weights(s, span)
 
     @property
     def _times(self) -> list[float]:
@@ -147,14 +132,10 @@ class PilotMotion:
     def all_at_step(self, step: int) -> _F:
         """Every node's position at one integration step, (n, 3): :meth:`at_steps` for all
         nodes, to the bit, without its per-node copies."""
-        from heartsteer.control._adjoint_kernels import hermite
-
         i, weights = self.hermite_at(step)
         if weights is None:
             return self.positions[i]
-        out = np.empty(self.positions.shape[1:])
-        hermite(self.positions[i], self.velocities[i], self.positions[i + 1], self.velocities[i + 1], *weights, out)
-        return out
+        return combine(self.positions[i], self.velocities[i], self.positions[i + 1], self.velocities[i + 1], weights)
 
     def at_steps(self, nodes: ArrayLike, steps: ArrayLike) -> _F:
         """Positions of ``nodes`` at integration ``steps``, (len(steps), len(nodes), 3)."""

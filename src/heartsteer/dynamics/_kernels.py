@@ -664,3 +664,31 @@ def max_speed(v):
     return np.sqrt(best), node
 
 
+# -- a sampled trajectory between its samples (heartsteer.dynamics.motion) --------
+
+@njit(**_OPTS)
+def hermite(p0, v0, p1, v1, h00, h10, h01, h11, out):
+    """out = h00 p0 + h10 v0 + h01 p1 + h11 v1 for every node, in that order (as
+    :func:`hermite_rows`)."""
+    for i in range(p0.shape[0]):
+        for c in range(3):
+            out[i, c] = h00 * p0[i, c] + h10 * v0[i, c] + h01 * p1[i, c] + h11 * v1[i, c]
+
+
+@njit(**_OPTS)
+def hermite_rows(positions, velocities, i, h00, h10, h01, h11, exact, nodes, out):
+    """For each time t and node k: ``out[t, k] = h00 p0 + h10 v0 + h01 p1 + h11 v1`` of node
+    ``nodes[k]`` between samples ``i[t]`` and ``i[t] + 1``, in that order, or the sample
+    itself where ``exact[t]`` is 0 (p0) or 1 (p1) (:func:`heartsteer.dynamics.motion.interpolate`)."""
+    for t in range(i.shape[0]):
+        a = i[t]
+        for k in range(nodes.shape[0]):
+            c = nodes[k]
+            for d in range(3):
+                if exact[t] == 0:
+                    out[t, k, d] = positions[a, c, d]
+                elif exact[t] == 1:
+                    out[t, k, d] = positions[a + 1, c, d]
+                else:
+                    out[t, k, d] = (h00[t] * positions[a, c, d] + h10[t] * velocities[a, c, d]
+                                    + h01[t] * positions[a + 1, c, d] + h11[t] * velocities[a + 1, c, d])

@@ -50,7 +50,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from heartsteer.dynamics.motion import interpolate
 from heartsteer.errors import InputError
+from heartsteer.imaging.contours import arc_length
 from heartsteer.imaging.metrics import angular_extent_mask
 from heartsteer.registration.compare import compare_frame, lv_centre, summarize_distances
 from heartsteer.registration.contours import CONTOUR_TYPES, ContourSet, ImageContour
@@ -134,7 +136,7 @@ class PilotSampler:
     time : ndarray of shape (T,), s
     positions : ndarray of shape (T, n, 3), mm
     velocities : ndarray of shape (T, n, 3), mm/s, optional
-        Enables cubic Hermite interpolation (exact at the samples, C¹).
+        Enables cubic Hermite interpolation (exact at the samples, C¹); linear without.
     """
 
     time: _F
@@ -163,21 +165,14 @@ class PilotSampler:
         return float(self.time[0]), float(self.time[-1])
 
     def __call__(self, t: float) -> _F:
+        """Every node's position at time ``t`` (s), (n, 3) mm (:func:`heartsteer.dynamics.motion.interpolate`)."""
         tt = self.time
         if t < tt[0] - 1e-9 or t > tt[-1] + 1e-9:
             raise InputError(f"the pilot covers {tt[0]:g}-{tt[-1]:g} s but a frame maps to {t:g} s "
                              f"(simulate at least one heartbeat period)")
         if len(tt) == 1:
             return self.positions[0].copy()
-        k = int(np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 2))
-        h = tt[k + 1] - tt[k]
-        s = float(np.clip((t - tt[k]) / h, 0.0, 1.0))
-        q0, q1 = self.positions[k], self.positions[k + 1]
-        if self.velocities is None:
-            return (1 - s) * q0 + s * q1
-        v0, v1 = self.velocities[k], self.velocities[k + 1]
-        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
-        return h00 * q0 + h10 * h * v0 + h01 * q1 + h11 * h * v1
+        return interpolate(tt, self.positions, self.velocities, [t])[0]
 
 
 # --------------------------------------------------------------------------- correspondence
@@ -188,18 +183,12 @@ def _signed_area(uv: _F) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _arc_param(uv: _F, closed: bool) -> tuple[_F, float]:
-    p = np.vstack([uv, uv[:1]]) if closed else uv
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
-    return s, float(s[-1])
-
-
 def _arc_length_match(model_uv: _F, image_uv: _F) -> _F:
     """Image point (uv) for every model loop vertex, by relative arc length (both closed)."""
     if _signed_area(model_uv) * _signed_area(image_uv) < 0:
         image_uv = image_uv[::-1]
-    sm, Lm = _arc_param(model_uv, True)
-    si, Li = _arc_param(image_uv, True)
+    sm, si = arc_length(model_uv, closed=True), arc_length(image_uv, closed=True)
+    Lm, Li = float(sm[-1]), float(si[-1])
     fm = sm[:-1] / Lm  # relative arc length of each model vertex
     closed_img = np.vstack([image_uv, image_uv[:1]])
     fi = si / Li
