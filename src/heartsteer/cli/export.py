@@ -52,7 +52,7 @@ def export_trajectory(path: Path, out: Path, *, pilot: Path | None = None, every
 
     ``at_pilot_samples`` keeps only the samples at the pilot's sample times (a
     controlled run stores every controlled step; its series then steps with the
-    pilot's in ParaView and stays a tenth of the size). ``heart_mesh`` (the run's
+    pilot's in ParaView and stays much smaller). ``heart_mesh`` (the run's
     ``register/mesh_ed.vtu``, whose layers the trajectory file lacks) adds the clinical
     point data: ``aha_segment`` (0 outside the LV wall) and ``strain_circumferential``,
     ``strain_radial``, ``strain_longitudinal`` (Green-Lagrange, percent, against the first

@@ -153,7 +153,7 @@ def _check_guidepoints(stack, records, infos, folder: Path) -> None:
 
 def _write_labels(stack, path: Path, labels) -> None:
     """labels.nii.gz on the stack's least-squares slice grid; real stacks are a little
-    uneven (up to a few tenths of a mm), which a label volume can bear."""
+    uneven, which a label volume can bear."""
     from heartsteer.io import nifti
 
     try:

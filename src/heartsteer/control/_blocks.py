@@ -1,8 +1,8 @@
 """Small numba kernels on batches of 3-vectors and 3×3 blocks, one per control path.
 
 The controller's per-step arithmetic is on a few hundred paths; as numpy calls
-(``einsum``, ``linalg.norm``, fancy indexing) each costs 10–90 µs of overhead, more
-than the arithmetic. These do it in one pass each. Sums run in index order. The
+(``einsum``, ``linalg.norm``, fancy indexing) each costs more in overhead than the
+arithmetic. These do it in one pass each. Sums run in index order. The
 controller calls most through the numpy-facing wrappers at the end (:func:`mv`,
 :func:`spread_forces`, :func:`norms`, :func:`clamp_forces`), which allocate the outputs.
 """

@@ -6,9 +6,10 @@ controller's docstring (steps 2-4) describes: the length ratio L and the radius
 vector R_i from the pilot's step, the K seek-angle candidates (plus the exact angle
 toward the target, clamped) in the plane of R_i and the target direction, their
 forces ``u = G⁻¹ (q_θ - q̂)`` and ``J = β w |P (q_θ - q_d)|² + γ |u|²``, and the
-argmin. As numpy over paths × candidates the same search cost about 1.5 ms a step
-for 300 paths (some eighty array operations of a few µs each); here it is a few µs
-per path. ``tests/unit/control/test_choose.py`` checks it against the numpy formula.
+argmin. As numpy over paths × candidates the same search took dozens of small array
+operations a step, each mostly overhead; here it is one pass (``bench/control_overhead.py``
+times it, ``parts_s.choose``). ``tests/unit/control/test_choose.py`` checks it against the
+numpy formula.
 """
 
 from __future__ import annotations

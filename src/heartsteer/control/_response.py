@@ -75,8 +75,8 @@ class CoupledResponse:
         C_c the 3×3 correction that makes it equal the probed block at the first
         probe (the part of the node's motion its spread patch and its neighbours
         add). It is measured once, by the Neumann series when ``series_tol`` is given
-        (:meth:`probe`); on the beating heart with 300 control nodes the blocks are
-        1.03-1.07 times ``a² D_c⁻¹`` (the patches are single nodes there).
+        (:meth:`probe`); on the beating heart with hundreds of control nodes the blocks are
+        close to ``a² D_c⁻¹`` (the patches are single nodes there).
     series_tol : float, optional
         Diagonal mode: the largest remainder of the Neumann series, relative to each block,
         at which its sum is taken instead of CG solves (none: always the solves). The
@@ -132,9 +132,9 @@ class CoupledResponse:
         # Two sources may share a probe if no receiver is within reach of both. The
         # receivers of a source are the control nodes within pair reach of it; in diagonal
         # mode only the source itself, so sources farther apart than their pair reach may
-        # share (on the heart with 300 control nodes 30 colours instead of 48; the probed
-        # blocks change by at most 4.5e-4 of their size, as much as the probe's rtol of
-        # 1e-3 leaves in them: 4.3e-4 against a solve to 1e-6).
+        # share (on the heart with hundreds of control nodes far fewer colours; the probed
+        # blocks change by no more than the probe's rtol leaves in them against a much
+        # tighter solve).
         margin = 0.0 if mode == "diagonal" else 2.0 * float(reach.max())
         clash = d.data <= pair_reach + margin
         conflict = sp.csr_matrix((np.ones(int(clash.sum())), (d.row[clash], d.col[clash])), shape=(P, P))
@@ -191,10 +191,10 @@ class CoupledResponse:
         summed from the Neumann series of the block-Jacobi splitting of A
         (:func:`heartsteer.control._blocks.neumann_own_blocks`), to the 4-, 6- and at most
         8-th power, until the last terms are below ``series_tol`` of every block; only if
-        they never are does it solve. On the beating heart with 300 control nodes the
-        6-th power does (remainders up to 0.8 %): the blocks are within 0.07 % (median) and
-        0.3 % (largest) of the solves' at ``rtol`` 1e-3, in 22 ms instead of 90 solves and
-        the geodesic colouring (0.15 s)."""
+        they never are does it solve. On the beating heart with hundreds of control nodes
+        the series gets there: the blocks then agree with the solves' at ``rtol`` 1e-3 to
+        well within ``series_tol``, in a fraction of the time of the solves and the geodesic
+        colouring (``bench/control_overhead.py`` times it, ``parts_s.response_setup``)."""
         P, a = self.P, stepper.a
         self.a = a
         self._lu = {}

@@ -24,8 +24,8 @@ class VolumeGuard:
     the same time raises a DivergenceError, so the window is run again more gently.
     So does one that leaves a node more than ``max_pilot_deviation`` mm from its pilot
     position: the free edge of a warped heart's base can be set flapping by a small
-    deviation (on the real study from our own segmentation, 20-45 mm within a window,
-    its tetrahedra intact), far beyond what any target asks."""
+    deviation (the real study from our own segmentation shows it within a window, its
+    tetrahedra intact), far beyond what any target asks."""
 
     def __init__(self, model: Model, pilot: PilotMotion, ratio: float | None,
                  max_deviation: float | None = None) -> None:

@@ -337,10 +337,10 @@ def warm_start(state: State, active: NDArray[np.int64], nodes: NDArray[np.int64]
     force gave it by the response model, ``dv_control`` and ``dv_control2`` (P, 3) for the
     last two steps) extrapolated linearly from the last two steps, or ``dv_free`` if known
     (the uncontrolled step was solved), plus ``moved / a``, what this step's force gives
-    it. On the heart with 300 control nodes this is about 4× closer to the solution than
-    the engine's extrapolation of the whole Δv (the force changes by some per cent from
-    step to step), which takes the engine's CG from 3.5 to 2.9 iterations a step. Only
-    the CG's start depends on it.
+    it. On the heart with hundreds of control nodes this is closer to the solution than
+    the engine's extrapolation of the whole Δv (the force changes little from step to
+    step), which saves the engine's CG iterations (``bench/control_overhead.py`` measures
+    the warm start's error and the iterations). Only the CG's start depends on it.
     """
     if dv_free is not None:
         return dv_free + moved / a

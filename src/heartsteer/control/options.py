@@ -160,9 +160,9 @@ class ImageOptions:
         choices=("predict", "exact"))
     response: str = opt("diagonal",
         "response for image targets. diagonal is measured once, on the heart without a solve, and follows the "
-        "contours as closely as calibrated (phantom01 and the real study to 0.01 mm) in a third of the control "
+        "contours as closely as calibrated (on phantom01 and the real study) in much less control "
         "time; with hundreds of control nodes their spread patches shrink to single nodes, so the node's own "
-        "block is nearly all of Γ. mass (eq. 16) overrates a node's motion by about half (it ignores the "
+        "block is nearly all of Γ. mass (eq. 16) overrates a node's motion (it ignores the "
         "springs), so fewer targets are reached.",
         choices=("calibrated", "diagonal", "mass"))
     reprobe_tolerance: float = opt(0.5,
@@ -178,10 +178,10 @@ class ImageOptions:
         "targets keep their nodes from frame to frame); it is probed again only when the steps miss "
         "(reprobe_tolerance).")
     max_pilot_deviation: float | None = opt(15.0,
-        "max_pilot_deviation for image targets (mm): the targets ask a few mm off the pilot (5.6-10 mm at most on"
+        "max_pilot_deviation for image targets (mm): the targets ask a few mm off the pilot (well within this on"
         " the patients measured), but the free edge of a warped heart's base can be set flapping by a small "
-        "deviation (20-45 mm within a window on the real study from our own segmentation, no element crushed), "
-        "which the later windows then inherit.",
+        "deviation (far beyond it within a window on the real study from our own segmentation, no element "
+        "crushed), which the later windows then inherit.",
         nullable=True, exclusive_minimum=0)
     retries: int = opt(0,
         "retries.max for image targets: a frame's window is not re-run (the next frame's window starts from "
@@ -189,7 +189,7 @@ class ImageOptions:
         minimum=0)
     store: str = opt("samples",
         "store for image targets: a beating heart under hundreds of control nodes has a nonzero force at nearly "
-        "every step, and storing every step densely costs more than stepping it (187 MB per patient).",
+        "every step, and storing every step densely costs more than stepping it.",
         choices=("every_step", "samples"))
 
 
@@ -283,9 +283,9 @@ class ControlOptions:
     min_volume_ratio: float | None = opt(0.5,
         "A controlled step that leaves a tetrahedron below this fraction of its volume in the pilot at the same "
         "time counts as a divergence: the window is run again more gently (null: only inverted elements count). A"
-        " flattened tetrahedron of a mass-spring mesh can snap through within a few steps: at 0.35 the real "
-        "study's LV base was left collapsing (0.59, 0.49, 0.40 in three steps) at a window's end, and the next "
-        "window squeezed it to 0.09 even uncontrolled.",
+        " flattened tetrahedron of a mass-spring mesh can snap through within a few steps: with a lower limit the"
+        " real study's LV base was left collapsing at a window's end, and the next window squeezed it nearly "
+        "flat even uncontrolled.",
         nullable=True, exclusive_minimum=0)
     max_pilot_deviation: float | None = opt(None,
         "A controlled step that leaves a node farther than this (mm) from its pilot position counts as a "

@@ -112,8 +112,8 @@ def make_group(model, pilot: PilotMotion, targets: TargetSet, window: WindowGrou
 
 #: ``response: diagonal`` measures each control node's own block by the Neumann series
 #: when its remainder is below this (:meth:`CoupledResponse.probe`): the diagonal model
-#: leaves out the coupling between control nodes, some per cent of their motion, so a
-#: block to 1 % is as good as the solves' (0.05 %).
+#: leaves out the coupling between control nodes, which moves them by more than that, so
+#: a block to 1 % is as good as the solves'.
 DIAGONAL_SERIES_TOL = 1e-2
 
 

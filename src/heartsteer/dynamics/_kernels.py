@@ -30,9 +30,8 @@ _CHUNK = 128
 def spring_forces(q, v, index, rest, stiffness, damping, forces):
     """Add the spring forces ``f_i = -(k (|d| - l0) + k_d (Δv·d̂)) d̂`` to ``forces``.
 
-    One loop: blocked like :func:`linearize` this kernel is slower (0.23 against
-    0.19 ms on the heart), its ~30 instructions a spring being too few to pay for
-    the extra pass.
+    One loop: blocked like :func:`linearize` this kernel is slower on the heart, its
+    ~30 instructions a spring being too few to pay for the extra pass.
     """
     for ss in range(index.shape[0]):
         s = np.uint64(ss)
@@ -80,7 +79,7 @@ def linearize(packed, index, rest0, strain, act, stiffness, damping, a, b, g, sp
 
     The springs go in blocks of ``_CHUNK``: gather the node differences, compute
     (a loop with no indirect access, which the compiler vectorizes, sqrt and
-    division included), scatter. About 1.6× faster on the heart than one loop
+    division included), scatter. Faster on the heart than one loop
     doing all three per spring, which is bound by its ~100 scalar instructions
     and not by memory; the arithmetic per spring is the same, so are the results.
     The scatter keeps the sums of the current first node in registers while the
@@ -527,8 +526,8 @@ def predict(q, q_prev, v, v_prev, v_prev2, v_prev3, v_prev4, mass, a, c1, bdf2, 
     p = w + a Δv_{n-1}, the predicted position change;
     dv = the CG warm start: the polynomial of degree ``order`` (0…3) through the
     last ``order + 1`` values of Δv, at the next step. On the beating heart at
-    h = 1 ms its median relative error is 5 % (degree 0), 0.4 % (1), 0.04 % (2)
-    and 0.005 % (3); at 10 ms 38, 22, 13 and 12 %;
+    h = 1 ms each higher degree is markedly closer; at 10 ms the higher degrees
+    gain little;
     rhs = c1 M Δv_{n-1} (the force part is added after the spring pass);
     packed (n, 15) = (q, v, w, p, dv with the fixed rows zero) per node, what
     :func:`linearize` reads: one row per node instead of five arrays.

@@ -6,7 +6,7 @@ block (``block``, n × 6, and its inverse ``dinv``), and spring s = (i, j),
 i < j, is the off-diagonal block ``U_ij = L_jiᵀ = -S_s`` with
 ``S_s = beta_s I + alpha_s n_s n_sᵀ``, packed as ``springs[s] = (beta_s,
 alpha_s, n_s)`` (s, 5): one stream of memory per sweep, which with int32
-column indices ``cols[s] = j`` makes a sweep up to 1.5× faster than three
+column indices ``cols[s] = j`` makes a sweep faster than three
 arrays and the (s, 2) int64 index. The springs must be sorted by i with i < j,
 so that ``ptr[i]:ptr[i + 1]`` are the springs of row i of U.
 
@@ -15,11 +15,11 @@ With Eisenstat's trick CG runs on the split system
 ``Â = (D + L)⁻¹ A (D + U)⁻¹`` (preconditioned by D), whose product needs one
 forward and one backward block-triangular sweep, ``Â p̂ = t + (D + L)⁻¹(p̂ - D t)``
 with ``t = (D + U)⁻¹ p̂``: the same number of passes over the springs as one
-product with A. On the heart it takes 2-2.5× fewer iterations than block-Jacobi
-CG, but an iteration costs about 1.6× one of block Jacobi (the sweeps run node
+product with A. On the heart it takes far fewer iterations than block-Jacobi
+CG, but an iteration costs more than one of block Jacobi (the sweeps run node
 after node, each waiting for its predecessors) and a solve has a fixed cost of
-about two iterations, so it only pays at steps of several ms (see
-``SolverOptions.preconditioner``).
+a few iterations, so it only pays at steps of several ms (see
+``SolverOptions.preconditioner``; ``bench/step.py`` times both on the heart).
 
 The iterate is kept in the original unknowns (``x += α t``). The stopping
 tests are those of block-Jacobi CG: ``|r|₂`` against the right-hand side, or
@@ -368,7 +368,7 @@ def matvec_rows(x, diag, ptr, cols, springs, free, y):
     The same product as :func:`heartsteer.dynamics._kernels.matvec` (up to the order
     of the sums): node i's own row is summed in registers and written once, and
     its value is final once node i is done, so the dot product comes in the same pass.
-    Unsigned indices in the spring loop spare numba's negative-index wrap-around (1.15×).
+    Unsigned indices in the spring loop spare numba's negative-index wrap-around.
     """
     n = x.shape[0]
     for i in range(n):

@@ -88,8 +88,8 @@ def active_strain(
         Strains along the fibres, across the wall and across the fibres in
         the wall plane (negative = shortening). The defaults keep the
         active volume change small: (1 + fibre)(1 + sheet)(1 + cross) ≈ 1.05;
-        on the generic heart they give EF 57 %, longitudinal shortening 15 %
-        and wall thickening 46 % (tests/unit/dynamics/test_heartbeat.py).
+        on the generic heart they give a physiological EF, longitudinal shortening
+        and wall thickening (tests/unit/dynamics/test_heartbeat.py checks them).
     gains : ndarray of shape (n,), optional
         Per-node scale of the whole active strain (:func:`regional_gains`); a
         spring takes the mean of its two nodes'. None: 1 everywhere.

@@ -77,15 +77,15 @@ class SolverOptions:
         start (0…3). Each step uses the degree that would have predicted the previous
         step's Δv best (in the norm of the stopping test: the largest node error with
         ``position_tol``, else the 2-norm), up to this and to what the state's history
-        holds: on the heart degree 3 wins at 1 ms (CG iterations 6 → 3 with block
-        Jacobi) and degree 1 from about 5 ms, where the high degrees amplify the
+        holds: on the heart degree 3 wins at 1 ms (fewer CG iterations with block
+        Jacobi) and degree 1 at steps of several ms, where the high degrees amplify the
         history's noise. Only the CG starting point depends on it, not the solution.
     preconditioner : {"auto", "sgs", "jacobi"}
-        Block Jacobi, or symmetric block Gauss–Seidel: it needs about 2.3× fewer
-        iterations on the heart, but an iteration costs about 1.6× a block-Jacobi one
-        and a solve has a fixed cost of about three, so it pays from about eight
-        block-Jacobi iterations on (steps of several ms). ``auto`` (default) starts
-        with block Jacobi and switches after a step of 8 or more iterations, and
+        Block Jacobi, or symmetric block Gauss–Seidel: it needs far fewer iterations
+        on the heart, but an iteration costs more than a block-Jacobi one and a solve
+        has a fixed cost of a few iterations, so it pays only on steps that take many
+        block-Jacobi iterations (steps of several ms; ``bench/step.py`` times both).
+        ``auto`` (default) starts with block Jacobi and switches after a step of 8 or more iterations, and
         back after a Gauss–Seidel step of 2 or fewer. The solution is the same to
         the solver tolerance whichever is used. :func:`build_model` sorts the springs
         by node pair with ``index[s, 0] < index[s, 1]``, which Gauss–Seidel needs; a

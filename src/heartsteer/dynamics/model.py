@@ -255,7 +255,7 @@ def build_model(
     else:
         eps = np.asarray(activation_strain, float)
     # Springs as (i, j) with i < j, sorted by their node pair: the kernels then sweep
-    # memory in order (about twice as fast as kind-by-kind order on the heart), and the
+    # memory in order (faster than kind-by-kind order on the heart), and the
     # spring list is the upper triangle of the step's matrix row by row, which the
     # Gauss–Seidel preconditioner needs. A spring's force does not depend on the order
     # of its nodes.

@@ -239,7 +239,7 @@ class SliceStack:
 #: Patient direction (LPS) from the base of a normally placed heart toward its
 #: apex: to the patient's left, anterior and inferior. Only its sign against a
 #: stack normal is used, so any short-axis prescription decides it clearly
-#: (|cos| ≈ 0.99 for the real study in ``../shared/data``).
+#: (the real study's in ``../shared/data`` lies nearly along it).
 APEX_HINT_LPS = np.array([1.0, -1.0, -1.0]) / np.sqrt(3.0)
 
 

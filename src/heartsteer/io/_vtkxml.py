@@ -27,7 +27,7 @@ _VTK_CELL = {1: 1, 2: 3, 3: 5, 4: 10}  # vertex, line, triangle, tetra
 #: meshio's cell type names of VTK's linear cells.
 _MESHIO_CELL = {1: "vertex", 3: "line", 5: "triangle", 9: "quad", 10: "tetra", 12: "hexahedron", 13: "wedge",
                 14: "pyramid"}
-#: zlib level of the VTK compressor (VTK maps 1-9; 5 is within a percent of 9 here, 4x faster).
+#: zlib level of the VTK compressor (VTK maps 1-9; 5 compresses nearly as well as 9 here, much faster).
 ZLIB_LEVEL = 5
 
 

@@ -700,8 +700,8 @@ def write(
     long_axis : iterable of Slice, optional
         More slices to write the same way (e.g. long-axis views).
     compress : bool, default True
-        Deflated Explicit VR Little Endian (lossless, about a third of the size
-        for phantoms); False writes Explicit VR Little Endian.
+        Deflated Explicit VR Little Endian (lossless, much smaller for
+        phantoms); False writes Explicit VR Little Endian.
     nominal_interval : float, optional
         s: the cardiac cycle written as NominalInterval. Default: each slice's
         :attr:`~heartsteer.imaging.stack.Slice.cycle` (the source's, else the frames' count

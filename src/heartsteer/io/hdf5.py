@@ -36,7 +36,7 @@ UNITS = {"length": "mm", "time": "s", "mass": "g", "force": "g*mm/s^2"}
 #: Datasets smaller than this (bytes) are stored contiguous: a chunk index and filter
 #: header would cost more than compression saves.
 COMPRESS_MIN_BYTES = 4096
-#: gzip level: 4 keeps nearly all of level 9's ratio on these arrays at a third of its time.
+#: gzip level: 4 keeps nearly all of level 9's ratio on these arrays in much less time.
 GZIP_LEVEL = 4
 #: Aim of a chunk's size (bytes): large enough for gzip, small enough that reading a few
 #: samples does not inflate the whole file.

@@ -7,8 +7,8 @@ renamed when complete.
 
 Frames are VTK XML with the data appended as raw zlib-compressed binary and 32-bit
 connectivity (:mod:`heartsteer.io._vtkxml`): lossless, every value in its own dtype
-(float64 stays float64), about a third of meshio's inline-base64 files, and read by
-ParaView, pyvista and meshio alike.
+(float64 stays float64), far smaller than meshio's inline-base64 files (``bench/sizes.py``
+compares them), and read by ParaView, pyvista and meshio alike.
 """
 
 from __future__ import annotations

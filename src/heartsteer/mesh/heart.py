@@ -49,7 +49,7 @@ Construction (generic frame, ARCHITECTURE §3: epicardial apex at the origin, lo
   acute angle that is the shorter diagonal, and the other one makes slivers that
   invert as the crescent's ends open in systole.
 
-Everything is vectorized per ring: 100 000 nodes, springs included, take two to three seconds.
+Everything is vectorized per ring: even 100 000 nodes, springs included, take only seconds.
 """
 
 from __future__ import annotations
@@ -142,8 +142,8 @@ def generic_heart(
     rv_arc_apex_deg : float, degrees, optional
         The same angle on the RV apex ring; in between it varies linearly with the
         height above that ring. Real RVs narrow toward their apex (the real study's
-        insertion lines close from 127 degrees on its most basal short-axis slice to 53
-        on its most apical). Default: ``rv_arc_deg`` (insertion lines along meridians).
+        insertion lines close markedly from its most basal short-axis slice to its most
+        apical). Default: ``rv_arc_deg`` (insertion lines along meridians).
     rv_apex_fraction : float, default 0.2
         Height of the RV apex as a fraction of the LV mid-wall meridian length from
         the apex to the base.
@@ -168,15 +168,13 @@ def generic_heart(
 
     Notes
     -----
-    The defaults give 3355 nodes and 13 558 tetrahedra, an LV cavity of 134 mL, an RV
-    cavity of 143 mL, an LV short-axis cavity radius of 24.6 mm and wall of 9.9 mm at
-    mid-ventricle (z = 45), an apical wall of 5.1 mm, an RV free wall of 4.5 mm and
-    210 g of myocardium. Edges within the walls are 4.4-8.7 mm (1st-99th percentile,
-    median 5.6, the same in the RV as in the LV), across the LV wall 3.3 mm (1.6 mm at
-    the apex, where the wall is 5 mm thick) and across the RV wall 4.5 mm.
-    Tetrahedron quality (``6 sqrt(2) V / l_rms³``, 1 for a regular one) is at least
-    0.32, median 0.64 (RV 0.72, LV 0.63). Lumped node masses vary 13-fold (5.6-fold from
-    the 1st to the 99th percentile): the lightest are the anchored base rim and the thin
+    The defaults give an adult-sized heart (``tests/unit/mesh/test_heart.py`` checks its
+    cavity volumes, its LV short-axis cavity radius and wall at mid-ventricle (z = 45) and
+    its RV free wall against adult ranges). Edges within the walls are nearly
+    uniform, the same in the RV as in the LV, and shorter across the walls (shortest at
+    the apex, where the wall is thinnest). Tetrahedron quality (``6 sqrt(2) V / l_rms³``,
+    1 for a regular one) is well above zero everywhere, the RV's no worse than the LV's.
+    Lumped node masses spread little: the lightest are the anchored base rim and the thin
     apex, the heaviest lie under the RV junction, where three walls meet.
     """
     if rv_arc_apex_deg is None:

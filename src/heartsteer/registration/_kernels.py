@@ -62,8 +62,8 @@ def chain_segments(nxt, prv):
     return order, start[: c + 1], closed[:c]
 
 
-# -- tetrahedron quality (the batched inverse and SVD of numpy took 28 ms per frame of the
-# generic heart, most of a patient's metrics)
+# -- tetrahedron quality (the batched inverse and SVD of numpy were far slower per frame of
+# the generic heart, most of a patient's metrics)
 
 @njit(**_OPTS)
 def _edges(x, tets, t, out):

@@ -12,11 +12,10 @@ weights, each then run to convergence with its last correspondences kept:
    the model's base plane is held exactly at the frame's base level (``hold_base``,
    ``auto`` when no long-axis contours are fitted), the axial translation following from
    the other parameters. Left free, the basal slices' radii pulled it up along the generic
-   shape's taper (the generic LV narrows toward its base more than a patient's may), by
-   14 mm on both sample phantoms, and with it 20-30 % of extra cavity above the true base
-   (issue #20). With long-axis contours, which do see the base, it is a prior
-   (σ = ``base_sigma_mm``). The axial scale is kept near the radial one
-   (σ = ``anisotropy_sigma`` in log scale).
+   shape's taper (the generic LV narrows toward its base more than a patient's may), well
+   above the true base on both sample phantoms, adding cavity there (issue #20). With
+   long-axis contours, which do see the base, it is a prior (σ = ``base_sigma_mm``). The
+   axial scale is kept near the radial one (σ = ``anisotropy_sigma`` in log scale).
 2. **Nonrigid**: a displacement of every node (:func:`fit_nonrigid`), regularized by the
    discrete bending energy ``α Σ_i V_i |(L U)_i / ℓ_i²|²`` (``L`` the graph Laplacian
    of the tetrahedron edges, ``V_i`` the node's volume, ``ℓ_i`` its mean edge length, so
@@ -36,7 +35,7 @@ weights, each then run to convergence with its last correspondences kept:
    the cavity's taper (:func:`apex_pulls`, ``apex_from_taper``).
 
 Both fits are continuous functions of the contours: a micrometre's move of every guide
-point moves the fitted mesh by about a micrometre (``bench/rounding.py``). What made
+point moves the fitted mesh by about as much (``bench/rounding.py`` measures it). What made
 them jump before were the pairs' face normals, which switched from face to face as a
 point slid along the model's cut, ICP stopped wherever its iterations ran out while a
 node near the base swung back and forth, and tetrahedra stiffened tenfold once a step
@@ -350,8 +349,8 @@ def fit_similarity(mesh: Mesh, surfaces: dict, targets: list[Target], frame: Pat
     pairs' Huber loss and the two priors), now smooth in the eight parameters, is
     minimized to convergence: Gauss-Newton steps halved until it decreases, stopping when
     a step is below 10⁻⁶ of those bounds. ICP alone ends wherever it is after its
-    iterations: on the real study, its slices grazing the base, 30 and 160 iterations for
-    inputs a micrometre apart, their scales 3·10⁻⁴ apart.
+    iterations: on the real study, its slices grazing the base, inputs a micrometre apart
+    took very different iteration counts and ended at visibly different scales.
 
     Returns
     -------
@@ -742,8 +741,8 @@ def apex_pulls(X: _F, surfaces: dict, frame: PatientFrame, apex: tuple[float, fl
     wall keeps the thickness the fit gave it. The short axis sees the blood's taper well (a
     bright cavity in a dark wall); the epicardium's far less (its apical sections blur into
     lung and liver, and come out small): on the phantom population's tune seeds, pulling the
-    epicardium to its own extrapolation put its tip farther from the truth (median 2.9 ->
-    3.7 mm), and once 9.7 mm off. Each pull weighs ``weight`` times the surface's mean edge
+    epicardium to its own extrapolation put its tip farther from the truth, in the median
+    and far more at worst. Each pull weighs ``weight`` times the surface's mean edge
     length, as an image point does its spacing.
 
     Returns
@@ -805,8 +804,8 @@ def fit_nonrigid(mesh: Mesh, X0: _F, surfaces: dict, targets: list[Target],
 
     ICP alone does not converge on a heart: where a slice grazes the base, a node that
     crosses the plane changes the cut and with it its own pairs, and swings back and
-    forth by half a millimetre for as long as it runs, so where it stopped moved the fit
-    by up to a millimetre for a micrometre's change of a contour. Phase 2 ends at a
+    forth for as long as it runs, so where it stopped moved the fit by far more than a
+    micrometre's change of a contour. Phase 2 ends at a
     minimum, which moves continuously with the contours. Every linear system is solved by
     conjugate gradients preconditioned with a factorization renewed only when they are slow.
 

@@ -249,7 +249,7 @@ def patient_frame(contours: ContourSet, *, frame: int = 0, base_margin: float = 
     spacing = spacing_guess
     base_from = "basal_slice"
     # The ring's highest point, not where the axis crosses its plane: a stack tilted θ from
-    # the axis lifts one side of the ring by about its radius · tan θ (17 mm on a 27° stack),
+    # the axis lifts one side of the ring by about its radius · tan θ (many mm on a tilted stack),
     # all of it below the base. The margin is the slices' spacing along the axis.
     ring = [a.points for t in ("lv_endo", "lv_epi") for a in contours.get(frame, basal, t)]
     top = max(levels[basal], float(np.max((np.vstack(ring) - mean) @ z)))
@@ -282,7 +282,7 @@ def _spacing(planes, n: NDArray[np.float64]) -> float:
 #: (a stack missing the apex), and no shape of the cavity's tip is seen to extrapolate.
 APEX_TAPER_MAX_AREA_FRACTION = 0.5
 #: The epicardium's extrapolated apex counts only this far (mm) or more below the endocardium's:
-#: the thinnest apical walls are 2-3 mm (the real study's long-axis views: 3.6 mm). Closer, one
+#: the thinnest apical walls are 2-3 mm (the real study's long-axis views: thicker). Closer, one
 #: of the two tapers misleads (an epicardium segmented short of its apex).
 APEX_MIN_WALL_MM = 2.0
 
@@ -301,8 +301,8 @@ def apex_levels(contours: ContourSet, pframe: PatientFrame, *,
     extrapolation, and is taken when the quadratic has no zero between it and the slice.
 
     On the sample phantoms' true contours (ellipsoids) it is exact; on the real study, from
-    its short axis alone, it puts the LV endocardium's apex 0.2 mm from where its long-axis
-    contours end (the secant: 3.0 mm beyond), and its epicardium's 0.6 mm. From segmented
+    its short axis alone, it puts the LV endocardium's apex close to where its long-axis
+    contours end (the secant: far beyond), and its epicardium's nearly as close. From segmented
     contours the epicardium's comes out short (its apical sections blur into lung and
     liver): :func:`heartsteer.registration.fit.apex_pulls` uses the endocardium's.
 

@@ -29,7 +29,7 @@ class RegisterOptions:
         "Generic hearts to choose from, by the angle between their RV insertion lines on the RV apex ring "
         "(mesh.rv_arc_apex_deg; 150 = along meridians, as at the base): the one whose similarity fit leaves the "
         "RV endocardium closest to the end-diastolic contours is registered (RVs narrow toward the apex by "
-        "different amounts: the real study's from 127 to 53 degrees, our phantoms' from 156 to 74). Empty, or "
+        "different amounts, the real study's and our phantoms' among them). Empty, or "
         "mesh.rv_arc_apex_deg set in the config: the configured heart.",
         items={"exclusive_minimum": 0, "exclusive_maximum": 300})
     template_rv_apex_fraction: tuple[float, ...] = opt((0.2, 0.14),
@@ -128,20 +128,20 @@ class RegisterOptions:
     pilot_min_volume_ratio: float | None = opt(0.35,
         "The pilot on the adapted mesh must keep every tetrahedron above this fraction of its rest volume, or the"
         " warp is backed off as when the pilot diverges: a tetrahedron the beat flattens further snaps through "
-        "under the slightest control (the real study's LV base is squeezed to 0.20). null: only divergence "
+        "under the slightest control (the real study's LV base is squeezed far below it). null: only divergence "
         "counts.",
         nullable=True, exclusive_minimum=0, maximum=1)
     local_backoffs: int = opt(6,
         "When the pilot fails, halve the warp this many times around the node where it failed (a 25 mm cosine "
         "bump on the generic mesh) before backing the whole warp off. The real study then keeps its full fit away"
-        " from the LV base (ED contour distances 1.19 / 0.82 / 3.0 mm instead of 2.09 / 1.62 / 5.0 with the whole"
-        " warp halved). 0: back the whole warp off at once.",
+        " from the LV base (closer ED contour distances than with the whole warp halved). 0: back the whole warp "
+        "off at once.",
         minimum=0)
     tune_pilot: bool = opt(True,
         "Fit the pilot's own coefficients to the patient before targets are derived "
         "(heartsteer.registration.pilot_fit, pilot_fit_method); written to register/pilot.yaml. The generic beat "
-        "ejects about 55 % whatever the patient; the tuned pilot contracts as far as the patient's images do "
-        "(bench/population.py: the LV EF error falls by about half on the tune seeds). It copies the images' "
+        "ejects the same fraction whatever the patient; the tuned pilot contracts as far as the patient's images "
+        "do (bench/population.py measures the LV EF error on the tune seeds). It copies the images' "
         "contraction, our segmentation's errors included. false: the config's (generic) coefficients.")
     pilot_fit_method: str = opt("contraction",
         "tune_pilot: contraction scales the LV (free wall and septum together) and RV (free wall) active-strain "
@@ -202,8 +202,8 @@ class RegisterOptions:
         "piecewise-linearly so that the LV cavity area curve of the images (summed over the short-axis slices "
         "with a closed LV in every frame) falls through and rises back through each of phase_levels, and reaches "
         "its minimum, when the pilot's cut through the same planes does (heartsteer.registration.phase; linear "
-        "when there is no systole to align). The real study relaxes 60-100 ms later than the generic beat: "
-        "aligned, its pilot comes 0.2 mm closer to the LV contours.",
+        "when there is no systole to align). The real study relaxes later than the generic beat: "
+        "aligned, its pilot comes closer to the LV contours.",
         choices=("lv_area", "linear"))
     phase_levels: tuple[float, ...] = opt((0.3, 0.6, 0.85),
         "phase_alignment lv_area: levels of the normalized LV cavity area (1 at end-diastole, 0 at end-systole) "

@@ -3,9 +3,9 @@
 Mapping image time to simulation time by the fraction of the cycle alone
 (:func:`heartsteer.registration.targets.simulation_times`) assumes the patient's heart
 contracts and relaxes on the generic beat's schedule. It rarely does: the real study
-``bivme-patient1`` reaches end-systole at 0.37 of its cycle, like the generic beat,
-but relaxes 60-100 ms later, so in early diastole every frame was compared with a pilot
-that had already refilled.
+``bivme-patient1`` reaches end-systole at the same fraction of its cycle as the generic
+beat, but relaxes later, so in early diastole every frame was compared with a pilot that
+had already refilled.
 
 :func:`phase_alignment` measures both schedules on the same thing: the LV cavity area
 summed over the short-axis slices that show a closed LV endocardium in every frame,

@@ -29,7 +29,7 @@ TYPE_COLOURS = {"lv_endo": "#e8413c", "lv_epi": "#37b24d", "rv_endo": "#1c7ed6",
 TYPE_NAMES = {"lv_endo": "LV endocardium", "lv_epi": "LV epicardium", "rv_endo": "RV endocardium",
               "rv_epi": "RV epicardium"}
 #: WebP quality of photographic pictures: at 80 the contour lines stay sharp and a
-#: segmentation montage takes a tenth of its PNG.
+#: segmentation montage takes a small part of its PNG.
 PHOTO_QUALITY = 80
 #: WebP quality of the page's copies of the segmentation montages: a page may hold a dozen,
 #: each a grid of every frame; their full-size PNGs stay in segment/overlays/.
@@ -179,7 +179,7 @@ def contour_overlays(
         if plane is not None:
             # only the crop and a pixel round it (for the bilinear interpolation at the
             # tile's edge) are drawn, at their place: the same picture, pixel for pixel,
-            # without resampling the whole image for every tile (0.3 s a report)
+            # without resampling the whole image for every tile (which slowed every report)
             ra, rb = max(int(r0) - 1, 0), min(int(r1) + 2, shape[0])
             ca, cb = max(int(c0) - 1, 0), min(int(c1) + 2, shape[1])
             block = plane.images[:, max(int(r0), 0):int(r1) + 1, max(int(c0), 0):int(c1) + 1]

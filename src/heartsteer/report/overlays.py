@@ -9,7 +9,7 @@ given) as small white dots.
 Tiles are enlarged by pixel replication (nearest neighbour), so every image pixel shows
 as the square it is, with no interpolation halo, while the contours are drawn on the
 enlarged tile at sub-pixel precision. Replicated pixels also compress: the PNG of a real
-study's slice is a tenth of the bicubic one's size (issue #19).
+study's slice is far smaller than the bicubic one (issue #19).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ COLOURS = {
     "rv_septum": (255, 80, 255),
 }
 _CLOSED = {"lv_endocardium", "lv_epicardium"}
-#: zlib level of the overlay PNGs: 6 is within a percent of 9 on them at a third of the time.
+#: zlib level of the overlay PNGs: 6 compresses them nearly as well as 9 in much less time.
 PNG_LEVEL = 6
 
 

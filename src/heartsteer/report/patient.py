@@ -120,7 +120,7 @@ def _downscaled_png(path: Path, width: int) -> Picture | None:
         f = width / img.shape[1]
         img = cv2.resize(img, (width, max(1, round(img.shape[0] * f))), interpolation=cv2.INTER_AREA)
     name = path.stem.replace("_", " ")
-    # photographs of MRI with thin contours: WebP, a tenth of the PNG (issue #19)
+    # photographs of MRI with thin contours: WebP, far smaller than the PNG (issue #19)
     return figures.encode_photo(img, f"segmentation overlay, {name}", quality=figures.MONTAGE_QUALITY)
 
 

@@ -147,7 +147,7 @@ def _panels(runs: list[StudyRun]) -> list[tuple]:
         ),
         ("Control effort Σ|u|²h", "µN²·s", {"Σ|u|²h": series("effort", "sum_u2_h")}),
         ("Largest control force", "µN", {"max |u|": series("effort", "max_u")}),
-        # a correlation (at most 1) and jerk ratios (tens to hundreds) on axes of their own
+        # a correlation (at most 1) and jerk ratios (far larger) on axes of their own
         ("Step-length correlation with the pilot", "", {"correlation": series("pattern", "step_length_correlation")}),
         (
             "RMS jerk, controlled / pilot",

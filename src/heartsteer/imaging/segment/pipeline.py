@@ -156,7 +156,7 @@ class SegmentOptions:
     contour_convention: str = opt("edge",
         "Where the myocardial contours lie. ``\"edge\"``: on the tissue boundaries (half height of the blurred "
         "intensity step), as label maps and the phantom's exact contours do. ``\"bivme\"``: on the outermost pixels"
-        " of the myocardium, as biv-me's guide points lie (about half to one pixel toward the myocardium: the LV "
+        " of the myocardium, as biv-me's guide points lie (a little toward the myocardium: the LV "
         "endocardium at the dark foot of the blood-to-myocardium edge, the epicardium at 20 % of the outer rise).",
         choices=("edge", "bivme"))
     min_wall_mm: float = opt(3.0,
@@ -259,7 +259,7 @@ class SegmentOptions:
     lax_agreement_mm: float = opt(8.0,
         "Largest distance of a short-axis crossing from the long-axis contour found; farther, the frame's contour"
         " is dropped (a leak or a wrong edge). The views and the short-axis stack come from different breath-"
-        "holds: on the real study they disagree by up to about 6 mm where both contours are right.",
+        "holds: on the real study they disagree by nearly this much where both contours are right.",
         exclusive_minimum=0)
     lax_rv_agreement_mm: float = opt(6.0,
         "The same for the RV, whose long-axis cavity (trabeculated, greyer toward its apex) is found less "
