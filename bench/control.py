@@ -37,7 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from heartsteer.config import load_config, read_yaml  # noqa: E402
-from heartsteer.control import PilotMotion, control_options, image_targets, resolve_edits, run_control  # noqa: E402
+from heartsteer.control import PilotMotion, control_options, image_target_set, resolve_edits, run_control  # noqa: E402
 from heartsteer.control.metrics import pattern_metrics  # noqa: E402
 from heartsteer.dynamics import State, make_integrator, simulate  # noqa: E402
 from heartsteer.dynamics.simulate import output_stride  # noqa: E402
@@ -154,7 +154,7 @@ def heart_300_case(duration: float, amplitude: float = 0.5, seed: int = 0):
         rows["frame"] += [f] * 300
         rows["slice"] += list(sl)
         rows["weight"] += [1.0] * 300
-    ts = image_targets({k: np.asarray(v) for k, v in rows.items()}, pilot, fixed=model.fixed)
+    ts = image_target_set({k: np.asarray(v) for k, v in rows.items()}, pilot, fixed=model.fixed)
     return model, traj, pilot, ts, scene
 
 

@@ -38,12 +38,12 @@ sys.path.insert(0, str(REPO / "src"))
 from heartsteer.config import load_config  # noqa: E402
 from heartsteer.registration import (  # noqa: E402
     PilotSampler,
+    build_image_targets,
     compare_frame,
     contour_set,
     contour_surfaces,
     cut_surface,
     first_stable,
-    image_targets,
     register_mesh,
     summarize_distances,
 )
@@ -115,7 +115,7 @@ def run_case(contours, *, seconds_read: float, pilot: bool, frame_times=None, tr
             out["pilot_ran_mm"] = _distances(summarize_distances(compare_frame(
                 mesh.points, surfaces, contours, 0)))
         t0 = time.perf_counter()
-        tg = image_targets(sampler, surfaces, contours, period=config["heartbeat"]["period"],
+        tg = build_image_targets(sampler, surfaces, contours, period=config["heartbeat"]["period"],
                            frame_times=frame_times, fixed=mesh.fixed)
         out["seconds"]["targets"] = time.perf_counter() - t0
         s = tg.summary()

@@ -279,7 +279,7 @@ def test_bad_trajectories_are_refused_by_export(case, shell_pilot, copy_of, tmp_
 def test_incomplete_image_targets_are_refused(shell_pilot, tmp_path, capsys):
     from heartsteer.io import edits as edits_io
 
-    t = edits_io.write_targets(tmp_path / "targets.h5", node=[100], time=[0.1], target=[[0.0, 0.0, 0.0]],
+    t = edits_io.write_target_table(tmp_path / "targets.h5", node=[100], time=[0.1], target=[[0.0, 0.0, 0.0]],
                                normal=[[0, 0, 1.0]], frame=[1], slice=[1])
     with h5py.File(t, "a") as f:
         del f.attrs["complete"]
@@ -291,7 +291,7 @@ def test_incomplete_image_targets_are_refused(shell_pilot, tmp_path, capsys):
 def test_image_targets_without_a_column_are_refused(shell_pilot, tmp_path, capsys):
     from heartsteer.io import edits as edits_io
 
-    t = edits_io.write_targets(tmp_path / "targets.h5", node=[100], time=[0.1], target=[[0.0, 0.0, 0.0]],
+    t = edits_io.write_target_table(tmp_path / "targets.h5", node=[100], time=[0.1], target=[[0.0, 0.0, 0.0]],
                                normal=[[0, 0, 1.0]], frame=[1], slice=[1])
     with h5py.File(t, "a") as f:
         del f["targets/time"]

@@ -96,3 +96,30 @@ def test_the_checks_see_what_they_look_for():
     assert "heartsteer.control._blocks" in _imports(modules["heartsteer.control.locally_optimal"], modules)
     assert any(p.startswith("_") for p in "heartsteer.control._blocks".split(".")[2:])
     assert len([m for m in modules if _package(m) == "control"]) >= 15
+
+
+def test_no_two_public_functions_or_classes_share_a_name():
+    """A public name means one thing (issue #22: two ``image_targets`` and two ``write_targets`` meant different
+    things). The io format modules' ``read`` and ``write`` are the exception: they are called qualified
+    (``io.nifti.read``), as meshio's are."""
+    import importlib
+    import inspect
+    import pkgutil
+    from collections import defaultdict
+
+    import heartsteer
+
+    owners = defaultdict(set)
+    for info in pkgutil.walk_packages(heartsteer.__path__, "heartsteer."):
+        if ".cli" in info.name:
+            continue
+        module = importlib.import_module(info.name)
+        for name in getattr(module, "__all__", ()):
+            obj = getattr(module, name, None)
+            if inspect.isfunction(obj) or inspect.isclass(obj):
+                owners[name].add(f"{obj.__module__}.{obj.__qualname__}")
+    def qualified_io(name, where):
+        return name in ("read", "write") and all(w.startswith("heartsteer.io.") for w in where)
+
+    shared = {name: sorted(where) for name, where in owners.items() if len(where) > 1 and not qualified_io(name, where)}
+    assert not shared, shared

@@ -60,16 +60,16 @@ def user_sections(path: Path | None) -> tuple[dict, dict, list | None]:
 
 def load_targets(args_edits, args_targets, edits_inline, pilot, model, options):
     """The TargetSet of an edits file, an image-targets file, or inline edits."""
-    from heartsteer.control import image_targets, resolve_edits
+    from heartsteer.control import image_target_set, resolve_edits
     from heartsteer.errors import InputError
     from heartsteer.io import edits as edits_io
 
     if args_targets is not None:
         from heartsteer.control.targets import near_nodes
 
-        table = edits_io.read_targets(args_targets)
+        table = edits_io.read_target_table(args_targets)
         passive = near_nodes(model.rest_points, model.anchor_nodes, options.image.anchor_clearance)
-        return image_targets(table, pilot, fixed=model.fixed, radius=options.radius,
+        return image_target_set(table, pilot, fixed=model.fixed, radius=options.radius,
                              window=options.window.image_window, passive=passive)
     if args_edits is not None:
         edits = edits_io.read(args_edits)

@@ -96,7 +96,7 @@ def _given_pilot(path: Path, config: dict):
 
 
 def _image_timing(path: Path | None, n_frames: int) -> dict:
-    """``frame_times`` and ``image_period`` for :func:`heartsteer.registration.image_targets` from
+    """``frame_times`` and ``image_period`` for :func:`heartsteer.registration.build_image_targets` from
     ``--times`` (empty without it: frames spread evenly over the cycle)."""
     from heartsteer.errors import InputError
     from heartsteer.io.cycle import read_cycle
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     from heartsteer.errors import InputError
     from heartsteer.io import gpfile, meshvtu, yamlfile
     from heartsteer.io.atomic import atomic_dir
-    from heartsteer.io.targets import write_targets
+    from heartsteer.io.targets import write_image_targets
     from heartsteer.registration import contour_set, register_options
     from heartsteer.registration.pipeline import register_patient
 
@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
                        header="The pilot's coefficients (heartsteer register): give it to heartsteer simulate after "
                               "the config (--config CONFIG --config pilot.yaml).")
         targets = result.targets
-        write_targets(tmp / "targets.h5", targets.table(), frame_times=targets.frame_times, period=result.period,
+        write_image_targets(tmp / "targets.h5", targets.table(), frame_times=targets.frame_times, period=result.period,
                       ed_frame=options.ed_frame)
         summary = {
             "contours": str(folder),

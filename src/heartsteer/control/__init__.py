@@ -22,7 +22,7 @@ from heartsteer.control.targets import (
     PilotMotion,
     TargetSet,
     WindowGroup,
-    image_targets,
+    image_target_set,
     plan_windows,
     resolve_edits,
     target_error,
@@ -31,6 +31,6 @@ from heartsteer.io.tables import TARGET_DTYPE
 
 __all__ = [
     "CONTROL_SCHEMA", "FALLBACK_LABELS", "LADDER", "ControlOptions", "ControlledRun", "LocallyOptimal",
-    "PilotMotion", "TARGET_DTYPE", "TargetSet", "WindowGroup", "control_options", "image_targets",
+    "PilotMotion", "TARGET_DTYPE", "TargetSet", "WindowGroup", "control_options", "image_target_set",
     "plan_windows", "resolve_edits", "run_control", "spread_matrix", "target_error",
 ]

@@ -65,7 +65,7 @@ def run_control(
         The pilot trajectory; its first sample is the initial state.
     targets : TargetSet
         From :func:`~heartsteer.control.targets.resolve_edits` or
-        :func:`~heartsteer.control.targets.image_targets`.
+        :func:`~heartsteer.control.targets.image_target_set`.
     options : ControlOptions, optional
         ``options.method`` picks the controller: ``locally_optimal``, ``adjoint``
         (:mod:`heartsteer.control.adjoint`) or ``naive``

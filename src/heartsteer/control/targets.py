@@ -9,7 +9,7 @@
   cylinder of that radius around the target, given the plane normal), a weight.
 * :func:`resolve_edits` turns the edits structure of ARCHITECTURE §8 (dragged
   targets and predefined poses, node ids or ``nearest_to``, ``target`` or
-  ``offset``) into a :class:`TargetSet`; :func:`image_targets` does it for the
+  ``offset``) into a :class:`TargetSet`; :func:`image_target_set` does it for the
   slice targets of registration.
 * :func:`plan_windows` applies §8.6: windows in time order, a window that starts
   inside an earlier one has its start moved to that one's start, and they are
@@ -380,7 +380,7 @@ def resolve_edits(
     )
 
 
-def image_targets(
+def image_target_set(
     table: dict[str, NDArray],
     pilot: PilotMotion,
     *,
@@ -397,7 +397,7 @@ def image_targets(
         ``node``, ``time`` (s: when the target is due, the frame's time), ``target``
         (P, 3) mm, ``frame``, ``slice``, ``weight`` and ``normal`` (P, 3; unit slice
         normal, zeros for a ball target); optional ``radius`` (P,) mm. This is the
-        layout :func:`heartsteer.io.edits.read_targets` returns.
+        layout :func:`heartsteer.io.edits.read_target_table` returns.
     window : float, optional
         Window length, s, ending at each target's time. By default a window starts at
         the previous due time of any target (the previous image frame), or the run start.

@@ -174,7 +174,7 @@ def _plain(x):
 
 # -- image targets ----------------------------------------------------------------
 
-def write_targets(path: str | os.PathLike[str], *, node: ArrayLike, time: ArrayLike, target: ArrayLike,
+def write_target_table(path: str | os.PathLike[str], *, node: ArrayLike, time: ArrayLike, target: ArrayLike,
                   frame: ArrayLike | None = None, slice: ArrayLike | None = None,
                   weight: ArrayLike | None = None, normal: ArrayLike | None = None,
                   radius: ArrayLike | None = None) -> Path:
@@ -206,7 +206,7 @@ def write_targets(path: str | os.PathLike[str], *, node: ArrayLike, time: ArrayL
     return Path(path)
 
 
-def read_targets(path: str | os.PathLike[str]) -> dict[str, NDArray]:
+def read_target_table(path: str | os.PathLike[str]) -> dict[str, NDArray]:
     """Read an image-targets file: a dict of the columns (``radius`` only if stored).
 
     Raises

@@ -1,7 +1,8 @@
 """Image targets ``register/targets.h5`` with the image frames' simulation times.
 
-The layout of ``/targets`` (and its reader) is :mod:`heartsteer.io.edits`'s;
-:func:`write_targets` writes the file through :func:`heartsteer.io.edits.write_targets`
+The layout of ``/targets`` (and its reader, :func:`heartsteer.io.edits.read_target_table`) is
+:mod:`heartsteer.io.edits`'s;
+:func:`write_image_targets` writes the file through :func:`heartsteer.io.edits.write_target_table`
 and adds
 
     /frames/time   (F,) float64   s: simulation time of every image frame (0 = end-diastole)
@@ -25,12 +26,10 @@ from heartsteer.errors import InputError
 from heartsteer.io import edits
 from heartsteer.io.atomic import atomic_path
 
-__all__ = ["read_frame_times", "read_targets", "write_targets"]
-
-read_targets = edits.read_targets
+__all__ = ["read_frame_times", "write_image_targets"]
 
 
-def write_targets(path: str | os.PathLike[str], table: dict[str, ArrayLike], *, frame_times: ArrayLike,
+def write_image_targets(path: str | os.PathLike[str], table: dict[str, ArrayLike], *, frame_times: ArrayLike,
                   period: float | None = None, ed_frame: int = 0, attrs: dict | None = None) -> Path:
     """Write image targets and the frames' simulation times.
 
@@ -38,7 +37,7 @@ def write_targets(path: str | os.PathLike[str], table: dict[str, ArrayLike], *, 
     ----------
     table : dict
         Columns ``node``, ``time``, ``target``, ``frame``, ``slice``, ``weight``, ``normal``
-        (and optionally ``radius``), as :func:`heartsteer.io.edits.write_targets` takes them.
+        (and optionally ``radius``), as :func:`heartsteer.io.edits.write_target_table` takes them.
     frame_times : array_like of shape (F,), s
     period : float, s, optional
         The simulation's cardiac period.
@@ -49,13 +48,13 @@ def write_targets(path: str | os.PathLike[str], table: dict[str, ArrayLike], *, 
 
     ft = np.asarray(frame_times, float).reshape(-1)
     if not np.all(np.isfinite(ft)):
-        raise InputError("write_targets: frame times are not finite")
+        raise InputError("write_image_targets: frame times are not finite")
     unknown = set(table) - set(edits.TARGET_COLUMNS) - {"radius"}
     if unknown:
-        raise InputError(f"write_targets: unknown column {sorted(unknown)[0]!r}")
+        raise InputError(f"write_image_targets: unknown column {sorted(unknown)[0]!r}")
     path = Path(path)
     with atomic_path(path) as tmp:
-        edits.write_targets(tmp, **table)
+        edits.write_target_table(tmp, **table)
         with h5py.File(tmp, "a") as f:
             f.create_dataset("frames/time", data=ft)
             f.attrs["frames_time"] = ft

@@ -11,7 +11,7 @@
 * :func:`cut_surface` / :func:`model_contours` intersect a surface with a slice plane;
   :func:`contour_distance` compares model and image contours in the plane.
 * :func:`simulation_times` maps image frames to simulation time, :func:`phase_alignment`
-  aligns them with the pilot's beat by LV cavity area landmarks; :func:`image_targets`
+  aligns them with the pilot's beat by LV cavity area landmarks; :func:`build_image_targets`
   derives the in-plane targets of the pilot's surface nodes for every frame and slice.
 * :func:`register_options` validates the ``register:`` config section (:data:`REGISTER_SCHEMA`).
 
@@ -46,7 +46,7 @@ from heartsteer.registration.slicing import (
                                          model_contours,
 )
 from heartsteer.registration.surfaces import contour_surfaces
-from heartsteer.registration.targets import ImageTargets, PilotSampler, image_targets, simulation_times
+from heartsteer.registration.targets import ImageTargets, PilotSampler, build_image_targets, simulation_times
 
 __all__ = [
     "rank_templates",
@@ -75,7 +75,7 @@ __all__ = [
     "cut_surface",
     "first_stable",
     "smallest_volume_ratio",
-    "image_targets",
+    "build_image_targets",
     "is_closed",
     "model_contours",
     "patient_frame",

@@ -21,7 +21,7 @@ The steps, in order:
    misses the fewest RV contours is kept.
 4. **Tuned pilot** (``register.tune_pilot``): the pilot's coefficients fitted to the
    contours (:func:`tune_pilot_coefficients`, :mod:`heartsteer.registration.pilot_fit`).
-5. **Targets**: :func:`~heartsteer.registration.image_targets` of the pilot's surface nodes.
+5. **Targets**: :func:`~heartsteer.registration.build_image_targets` of the pilot's surface nodes.
 
 Core code: arrays and meshes in, a :class:`Registration` out. The caller supplies how the
 adapted mesh is written and read back (``as_written``, so that every stage simulates the
@@ -57,7 +57,7 @@ from heartsteer.registration.fit import (
 from heartsteer.registration.options import RegisterOptions
 from heartsteer.registration.pilot_fit import ContractionMeasure, match_contraction, tune_pilot
 from heartsteer.registration.surfaces import contour_surfaces
-from heartsteer.registration.targets import ImageTargets, PilotSampler, image_targets, simulation_times
+from heartsteer.registration.targets import ImageTargets, PilotSampler, build_image_targets, simulation_times
 from heartsteer.scenes import build_mesh, build_scene, pilot_coefficients, pilot_overrides
 
 _F = NDArray[np.float64]
@@ -269,7 +269,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
     ----------
     timing : dict, optional
         ``frame_times`` (s, one per frame) and ``image_period`` (s) of the images, for
-        :func:`~heartsteer.registration.image_targets`; empty or None: frames spread evenly
+        :func:`~heartsteer.registration.build_image_targets`; empty or None: frames spread evenly
         over the cycle.
     pilot : GivenPilot, optional
         A pilot simulated beforehand on the adapted mesh (none is simulated here, the
@@ -322,7 +322,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
                                                                       local_tries=options.local_backoffs)
         spent["pilot"] = time.perf_counter() - t1
         t2 = time.perf_counter()
-        targets = image_targets(sampler, contour_surfaces(mesh), contours, period=period, options=options,
+        targets = build_image_targets(sampler, contour_surfaces(mesh), contours, period=period, options=options,
                                 fixed=mesh.fixed, **timing)
         spent["targets"] = time.perf_counter() - t2
         rv = targets.pilot_distances.get("rv_endo", {})
@@ -364,7 +364,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
                                                                     progress_factory=progress_factory)
         if tuned_config is not None:
             sampler, period = tuned_pilot
-            targets = image_targets(sampler, contour_surfaces(mesh), contours, period=period, options=options,
+            targets = build_image_targets(sampler, contour_surfaces(mesh), contours, period=period, options=options,
                                     fixed=mesh.fixed, **timing)
             config = tuned_config
         seconds["pilot_fit"] = time.perf_counter() - t3

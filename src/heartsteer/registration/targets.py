@@ -38,8 +38,8 @@ For every image frame and slice:
    apart on the end-diastolic mesh are kept (:func:`spaced_nodes`), the control's
    spread carrying each one's force over the wall between them.
 
-The table is what :func:`heartsteer.io.edits.read_targets` returns and
-:func:`heartsteer.control.image_targets` takes.
+The table is what :func:`heartsteer.io.edits.read_target_table` returns and
+:func:`heartsteer.control.image_target_set` takes.
 """
 
 from __future__ import annotations
@@ -60,9 +60,8 @@ from heartsteer.registration.options import RegisterOptions, register_options
 from heartsteer.registration.phase import phase_alignment
 from heartsteer.registration.slicing import SlicePlane, SurfaceCut, closest_on_polylines, cut_surface
 
-__all__ = ["ImageTargets", "PilotSampler", "consistent_shifts", "image_targets", "match_contours", "simulation_times",
-           "spaced_nodes",
-           "slice_spacing", "slice_targets"]
+__all__ = ["ImageTargets", "PilotSampler", "build_image_targets", "consistent_shifts", "match_contours",
+           "simulation_times", "slice_spacing", "slice_targets", "spaced_nodes"]
 
 _F = NDArray[np.float64]
 _I = NDArray[np.int64]
@@ -465,7 +464,7 @@ class ImageTargets:
         return len(self.node)
 
     def table(self) -> dict[str, NDArray]:
-        """The columns of ``targets.h5`` (:func:`heartsteer.io.edits.write_targets`)."""
+        """The columns of ``targets.h5`` (:func:`heartsteer.io.edits.write_target_table`)."""
         return {"node": self.node, "time": self.time, "target": self.target, "frame": self.frame,
                 "slice": self.slice, "weight": self.weight, "normal": self.normal}
 
@@ -478,7 +477,7 @@ class ImageTargets:
                 "phase_alignment": self.phase or {"method": "linear", "reason": "off"}}
 
 
-def image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[str, _I], contours: ContourSet, *,
+def build_image_targets(pilot: PilotSampler | Callable[[float], _F], surfaces: dict[str, _I], contours: ContourSet, *,
                   period: float, options: RegisterOptions | None = None, frame_times: ArrayLike | None = None,
                   image_period: float | None = None, fixed: ArrayLike | None = None,
                   measure: bool = True) -> ImageTargets:

@@ -57,7 +57,7 @@ def test_control_writes_the_controlled_trajectory(tmp_path, capsys, pilot_file):
 def test_control_reads_image_targets(tmp_path, capsys, pilot_file):
     pilot = hdf5.read(pilot_file)
     q = pilot.positions[10, [100, 300]]
-    tfile = edits_io.write_targets(tmp_path / "targets.h5", node=[100, 300], time=[0.1, 0.1],
+    tfile = edits_io.write_target_table(tmp_path / "targets.h5", node=[100, 300], time=[0.1, 0.1],
                                    target=q + [[1.0, 0.5, 7.0], [-1.0, 0.0, -3.0]],
                                    normal=[[0, 0, 1.0], [0, 0, 1.0]], frame=[3, 3], slice=[0, 1])
     out = tmp_path / "c.h5"

@@ -34,7 +34,7 @@ def test_register_writes_the_mesh_targets_and_summary(registered):
     rc, out = registered
     assert rc == 0
     mesh = meshvtu.read(out / "mesh_ed.vtu")
-    table = edits.read_targets(out / "targets.h5")
+    table = edits.read_target_table(out / "targets.h5")
     frame_times = read_frame_times(out / "targets.h5")
     summary = json.loads((out / "registration.json").read_text())
     assert len(frame_times) == summary["n_frames"] == 20
@@ -88,7 +88,7 @@ def test_register_with_a_pilot_of_its_mesh(registered, tmp_path):
     assert np.array_equal(meshvtu.read(again / "mesh_ed.vtu").points, meshvtu.read(out / "mesh_ed.vtu").points)
     summary = json.loads((again / "registration.json").read_text())
     assert summary["pilot"] == str(pilot) and summary["pilot_attempts"] == []
-    table = edits.read_targets(again / "targets.h5")
+    table = edits.read_target_table(again / "targets.h5")
     assert len(table["node"]) > 1000
 
 
@@ -225,7 +225,7 @@ def test_a_pilot_that_leaves_rv_contours_unreached_is_registered_again_with_a_lo
     assert summary["seconds"]["rv_apex_retries"] > 0
     assert "RV contours unreached with the RV apex at 0.2" in capsys.readouterr().err
     # the kept heart's targets reach the added slice (9)
-    assert np.any(edits.read_targets(out / "targets.h5")["slice"] == 9)
+    assert np.any(edits.read_target_table(out / "targets.h5")["slice"] == 9)
 
 
 def test_register_without_tuning_writes_the_configs_own_pilot_coefficients(registered):
@@ -308,7 +308,7 @@ def test_register_places_a_two_frame_study_at_its_image_times(tmp_path, two_fram
     # would be taken as spread evenly over the cycle, end-systole at half of it
     np.testing.assert_allclose(read_frame_times(out / "targets.h5"), [0.0, es_phase * period], rtol=1e-12)
     assert summary["image_cycle"]["cycle_s"] == pytest.approx(0.9)
-    assert edits.read_targets(out / "targets.h5")["frame"].min() == 1
+    assert edits.read_target_table(out / "targets.h5")["frame"].min() == 1
 
 
 @pytest.mark.parametrize("cycle, message", [

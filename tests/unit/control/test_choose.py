@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heartsteer.control import image_targets, run_control
+from heartsteer.control import image_target_set, run_control
 from heartsteer.control import locally_optimal as lo
 from heartsteer.control._blocks import mv
 
@@ -157,6 +157,6 @@ def test_search_matches_numpy_on_slice_targets(fig3, monkeypatch):
     calls = _checked_runs(monkeypatch)
     model, pilot = fig3.model, fig3.pilot
     table = shell_slice_targets(pilot)
-    ts = image_targets(table, pilot, fixed=model.fixed)
+    ts = image_target_set(table, pilot, fixed=model.fixed)
     run = run_control(model, pilot, ts, fig3.options().for_image_targets(), solver=fig3.solver)
     assert len(calls) > 20 and np.isfinite(run.error_mm).all()

@@ -155,7 +155,7 @@ def test_sampled_storage_keeps_the_run_the_forces_and_the_pattern(fig3):
     """``store: samples`` (the image default) changes what is kept, not the run: the samples and
     every due step are stored, the control nodes' positions at every step are tracked, and the
     forces of every step replay exactly (step_forces) as from a run that stores every step."""
-    from heartsteer.control import PilotMotion, image_targets
+    from heartsteer.control import PilotMotion, image_target_set
     from heartsteer.control.metrics import run_metrics
 
     model, sim = fig3.model, fig3.config["simulation"]
@@ -163,7 +163,7 @@ def test_sampled_storage_keeps_the_run_the_forces_and_the_pattern(fig3):
                                                  output_every=10))     # stored every 10 ms, as the CLI does
     table = shell_slice_targets(pilot)
     nodes = table["node"]
-    ts = image_targets(table, pilot, fixed=model.fixed)
+    ts = image_target_set(table, pilot, fixed=model.fixed)
     base = fig3.options().for_image_targets()
     assert base.store == "samples"
     runs = {mode: run_control(model, pilot, ts, base.replace(store=mode), solver=fig3.solver)

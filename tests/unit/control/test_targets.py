@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heartsteer.control import PilotMotion, image_targets, plan_windows, resolve_edits, target_error
+from heartsteer.control import PilotMotion, image_target_set, plan_windows, resolve_edits, target_error
 from heartsteer.dynamics import simulate
 from heartsteer.errors import InputError
 
@@ -106,20 +106,20 @@ def test_image_targets_windows_follow_the_frames(sheet):
     table = {"node": np.array([12, 12, 6]), "time": np.array([0.02, 0.04, 0.03]),
              "target": np.zeros((3, 3)), "normal": np.tile([0, 0, 1.0], (3, 1)),
              "frame": np.array([1, 2, 1]), "slice": np.array([0, 0, 1]), "weight": np.ones(3)}
-    ts = image_targets(table, pilot, fixed=model.fixed)
+    ts = image_target_set(table, pilot, fixed=model.fixed)
     np.testing.assert_array_equal(ts.start, [0, 30, 20])  # each opens at the previous due time
     np.testing.assert_array_equal(ts.end, [20, 40, 30])
-    ts = image_targets(table, pilot, fixed=model.fixed, window=0.005)
+    ts = image_target_set(table, pilot, fixed=model.fixed, window=0.005)
     np.testing.assert_array_equal(ts.start, [15, 35, 25])
     bad = dict(table, weight=np.array([1.0, -1.0, 1.0]))
     with pytest.raises(InputError, match="row 1: weight"):
-        image_targets(bad, pilot, fixed=model.fixed)
+        image_target_set(bad, pilot, fixed=model.fixed)
     bad = dict(table, target=np.array([[0, 0, 0], [0, np.nan, 0], [0, 0, 0.0]]))
     with pytest.raises(InputError, match="row 1: target is not finite"):
-        image_targets(bad, pilot, fixed=model.fixed)
+        image_target_set(bad, pilot, fixed=model.fixed)
     bad = dict(table, time=np.array([0.02, 0.5, 0.03]))
     with pytest.raises(InputError, match="outside the pilot's time span"):
-        image_targets(bad, pilot, fixed=model.fixed)
+        image_target_set(bad, pilot, fixed=model.fixed)
 
 
 def test_volume_guard_between_samples_matches_the_interpolated_pilot():

@@ -240,12 +240,12 @@ def test_a_window_that_cannot_run_at_all_has_the_window_before_it_redone_with_a_
     the window before is run again ending every tetrahedron ``min_volume_margin`` above the
     guard, then the failing one; the record holds each step once. Without the margin the first
     failure raises."""
-    from heartsteer.control import driver, image_targets
+    from heartsteer.control import driver, image_target_set
     from heartsteer.errors import DivergenceError
 
     from ._models import shell_slice_targets
 
-    ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
+    ts = image_target_set(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
     calls = []
     real = driver.steer_group
 
@@ -275,12 +275,12 @@ def test_a_window_still_failing_after_the_one_before_was_redone_reaches_one_wind
     """The third window diverges until the first one has been redone with the margin: the
     second is redone, then (the third failing again) the first and the second, then the
     third runs. With ``backtrack_windows`` 1 the second failure is final."""
-    from heartsteer.control import driver, image_targets
+    from heartsteer.control import driver, image_target_set
     from heartsteer.errors import DivergenceError
 
     from ._models import shell_slice_targets
 
-    ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
+    ts = image_target_set(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
     calls = []
     real = driver.steer_group
 
@@ -374,12 +374,12 @@ def test_a_collapse_after_the_last_window_redoes_the_windows_before_then_pulls_t
     when that does not mend it the tail runs with every node pulled onto the pilot, recorded in
     ``info["tail"]``, instead of the whole run failing (the real study's own segmentation drawn
     as biv-me's annotators do inverted an element 25 ms before the end)."""
-    from heartsteer.control import image_targets
+    from heartsteer.control import image_target_set
     from heartsteer.errors import DivergenceError
 
     from ._models import shell_slice_targets
 
-    ts = image_targets(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
+    ts = image_target_set(shell_slice_targets(fig3.pilot), fig3.pilot, fixed=fig3.model.fixed)
     options = fig3.options().for_image_targets()
     plain = run_control(fig3.model, fig3.pilot, ts, options, solver=fig3.solver)
     assert "tail" not in plain.info

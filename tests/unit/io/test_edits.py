@@ -53,12 +53,12 @@ def test_image_targets_round_trip(tmp_path):
     cols = {"node": np.array([3, 8, 8]), "time": np.array([0.1, 0.1, 0.2]), "target": rng.normal(size=(3, 3)),
             "frame": np.array([1, 1, 2]), "slice": np.array([0, 2, 0]), "weight": np.array([1.0, 0.5, 1.0]),
             "normal": np.tile([0.0, 0.0, 1.0], (3, 1)), "radius": np.array([0.5, 1.0, 0.5])}
-    path = edits_io.write_targets(tmp_path / "t.h5", **cols)
-    back = edits_io.read_targets(path)
+    path = edits_io.write_target_table(tmp_path / "t.h5", **cols)
+    back = edits_io.read_target_table(path)
     assert set(back) == set(cols)
     for key, value in cols.items():
         np.testing.assert_array_equal(back[key], value)
-    minimal = edits_io.read_targets(edits_io.write_targets(tmp_path / "m.h5", node=[1], time=[0.0],
+    minimal = edits_io.read_target_table(edits_io.write_target_table(tmp_path / "m.h5", node=[1], time=[0.0],
                                                            target=[[0.0, 0.0, 0.0]]))
     assert minimal["weight"][0] == 1.0 and np.all(minimal["normal"] == 0) and "radius" not in minimal
 
@@ -69,7 +69,7 @@ def test_incomplete_targets_file_is_refused(tmp_path):
     with h5py.File(tmp_path / "t.h5", "w") as f:
         f.create_group("targets").create_dataset("node", data=[1])
     with pytest.raises(InputError, match="incomplete"):
-        edits_io.read_targets(tmp_path / "t.h5")
+        edits_io.read_target_table(tmp_path / "t.h5")
 
 
 def test_edits_read_exponent_floats_like_configs(tmp_path):

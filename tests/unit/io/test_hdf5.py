@@ -160,9 +160,9 @@ def test_image_targets_are_compressed_and_exact(tmp_path):
     cols = {"node": rng.integers(0, 3000, P), "time": rng.uniform(0, 1, P), "target": rng.normal(size=(P, 3)),
             "frame": rng.integers(0, 20, P), "slice": rng.integers(0, 9, P), "weight": np.ones(P),
             "normal": np.tile([0.0, 0.0, 1.0], (P, 1))}
-    path = edits.write_targets(tmp_path / "targets.h5", **cols)
+    path = edits.write_target_table(tmp_path / "targets.h5", **cols)
     with h5py.File(path, "r") as f:
         assert all(f["targets"][k].compression == "gzip" for k in cols)
-    back = edits.read_targets(path)
+    back = edits.read_target_table(path)
     for k, v in cols.items():
         np.testing.assert_array_equal(back[k], v)

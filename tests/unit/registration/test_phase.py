@@ -10,8 +10,8 @@ import pytest
 from heartsteer.dynamics.heartbeat import Activation
 from heartsteer.registration import (
     PilotSampler,
+    build_image_targets,
     contour_surfaces,
-    image_targets,
     phase_alignment,
     register_options,
     simulation_times,
@@ -115,13 +115,13 @@ def test_alignment_falls_back_to_the_linear_map_and_says_why(phantom02):
     one = replace(contours, arcs={k: v for k, v in contours.arcs.items() if k[2] != "lv_endo" or k[1] == keep})
     al = phase_alignment(one, pilot, lv_endo, lin, period=PERIOD)
     assert al.method == "linear" and al.reason.startswith("1 short-axis slice(s)")
-    # through image_targets: the option, and the summary it leaves
-    targets = image_targets(pilot, contour_surfaces(mesh), contours, period=PERIOD,
+    # through build_image_targets: the option, and the summary it leaves
+    targets = build_image_targets(pilot, contour_surfaces(mesh), contours, period=PERIOD,
                             frame_times=np.asarray(lin) / PERIOD * 0.8, measure=False,
                             options=register_options({"phase_alignment": "linear"}))
     np.testing.assert_allclose(targets.frame_times, lin)
     assert targets.summary()["phase_alignment"]["method"] == "linear"
-    aligned = image_targets(pilot, contour_surfaces(mesh), contours, period=PERIOD,
+    aligned = build_image_targets(pilot, contour_surfaces(mesh), contours, period=PERIOD,
                             frame_times=np.asarray(lin) / PERIOD * 0.8, measure=False)
     assert aligned.summary()["phase_alignment"]["method"] == "lv_area"
     assert np.abs(aligned.frame_times - lin).max() > 0.02

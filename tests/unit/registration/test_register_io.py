@@ -9,7 +9,7 @@ import pytest
 
 from heartsteer.errors import InputError
 from heartsteer.io import edits, meshvtu
-from heartsteer.io.targets import read_frame_times, write_targets
+from heartsteer.io.targets import read_frame_times, write_image_targets
 from heartsteer.mesh.springs import springs_from_cells
 
 from ._phantoms import fitted
@@ -57,8 +57,8 @@ def test_targets_h5_round_trip(tmp_path):
              "frame": np.arange(P) + 1, "slice": np.full(P, 3), "weight": np.linspace(0.1, 1, P),
              "normal": n / np.linalg.norm(n, axis=1, keepdims=True)}
     ft = np.arange(8) * 0.1
-    path = write_targets(tmp_path / "targets.h5", table, frame_times=ft, period=0.8, ed_frame=0)
-    back = edits.read_targets(path)
+    path = write_image_targets(tmp_path / "targets.h5", table, frame_times=ft, period=0.8, ed_frame=0)
+    back = edits.read_target_table(path)
     for key, value in table.items():
         assert np.allclose(back[key], value), key
     assert np.allclose(read_frame_times(path), ft)

@@ -12,9 +12,9 @@ from heartsteer.registration import (
     REGISTER_SCHEMA,
     PilotSampler,
     RegisterOptions,
+    build_image_targets,
     compare_frame,
     contour_surfaces,
-    image_targets,
     register_options,
     simulation_times,
     summarize_distances,
@@ -89,7 +89,7 @@ def phantom_targets():
     surfaces = contour_surfaces(mesh)
     X = mesh.points
     pilot = PilotSampler(np.array([0.0, 0.8]), np.stack([X, X]))  # a pilot that stays at end-diastole
-    targets = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"],
+    targets = build_image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"],
                             options=EVERY_NODE)
     return contours, truth, X, surfaces, targets
 
@@ -149,7 +149,7 @@ def test_targets_follow_a_moving_pilot(phantom_targets):
     contours, truth, X, surfaces, _ = phantom_targets
     shift = np.array([1.5, -0.5, 0.8])
     pilot = PilotSampler(np.array([0.0, 0.8]), np.stack([X, X + shift]))
-    tg = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"], measure=False,
+    tg = build_image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"], measure=False,
                        options=EVERY_NODE)
     f = 7
     sel = tg.frame == f
@@ -195,7 +195,7 @@ def test_default_targets_are_sparse_plausible_and_consistent(phantom_targets):
     contours, truth, X, surfaces, every = phantom_targets
     pilot = PilotSampler(np.array([0.0, 0.8]), np.stack([X, X]))
     opts = register_options()
-    tg = image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"], measure=False)
+    tg = build_image_targets(pilot, surfaces, contours, period=0.8, frame_times=truth["frame_times_s"], measure=False)
     nodes = np.unique(tg.node)
     pairs = cKDTree(X[nodes]).query_pairs(opts.target_spacing_mm - 1e-6)
     assert not pairs and len(nodes) >= 100

@@ -63,12 +63,12 @@ def _pilot(mesh_path: Path, out: Path) -> None:
 
 def _controlled(pilot_path: Path, targets_path: Path, out: Path) -> dict:
     """The synthetic controlled run; returns what was built (for the tests' expectations)."""
-    from heartsteer.io import hdf5, targets
+    from heartsteer.io import edits, hdf5, targets
     from heartsteer.io.tables import TARGET_DTYPE
     from heartsteer.report.data import positions_at
 
     pilot = hdf5.read(pilot_path)
-    table = targets.read_targets(targets_path)
+    table = edits.read_target_table(targets_path)
     frame_times = targets.read_frame_times(targets_path)
     rows = []
     for f in TARGET_FRAMES:
