@@ -244,3 +244,48 @@ def test_segment_reads_exponents_like_the_other_stages(tmp_path, capsys, phantom
     import json
 
     assert json.loads((out / "segment.json").read_text())["options"]["max_wall_mm"] == 20.0
+
+
+# ----------------------------------------------------------------------------- one loader for every stage
+
+def _stage_argv(stage, tmp_path, phantom_patient, segmented, cfg):
+    """argv of ``stage`` reading ``cfg``, and the output it must not leave."""
+    if stage == "segment":
+        out = tmp_path / "seg"
+        return ["segment", "--input", phantom_patient / "png", "--format", "png", "--config", cfg,
+                "--patient-id", "rb01", "--quiet", "--out", out], out
+    if stage == "register":
+        out = tmp_path / "reg"
+        return ["register", "--contours", segmented / "guidepoints", "--config", cfg, "--quiet", "--out", out], out
+    out = tmp_path / "report.html"
+    results = tmp_path / "results"
+    results.mkdir(exist_ok=True)
+    return ["report", "--results", results, "--config", cfg, "--quiet", "--out", out], out
+
+
+@pytest.mark.parametrize("stage", ["segment", "register", "report"])
+@pytest.mark.parametrize("text,needles", [
+    ("report: {n_nodse: 4}\n", ["config key report.n_nodse", "unknown key"]),
+    ("control: {seek_angle: {max_deg: 270}}\n", ["config key control.seek_angle.max_deg", "270"]),
+    ("segment: {roi_nm: 70}\n", ["config key segment.roi_nm", "unknown"]),
+    ("register: {band: wide}\n", ["config key register.band", "'wide'"]),
+    ("studdy: {}\n", ["config key studdy", "unknown key"]),
+])
+def test_every_stage_refuses_a_typo_in_any_section_before_it_runs(stage, text, needles, tmp_path, capsys,
+                                                                   phantom_patient, segmented):
+    """One loader reads the --config file for every stage and checks every section: a stage
+    meets another stage's typo at once, with the message that stage would give."""
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(text)
+    argv, out = _stage_argv(stage, tmp_path, phantom_patient, segmented, cfg)
+    assert_refused(run_cli(capsys, *argv), needles, out)
+
+
+def test_report_reads_exponents_like_the_other_stages(tmp_path):
+    """The report stage reads its section with the same loader (it used PyYAML alone: ``1e3`` a string)."""
+    from heartsteer.cli._config_file import read_stage_config, section
+    from heartsteer.report.options import report_options
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("report: {overlay_width: 1e3}\n")
+    assert report_options(section(read_stage_config(cfg), "report")).overlay_width == 1000

@@ -23,8 +23,7 @@ import argparse
 import json
 from pathlib import Path
 
-#: Sections besides the simulation keys.
-STAGE_SECTIONS = ("segment", "register", "control", "report")
+from heartsteer.cli._config_file import STAGE_SECTIONS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,33 +52,21 @@ def _parse(text: str, index: int) -> dict:
 
 
 def check(settings: dict) -> None:
-    """Raise ConfigError naming the first key a stage would reject."""
-    from heartsteer.cli.segment import METHODS
-    from heartsteer.config import SCHEMA, validate
-    from heartsteer.control import control_options
+    """Raise ConfigError naming the first key a stage would reject (the stages' own loader's
+    checks, :func:`heartsteer.cli._config_file.check_sections`, with no scene and no key
+    beyond the simulation keys and the stage sections)."""
+    from heartsteer.cli._config_file import check_sections
+    from heartsteer.config import SCHEMA
     from heartsteer.errors import ConfigError
-    from heartsteer.imaging.segment import SegmentOptions
-    from heartsteer.registration import register_options
-    from heartsteer.report.options import report_options
+    from heartsteer.options import refuse_non_finite
 
     for key in settings:
         if key == "scene":
             raise ConfigError("config key scene: a stage config does not choose the scene")
         if key not in SCHEMA["properties"] and key not in STAGE_SECTIONS:
             raise ConfigError(f"config key {key}: unknown key")
-    validate({k: v for k, v in settings.items() if k in SCHEMA["properties"]})
-    for key in STAGE_SECTIONS:
-        section = settings.get(key)
-        if section is not None and not isinstance(section, dict):
-            raise ConfigError(f"config key {key}: a mapping is expected, got {type(section).__name__}")
-    segment = dict(settings.get("segment") or {})
-    method = segment.pop("method", None)
-    if method is not None and method not in METHODS:
-        raise ConfigError(f"config key segment.method: {method!r} is not one of {', '.join(METHODS)}")
-    SegmentOptions.from_mapping(segment)
-    register_options(settings.get("register") or {})
-    control_options(settings.get("control") or {})
-    report_options(settings.get("report") or {})
+    refuse_non_finite(settings)
+    check_sections(settings)
 
 
 def run(args: argparse.Namespace) -> int:

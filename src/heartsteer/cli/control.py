@@ -44,18 +44,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def user_sections(path: Path | None) -> tuple[dict, dict, list | None]:
     """(simulation keys, control section, edits or None) of a user's YAML config."""
-    from heartsteer.config import OTHER_STAGE_KEYS, SCHEMA, read_yaml
-    from heartsteer.errors import ConfigError
+    from heartsteer.cli._config_file import read_stage_config, section
+    from heartsteer.config import SCHEMA
 
     if path is None:
         return {}, {}, None
-    user = read_yaml(path)
-    for key in user:
-        if key not in SCHEMA["properties"] and key not in OTHER_STAGE_KEYS:
-            raise ConfigError(f"config key {key}: unknown key")
+    user = read_stage_config(path)
     sim = {k: v for k, v in user.items() if k in SCHEMA["properties"] and k != "scene"}
-    control = user.get("control") or {}
-    return sim, control, user.get("edits")
+    return sim, section(user, "control"), user.get("edits")
 
 
 def load_targets(args_edits, args_targets, edits_inline, pilot, model, options):

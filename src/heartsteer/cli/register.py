@@ -70,18 +70,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _register_section(path: Path | None) -> dict:
-    from heartsteer.config import read_yaml
-    from heartsteer.errors import ConfigError
-
-    if path is None:
-        return {}
-    section = read_yaml(path).get("register") or {}
-    if not isinstance(section, dict):
-        raise ConfigError(f"{path}: config key register must be a mapping")
-    return section
-
-
 def _given_pilot(path: Path, config: dict):
     """The pilot of ``--pilot`` (:class:`heartsteer.registration.pipeline.GivenPilot`)."""
     import numpy as np
@@ -113,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import time
 
+    from heartsteer.cli._config_file import read_stage_config, section
     from heartsteer.config import load_config
     from heartsteer.errors import InputError
     from heartsteer.io import gpfile, meshvtu, yamlfile
@@ -123,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
 
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
-    options = register_options(_register_section(args.config))
+    options = register_options(section(read_stage_config(args.config), "register"))
     config = load_config(args.config, scene="heart")
     folder = args.contours
     if not folder.is_dir():

@@ -63,13 +63,14 @@ def write_paraview(results: Path, out: Path, *, images: Path | None, image_forma
 
 
 def run(args: argparse.Namespace) -> int:
+    from heartsteer.cli._config_file import read_stage_config, section
     from heartsteer.errors import InputError
-    from heartsteer.report.options import read_report_config
+    from heartsteer.report.options import report_options
     from heartsteer.report.patient import write_patient_report
 
     if not args.results.is_dir():
         raise InputError(f"{args.results}: results folder not found")
-    options = read_report_config(args.config)
+    options = report_options(section(read_stage_config(args.config), "report"))
     t0 = time.perf_counter()
     progress = Progress(f"report {args.results.name}", enabled=not args.quiet, unit="stage")
     try:

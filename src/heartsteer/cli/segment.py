@@ -35,10 +35,11 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
+from heartsteer.cli._config_file import SEGMENT_METHODS
 from heartsteer.errors import InputError
 
 FORMATS = ("dicom", "nifti", "png")
-METHODS = ("opencv", "labels", "guidepoints")
+METHODS = SEGMENT_METHODS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -56,21 +57,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-overlays", action="store_true", help="skip the overlay pictures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
-
-
-def _load_config(path: Path | None) -> dict:
-    if path is None:
-        return {}
-    from heartsteer.io import yamlfile
-
-    # the loader of every other stage: `2e1` is a number, errors name the file
-    data = yamlfile.load(path, what="config") or {}
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: a config must be a mapping")
-    seg = data.get("segment", {}) or {}
-    if not isinstance(seg, dict):
-        raise InputError(f"{path}: config key segment must be a mapping")
-    return dict(seg)
 
 
 def _read_stack(args: argparse.Namespace, patient_id: str, *, long_axis: bool = False):
@@ -168,12 +154,13 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from heartsteer.cli._common import Progress
+    from heartsteer.cli._config_file import read_stage_config, section
     from heartsteer.config import check_patient_id
     from heartsteer.imaging.segment import SegmentOptions, guide_point_records, lax_guide_point_records
     from heartsteer.io import gpfile
     from heartsteer.io.atomic import atomic_dir
 
-    config = _load_config(args.config)
+    config = section(read_stage_config(args.config), "segment")
     method = args.method or config.pop("method", None) or "opencv"
     config.pop("method", None)
     folder = config.pop("guidepoints", None)

@@ -18,15 +18,12 @@ section with :func:`heartsteer.options.from_mapping`.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-from heartsteer.errors import ConfigError
 from heartsteer.options import from_mapping, json_schema, opt
 
-__all__ = ["REPORT_SCHEMA", "ReportOptions", "read_report_config", "report_options"]
+__all__ = ["REPORT_SCHEMA", "ReportOptions", "report_options"]
 
 _FRAMES = {"nullable": True, "min_items": 1, "items": {"minimum": 0}}
 
@@ -63,22 +60,3 @@ def report_options(section: dict | None = None) -> ReportOptions:
     return from_mapping(ReportOptions, section, "report")
 
 
-def read_report_config(path: str | os.PathLike[str] | None) -> ReportOptions:
-    """The ``report:`` section of a YAML config (other sections are left to their stages)."""
-    if path is None:
-        return ReportOptions()
-    import yaml
-
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({type(exc).__name__})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: a config must be a mapping")
-    section = data.get("report") or {}
-    if not isinstance(section, dict):
-        raise ConfigError(f"{path}: config key report must be a mapping")
-    return report_options(section)
