@@ -1,10 +1,10 @@
 """Inputs a micrometre apart give the same run (issue #19): a phantom from its true contours,
 as given and with every guide point moved by 1 µm, makes the same choices (generic heart,
 RV apex, the pilot's warp back-offs, every control window's fallback) and figures within
-0.02 mm. Before the registration's fits converged (its ICP swung a node near the base by
-half a millimetre for as long as it ran, and the nonrigid fit stiffened whichever
-tetrahedra crossed a threshold), the real study's controlled distances moved by up to
-0.36 mm for such a change; ``bench/rounding.py`` measures it there.
+0.02 mm. Before the registration's fits converged (its ICP swung a node near the base
+for as long as it ran, and the nonrigid fit stiffened whichever tetrahedra crossed a
+threshold), such a change moved the real study's controlled distances by far more;
+``bench/rounding.py`` measures it there.
 """
 
 from __future__ import annotations

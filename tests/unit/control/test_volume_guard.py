@@ -373,7 +373,7 @@ def test_a_collapse_after_the_last_window_redoes_the_windows_before_then_pulls_t
     last windows' doing, so they are run again with the margin (as for a failing window), and
     when that does not mend it the tail runs with every node pulled onto the pilot, recorded in
     ``info["tail"]``, instead of the whole run failing (the real study's own segmentation drawn
-    as biv-me's annotators do inverted an element 25 ms before the end)."""
+    as biv-me's annotators do once inverted an element shortly before the end)."""
     from heartsteer.control import image_target_set
     from heartsteer.errors import DivergenceError
 
