@@ -114,3 +114,18 @@ def test_the_blood_falling_into_the_wall_is_no_lung_edge():
         return lo + (hi - lo) * 0.5 * (1 + erf((RADII - r0) / (np.sqrt(2) * blur)))
     ray = step(10.0, 100.0, 30.0, 1.2) + step(19.0, 0.0, -18.0, 0.8)
     assert _own(np.tile(ray, (24, 1)).astype(np.float32)) == pytest.approx(9.0, abs=0.5)
+
+
+@pytest.mark.parametrize("offset", np.linspace(0.0, 0.45, 10))
+def test_the_endocardial_envelope_is_not_rounded_out_to_the_next_radial_sample(offset):
+    """The quantile envelope (inside costs 0.9, outside 0.1) of a target between two radial samples
+    sits on the target, not on the outer sample: on the profile's own 0.5 px grid it was rounded
+    out nearly always (by up to a whole step), which put the LV endocardium outside the truth."""
+    from heartsteer.imaging.segment.lv import envelope_dp
+
+    radii = np.arange(0.0, 40.0, 0.5)
+    angles = np.linspace(0.0, 2 * np.pi, 96, endpoint=False)
+    target = 12.0 + offset + 0.3 * np.cos(3 * angles)  # a smooth, slightly lobed cavity
+    env = envelope_dp(target, radii, quantile=0.9, smoothness=1.0, max_step_px=1.0,
+                      lower=target - 3.0, upper=target + 3.0)
+    assert np.max(np.abs(env - target)) <= 0.1  # px: a fifth of the profile's radial step

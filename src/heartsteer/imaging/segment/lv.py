@@ -256,6 +256,10 @@ def outermost_bright(
     return out
 
 
+#: Radial samples of :func:`envelope_dp`'s path per sample of the profile's radii.
+ENVELOPE_SUBSTEPS = 8
+
+
 def envelope_dp(
     target: NDArray[np.float64], radii: NDArray[np.float64], *, quantile: float, smoothness: float,
     max_step_px: float, lower: NDArray[np.float64] | None = None, upper: NDArray[np.float64] | None = None,
@@ -266,19 +270,35 @@ def envelope_dp(
     Being inside the target costs ``quantile``, outside ``1 - quantile`` per px,
     so rays pulled in by papillary muscles count less than the envelope.
     ``closed=False``: the rays are an open sequence (normals along an open curve).
+
+    The path is found on radii :data:`ENVELOPE_SUBSTEPS` times finer than ``radii``
+    (the same span; bounds, steps and smoothness in px as before). On ``radii`` itself
+    the asymmetric loss rounds a target lying between two samples up to the outer one
+    nearly always, which put the envelope up to a whole radial step (half on average)
+    outside the target.
     """
     dr = radii[1] - radii[0]
-    diff = target[:, None] - radii[None, :]
+    fine = dr / ENVELOPE_SUBSTEPS
+    grid = radii[0] + fine * np.arange((len(radii) - 1) * ENVELOPE_SUBSTEPS + 1)
+    # only the span the bounds leave open (the rest costs inf): the DP's time goes with its size
+    keep = np.ones(len(grid), bool)
+    if lower is not None and np.all(np.isfinite(lower)):
+        keep &= grid >= np.min(lower) - 2 * dr
+    if upper is not None and np.all(np.isfinite(upper)):
+        keep &= grid <= np.max(upper) + 2 * dr
+    if keep.any():
+        grid = grid[keep]
+    diff = target[:, None] - grid[None, :]
     cost = np.where(diff > 0, quantile * diff, (quantile - 1.0) * diff)
     if lower is not None:
-        cost[radii[None, :] < lower[:, None] - dr] = np.inf
+        cost[grid[None, :] < lower[:, None] - dr] = np.inf
     if upper is not None:
-        cost[radii[None, :] > upper[:, None] + dr] = np.inf
+        cost[grid[None, :] > upper[:, None] + dr] = np.inf
     bad = ~np.isfinite(cost).any(axis=1)
     cost[bad] = np.abs(diff[bad])
-    path = circular_dp(cost, max_step=max(1, int(round(max_step_px / dr))), step_penalty=smoothness * dr * dr,
+    path = circular_dp(cost, max_step=max(1, int(round(max_step_px / fine))), step_penalty=smoothness * fine * fine,
                        closed=closed)
-    return radii[path]
+    return grid[path]
 
 
 def refine_rising_edge(

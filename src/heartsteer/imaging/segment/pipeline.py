@@ -395,6 +395,10 @@ class _SliceWork:
     smoothed: list[NDArray[np.float32]]
 
 
+#: How far beyond the endocardium (px) :func:`_ring_fraction` starts to look for the wall.
+RING_SKIP_PX = 1.25
+
+
 def _ring_fraction(
     sm: NDArray[np.float32], lv: LvFrame, angles, px_mm: float, opts: SegmentOptions, levels: tuple[float, float]
 ) -> float:
@@ -408,8 +412,11 @@ def _ring_fraction(
     prof = polar_sample(sm, lv.centre, angles, radii)
     blood, myo = levels
     level = myo + 0.4 * (blood - myo)
-    # skip the blurred edge itself (about a pixel), then look one minimal wall thickness out
-    start = lv.endo + 1.0
+    # skip the blurred edge itself, then look one minimal wall thickness out. The skip is
+    # RING_SKIP_PX: the pixel this test always skipped, plus the quarter pixel by which the
+    # endocardium used to lie further out on average (its envelope was rounded out to the
+    # profile's radial samples), so that the gate stays about where it was
+    start = lv.endo + RING_SKIP_PX
     band = (radii[None, :] >= start[:, None]) & (radii[None, :] <= start[:, None] + opts.min_wall_mm / px_mm)
     n = np.maximum(band.sum(axis=1), 1)
     dark = ((prof < level) & band).sum(axis=1) / n
