@@ -123,11 +123,9 @@ def test_controlled_mesh_stays_healthy_and_smooth(run_dir):
     assert m["smoothness"]["kink_ratio"] <= 2.0
 
 
-@pytest.mark.xfail(strict=True, reason="the controlled heart follows our segmentation's end-systole, whose LV "
-                   "endocardium lies outside the phantom's (the images' own ESV and EF miss the truth by as much; "
-                   "docs/results.md, Clinical indices)")
 def test_controlled_lv_end_systole_matches_the_phantom_truth(run_dir):
-    """Issue #20's LV ESV (5 %) and EF (3 points) targets on phantom01, not met."""
+    """Issue #20's LV ESV (5 %) and EF (3 points) targets on phantom01 (met since the LV
+    endocardium's envelope is no longer rounded out to the profile's radial samples)."""
     m = json.loads((run_dir / "metrics.json").read_text())
     truth = json.loads((PATIENT / "truth" / "indices.json").read_text())
     lv = m["clinical"]["lv"]
