@@ -129,3 +129,20 @@ def test_the_endocardial_envelope_is_not_rounded_out_to_the_next_radial_sample(o
     env = envelope_dp(target, radii, quantile=0.9, smoothness=1.0, max_step_px=1.0,
                       lower=target - 3.0, upper=target + 3.0)
     assert np.max(np.abs(env - target)) <= 0.1  # px: a fifth of the profile's radial step
+
+
+def test_the_edge_width_is_the_blur_of_the_clean_edges_not_the_trabeculae():
+    """A wall whose rays partly cross trabeculae (a grey ramp before the step) still has the
+    image's blur on its clean rays: the width is theirs (the lower quartile), where a median
+    over the rays took in the trabeculae and moved the endocardium too far into the blood."""
+    from heartsteer.imaging.segment.lv import edge_width, outermost_bright
+
+    blur, n = 0.8, 40
+    clean = 100.0 + (30.0 - 100.0) * 0.5 * (1 + erf((RADII - 10.0) / (np.sqrt(2) * blur)))
+    ramp = np.where((RADII > 7.5) & (RADII < 10.0), -12.0 * (RADII - 7.5), 0.0)  # trabeculae: greyer blood
+    prof = np.vstack([clean] * (n // 3) + [np.maximum(clean + ramp, 30.0)] * (n - n // 3)).astype(np.float32)
+    low, high = 30.0 + 0.2 * 70.0, 30.0 + 0.8 * 70.0
+    foot = outermost_bright(prof, RADII, np.full(n, 5.0), np.full(n, 15.0), low)
+    expected = 2 * 0.8416 * blur  # a Gaussian step's 20-80 % width
+    assert edge_width(prof, RADII, foot, high) == pytest.approx(expected, abs=0.1)
+    assert edge_width(prof, RADII, foot, high, quantile=0.5) > expected + 0.3  # the median takes in the ramp

@@ -275,7 +275,10 @@ def segment_lax_frame(
               prior_weight=opts.epi_prior_weight, smooth_weight=opts.epi_smoothness,
               falling_edge_weight=opts.falling_edge_weight, passed_edge_weight=opts.passed_edge_weight, closed=False)
     t_epi, _ = epicardium_dp(prof, offsets, zero, expected, prior_scale=2 * opts.epi_prior_px, **kw)
-    t_endo, myo, _ = endo_from_epi(prof, offsets, t_epi, zero, blood, myo, False, mn, opts, None, closed=False)
+    # the median width: these normals start only 4 px inside the hull curve, so the rays
+    # where the blood reaches close to it are cut short and their widths come out narrow
+    t_endo, myo, _ = endo_from_epi(prof, offsets, t_epi, zero, blood, myo, False, mn, opts, None, closed=False,
+                                   width_quantile=0.5)
     kw["myo"] = myo
     expected = t_endo + ndimage.gaussian_filter1d(t_epi - t_endo, 6.0, mode="nearest")
     t_epi, _ = epicardium_dp(prof, offsets, t_endo, expected, prior_scale=2 * opts.epi_prior_px, **kw)

@@ -478,9 +478,12 @@ def segment_lv_frame(
     return LvFrame(centre, endo, epi, blood, myo, found, float(pool.sum()), width)
 
 
-def endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width, closed=True):
+def endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width, closed=True, width_quantile=0.25):
     """The compact wall's inner edge below the epicardium ``epi``: the smooth upper envelope
-    of how far blood reaches out, at the convention's level; returns (endo, myo, edge width)."""
+    of how far blood reaches out, at the convention's level; returns (endo, myo, edge width).
+
+    ``width_quantile``: which quantile of the rays' edge widths is the image's blur
+    (:func:`edge_width`) when ``width`` is None."""
     # compact myocardium level: the outer part of the wall is compact for sure
     t = epi - rh
     band = (radii[None, :] > (epi - 0.45 * t)[:, None]) & (radii[None, :] < (epi - 1.0)[:, None])
@@ -495,7 +498,7 @@ def endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width, c
     if width is None:
         # the image's blur, measured where the edges are clean (end-diastole)
         high = myo + (1.0 - opts.endo_level) * (blood - myo)
-        width = edge_width(prof, radii, cand, high)
+        width = edge_width(prof, radii, cand, high, quantile=width_quantile)
     if opts.endo_blur_correction > 0:
         # the low level sits on the edge's dark foot; a blurred step reaches its
         # half height half an edge width further in (width: low- to high-level crossing)
@@ -507,11 +510,14 @@ def endo_from_epi(prof, radii, epi, rh, blood, myo, tracking, mn, opts, width, c
     return np.minimum(endo, epi - 1.0), myo, width
 
 
-def edge_width(profile, radii, foot, high, max_width: float = 4.0) -> float:
-    """Median distance (px) from the last sample above ``high`` inside ``foot`` to ``foot``.
+def edge_width(profile, radii, foot, high, max_width: float = 4.0, quantile: float = 0.25) -> float:
+    """A low quantile (default the lower quartile) of the distance (px) from the last sample
+    above ``high`` inside ``foot`` to ``foot``, over the rays.
 
-    Only rays with a clean step (width below ``max_width``) count, so the
-    estimate is the image's blur, not the trabecular zone's depth.
+    Only rays with a clean step (width below ``max_width``) count, and of those the
+    narrower: the estimate is the image's blur, which every edge has, not the depth of
+    the trabeculae, which only widen an edge (a median over a trabeculated wall's rays
+    takes in a good part of it, and the endocardium is then moved too far into the blood).
     """
     dr = radii[1] - radii[0]
     widths = []
@@ -530,4 +536,4 @@ def edge_width(profile, radii, foot, high, max_width: float = 4.0) -> float:
             widths.append(w)
     if len(widths) < max(3, profile.shape[0] // 8):
         return 0.0
-    return float(np.median(widths))
+    return float(np.quantile(widths, quantile))
