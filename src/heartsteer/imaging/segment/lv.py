@@ -212,7 +212,7 @@ def own_wall_thickness(profile, radii, inner, default: float, prior_scale: float
     that near, a thick wall's far, and there the prior won (a 16 mm wall's epicardium
     stopped well inside it, in the dark myocardium, on every ray). Near the default the
     prior stays as it is: on real images, whose rays toward the lung find no edge, a prior
-    moved out only slightly carried the epicardium out with it. Its falling edges count only past
+    moved out carried the epicardium out with it. Its falling edges count only past
     the wall's dark foot (``fall_past_foot``): the blood's own fall, blurred, reaches on past the
     pool's edge, and taken for the lung's it held a thick apical wall at the default.
     """
