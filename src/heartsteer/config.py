@@ -60,7 +60,6 @@ def _o(description: str, defaults: dict[str, Any] | None = None, *, shape: bool 
 
 
 _THIN, _SKIRT, _HEART, _MESH = SCENES[0], SCENES[1], SCENES[2], SCENES[3]
-_SPRINGS = ("structural", "shear", "bending", "transmural")
 
 
 @dataclass(frozen=True)
@@ -253,20 +252,17 @@ SCENE_DEFAULTS: dict[str, dict[str, Any]] = {scene: _scene_defaults(SceneConfig,
 HEART_SHAPE_KEYS: tuple[str, ...] = _shape_keys(Mesh)
 
 
-def _heart_defaults_shown(schema: dict, values: Any) -> dict:
-    """``schema`` with each key's default the heart scene's, and none where the heart has none."""
+def _heart_defaults_shown(schema: dict, values: dict) -> dict:
+    """``schema`` with each key's default the heart scene's (``values``), and none where the heart has none."""
     for key, sub_schema in schema.get("properties", {}).items():
-        value = values.get(key, _MISSING) if isinstance(values, dict) else _MISSING
-        if value is _MISSING:
-            sub_schema.pop("default", None)
+        if key in values:
+            sub_schema["default"] = copy.deepcopy(values[key])
         else:
-            sub_schema["default"] = copy.deepcopy(value)
+            sub_schema.pop("default", None)
         if "properties" in sub_schema:
-            _heart_defaults_shown(sub_schema, {} if value is _MISSING else value)
+            _heart_defaults_shown(sub_schema, values.get(key, {}))
     return schema
 
-
-_MISSING = object()
 
 #: JSON-Schema (draft 2020-12) of a simulation config, generated from :class:`SceneConfig`:
 #: every key with its description, bounds and the heart scene's default.
@@ -316,6 +312,16 @@ def read_yaml(path: str | os.PathLike[str]) -> dict:
     return data
 
 
+def check_top_level(settings: dict) -> None:
+    """Raise ConfigError for a NaN or infinity anywhere in ``settings`` (the other stages'
+    sections too) or a top-level key that is neither a simulation key nor one of
+    :data:`OTHER_STAGE_KEYS` (those may share the file; anything else is a typo)."""
+    refuse_non_finite(settings)
+    for key in settings:
+        if key not in SCHEMA["properties"] and key not in OTHER_STAGE_KEYS:
+            raise ConfigError(f"config key {shown_key(key)}: unknown key")
+
+
 def validate(config: dict, schema: dict | None = None) -> None:
     """Raise ConfigError naming the first offending key.
 
@@ -340,12 +346,7 @@ def load_config(
             user = deep_merge(user, read_yaml(p))
     else:
         user = read_yaml(path)
-    # the other stages' sections too: their own validators may let NaN through
-    refuse_non_finite(user)
-    # Keys of the other stages may share the file; anything else is a typo.
-    for key in user:
-        if key not in SCHEMA["properties"] and key not in OTHER_STAGE_KEYS:
-            raise ConfigError(f"config key {shown_key(key)}: unknown key")
+    check_top_level(user)
     user = {k: v for k, v in user.items() if k in SCHEMA["properties"]}
     scene = scene or user.get("scene") or "heart"
     if user.get("scene") not in (None, scene):

@@ -41,17 +41,12 @@ def read_stage_config(path: str | Path | None) -> dict[str, Any]:
         Naming the file (unreadable, not YAML, not a mapping) or the first bad key, e.g.
         ``config key control.seek_angle.max_deg: 270 is greater than the maximum of 180``.
     """
-    from heartsteer.config import OTHER_STAGE_KEYS, SCHEMA, read_yaml
-    from heartsteer.errors import ConfigError
-    from heartsteer.options import refuse_non_finite, shown_key
+    from heartsteer.config import check_top_level, read_yaml
 
     if path is None:
         return {}
     settings = read_yaml(path)
-    refuse_non_finite(settings)
-    for key in settings:
-        if key not in SCHEMA["properties"] and key not in OTHER_STAGE_KEYS:
-            raise ConfigError(f"config key {shown_key(key)}: unknown key")
+    check_top_level(settings)
     check_sections(settings, source=path)
     return settings
 

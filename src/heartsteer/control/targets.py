@@ -21,14 +21,13 @@ step ``k`` is at ``t0 + k * dt``.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from heartsteer.dynamics.motion import combine, hermite_weights, interpolate
+from heartsteer.dynamics.motion import combine, interpolate, weights_at
 from heartsteer.errors import InputError
 
 _F = NDArray[np.float64]
@@ -110,16 +109,7 @@ class PilotMotion:
         h10, h01, h11))``, the Hermite weights of positions[i], velocities[i],
         positions[i + 1] and velocities[i + 1]. Plain floats, the same numbers."""
         times = self._times
-        time = times[0] + float(step) * self.dt
-        i = min(max(bisect.bisect_right(times, time) - 1, 0), len(times) - 2)
-        span = times[i + 1] - times[i]
-        s = min(max((time - times[i]) / span, 0.0), 1.0)
-        tol = 1e-9 * self.dt / span
-        if s < tol:
-            return i, None
-        if s > 1.0 - tol:
-            return i + 1, None
-        return i, hermite_weights(s, span)
+        return weights_at(times, times[0] + float(step) * self.dt, snap=1e-9 * self.dt)
 
     @property
     def _times(self) -> list[float]:

@@ -16,12 +16,14 @@ Times are in s, positions in mm, velocities in mm/s.
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from heartsteer.dynamics import _kernels as K
 
-__all__ = ["combine", "hermite_weights", "interpolate"]
+__all__ = ["combine", "hermite_weights", "interpolate", "weights_at"]
 
 _F = NDArray[np.float64]
 
@@ -79,3 +81,19 @@ def interpolate(time: ArrayLike, positions: _F, velocities: _F | None, times: Ar
     out = np.empty((len(times), len(nodes), 3))
     K.hermite_rows(positions, velocities, i, *weights, exact, nodes, out)
     return out
+
+
+def weights_at(times: list[float], time: float, *, snap: float = 0.0) -> tuple[int, tuple | None]:
+    """Where one ``time`` lies among sample ``times`` (a list of floats), as :func:`interpolate`
+    puts it, in plain floats (the same numbers, without numpy's per-call cost): ``(i, None)``
+    if it is sample ``i`` (within ``snap``), else ``(i, (h00, h10, h01, h11))``, the Hermite
+    weights of sample ``i`` and ``i + 1`` (:func:`combine` applies them)."""
+    i = min(max(bisect.bisect_right(times, time) - 1, 0), len(times) - 2)
+    span = times[i + 1] - times[i]
+    s = min(max((time - times[i]) / span, 0.0), 1.0)
+    tol = snap / span
+    if s < tol:
+        return i, None
+    if s > 1.0 - tol:
+        return i + 1, None
+    return i, hermite_weights(s, span)
