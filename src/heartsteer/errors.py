@@ -19,6 +19,10 @@ class ConfigError(InputError):
     """A configuration value is wrong; the message names the key."""
 
 
+class UnstablePilotError(InputError):
+    """No adapted mesh tried gives a pilot that runs through its beat; the message says what was tried."""
+
+
 class DivergenceError(HeartsteerError, RuntimeError):
     """A simulation blew up. Carries the step, time and worst node.
 

@@ -1052,10 +1052,10 @@ def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WA
 
     Raises
     ------
-    InputError
+    UnstablePilotError
         If even the last fraction diverges.
     """
-    from heartsteer.errors import DivergenceError
+    from heartsteer.errors import DivergenceError, UnstablePilotError
 
     n = fit.mesh.n_nodes
     rest = fit.generic.points if fit.generic is not None else fit.mesh.points
@@ -1086,8 +1086,8 @@ def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WA
                 k = max(k + 1, local_tries + 1)      # on to the global fractions
             if k >= len(plan):
                 tried = ", ".join(f"{f:g}" for f in [1.0] + [f for f in fractions if f < 1.0])
-                raise InputError(f"the pilot diverged on every adapted mesh tried (warp fractions {tried}"
-                                 f"{', after local back-offs' if centres else ''}): {exc}") from None
+                raise UnstablePilotError(f"the pilot diverged on every adapted mesh tried (warp fractions {tried}"
+                                         f"{', after local back-offs' if centres else ''}): {exc}") from None
             if on_retry is not None:
                 following = (f"{plan[k]:g} of the warp" + (f", halved around nodes {centres}" if centres else ""))
                 on_retry(here, exc, following)

@@ -137,6 +137,12 @@ class RegisterOptions:
         " from the LV base (closer ED contour distances than with the whole warp halved). 0: back the whole warp "
         "off at once.",
         minimum=0)
+    pilot_contraction_backoffs: tuple[float, ...] = opt((0.5, 0.3),
+        "When the pilot fails on every adapted mesh (every warp fraction, after the local back-offs) with the "
+        "config's active contraction, register again with the LV, septum and RV gains scaled by each of these in "
+        "turn (a heart whose shape buckles under the generic beat), the tuned pilot then starting from there. "
+        "Empty: fail at once.",
+        items={"exclusive_minimum": 0, "exclusive_maximum": 1})
     tune_pilot: bool = opt(True,
         "Fit the pilot's own coefficients to the patient before targets are derived "
         "(heartsteer.registration.pilot_fit, pilot_fit_method); written to register/pilot.yaml. The generic beat "

@@ -13,8 +13,11 @@ The steps, in order:
    diverge or squeeze a tetrahedron below ``register.pilot_min_volume_ratio`` of its rest
    volume, the warp is backed off (:func:`~heartsteer.registration.first_stable`: halved
    around the failing node up to ``register.local_backoffs`` times, then scaled down as a
-   whole). A given pilot (:class:`GivenPilot`) must have been simulated on one of the
-   meshes this fit makes (:func:`pilot_on_fit`).
+   whole). Should every mesh fail, all of this (and step 3) is done again with the active
+   contraction scaled by each of ``register.pilot_contraction_backoffs`` in turn
+   (:func:`scaled_contraction`); the tuned pilot starts from the scale that ran. A given pilot
+   (:class:`GivenPilot`) must have been simulated on one of the meshes this fit makes
+   (:func:`pilot_on_fit`).
 3. **RV apex retries.** Should the pilot leave RV contours unreached at some frame, the
    heart is registered again, pilot and all, with the next (lower) RV apex of
    ``register.template_rv_apex_fraction`` (:func:`rv_apex_heights`); the try whose pilot
@@ -42,7 +45,7 @@ from heartsteer.clinical.discs import disc_volumes_ml
 from heartsteer.config import deep_merge, validate
 from heartsteer.dynamics import simulate
 from heartsteer.dynamics.simulate import output_stride
-from heartsteer.errors import DivergenceError, InputError
+from heartsteer.errors import DivergenceError, InputError, UnstablePilotError
 from heartsteer.mesh import Mesh
 from heartsteer.registration.compare import compare_frame, summarize_distances
 from heartsteer.registration.contours import ContourSet
@@ -257,6 +260,14 @@ def tune_pilot_coefficients(mesh: Mesh, config: dict, contours: ContourSet, opti
     return tuning, None, None
 
 
+def scaled_contraction(config: dict, scale: float) -> dict:
+    """The heart scene config with its LV free wall, septum and RV free wall gains times ``scale``."""
+    coefficients = pilot_coefficients(config)
+    for key in ("lv_free_wall", "septum", "rv_free_wall"):
+        coefficients[key] *= scale
+    return deep_merge(config, pilot_overrides(coefficients, config))
+
+
 def register_patient(contours: ContourSet, config: dict, options: RegisterOptions, *,
                      timing: dict | None = None, pilot: GivenPilot | None = None,
                      as_written: Callable[[Mesh], Mesh] = lambda mesh: mesh,
@@ -333,17 +344,37 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
     # While the pilot leaves RV contours unreached in some frame (their slice gets no
     # targets there), the next, lower RV apex is tried; the try missing the fewest is kept.
     heights = rv_apex_heights(config, options, pilot is not None)
-    tries, best = [], None
-    for i, height in enumerate(heights):
-        attempt = register_with(height)
-        tries.append(attempt)
-        if best is None or attempt.score < best.score:
-            best = attempt
-        if attempt.score[0] == 0:
+
+    def register_all():
+        tries, best = [], None
+        for i, height in enumerate(heights):
+            attempt = register_with(height)
+            tries.append(attempt)
+            if best is None or attempt.score < best.score:
+                best = attempt
+            if attempt.score[0] == 0:
+                break
+            if i + 1 < len(heights):
+                log(f"the pilot leaves {attempt.score[0]} RV contours unreached with the RV apex at {height:g} of "
+                    f"the LV's length; trying {heights[i + 1]:g}")
+        return tries, best
+
+    # Should no adapted mesh's pilot run with the config's contraction, weaker ones are tried.
+    scales = [1.0] + ([float(f) for f in options.pilot_contraction_backoffs] if pilot is None else [])
+    generic_config = config
+    for i, scale in enumerate(scales):
+        config = generic_config if scale == 1.0 else scaled_contraction(generic_config, scale)
+        try:
+            tries, best = register_all()
             break
-        if i + 1 < len(heights):
-            log(f"the pilot leaves {attempt.score[0]} RV contours unreached with the RV apex at {height:g} of "
-                f"the LV's length; trying {heights[i + 1]:g}")
+        except UnstablePilotError as exc:
+            if i + 1 == len(scales):
+                if len(scales) == 1:
+                    raise
+                raise UnstablePilotError(f"{exc} (with the active contraction at "
+                                         f"{', '.join(f'{f:g}' for f in scales)} of the config's)") from None
+            log(f"the pilot diverged on every adapted mesh with the active contraction at {scale:g} of the "
+                f"config's; trying {scales[i + 1]:g}")
     if best is not tries[-1]:
         as_written(best.mesh)
     generic, template, fit, mesh, targets, period = (best.generic, best.template, best.fit, best.mesh,
@@ -378,6 +409,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
                          "nodes_backed_off": int(np.sum(weights < np.max(weights)))},
         "template": template,
         "pilot_attempts": attempts,
+        "pilot_contraction_scale": scale,
         "pilot_fit": ({"enabled": False} if tuning is None else
                       {"enabled": True, **tuning.summary(),
                        "pilot_contour_distance_mm": {

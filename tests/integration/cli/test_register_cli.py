@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from heartsteer.cli.main import main
-from heartsteer.io import edits, gpfile, meshvtu
+from heartsteer.io import edits, gpfile, meshvtu, yamlfile
 from heartsteer.io.targets import read_frame_times
 from tests.unit.registration._phantoms import truth_folder
 
@@ -172,14 +172,41 @@ def test_a_pilot_that_squeezes_the_wall_backs_the_warp_off(tmp_path, capsys):
     if not folder.is_dir():
         pytest.skip(f"{folder} is absent")
     config = tmp_path / "config.yaml"
-    config.write_text(QUICK + "register:\n  band: 0.4\n  pilot_min_volume_ratio: 0.999\n  local_backoffs: 1\n")
+    config.write_text(QUICK + "register:\n  band: 0.4\n  pilot_min_volume_ratio: 0.999\n  local_backoffs: 1\n"
+                      "  pilot_contraction_backoffs: [0.5]\n")
     rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(tmp_path / "out"),
                "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2
     assert "diverged on every adapted mesh" in err and "after local back-offs" in err
     assert "of its rest volume" in err and "halved around nodes" in err
+    assert "with the active contraction at 1, 0.5 of the config's" in err.strip().splitlines()[-1]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_heart_that_buckles_under_the_generic_beat_is_registered_with_a_weaker_one(tmp_path, capsys):
+    """register.pilot_contraction_backoffs: with a bound on the squeeze that the generic beat
+    breaks on every warp of phantom01's fit (its tetrahedra keep at most 0.79 of their volume)
+    but half its contraction keeps (0.95), the heart is registered again at half the gains:
+    it runs through, says so, records the scale, and the tuned pilot starts from it."""
+    folder = truth_folder("phantom01")
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    config = tmp_path / "config.yaml"
+    config.write_text(QUICK + "register:\n  band: 0.4\n  pilot_min_volume_ratio: 0.9\n  local_backoffs: 0\n"
+                      "  pilot_fit_runs: 3\n")
+    out = tmp_path / "out"
+    rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "diverged on every adapted mesh with the active contraction at 1 of the config's; trying 0.5" in err
+    summary = json.loads((out / "registration.json").read_text())
+    assert summary["pilot_contraction_scale"] == 0.5
+    assert summary["warp_fraction"] == 1.0 and summary["pilot_attempts"] == []
+    start = summary["pilot_fit"]["start"]
+    assert start["lv_free_wall"] == start["septum"] == start["rv_free_wall"] == 0.5
+    gains = yamlfile.load(out / "pilot.yaml")["heartbeat"]["gains"]
+    assert gains["lv_free_wall"] < 1.0 and gains["rv_free_wall"] < 1.0
 
 
 def _with_an_apical_rv_slice(tmp_path):
