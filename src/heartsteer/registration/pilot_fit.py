@@ -484,15 +484,16 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     through the chamber's last run and, once the goal is bracketed, the nearest run on its
     other side (else the run before), each by at most :data:`MAX_GAIN_STEP` and
     within :data:`PILOT_COEFFICIENTS`' bounds. A run that diverges (or squeezes a
-    tetrahedron too far: ``run`` returns None) is never kept. When it moved one axis (a
-    chamber's gains, or the gradient), that axis's later steps the same way go at most
-    halfway to the value that failed, raised or lowered alike; when it moved several, which
-    one failed is unknown, and each run then moves one axis, in turn, until one fails (it
-    is that one) or each has held once: then they move together again. A run already made
-    is never made again (a pilot is deterministic): a step onto one that failed counts as
-    that failure. (Capping only the gains a failed run raised left a lowered gain that
-    failed free to be tried again, the same run to the bit, until the runs ran out; and it
-    held back a raised gain that had not failed.) The chambers are coupled through the
+    tetrahedron too far: ``run`` returns None) is never kept. When it raised every gain it
+    moved, the next tries go at most halfway to it in each (the chambers fail together: a
+    stronger LV also loads the RV through the septum). When it lowered one chamber's gain
+    alone, that gain goes at most halfway down to it from then on. When it lowered a gain
+    and moved another, which one failed is unknown: each run then moves one axis (a
+    chamber's gains, or the gradient), in turn, until one fails (it is that one) or each
+    has held once, and then they move together again. A run already made is never made
+    again (a pilot is deterministic): a step onto one that failed counts as that failure.
+    (With only raised gains capped, a lowered gain that failed was tried again, the same
+    run to the bit, until the runs ran out.) The chambers are coupled through the
     septum (a weaker LV also lets the RV contract less), so each step starts from the last
     stable run even when that one matched worse, and the search stops after
     :data:`MAX_WORSE_STEPS` such steps in a row. With the LV's thickening gradient in
@@ -557,21 +558,24 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     stable = [(dict(x), first)]        # every stable run, in order; the last is where steps start
     best, best_c = dict(x), first
     axes = [typ for typ in CHAMBER_GAINS if typ in goal] + ([GRADIENT_KEY] if GRADIENT_KEY in goal else [])
-    failed = {a: {} for a in axes}     # axis -> {+1 / -1: the nearest value that failed moving that way alone}
+    weakened: dict[str, float] = {}    # chamber -> the nearest gain that failed when it alone was lowered to it
+    raised: dict | None = None         # the last run that failed raising the gains it moved
     solo, turn, worse, held = False, 0, 0, set()
-    failures: set[tuple] = set()      # the trials that failed, exactly
-    idle = 0            # passes in a row that ran no pilot (known failures)
+    failures: set[tuple] = set()       # the trials that failed, exactly
+    idle = 0                           # passes in a row that ran no pilot (known failures)
     while counts["runs"] < max_runs and mismatch(best_c) > 0 and idle <= 2 * len(axes):
         cur, cur_c = stable[-1]
         if all(abs(cur_c[t] - goal[t]) <= _tolerance(t) for t in goal):
             break
-        steps = {a: _axis_step(a, stable, goal, failed[a], spec) for a in axes}
+        steps = {a: _axis_step(a, stable, goal, raised, weakened.get(a), spec) for a in axes}
         moving = [a for a in axes if steps[a] is not None and _moves(cur, steps[a])]
         if not moving:
             break   # at the gains where the pilot fails, or matched as far as it goes
         if solo:    # one axis per run, in turn, so that a failure says which one failed
             a = next(a for k in range(len(axes)) if (a := axes[(turn + k) % len(axes)]) in moving)
             turn, moving = axes.index(a) + 1, [a]
+        else:       # every unmatched axis, however little it moves
+            moving = [a for a in axes if steps[a] is not None]
         trial = dict(cur)
         for a in moving:
             trial.update(steps[a])
@@ -582,16 +586,17 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
             got, idle = evaluate(trial), 0
         if got is None:
             failures.add(seen)
-            if len(moving) == 1:
-                a = moving[0]
-                key = _axis_keys(a)[0]
-                way = 1 if trial[key] > cur[key] else -1
-                nearer = failed[a].get(way)
-                if nearer is None or (trial[key] - nearer) * way < 0:
-                    failed[a][way] = trial[key]
-                solo = False        # found: the axes move together again
+            lowered = [a for a in moving if a in CHAMBER_GAINS
+                       and trial[CHAMBER_GAINS[a][0]] < cur[CHAMBER_GAINS[a][0]]]
+            if not lowered:
+                raised = trial      # the gains it raised go at most halfway to it
+            elif len(moving) == 1:
+                a, key = moving[0], CHAMBER_GAINS[moving[0]][0]
+                weakened[a] = max(weakened.get(a, -np.inf), trial[key])
             else:
                 solo, held = True, set()
+            if len(moving) == 1:
+                solo = False        # found: the axes move together again
             continue
         if solo:
             held |= set(moving)
@@ -606,16 +611,11 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     return result(best, first, best_c)
 
 
-def _axis_keys(axis: str) -> tuple[str, ...]:
-    """The coefficients one axis of :func:`match_contraction` moves (a chamber's gains, or the gradient)."""
-    return CHAMBER_GAINS[axis] if axis in CHAMBER_GAINS else ("apex_to_base",)
-
-
 def _moves(cur: dict[str, float], step: dict[str, float]) -> bool:
     return any(abs(v - cur[k]) > MIN_GAIN_CHANGE * max(abs(cur[k]), 1e-9) for k, v in step.items())
 
 
-def _axis_step(axis: str, stable: list, goal: dict[str, float], failed: dict[int, float],
+def _axis_step(axis: str, stable: list, goal: dict[str, float], raised: dict | None, weakened: float | None,
                spec: dict[str, PilotCoefficient]) -> dict[str, float] | None:
     """The next values of one axis's coefficients in :func:`match_contraction`, from the last
     stable run (None: that axis is matched). A chamber's gains scale by the secant through
@@ -623,17 +623,18 @@ def _axis_step(axis: str, stable: list, goal: dict[str, float], failed: dict[int
     stays inside the bracket, where the contraction may rise steeply with the gain), else the
     last stable run of different gain, else in proportion (no contraction at gain 0), by at
     most :data:`MAX_GAIN_STEP`; the gradient moves by steps added (:func:`_gradient_step`).
-    Either goes at most halfway to a value that failed when it alone moved that way."""
+    Either goes at most halfway to the value of ``raised`` (the last run that failed raising
+    what it moved) beyond it, and a chamber's gain at most halfway down to ``weakened`` (the
+    nearest gain that failed when that chamber alone was lowered to it)."""
     cur, cur_c = stable[-1]
     if abs(cur_c[axis] - goal[axis]) <= _tolerance(axis):
         return None
     if axis == GRADIENT_KEY:
         a0 = cur["apex_to_base"]
-        value = _gradient_step(stable, goal[GRADIENT_KEY], spec["apex_to_base"])
-        bad = failed.get(1 if value > a0 else -1)
-        if bad is not None and (bad - a0) * (value - a0) > 0:
-            value = a0 + float(np.copysign(min(abs(value - a0), 0.5 * abs(bad - a0)), value - a0))
-        return {"apex_to_base": _clip(spec["apex_to_base"], value)}
+        step = _gradient_step(stable, goal[GRADIENT_KEY], spec["apex_to_base"])
+        if raised is not None and (raised["apex_to_base"] - a0) * step > 0:
+            step = float(np.copysign(min(abs(step), 0.5 * abs(raised["apex_to_base"] - a0)), step))
+        return {"apex_to_base": _clip(spec["apex_to_base"], a0 + step)}
     keys = CHAMBER_GAINS[axis]
     g0, c0 = cur[keys[0]], cur_c[axis]
     others = [r for r in reversed(stable[:-1]) if abs(r[0][keys[0]] - g0) > 1e-9]
@@ -645,10 +646,10 @@ def _axis_step(axis: str, stable: list, goal: dict[str, float], failed: dict[int
     else:
         factor = goal[axis] / max(c0, 1e-6)
     factor = min(max(factor, 1.0 / MAX_GAIN_STEP), MAX_GAIN_STEP)
-    bad = failed.get(1 if factor > 1 else -1)
-    if bad is not None and (bad - g0) * (factor - 1) > 0:
-        halfway = 0.5 * (1.0 + bad / g0)
-        factor = min(factor, halfway) if factor > 1 else max(factor, halfway)
+    if raised is not None and raised[keys[0]] > g0:
+        factor = min(factor, 0.5 * (1.0 + raised[keys[0]] / g0))
+    if weakened is not None and weakened < g0:
+        factor = max(factor, 0.5 * (1.0 + weakened / g0))
     return {k: _clip(spec[k], cur[k] * factor) for k in keys}
 
 
@@ -657,9 +658,9 @@ def _tolerance(key: str) -> float:
 
 
 def _gradient_step(stable: list, goal: float, spec: PilotCoefficient) -> float:
-    """The next ``apex_to_base`` of :func:`match_contraction`: from the last stable run, the secant
-    through it and the nearest run on the goal's other side (else the run before), or the
-    coefficient's first step toward the goal; at most :data:`MAX_GRADIENT_STEP`."""
+    """The next step of ``apex_to_base`` in :func:`match_contraction`: from the last stable run, the
+    secant through it and the nearest run on the goal's other side (else the run before), or
+    the coefficient's first step toward the goal; at most :data:`MAX_GRADIENT_STEP`."""
     cur, cur_c = stable[-1]
     a0, g0 = cur["apex_to_base"], cur_c[GRADIENT_KEY]
     others = [r for r in reversed(stable[:-1]) if abs(r[0]["apex_to_base"] - a0) > 1e-9]
@@ -672,7 +673,7 @@ def _gradient_step(stable: list, goal: float, spec: PilotCoefficient) -> float:
             step = (goal - g0) / slope
     if step is None:
         step = float(np.copysign(spec.step, goal - g0))
-    return a0 + float(np.clip(step, -MAX_GRADIENT_STEP, MAX_GRADIENT_STEP))
+    return float(np.clip(step, -MAX_GRADIENT_STEP, MAX_GRADIENT_STEP))
 
 
 def _round(d: dict | None) -> dict | None:

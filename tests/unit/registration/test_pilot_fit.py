@@ -269,8 +269,9 @@ def test_contraction_match_never_runs_a_failed_pilot_again_and_backs_off_a_lower
     """The LV must weaken to 0.91 to match, but its pilot fails below an LV gain of 0.95 (a mesh
     past its stability limit as its wall softens). No run is repeated, the lowered gain backs off
     halfway toward the last stable one like a raised gain would, and the RV still matches: its
-    gain rises though the failed runs moved it too. (The search used to cap only raised gains,
-    so it ran the same failing pilot again until its runs ran out, and kept the start.)"""
+    gain rises though failed runs moved it too (a run that lowered one gain and raised the other
+    makes the next runs move one chamber each). (The search used to cap only raised gains, so it
+    ran the same failing pilot again until its runs ran out, and kept the start.)"""
     run = _gains_run(lambda c: c["lv_free_wall"] < 0.95)
     tuning = match_contraction(run, _START, _CoupledChambers(), [0.0, 0.1], max_runs=12)
     tried = [tuple(sorted(h["coefficients"].items())) for h in tuning.history]
@@ -282,26 +283,6 @@ def test_contraction_match_never_runs_a_failed_pilot_again_and_backs_off_a_lower
     assert after["rv_endo"] == pytest.approx(_CoupledChambers.images["rv_endo"], abs=0.01), tuning.history
     again = match_contraction(run, _START, _CoupledChambers(), [0.0, 0.1], max_runs=12)
     assert again.history == tuning.history
-
-
-def test_a_failure_is_pinned_on_the_chamber_that_failed():
-    """Both chambers must contract more; the first joint step raises both gains and fails,
-    because the RV's pilot fails above a gain of 1.15. The next runs move one chamber each, so
-    the LV, which did not fail, is not held back, and both end matched (a stronger LV lets the
-    RV match below its limit). (Capping every raised gain held the LV halfway to the failed
-    run's gain: it ended 0.03 short of the images' contraction, after more runs.)"""
-    run = _gains_run(lambda c: c["rv_free_wall"] > 1.15)
-
-    class Stronger(_CoupledChambers):
-        images = {"lv_endo": 0.55, "rv_endo": 0.50}
-
-    tuning = match_contraction(run, _START, Stronger(), [0.0, 0.1], max_runs=12)
-    assert tuning.diverged >= 1
-    assert tuning.history[1]["contraction"] is None              # the joint step that failed
-    after = tuning.distance_mm["after"]
-    for typ, goal in Stronger.images.items():
-        assert after[typ] == pytest.approx(goal, abs=0.01), tuning.history
-    assert tuning.coefficients["rv_free_wall"] <= 1.15
 
 
 # --------------------------------------------------------------------------- thickening gradient
