@@ -164,16 +164,22 @@ def test_register_unknown_config_key_exits_2(tmp_path, capsys):
     assert rc == 2 and "register.bnad: unknown key" in capsys.readouterr().err
 
 
-def test_a_pilot_that_squeezes_the_wall_backs_the_warp_off(tmp_path, capsys):
-    """register.pilot_min_volume_ratio: a pilot that flattens a tetrahedron below it counts as
-    failed like a divergence; with local_backoffs the warp is first halved where it failed,
-    then everywhere, and with a bound no beat can keep, every mesh fails: exit 2 naming it."""
+def _phantom01_with(tmp_path, *register_keys: str):
+    """phantom01's true contours and a quick config with these ``register:`` keys (and band 0.4)."""
     folder = truth_folder("phantom01")
     if not folder.is_dir():
         pytest.skip(f"{folder} is absent")
     config = tmp_path / "config.yaml"
-    config.write_text(QUICK + "register:\n  band: 0.4\n  pilot_min_volume_ratio: 0.999\n  local_backoffs: 1\n"
-                      "  pilot_contraction_backoffs: [0.5]\n")
+    config.write_text(QUICK + "register:\n  band: 0.4\n" + "".join(f"  {k}\n" for k in register_keys))
+    return folder, config
+
+
+def test_a_pilot_that_squeezes_the_wall_backs_the_warp_off(tmp_path, capsys):
+    """register.pilot_min_volume_ratio: a pilot that flattens a tetrahedron below it counts as
+    failed like a divergence; with local_backoffs the warp is first halved where it failed,
+    then everywhere, and with a bound no beat can keep, every mesh fails: exit 2 naming it."""
+    folder, config = _phantom01_with(tmp_path, "pilot_min_volume_ratio: 0.999", "local_backoffs: 1",
+                                     "pilot_contraction_backoffs: [0.5]")
     rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(tmp_path / "out"),
                "--quiet"])
     err = capsys.readouterr().err
@@ -189,12 +195,8 @@ def test_a_heart_that_buckles_under_the_generic_beat_is_registered_with_a_weaker
     breaks on every warp of phantom01's fit (its tetrahedra keep at most 0.79 of their volume)
     but half its contraction keeps (0.95), the heart is registered again at half the gains:
     it runs through, says so, records the scale, and the tuned pilot starts from it."""
-    folder = truth_folder("phantom01")
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
-    config = tmp_path / "config.yaml"
-    config.write_text(QUICK + "register:\n  band: 0.4\n  pilot_min_volume_ratio: 0.9\n  local_backoffs: 0\n"
-                      "  pilot_fit_runs: 3\n")
+    folder, config = _phantom01_with(tmp_path, "pilot_min_volume_ratio: 0.9", "local_backoffs: 0",
+                                     "pilot_fit_runs: 3")
     out = tmp_path / "out"
     rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(out)])
     err = capsys.readouterr().err
