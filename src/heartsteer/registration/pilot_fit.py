@@ -484,16 +484,11 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     through the chamber's last run and, once the goal is bracketed, the nearest run on its
     other side (else the run before), each by at most :data:`MAX_GAIN_STEP` and
     within :data:`PILOT_COEFFICIENTS`' bounds. A run that diverges (or squeezes a
-    tetrahedron too far: ``run`` returns None) is never kept. When it raised every gain it
-    moved, the next tries go at most halfway to it in each (the chambers fail together: a
-    stronger LV also loads the RV through the septum). When it lowered one chamber's gain
-    alone, that gain goes at most halfway down to it from then on. When it lowered a gain
-    and moved another, which one failed is unknown: each run then moves one axis (a
-    chamber's gains, or the gradient), in turn, until one fails (it is that one) or each
-    has held once, and then they move together again. A run already made is never made
-    again (a pilot is deterministic): a step onto one that failed counts as that failure.
-    (With only raised gains capped, a lowered gain that failed was tried again, the same
-    run to the bit, until the runs ran out.) The chambers are coupled through the
+    tetrahedron too far: ``run`` returns None) caps the gains it raised: the next
+    try goes halfway back to the last stable run. A gain it lowered is not capped, so the
+    next try can be that run again, to the bit: the search then stops (the pilot is
+    deterministic, the run would fail again; the search used to make it until its runs ran
+    out). The chambers are coupled through the
     septum (a weaker LV also lets the RV contract less), so each step starts from the last
     stable run even when that one matched worse, and the search stops after
     :data:`MAX_WORSE_STEPS` such steps in a row. With the LV's thickening gradient in
@@ -557,50 +552,46 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
         return result(dict(x), None, None, "the pilot with the starting coefficients diverged")
     stable = [(dict(x), first)]        # every stable run, in order; the last is where steps start
     best, best_c = dict(x), first
-    axes = [typ for typ in CHAMBER_GAINS if typ in goal] + ([GRADIENT_KEY] if GRADIENT_KEY in goal else [])
-    weakened: dict[str, float] = {}    # chamber -> the nearest gain that failed when it alone was lowered to it
-    raised: dict | None = None         # the last run that failed raising the gains it moved
-    solo, turn, worse, held = False, 0, 0, set()
-    failures: set[tuple] = set()       # the trials that failed, exactly
-    idle = 0                           # passes in a row that ran no pilot (known failures)
-    while counts["runs"] < max_runs and mismatch(best_c) > 0 and idle <= 2 * len(axes):
+    last_failed: dict | None = None
+    worse = 0
+    while counts["runs"] < max_runs and mismatch(best_c) > 0:
         cur, cur_c = stable[-1]
         if all(abs(cur_c[t] - goal[t]) <= _tolerance(t) for t in goal):
             break
-        steps = {a: _axis_step(a, stable, goal, raised, weakened.get(a), spec) for a in axes}
-        moving = [a for a in axes if steps[a] is not None and _moves(cur, steps[a])]
-        if not moving:
-            break   # at the gains where the pilot fails, or matched as far as it goes
-        if solo:    # one axis per run, in turn, so that a failure says which one failed
-            a = next(a for k in range(len(axes)) if (a := axes[(turn + k) % len(axes)]) in moving)
-            turn, moving = axes.index(a) + 1, [a]
-        else:       # every unmatched axis, however little it moves
-            moving = [a for a in axes if steps[a] is not None]
         trial = dict(cur)
-        for a in moving:
-            trial.update(steps[a])
-        seen = tuple(sorted(trial.items()))
-        if seen in failures:    # a run already made fails again, to the bit: not run twice
-            got, idle = None, idle + 1
-        else:
-            got, idle = evaluate(trial), 0
-        if got is None:
-            failures.add(seen)
-            lowered = [a for a in moving if a in CHAMBER_GAINS
-                       and trial[CHAMBER_GAINS[a][0]] < cur[CHAMBER_GAINS[a][0]]]
-            if not lowered:
-                raised = trial      # the gains it raised go at most halfway to it
-            elif len(moving) == 1:
-                a, key = moving[0], CHAMBER_GAINS[moving[0]][0]
-                weakened[a] = max(weakened.get(a, -np.inf), trial[key])
+        for typ, keys in CHAMBER_GAINS.items():
+            if typ not in goal:
+                continue
+            g0, c0 = cur[keys[0]], cur_c[typ]
+            if abs(c0 - goal[typ]) <= CONTRACTION_TOLERANCE:
+                continue    # matched: left as it is
+            # the secant through this run and the nearest-gain stable run on the goal's other side
+            # (regula falsi: it stays inside the bracket, where c may rise steeply with the gain),
+            # else the last stable run of different gain, else proportion (c = 0 at gain 0)
+            others = [r for r in reversed(stable[:-1]) if abs(r[0][keys[0]] - g0) > 1e-9]
+            across = [r for r in others if (r[1][typ] - goal[typ]) * (c0 - goal[typ]) < 0]
+            other = min(across, key=lambda r: abs(r[0][keys[0]] - g0)) if across else next(iter(others), None)
+            if other is not None and abs(other[1][typ] - c0) > 1e-6:
+                slope = (other[1][typ] - c0) / (other[0][keys[0]] - g0)
+                factor = (g0 + (goal[typ] - c0) / slope) / g0 if slope > 0 else goal[typ] / max(c0, 1e-6)
             else:
-                solo, held = True, set()
-            if len(moving) == 1:
-                solo = False        # found: the axes move together again
+                factor = goal[typ] / max(c0, 1e-6)
+            factor = min(max(factor, 1.0 / MAX_GAIN_STEP), MAX_GAIN_STEP)
+            if last_failed is not None and last_failed[keys[0]] > g0:
+                # below the gain that failed: at most halfway to it
+                factor = min(factor, 0.5 * (1.0 + last_failed[keys[0]] / g0))
+            for k in keys:
+                trial[k] = _clip(spec[k], cur[k] * factor)
+        if GRADIENT_KEY in goal and abs(cur_c[GRADIENT_KEY] - goal[GRADIENT_KEY]) > GRADIENT_TOLERANCE:
+            trial["apex_to_base"] = _gradient_step(stable, goal[GRADIENT_KEY], last_failed, spec["apex_to_base"])
+        if all(abs(trial[k] - cur[k]) <= MIN_GAIN_CHANGE * max(abs(cur[k]), 1e-9) for k in trial):
+            break   # at the gain where the pilot fails, or matched as far as it goes
+        if trial == last_failed:
+            break   # the run that just failed, again: a pilot is deterministic, it would fail again
+        got = evaluate(trial)
+        if got is None:
+            last_failed = trial
             continue
-        if solo:
-            held |= set(moving)
-            solo = not set(axes) <= held | {a for a in axes if steps[a] is None}  # a whole turn held: together again
         stable.append((dict(trial), got))
         if mismatch(got) < mismatch(best_c):
             best, best_c, worse = dict(trial), got, 0
@@ -611,56 +602,15 @@ def match_contraction(run: Callable[[dict[str, float]], Callable[[float], _F] | 
     return result(best, first, best_c)
 
 
-def _moves(cur: dict[str, float], step: dict[str, float]) -> bool:
-    return any(abs(v - cur[k]) > MIN_GAIN_CHANGE * max(abs(cur[k]), 1e-9) for k, v in step.items())
-
-
-def _axis_step(axis: str, stable: list, goal: dict[str, float], raised: dict | None, weakened: float | None,
-               spec: dict[str, PilotCoefficient]) -> dict[str, float] | None:
-    """The next values of one axis's coefficients in :func:`match_contraction`, from the last
-    stable run (None: that axis is matched). A chamber's gains scale by the secant through
-    the last run and the nearest-gain stable run on the goal's other side (regula falsi: it
-    stays inside the bracket, where the contraction may rise steeply with the gain), else the
-    last stable run of different gain, else in proportion (no contraction at gain 0), by at
-    most :data:`MAX_GAIN_STEP`; the gradient moves by steps added (:func:`_gradient_step`).
-    Either goes at most halfway to the value of ``raised`` (the last run that failed raising
-    what it moved) beyond it, and a chamber's gain at most halfway down to ``weakened`` (the
-    nearest gain that failed when that chamber alone was lowered to it)."""
-    cur, cur_c = stable[-1]
-    if abs(cur_c[axis] - goal[axis]) <= _tolerance(axis):
-        return None
-    if axis == GRADIENT_KEY:
-        a0 = cur["apex_to_base"]
-        step = _gradient_step(stable, goal[GRADIENT_KEY], spec["apex_to_base"])
-        if raised is not None and (raised["apex_to_base"] - a0) * step > 0:
-            step = float(np.copysign(min(abs(step), 0.5 * abs(raised["apex_to_base"] - a0)), step))
-        return {"apex_to_base": _clip(spec["apex_to_base"], a0 + step)}
-    keys = CHAMBER_GAINS[axis]
-    g0, c0 = cur[keys[0]], cur_c[axis]
-    others = [r for r in reversed(stable[:-1]) if abs(r[0][keys[0]] - g0) > 1e-9]
-    across = [r for r in others if (r[1][axis] - goal[axis]) * (c0 - goal[axis]) < 0]
-    other = min(across, key=lambda r: abs(r[0][keys[0]] - g0)) if across else next(iter(others), None)
-    if other is not None and abs(other[1][axis] - c0) > 1e-6:
-        slope = (other[1][axis] - c0) / (other[0][keys[0]] - g0)
-        factor = (g0 + (goal[axis] - c0) / slope) / g0 if slope > 0 else goal[axis] / max(c0, 1e-6)
-    else:
-        factor = goal[axis] / max(c0, 1e-6)
-    factor = min(max(factor, 1.0 / MAX_GAIN_STEP), MAX_GAIN_STEP)
-    if raised is not None and raised[keys[0]] > g0:
-        factor = min(factor, 0.5 * (1.0 + raised[keys[0]] / g0))
-    if weakened is not None and weakened < g0:
-        factor = max(factor, 0.5 * (1.0 + weakened / g0))
-    return {k: _clip(spec[k], cur[k] * factor) for k in keys}
-
-
 def _tolerance(key: str) -> float:
     return GRADIENT_TOLERANCE if key == GRADIENT_KEY else CONTRACTION_TOLERANCE
 
 
-def _gradient_step(stable: list, goal: float, spec: PilotCoefficient) -> float:
-    """The next step of ``apex_to_base`` in :func:`match_contraction`: from the last stable run, the
-    secant through it and the nearest run on the goal's other side (else the run before), or
-    the coefficient's first step toward the goal; at most :data:`MAX_GRADIENT_STEP`."""
+def _gradient_step(stable: list, goal: float, last_failed: dict | None, spec: PilotCoefficient) -> float:
+    """The next ``apex_to_base`` of :func:`match_contraction`: from the last stable run, the secant
+    through it and the nearest run on the goal's other side (else the run before), or the
+    coefficient's first step toward the goal; at most :data:`MAX_GRADIENT_STEP`, and at most
+    halfway to a value that failed."""
     cur, cur_c = stable[-1]
     a0, g0 = cur["apex_to_base"], cur_c[GRADIENT_KEY]
     others = [r for r in reversed(stable[:-1]) if abs(r[0]["apex_to_base"] - a0) > 1e-9]
@@ -673,7 +623,10 @@ def _gradient_step(stable: list, goal: float, spec: PilotCoefficient) -> float:
             step = (goal - g0) / slope
     if step is None:
         step = float(np.copysign(spec.step, goal - g0))
-    return float(np.clip(step, -MAX_GRADIENT_STEP, MAX_GRADIENT_STEP))
+    step = float(np.clip(step, -MAX_GRADIENT_STEP, MAX_GRADIENT_STEP))
+    if last_failed is not None and (last_failed["apex_to_base"] - a0) * step > 0:
+        step = float(np.copysign(min(abs(step), 0.5 * abs(last_failed["apex_to_base"] - a0)), step))
+    return _clip(spec, a0 + step)
 
 
 def _round(d: dict | None) -> dict | None:

@@ -265,24 +265,20 @@ _START = {"lv_free_wall": 1.0, "septum": 1.0, "rv_free_wall": 1.0, "apex_to_base
           "relaxation": 0.6, "stiffness_scale": 1.0}
 
 
-def test_contraction_match_never_runs_a_failed_pilot_again_and_backs_off_a_lowered_gain():
-    """The LV must weaken to 0.91 to match, but its pilot fails below an LV gain of 0.95 (a mesh
-    past its stability limit as its wall softens). No run is repeated, the lowered gain backs off
-    halfway toward the last stable one like a raised gain would, and the RV still matches: its
-    gain rises though failed runs moved it too (a run that lowered one gain and raised the other
-    makes the next runs move one chamber each). (The search used to cap only raised gains, so it
-    ran the same failing pilot again until its runs ran out, and kept the start.)"""
+def test_contraction_match_stops_rather_than_run_a_failed_pilot_again():
+    """The LV must weaken to 0.91 to match, but its pilot fails below an LV gain of 0.95. A
+    failure caps only the gains it raised, so the search comes back to the run that just
+    failed, to the bit: it stops there, keeping its best stable run, instead of making that
+    run until its runs run out (as population cases spent most of their pilot runs). The
+    result is the one a larger budget gives."""
     run = _gains_run(lambda c: c["lv_free_wall"] < 0.95)
     tuning = match_contraction(run, _START, _CoupledChambers(), [0.0, 0.1], max_runs=12)
     tried = [tuple(sorted(h["coefficients"].items())) for h in tuning.history]
     assert len(set(tried)) == len(tried), tuning.history
-    assert 1 <= tuning.diverged < tuning.runs - 2
-    lv = tuning.coefficients["lv_free_wall"]
-    assert 0.95 <= lv < 0.975, tuning.history           # as far down as the pilot holds
-    after = tuning.distance_mm["after"]
-    assert after["rv_endo"] == pytest.approx(_CoupledChambers.images["rv_endo"], abs=0.01), tuning.history
-    again = match_contraction(run, _START, _CoupledChambers(), [0.0, 0.1], max_runs=12)
-    assert again.history == tuning.history
+    assert tuning.runs < 12 and tuning.diverged >= 1
+    assert tuning.coefficients["lv_free_wall"] >= 0.95
+    longer = match_contraction(run, _START, _CoupledChambers(), [0.0, 0.1], max_runs=40)
+    assert longer.coefficients == tuning.coefficients and longer.history == tuning.history
 
 
 # --------------------------------------------------------------------------- thickening gradient
