@@ -304,8 +304,9 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
     ------
     InputError
         If a given pilot was simulated on another mesh.
-    DivergenceError
-        If not even the similarity-aligned heart's pilot runs.
+    UnstablePilotError
+        If no adapted mesh's pilot runs (not even the similarity-aligned heart's), with any
+        of the contraction scales tried.
     """
     timing = dict(timing or {})
     seconds = {} if seconds is None else seconds
@@ -359,7 +360,8 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
                     f"the LV's length; trying {heights[i + 1]:g}")
         return tries, best
 
-    # Should no adapted mesh's pilot run with the config's contraction, weaker ones are tried.
+    # Should no adapted mesh's pilot run with the config's contraction, weaker ones are tried
+    # (register_with and run_pilot read ``config`` when they run: the scaled one).
     scales = [1.0] + ([float(f) for f in options.pilot_contraction_backoffs] if pilot is None else [])
     generic_config = config
     for i, scale in enumerate(scales):
