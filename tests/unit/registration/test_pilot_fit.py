@@ -269,7 +269,7 @@ def test_contraction_match_stops_rather_than_run_a_failed_pilot_again():
     """The LV must weaken to 0.91 to match, but its pilot fails below an LV gain of 0.95. A
     failure caps only the gains it raised, so the search comes back to the run that just
     failed, to the bit: it stops there, keeping its best stable run, instead of making that
-    run until its runs run out (as population cases spent most of their pilot runs). The
+    run until its runs run out (as a population case spent most of its pilot runs). The
     result is the one a larger budget gives."""
     run = _gains_run(lambda c: c["lv_free_wall"] < 0.95)
     tuning = match_contraction(run, _START, _CoupledChambers(), [0.0, 0.1], max_runs=12)
