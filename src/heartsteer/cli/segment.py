@@ -39,7 +39,6 @@ from heartsteer.cli._config_file import SEGMENT_METHODS
 from heartsteer.errors import InputError
 
 FORMATS = ("dicom", "nifti", "png")
-METHODS = SEGMENT_METHODS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (replaced as a whole)")
     p.add_argument("--config", type=Path, help="YAML config; its 'segment' mapping sets method and options")
     p.add_argument("--patient-id", help="patient id written to the outputs (default: the input folder's name)")
-    p.add_argument("--method", choices=METHODS, help="segmentation method (default: config, else opencv)")
+    p.add_argument("--method", choices=SEGMENT_METHODS, help="segmentation method (default: config, else opencv)")
     p.add_argument("--guidepoints", type=Path, metavar="DIR",
                    help="folder of GPFile_NNN.txt for --method guidepoints (default PATH/guidepoints)")
     p.add_argument("--no-overlays", action="store_true", help="skip the overlay pictures")
@@ -166,8 +165,8 @@ def run(args: argparse.Namespace) -> int:
     folder = config.pop("guidepoints", None)
     if args.guidepoints is None and folder is not None:
         args.guidepoints = Path(str(folder))
-    if method not in METHODS:
-        raise InputError(f"segment method must be one of {', '.join(METHODS)}, got {method!r}")
+    if method not in SEGMENT_METHODS:
+        raise InputError(f"segment method must be one of {', '.join(SEGMENT_METHODS)}, got {method!r}")
     options = SegmentOptions.from_mapping(config)
     if args.patient_id is not None:
         patient_id = check_patient_id(args.patient_id)

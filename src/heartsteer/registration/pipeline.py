@@ -311,17 +311,17 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
     timing = dict(timing or {})
     seconds = {} if seconds is None else seconds
 
-    def run_pilot(candidate):
+    def run_pilot(candidate, cfg):
         mesh = as_written(candidate)
-        return mesh, _simulate_with_progress(mesh, config, options.pilot_min_volume_ratio, progress_factory)
+        return mesh, _simulate_with_progress(mesh, cfg, options.pilot_min_volume_ratio, progress_factory)
 
     def warn(failed, exc, following):
         log(f"the pilot diverged on the adapted mesh with {failed} ({exc}); trying {following}")
 
-    def register_with(height):
-        """The generic heart with this RV apex height, fitted, its pilot and its targets."""
+    def register_with(height, cfg):
+        """The generic heart of ``cfg`` with this RV apex height, fitted, its pilot and its targets."""
         t = time.perf_counter()
-        generic, template = template_heart(config, contours, options, height)
+        generic, template = template_heart(cfg, contours, options, height)
         spent = {"template": time.perf_counter() - t}
         fit = register_mesh(generic, contours, options)
         spent.update({f"fit_{k}": v for k, v in fit.seconds.items()})
@@ -330,8 +330,8 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
             candidate, weights, sampler = pilot_on_fit(pilot, fit)
             mesh, attempts, period = as_written(candidate), [], float(pilot.period)
         else:
-            mesh, (sampler, period), weights, attempts = first_stable(fit, run_pilot, on_retry=warn,
-                                                                      local_tries=options.local_backoffs)
+            mesh, (sampler, period), weights, attempts = first_stable(
+                fit, lambda candidate: run_pilot(candidate, cfg), on_retry=warn, local_tries=options.local_backoffs)
         spent["pilot"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         targets = build_image_targets(sampler, contour_surfaces(mesh), contours, period=period, options=options,
@@ -346,10 +346,10 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
     # targets there), the next, lower RV apex is tried; the try missing the fewest is kept.
     heights = rv_apex_heights(config, options, pilot is not None)
 
-    def register_all():
+    def register_all(cfg):
         tries, best = [], None
         for i, height in enumerate(heights):
-            attempt = register_with(height)
+            attempt = register_with(height, cfg)
             tries.append(attempt)
             if best is None or attempt.score < best.score:
                 best = attempt
@@ -360,14 +360,13 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
                     f"the LV's length; trying {heights[i + 1]:g}")
         return tries, best
 
-    # Should no adapted mesh's pilot run with the config's contraction, weaker ones are tried
-    # (register_with and run_pilot read ``config`` when they run: the scaled one).
+    # Should no adapted mesh's pilot run with the config's contraction, weaker ones are tried.
     scales = [1.0] + ([float(f) for f in options.pilot_contraction_backoffs] if pilot is None else [])
-    generic_config = config
     for i, scale in enumerate(scales):
-        config = generic_config if scale == 1.0 else scaled_contraction(generic_config, scale)
+        cfg = config if scale == 1.0 else scaled_contraction(config, scale)
         try:
-            tries, best = register_all()
+            tries, best = register_all(cfg)
+            config = cfg
             break
         except UnstablePilotError as exc:
             if i + 1 == len(scales):

@@ -58,5 +58,3 @@ def report_options(section: dict | None = None) -> ReportOptions:
         (``config key report.n_nodes: 0 is less than the minimum of 1``).
     """
     return from_mapping(ReportOptions, section, "report")
-
-
