@@ -5,7 +5,8 @@ Many control nodes pushing at once can crush a thin wall that the pilot keeps in
 window is not worth the whole run. The ladder (:data:`LADDER`) is data, walked in its
 order by :func:`run_ladder` until a rung runs:
 
-1. the window steered again with ``max_deviation`` × 0.25, then × 0.05;
+1. the window steered again with ``max_deviation`` scaled down step by step
+   (:data:`GENTLER_SCALES`: × 0.5, 0.25, 0.15, 0.1, then 0.05);
 2. the same nodes steered back onto their pilot positions at their due steps (the
    pilot keeps the wall intact, which relieves a wall the earlier windows left
    squeezed; the window's own targets are then reported missed);
@@ -93,10 +94,17 @@ class Rung:
                            s.factor, s.h, s.end_margin, guard_every_step=self.run == "free")
 
 
+#: The ``max_deviation`` scales of the gentler steering rungs, tried from the strongest down:
+#: steps of 1.5-2× keep the push that runs close to the strongest that would. A window that
+#: diverges at × 0.25 often runs at × 0.15 or × 0.1: a study of end-diastole and end-systole
+#: only is one window, and the phantom population's pop010 reached 65 % of its targets at
+#: × 0.05, 74 % at × 0.1. (0.25, 0.05) before: on the population's tune seeds the steered
+#: targets reached rose from a median 0.64 to 0.68 and the RV EF error fell (mean 6.0 to 5.8
+#: points), the LV's the same.
+GENTLER_SCALES: tuple[float, ...] = (0.5, 0.25, 0.15, 0.1, 0.05)
 #: The fallbacks of a window whose planned control diverged, in the order they are tried.
 LADDER: tuple[Rung, ...] = (
-    Rung("max_deviation x0.25", "steer", deviation_scale=0.25),
-    Rung("max_deviation x0.05", "steer", deviation_scale=0.05),
+    *(Rung(f"max_deviation x{scale:g}", "steer", deviation_scale=scale) for scale in GENTLER_SCALES),
     Rung("steered to the pilot", "home", deviation_scale=0.25),
     Rung("uncontrolled", "free", walks=("first",)),
     Rung("pulled onto the pilot", "pull", walks=("first",)),

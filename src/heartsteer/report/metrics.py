@@ -26,9 +26,9 @@ and returns::
     mesh                           controlled run: {inverted, min_volume_ratio, max_stretch,
                                    max_spring_strain}, and the pilot's min_volume_ratio_pilot,
                                    max_spring_strain_pilot (samples every 10 ms)
-    windows                        control windows: {count, as_planned, and per fallback (max_deviation_x0.25,
-                                   max_deviation_x0.05, steered_to_the_pilot, uncontrolled, pulled_onto_the_pilot,
-                                   pulled_onto_the_pilot_past_the_volume_guard) how many ran it;
+    windows                        control windows: {count, as_planned, and per fallback (max_deviation_x0.5,
+                                   _x0.25, _x0.15, _x0.1, _x0.05, steered_to_the_pilot, uncontrolled,
+                                   pulled_onto_the_pilot, pulled_onto_the_pilot_past_the_volume_guard) how many ran it;
                                    redone_with_margin} (from the controlled file's attributes)
     timing_s                       {segment, register, simulate, control, report}
     clinical                       ARCHITECTURE §12: volumes, EF, mass, strain, thickness, twist of the

@@ -88,19 +88,20 @@ def test_a_drag_past_the_deviation_guard_is_retried_gently_and_reported():
 
 def test_the_fallback_ladder_in_its_order():
     """The ladder is data: a window whose planned control diverged is run again with
-    max_deviation × 0.25, then × 0.05, then its nodes steered onto their pilot positions
-    (× 0.25), then uncontrolled, then pulled onto the pilot, all guarded; its last-resort walk
-    skips the uncontrolled and the guarded pull and ends pulled onto the pilot past the guard.
-    The tail after the last window is pulled, guarded and then not."""
+    max_deviation × 0.5, 0.25, 0.15, 0.1, then × 0.05, then its nodes steered onto their pilot
+    positions (× 0.25), then uncontrolled, then pulled onto the pilot, all guarded; its
+    last-resort walk skips the uncontrolled and the guarded pull and ends pulled onto the pilot
+    past the guard. The tail after the last window is pulled, guarded and then not."""
     from heartsteer.control.fallbacks import FALLBACK_LABELS, LADDER, TAIL_RUNGS, rungs
 
     def settings(walk):
         return [(r.run, r.deviation_scale, r.guarded) for r in walk]
 
-    assert settings(rungs("first")) == [("steer", 0.25, True), ("steer", 0.05, True), ("home", 0.25, True),
-                                        ("free", None, True), ("pull", None, True)]
-    assert settings(rungs("last resort")) == [("steer", 0.25, True), ("steer", 0.05, True), ("home", 0.25, True),
-                                              ("pull", None, False)]
+    gentler = [("steer", scale, True) for scale in (0.5, 0.25, 0.15, 0.1, 0.05)]
+    assert settings(rungs("first")) == [*gentler, ("home", 0.25, True), ("free", None, True), ("pull", None, True)]
+    assert settings(rungs("last resort")) == [*gentler, ("home", 0.25, True), ("pull", None, False)]
+    assert [r.label for r in LADDER][:5] == ["max_deviation x0.5", "max_deviation x0.25", "max_deviation x0.15",
+                                             "max_deviation x0.1", "max_deviation x0.05"]
     assert settings(TAIL_RUNGS) == [("pull", None, True), ("pull", None, False)]
     assert FALLBACK_LABELS == tuple(r.label for r in LADDER) and len(set(FALLBACK_LABELS)) == len(LADDER)
     assert [r.label for r in rungs("first")][-2:] == ["uncontrolled", "pulled onto the pilot"]
@@ -143,20 +144,23 @@ def test_each_rung_runs_the_window_as_its_data_says():
     from heartsteer.control.fallbacks import LADDER
     from heartsteer.control.locally_optimal import run_attempt
 
-    # max_deviation 0.1 spring lengths a step does not bind the planned push, × 0.25 and × 0.05 do
-    setup, pilot = _window_setup(12.0, min_volume_ratio=None, max_deviation=0.1)
+    # max_deviation 0.06 spring lengths a step does not bind the planned push; each gentler
+    # steering rung's scale (× 0.5 down to × 0.05) binds it more than the one before
+    setup, pilot = _window_setup(12.0, min_volume_ratio=None, max_deviation=0.06)
     by_label = {r.label: r for r in LADDER}
     s = setup
     planned = run_attempt(s.stepper, s.model, s.group, s.options, s.state, s.records.child(), s.theta_max, s.delta,
                           s.factor, s.h).finish(s.group)
-    gentle = by_label["max_deviation x0.25"].attempt(setup).finish(s.group)
-    gentler = by_label["max_deviation x0.05"].attempt(setup).finish(s.group)
-    print(f"max |u|: planned {planned.effort.max_u:.4g}, x0.25 {gentle.effort.max_u:.4g}, "
-          f"x0.05 {gentler.effort.max_u:.4g} µN; errors {planned.error[0]:.2f}, {gentle.error[0]:.2f}, "
-          f"{gentler.error[0]:.2f} mm")
+    steering = [r for r in LADDER if r.run == "steer"]
+    runs = [r.attempt(setup).finish(s.group) for r in steering]
+    print("max |u| µN, error mm: planned", f"{planned.effort.max_u:.4g}, {planned.error[0]:.2f};",
+          "; ".join(f"x{r.deviation_scale:g} {a.effort.max_u:.4g}, {a.error[0]:.2f}" for r, a in zip(steering, runs)))
     assert planned.reached[0]
-    assert gentler.effort.max_u < gentle.effort.max_u < planned.effort.max_u
-    assert gentler.error[0] > gentle.error[0] > planned.error[0]
+    assert [r.deviation_scale for r in steering] == sorted((r.deviation_scale for r in steering), reverse=True)
+    pushes = [planned.effort.max_u] + [a.effort.max_u for a in runs]
+    errors = [planned.error[0]] + [a.error[0] for a in runs]
+    assert all(a > b for a, b in zip(pushes, pushes[1:])), pushes
+    assert all(a < b for a, b in zip(errors, errors[1:])), errors
     node, due = int(s.group.node[0]), int(s.group.window.start + s.group.end[0])
     at_pilot = pilot.at_steps([node], [due])[0, 0]
     home = by_label["steered to the pilot"].attempt(setup).finish(s.group)
