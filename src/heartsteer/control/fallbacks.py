@@ -96,11 +96,9 @@ class Rung:
 
 #: The ``max_deviation`` scales of the gentler steering rungs, tried from the strongest down:
 #: steps of 1.5-2× keep the push that runs close to the strongest that would. A window that
-#: diverges at × 0.25 often runs at × 0.15 or × 0.1: a study of end-diastole and end-systole
-#: only is one window, and the phantom population's pop010 reached 65 % of its targets at
-#: × 0.05, 74 % at × 0.1. (0.25, 0.05) before: on the population's tune seeds the steered
-#: targets reached rose from a median 0.64 to 0.68 and the RV EF error fell (mean 6.0 to 5.8
-#: points), the LV's the same.
+#: diverges at × 0.25 often runs at × 0.15 or × 0.1, which matters most where one window is the
+#: whole run (a study of end-diastole and end-systole only). The figures that chose the scales
+#: are in the population record (docs/results.md) and the commit that set them.
 GENTLER_SCALES: tuple[float, ...] = (0.5, 0.25, 0.15, 0.1, 0.05)
 #: The fallbacks of a window whose planned control diverged, in the order they are tried.
 LADDER: tuple[Rung, ...] = (
