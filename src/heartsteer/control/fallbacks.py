@@ -6,7 +6,7 @@ window is not worth the whole run. The ladder (:data:`LADDER`) is data, walked i
 order by :func:`run_ladder` until a rung runs:
 
 1. the window steered again with ``max_deviation`` scaled down step by step
-   (:data:`GENTLER_SCALES`: × 0.5, 0.25, 0.15, 0.1, then 0.05);
+   (:data:`GENTLER_SCALES`);
 2. the same nodes steered back onto their pilot positions at their due steps (the
    pilot keeps the wall intact, which relieves a wall the earlier windows left
    squeezed; the window's own targets are then reported missed);

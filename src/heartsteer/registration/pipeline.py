@@ -318,13 +318,19 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
     def warn(failed, exc, following):
         log(f"the pilot diverged on the adapted mesh with {failed} ({exc}); trying {following}")
 
+    # RV apex height -> (generic heart, how it was chosen, its fit, seconds choosing it): the
+    # contraction scale changes the beat, not the mesh, so a weaker beat reuses the fit
+    fitted: dict = {}
+
     def register_with(height, cfg):
         """The generic heart of ``cfg`` with this RV apex height, fitted, its pilot and its targets."""
-        t = time.perf_counter()
-        generic, template = template_heart(cfg, contours, options, height)
-        spent = {"template": time.perf_counter() - t}
-        fit = register_mesh(generic, contours, options)
-        spent.update({f"fit_{k}": v for k, v in fit.seconds.items()})
+        if height not in fitted:
+            t = time.perf_counter()
+            generic, template = template_heart(cfg, contours, options, height)
+            chosen_s = time.perf_counter() - t
+            fitted[height] = (generic, template, register_mesh(generic, contours, options), chosen_s)
+        generic, template, fit, chosen_s = fitted[height]
+        spent = {"template": chosen_s, **{f"fit_{k}": v for k, v in fit.seconds.items()}}
         t1 = time.perf_counter()
         if pilot is not None:
             candidate, weights, sampler = pilot_on_fit(pilot, fit)

@@ -190,20 +190,32 @@ def test_a_pilot_that_squeezes_the_wall_backs_the_warp_off(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_a_heart_that_buckles_under_the_generic_beat_is_registered_with_a_weaker_one(tmp_path, capsys):
+def test_a_heart_that_buckles_under_the_generic_beat_is_registered_with_a_weaker_one(tmp_path, capsys, monkeypatch):
     """register.pilot_contraction_backoffs: with a bound on the squeeze that the generic beat
     breaks on every warp of phantom01's fit (its tetrahedra keep at most 0.79 of their volume)
     but half its contraction keeps (0.95), the heart is registered again at half the gains:
     it runs through, says so, records the scale, and the tuned pilot starts from it."""
+    from heartsteer.registration import pipeline
+
     folder, config = _phantom01_with(tmp_path, "pilot_min_volume_ratio: 0.9", "local_backoffs: 0",
                                      "pilot_fit_runs: 3")
     out = tmp_path / "out"
+    fits = []
+
+    def counted(*args, **kwargs):
+        fits.append(1)
+        return register_mesh(*args, **kwargs)
+
+    register_mesh = pipeline.register_mesh
+    monkeypatch.setattr(pipeline, "register_mesh", counted)
     rc = main(["register", "--contours", str(folder), "--config", str(config), "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "diverged on every adapted mesh with the active contraction at 1 of the config's; trying 0.5" in err
     summary = json.loads((out / "registration.json").read_text())
     assert summary["pilot_contraction_scale"] == 0.5
+    # one fit per RV apex height: the round at the weaker beat reuses the one the failed round made
+    assert len(fits) == len(summary["template"].get("rv_apex_fraction_tried", [None]))
     assert summary["warp_fraction"] == 1.0 and summary["pilot_attempts"] == []
     start = summary["pilot_fit"]["start"]
     assert start["lv_free_wall"] == start["septum"] == start["rv_free_wall"] == 0.5
