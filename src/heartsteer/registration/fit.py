@@ -1072,7 +1072,7 @@ def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WA
             return mesh, pilot, weights, attempts
         except DivergenceError as exc:
             attempts.append({"warp_fraction": fraction, "backed_off_at": list(centres), "error": str(exc)})
-            here = f"{fraction:g} of the warp" + (f", halved around nodes {centres}" if centres else "")
+            here = f"{fraction:g} of the warp" + _halved_around(centres)
             node = int(exc.node)
             local_step = k < local_tries and 0 <= node < n
             if local_step:
@@ -1089,6 +1089,16 @@ def first_stable(fit: FitResult, run_pilot, *, fractions: tuple[float, ...] = WA
                 raise UnstablePilotError(f"the pilot diverged on every adapted mesh tried (warp fractions {tried}"
                                          f"{', after local back-offs' if centres else ''}): {exc}") from None
             if on_retry is not None:
-                following = (f"{plan[k]:g} of the warp" + (f", halved around nodes {centres}" if centres else ""))
+                following = f"{plan[k]:g} of the warp" + _halved_around(centres)
                 on_retry(here, exc, following)
     raise InputError("first_stable: no warp fraction to try")  # pragma: no cover (plan is never empty)
+
+
+def _halved_around(centres: list[int]) -> str:
+    """``", halved around nodes 62, 1214 (3 times)"``: the local back-offs so far, each node once
+    in the order first halved, with how often the warp was halved around it; '' without any."""
+    if not centres:
+        return ""
+    counts = {node: centres.count(node) for node in dict.fromkeys(centres)}
+    named = ", ".join(f"{node}" + (f" ({n} times)" if n > 1 else "") for node, n in counts.items())
+    return f", halved around node{'s' if len(counts) > 1 else ''} {named}"

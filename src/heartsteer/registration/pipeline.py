@@ -346,16 +346,29 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
         rv = targets.pilot_distances.get("rv_endo", {})
         score = (int(rv.get("missed", 0)), float(rv.get("symmetric_mm", np.inf)))
         return SimpleNamespace(generic=generic, template=template, fit=fit, mesh=mesh, weights=weights,
-                               attempts=attempts, period=period, targets=targets, seconds=spent, score=score)
+                               attempts=attempts, period=period, targets=targets, seconds=spent, score=score,
+                               height=height)
 
     # While the pilot leaves RV contours unreached in some frame (their slice gets no
     # targets there), the next, lower RV apex is tried; the try missing the fewest is kept.
     heights = rv_apex_heights(config, options, pilot is not None)
+    failed_heights: dict = {}     # RV apex height -> why its pilot ran on no adapted mesh
 
     def register_all(cfg):
+        """The tries of each RV apex height in turn and the best. A lower height whose pilot
+        diverges on every adapted mesh ends the search, keeping the best that ran (the first
+        height's failure is the round's: UnstablePilotError)."""
         tries, best = [], None
         for i, height in enumerate(heights):
-            attempt = register_with(height, cfg)
+            try:
+                attempt = register_with(height, cfg)
+            except UnstablePilotError as exc:
+                if best is None:
+                    raise
+                failed_heights[height] = str(exc)
+                log(f"the pilot diverged on every adapted mesh with the RV apex at {height:g} of the LV's length "
+                    f"({exc}); keeping {best.height:g}")
+                break
             tries.append(attempt)
             if best is None or attempt.score < best.score:
                 best = attempt
@@ -368,6 +381,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
 
     # Should no adapted mesh's pilot run with the config's contraction, weaker ones are tried.
     scales = [1.0] + ([float(f) for f in options.pilot_contraction_backoffs] if pilot is None else [])
+    failed_rounds = []
     for i, scale in enumerate(scales):
         cfg = config if scale == 1.0 else scaled_contraction(config, scale)
         try:
@@ -375,6 +389,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
             config = cfg
             break
         except UnstablePilotError as exc:
+            failed_rounds.append({"pilot_contraction_scale": scale, "error": str(exc)})
             if i + 1 == len(scales):
                 if len(scales) == 1:
                     raise
@@ -382,7 +397,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
                                          f"{', '.join(f'{f:g}' for f in scales)} of the config's)") from None
             log(f"the pilot diverged on every adapted mesh with the active contraction at {scale:g} of the "
                 f"config's; trying {scales[i + 1]:g}")
-    if best is not tries[-1]:
+    if best is not tries[-1] or failed_heights:     # the last mesh written is not the one kept
         as_written(best.mesh)
     generic, template, fit, mesh, targets, period = (best.generic, best.template, best.fit, best.mesh,
                                                       best.targets, best.period)
@@ -392,8 +407,8 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
         seconds["rv_apex_retries"] = sum(sum(t.seconds.values()) for t in tries if t is not best)
     if heights != [None]:
         template["rv_apex_fraction_tried"] = [
-            {"rv_apex_fraction": h, "pilot_rv_endo_missed": t.score[0], "pilot_rv_endo_mm": t.score[1]}
-            for h, t in zip(heights, tries)]
+            {"rv_apex_fraction": t.height, "pilot_rv_endo_missed": t.score[0], "pilot_rv_endo_mm": t.score[1]}
+            for t in tries] + [{"rv_apex_fraction": h, "error": why} for h, why in failed_heights.items()]
     tuning = None
     generic_pilot_mm = targets.pilot_distances
     if options.tune_pilot and pilot is None:
@@ -417,6 +432,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
         "template": template,
         "pilot_attempts": attempts,
         "pilot_contraction_scale": scale,
+        "pilot_contraction_failed": failed_rounds,
         "pilot_fit": ({"enabled": False} if tuning is None else
                       {"enabled": True, **tuning.summary(),
                        "pilot_contour_distance_mm": {

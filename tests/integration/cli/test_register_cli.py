@@ -185,7 +185,7 @@ def test_a_pilot_that_squeezes_the_wall_backs_the_warp_off(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2
     assert "diverged on every adapted mesh" in err and "after local back-offs" in err
-    assert "of its rest volume" in err and "halved around nodes" in err
+    assert "of its rest volume" in err and "halved around node" in err
     assert "with the active contraction at 1, 0.5 of the config's" in err.strip().splitlines()[-1]
     assert not (tmp_path / "out").exists()
 
@@ -214,6 +214,8 @@ def test_a_heart_that_buckles_under_the_generic_beat_is_registered_with_a_weaker
     assert "diverged on every adapted mesh with the active contraction at 1 of the config's; trying 0.5" in err
     summary = json.loads((out / "registration.json").read_text())
     assert summary["pilot_contraction_scale"] == 0.5
+    [failed] = summary["pilot_contraction_failed"]
+    assert failed["pilot_contraction_scale"] == 1.0 and "diverged on every adapted mesh" in failed["error"]
     # one fit per RV apex height: the round at the weaker beat reuses the one the failed round made
     assert len(fits) == len(summary["template"].get("rv_apex_fraction_tried", [None]))
     assert summary["warp_fraction"] == 1.0 and summary["pilot_attempts"] == []
@@ -267,6 +269,44 @@ def test_a_pilot_that_leaves_rv_contours_unreached_is_registered_again_with_a_lo
     assert "RV contours unreached with the RV apex at 0.2" in capsys.readouterr().err
     # the kept heart's targets reach the added slice (9)
     assert np.any(edits.read_target_table(out / "targets.h5")["slice"] == 9)
+
+
+def test_a_lower_rv_apex_whose_pilot_runs_on_no_mesh_keeps_the_height_that_ran(tmp_path, capsys, monkeypatch):
+    """The patient of the test above, with the lower RV apex's pilot diverging on every adapted
+    mesh: the search stops there and keeps the first height (its pilot ran, missing RV
+    contours), with its own mesh on disk; it does not start over at a weaker contraction."""
+    from heartsteer.errors import UnstablePilotError
+    from heartsteer.registration import pipeline
+
+    contours = _with_an_apical_rv_slice(tmp_path)
+    config = tmp_path / "config.yaml"
+    config.write_text(QUICK)
+    out = tmp_path / "out"
+    calls, kept = [], []
+
+    def second_fails(fit, run_pilot, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:   # its mesh is written (and beats) before it fails
+            run_pilot(fit.mesh)
+            raise UnstablePilotError("the pilot diverged on every adapted mesh tried (warp fractions 1)")
+        result = first_stable(fit, run_pilot, **kwargs)
+        kept.append(result[0])
+        return result
+
+    first_stable = pipeline.first_stable
+    monkeypatch.setattr(pipeline, "first_stable", second_fails)
+    assert main(["register", "--contours", str(contours), "--config", str(config), "--out", str(out), "--quiet"]) == 0
+    assert len(calls) == 2
+    assert "with the RV apex at 0.14 of the LV's length" in capsys.readouterr().err
+    summary = json.loads((out / "registration.json").read_text())
+    tried = summary["template"]["rv_apex_fraction_tried"]
+    assert [t["rv_apex_fraction"] for t in tried] == [0.2, 0.14]
+    assert tried[0]["pilot_rv_endo_missed"] > 0 and "diverged on every adapted mesh" in tried[1]["error"]
+    assert summary["template"]["rv_apex_fraction"] == 0.2
+    assert summary["pilot_contraction_scale"] == 1.0 and summary["pilot_contraction_failed"] == []
+    # the mesh on disk is the kept height's, not the failed one's last candidate
+    np.testing.assert_array_equal(meshvtu.read(out / "mesh_ed.vtu", name="heart").points, kept[0].points)
+    assert summary["targets"]["pilot_contour_distance_mm"]["rv_endo"]["missed"] == tried[0]["pilot_rv_endo_missed"]
 
 
 def test_register_without_tuning_writes_the_configs_own_pilot_coefficients(registered):

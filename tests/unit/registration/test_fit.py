@@ -160,8 +160,13 @@ def test_backing_off_the_warp():
         first_stable(fit, run_pilot, fractions=(1.0, 0.9), local_tries=0)
     # Local back-offs do not cure a global failure: after them, the global fractions too.
     tried.clear()
-    mesh, pilot, weights, attempts = first_stable(fit, run_pilot, local_tries=2)
+    following = []
+    mesh, pilot, weights, attempts = first_stable(fit, run_pilot, local_tries=2,
+                                                  on_retry=lambda failed, exc, then: following.append(then))
     assert len(attempts) == 3 + 4 - 1 and attempts[2]["backed_off_at"] == [16, 16]
+    # the warnings name each node once, with how often the warp was halved around it
+    assert following[:3] == ["1 of the warp, halved around node 16", "1 of the warp, halved around node 16 (2 times)",
+                             "0.9 of the warp, halved around node 16 (2 times)"]
     assert weights.max() <= 0.65 and weights.min() < weights.max()
 
 
