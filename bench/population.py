@@ -27,6 +27,11 @@ runs it into ``DIR/results/popNNN`` against its true contours. Per case:
   breath-hold shift, nor should it);
 - ``clinical``: LV and RV EDV and EF of the controlled heart against the truth (EF in
   points, EDV in percent);
+- ``sparse``: the pilot's and the controlled heart's mean contour distance (mm, over the
+  slices contoured at both frames) to the case's own contours (the targets: metrics.json's
+  ``contour_distance_mm_per_frame``) at ED and at ES, and ES over ED; the summary's
+  ``sparse_es_over_ed`` takes the controlled ratio over the two-frame cases, against issue
+  #21's goal for a study of ED and ES only (ES at most 1.5 times ED on each);
 - ``inverted`` elements of the controlled run, ``wall_s`` (phantom and run), the stages'
   seconds, and ``error`` (the failing stage's one line) for a case that did not run through.
 
@@ -81,6 +86,7 @@ GOALS = {
     "controlled_mm": {"lv_endo": [0.8, 1.5], "lv_epi": [1.0, 1.5], "rv_endo": [1.2, 2.0]},
     "ef_points": {"lv": [3.0, 6.0], "rv": [5.0, 8.0]},
     "inverted": 0,
+    "sparse_es_over_ed": [1.5, 1.5],
 }
 GROUPS = {"tune": range(1, 21), "held_out": range(21, 31)}
 
@@ -236,6 +242,24 @@ def clinical_figures(metrics: dict, truth: dict) -> dict:
     return _r(out, 2)
 
 
+def ed_es_distances(metrics: dict, es_frame: int) -> dict:
+    """Per model (pilot, controlled) and contour type, the mean over the slices contoured at
+    both frames of the distance (mm) to the case's own contours at ED (frame 0) and at ES, and
+    ES over ED (None when the ED distance is 0); a type without such a slice is left out."""
+    per_frame = metrics.get("contour_distance_mm_per_frame") or {}
+    out: dict = {}
+    for who in ("pilot", "controlled"):
+        rows = {}
+        for t in TYPES:
+            pairs = [(v[0], v[es_frame]) for v in ((per_frame.get(who) or {}).get(t) or {}).values()
+                     if len(v) > es_frame and v[0] is not None and v[es_frame] is not None]
+            if pairs:
+                ed, es = (float(np.mean(x)) for x in zip(*pairs))
+                rows[t] = {"ed_mm": ed, "es_mm": es, "es_over_ed": es / ed if ed > 0 else None}
+        out[who] = rows
+    return _r(out)
+
+
 def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, given: Path | None = None,
              segment_only: bool = False) -> dict:
     pid = f"pop{seed:03d}"
@@ -283,6 +307,7 @@ def run_case(seed: int, base: Path, fmt: str, config: Path | None, keep: bool, g
                 entry["controlled_image_truth"] = on_image.get("controlled")
                 entry["pilot_image_truth"] = on_image.get("pilot")
             entry["clinical"] = clinical_figures(m, truth)
+            entry["sparse"] = ed_es_distances(m, int(truth["es_frame"]))
             entry["inverted"] = int(m["mesh"]["inverted"])
             entry["targets"] = _r(m["targets"])
             if "windows" in m:
@@ -343,6 +368,9 @@ def summarize(cases: list[dict]) -> dict:
         out[f"{v}_ef_error_points_signed_median"] = _r(float(np.median(
             [r["ef_error_points"] for r in rows if r.get("ef_error_points") is not None]))) if rows else None
         out[f"{v}_edv_error_percent"] = _stat([r.get("edv_error_percent") for r in rows], absolute=True)
+    two = [c["sparse"]["controlled"] for c in ran if c.get("sparse") and (c.get("drawn") or {}).get("frames") == 2]
+    out["sparse_es_over_ed"] = {t: _stat([(r.get(t) or {}).get("es_over_ed") for r in two],
+                                         GOALS["sparse_es_over_ed"]) for t in TYPES}
     inv = [c["inverted"] for c in ran if "inverted" in c]
     out["inverted"] = {"cases_with_any": sum(i > 0 for i in inv), "max": max(inv) if inv else None}
     out["wall_s"] = _stat([c.get("wall_s") for c in cases])
@@ -353,6 +381,7 @@ def summarize(cases: list[dict]) -> dict:
         and out["segmentation_lv_slice_frames_without_truth"] == 0
         and all(out["controlled_mm"][t].get("met") for t in TYPES)
         and out["lv_ef_error_points"].get("met") and out["rv_ef_error_points"].get("met")
+        and all(e.get("met", True) for e in out["sparse_es_over_ed"].values())
         and out["inverted"]["cases_with_any"] == 0)
     return out
 

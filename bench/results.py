@@ -136,6 +136,11 @@ def _population(r: dict) -> list[str]:
                 goal = e.get("goal")
                 rows.append(["clinical" if "error" in key else "speed", name, _f(e.get("median")),
                              _f(e.get("worst")), " / ".join(_f(g, 1) for g in goal) if goal else "–"])
+        for key, name in TYPES:
+            e = (s.get("sparse_es_over_ed") or {}).get(key)
+            if e and e.get("n"):
+                rows.append(["two-frame studies", f"{name} ES / ED distance", _f(e.get("median")),
+                             _f(e.get("worst")), " / ".join(_f(g, 1) for g in e.get("goal", [])) or "–"])
         cov = s.get("segmentation_lv_coverage")
         if cov:
             rows.append(["segmentation", "LV slice-frames covered", _f(cov.get("median")), _f(cov.get("lowest")),
