@@ -139,7 +139,7 @@ def _population(r: dict) -> list[str]:
         for key, name in TYPES:
             e = (s.get("sparse_es_over_ed") or {}).get(key)
             if e and e.get("n"):
-                rows.append(["two-frame studies", f"{name} ES / ED distance", _f(e.get("median")),
+                rows.append([f"two-frame studies ({e['n']})", f"{name} ES / ED distance", _f(e.get("median")),
                              _f(e.get("worst")), " / ".join(_f(g, 1) for g in e.get("goal", [])) or "–"])
         cov = s.get("segmentation_lv_coverage")
         if cov:
