@@ -114,6 +114,11 @@ def _control(r: dict) -> list[str]:
     return lines + _table(["step mode", "overhead ×", "reached"], heart)
 
 
+def _goal(goal: list | None) -> str:
+    """A (median, worst) goal as ``0.8 / 1.5``; ``–`` without one."""
+    return " / ".join(_f(g, 1) for g in goal) if goal else "–"
+
+
 def _population(r: dict) -> list[str]:
     """bench/population.py: the random phantoms, tune and held-out seeds apart."""
     lines = []
@@ -125,22 +130,19 @@ def _population(r: dict) -> list[str]:
             for key, name in TYPES:
                 e = s.get(block, {}).get(key)
                 if e:
-                    goal = e.get("goal")
-                    rows.append([label, name, _f(e.get("median")), _f(e.get("worst")),
-                                 " / ".join(_f(g, 1) for g in goal) if goal else "–"])
+                    rows.append([label, name, _f(e.get("median")), _f(e.get("worst")), _goal(e.get("goal"))])
         for key, name in (("lv_ef_error_points", "LV EF error, points"), ("rv_ef_error_points", "RV EF error, points"),
                           ("lv_edv_error_percent", "LV EDV error, %"), ("rv_edv_error_percent", "RV EDV error, %"),
                           ("run_s", "seconds per run")):
             e = s.get(key)
             if e:
-                goal = e.get("goal")
                 rows.append(["clinical" if "error" in key else "speed", name, _f(e.get("median")),
-                             _f(e.get("worst")), " / ".join(_f(g, 1) for g in goal) if goal else "–"])
+                             _f(e.get("worst")), _goal(e.get("goal"))])
         for key, name in TYPES:
             e = (s.get("sparse_es_over_ed") or {}).get(key)
             if e and e.get("n"):
                 rows.append([f"two-frame studies ({e['n']})", f"{name} ES / ED distance", _f(e.get("median")),
-                             _f(e.get("worst")), " / ".join(_f(g, 1) for g in e.get("goal", [])) or "–"])
+                             _f(e.get("worst")), _goal(e.get("goal"))])
         cov = s.get("segmentation_lv_coverage")
         if cov:
             rows.append(["segmentation", "LV slice-frames covered", _f(cov.get("median")), _f(cov.get("lowest")),

@@ -56,6 +56,7 @@ pilot runs.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -1099,6 +1100,6 @@ def _halved_around(centres: list[int]) -> str:
     in the order first halved, with how often the warp was halved around it; '' without any."""
     if not centres:
         return ""
-    counts = {node: centres.count(node) for node in dict.fromkeys(centres)}
+    counts = Counter(centres)    # in the order first seen
     named = ", ".join(f"{node}" + (f" ({n} times)" if n > 1 else "") for node, n in counts.items())
     return f", halved around node{'s' if len(counts) > 1 else ''} {named}"

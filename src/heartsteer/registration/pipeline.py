@@ -311,8 +311,14 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
     timing = dict(timing or {})
     seconds = {} if seconds is None else seconds
 
+    written: list[Mesh] = []    # the mesh on disk now (each try writes its candidates)
+
+    def write(candidate):
+        written[:] = [as_written(candidate)]
+        return written[0]
+
     def run_pilot(candidate, cfg):
-        mesh = as_written(candidate)
+        mesh = write(candidate)
         return mesh, _simulate_with_progress(mesh, cfg, options.pilot_min_volume_ratio, progress_factory)
 
     def warn(failed, exc, following):
@@ -334,7 +340,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
         t1 = time.perf_counter()
         if pilot is not None:
             candidate, weights, sampler = pilot_on_fit(pilot, fit)
-            mesh, attempts, period = as_written(candidate), [], float(pilot.period)
+            mesh, attempts, period = write(candidate), [], float(pilot.period)
         else:
             mesh, (sampler, period), weights, attempts = first_stable(
                 fit, lambda candidate: run_pilot(candidate, cfg), on_retry=warn, local_tries=options.local_backoffs)
@@ -397,7 +403,7 @@ def register_patient(contours: ContourSet, config: dict, options: RegisterOption
                                          f"{', '.join(f'{f:g}' for f in scales)} of the config's)") from None
             log(f"the pilot diverged on every adapted mesh with the active contraction at {scale:g} of the "
                 f"config's; trying {scales[i + 1]:g}")
-    if best is not tries[-1] or failed_heights:     # the last mesh written is not the one kept
+    if written[0] is not best.mesh:    # a later try wrote its own candidate over the one kept
         as_written(best.mesh)
     generic, template, fit, mesh, targets, period = (best.generic, best.template, best.fit, best.mesh,
                                                       best.targets, best.period)
