@@ -15,7 +15,10 @@ they see the same machine load:
   Gauss–Seidel and the higher-order warm start);
 - ``sgs``: symmetric block Gauss–Seidel on every step.
 
-``*_over_previous`` are the per-round ratios of medians. Peak RSS (``ru_maxrss``)
+``*_over_previous`` are the per-round ratios of medians. ``volume_floor`` times the
+heart beating 1.3 times harder (where the floor acts: some tetrahedra go below 0.8 of
+their volume) with and without ``material.bulk_ratio`` 1, in rounds of their own, and
+``floor_over_plain`` the per-round ratios. Peak RSS (``ru_maxrss``)
 is read after each size; it only grows, so each value is an upper bound for
 that size.
 """
@@ -46,8 +49,15 @@ VARIANTS = {
 }
 
 
-def heart_scene(resolution: float):
-    config = load_config(scene="heart", overrides={"mesh": {"resolution": resolution}})
+#: The hard-beating heart of the volume-floor rows: config overrides with and without it.
+HARD = {"heartbeat": {"gains": {"lv_free_wall": 1.3, "septum": 1.3}}}
+FLOOR_VARIANTS = {"plain": {}, "floor": {"material": {"bulk_ratio": 1.0}}}
+
+
+def heart_scene(resolution: float, overrides: dict | None = None):
+    from heartsteer.config import deep_merge
+
+    config = load_config(scene="heart", overrides=deep_merge({"mesh": {"resolution": resolution}}, overrides or {}))
     return config, build_scene(config)
 
 
@@ -129,6 +139,17 @@ def main() -> None:
             per_round = [a[key] / b[key] for a, b in zip(rounds[name], rounds["previous"])]
             ratios[f"{name}_over_previous_{key}"] = {"per_round": per_round,
                                                      "median": float(np.median(per_round))}
+    from heartsteer.config import deep_merge
+
+    hard = {name: heart_scene(1.0, deep_merge(HARD, over))[1] for name, over in FLOOR_VARIANTS.items()}
+    floor_rounds = {name: [] for name in hard}
+    for _ in range(args.rounds):
+        for name, sc in hard.items():
+            floor_rounds[name].append(time_steps(sc, dt=args.dt, steps=args.steps, warmup=args.warmup))
+    floor = {name: best(rows) for name, rows in floor_rounds.items()}
+    for key in ("ms_per_step", "cpu_ms_per_step", "cg_iterations_median"):
+        per_round = [a[key] / b[key] for a, b in zip(floor_rounds["floor"], floor_rounds["plain"])]
+        ratios[f"floor_over_plain_{key}"] = {"per_round": per_round, "median": float(np.median(per_round))}
     rss_heart = peak_rss_mb()
     scaling = []
     for size in args.sizes:
@@ -150,6 +171,7 @@ def main() -> None:
         "dt_s": args.dt,
         "heart": heart["default"],
         "heart_variants": heart,
+        "volume_floor": floor,
         "ratios": ratios,
         "peak_rss_mb_after_heart": rss_heart,
         "scaling": scaling,

@@ -131,6 +131,12 @@ class Material:
     damping_ratio: float = _o("Spring damping as a fraction of critical.",
                               {_THIN: 0.05, _SKIRT: 0.05, _HEART: 0.2, _MESH: 0.1}, minimum=0)
     kind_weights: KindWeights = sub(KindWeights, "Relative stiffness per kind under youngs_modulus.")
+    bulk_ratio: float = _o("Bulk modulus kappa of each tetrahedron's volume floor, over youngs_modulus (0: "
+                           "none): a tetrahedron squeezed below volume_floor of its rest volume V0 resists with "
+                           "the energy 1/2 kappa |V0| (V/V0 - volume_floor)^2, which keeps walls one or two "
+                           "tetrahedra thick from flattening.", {_ALL: 0.0}, minimum=0)
+    volume_floor: float = _o("Fraction of its rest volume below which a tetrahedron resists (with bulk_ratio > 0).",
+                             {_ALL: 0.8}, exclusive_minimum=0, maximum=1)
 
 
 @dataclass(frozen=True)

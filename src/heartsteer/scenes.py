@@ -106,6 +106,8 @@ def build_scene(config: dict, mesh: Mesh | None = None) -> Scene:
         anchor_damping_ratio=anchors.get("damping_ratio", 1.0),
         activation=activation,
         activation_strain=eps,
+        bulk_modulus=_bulk_modulus(mat),
+        volume_floor=float(mat.get("volume_floor", 0.8)),
     )
     s = config.get("solver", {})
     solver = SolverOptions(rtol=s.get("rtol", 1e-6), atol=s.get("atol", 0.0),
@@ -136,6 +138,17 @@ def pilot_coefficients(config: dict) -> dict[str, float]:
     gains = {**GAIN_KEYS, **(beat.get("gains") or {})}
     return {**{k: float(v) for k, v in gains.items()}, "systole": float(beat["systole"]),
             "relaxation": float(beat["relaxation"]), "stiffness_scale": 1.0}
+
+
+def _bulk_modulus(material: dict) -> float:
+    """κ = ``bulk_ratio`` × ``youngs_modulus``, Pa (0 without a ratio)."""
+    ratio = float(material.get("bulk_ratio", 0.0) or 0.0)
+    if ratio == 0.0:
+        return 0.0
+    modulus = material.get("youngs_modulus")
+    if modulus is None:
+        raise ConfigError("config key material.bulk_ratio: a volume term needs material.youngs_modulus")
+    return ratio * float(modulus)
 
 
 def pilot_overrides(coefficients: dict[str, float], config: dict) -> dict:

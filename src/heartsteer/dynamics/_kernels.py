@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from heartsteer.dynamics._volume import add_volume_product
+
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
 
@@ -322,8 +324,10 @@ def invert_blocks(block, free, out):
 
 
 @njit(**_OPTS)
-def matvec(x, diag, index, alpha, beta, normal, free, y):
-    """y = A x on the free nodes (fixed rows and columns filtered out)."""
+def matvec(x, diag, index, alpha, beta, normal, free, y, tets, tetg):
+    """y = A x on the free nodes (fixed rows and columns filtered out); ``tets`` (m, 4) and
+    ``tetg`` (m, 4, 3) are the volume term's blocks (:mod:`heartsteer.dynamics._volume`;
+    m = 0 for none)."""
     n = x.shape[0]
     for i in range(n):
         if free[i]:
@@ -355,6 +359,7 @@ def matvec(x, diag, index, alpha, beta, normal, free, y):
         y[j, 0] -= tx
         y[j, 1] -= ty
         y[j, 2] -= tz
+    add_volume_product(x, tets, tetg, y)
     for i in range(n):
         if not free[i]:
             y[i, 0] = 0.0
@@ -426,8 +431,9 @@ def _update(x, r, p, ap, z, dinv, step):
 
 
 @njit(**_OPTS)
-def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work):
-    """Block-Jacobi preconditioned CG for ``A x = b`` on the free nodes.
+def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, maxiter, work, tets, tetg):
+    """Block-Jacobi preconditioned CG for ``A x = b`` on the free nodes (``tets``, ``tetg``:
+    the volume term's blocks, as for :func:`matvec`).
 
     ``x`` holds the warm start on entry and the solution on exit (its fixed
     rows are left alone). ``work`` is scratch of shape (4, n, 3).
@@ -451,7 +457,7 @@ def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, ma
     tol = max(rtol * bnorm, atol)
     xf = work[1]  # x with fixed rows zeroed, for the first residual
     _free_rows(x, free, xf)
-    matvec(xf, diag, index, alpha, beta, normal, free, ap)
+    matvec(xf, diag, index, alpha, beta, normal, free, ap, tets, tetg)
     rr, rz, zmax = _cg_start(x, b, free, r, p, ap, z, dinv)
     rnorm = np.sqrt(rr)
     if rnorm <= tol or zmax <= ztol:
@@ -459,7 +465,7 @@ def pcg(diag, index, alpha, beta, normal, free, dinv, b, x, rtol, atol, ztol, ma
     it = 0
     while it < maxiter:
         it += 1
-        matvec(p, diag, index, alpha, beta, normal, free, ap)
+        matvec(p, diag, index, alpha, beta, normal, free, ap, tets, tetg)
         pap = _dot(p, ap)
         if pap <= 0.0:
             break

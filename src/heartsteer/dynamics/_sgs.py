@@ -54,6 +54,7 @@ from heartsteer.dynamics._kernels import (
     apply_inverse,
     spring_block,
 )
+from heartsteer.dynamics._volume import add_volume_offdiagonal, add_volume_product
 
 _OPTS = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 
@@ -88,17 +89,20 @@ def upper_rows(index, n):
 
 
 @njit(**_OPTS)
-def forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap):
+def forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap, extra):
     """The forward half of one Eisenstat iteration, in one pass over the springs.
 
     At each node i, in increasing order: ``p_i = z_i + cg_beta p_i`` and
     ``t_i = tz_i + cg_beta t_i`` (the new search direction, and ``(D + U)⁻¹``
-    of it); then ``u = (D + L)⁻¹ (p - D t)`` by forward substitution, writing
+    of it); then ``u = (D + L)⁻¹ (p - D t + extra)`` by forward substitution, writing
     ``ap = t + u`` (= Â p). ``acc`` (n, 3) must be zero on entry and is zero on exit.
+    ``extra`` (n, 3) is the part of ``A t`` outside the springs and D (the volume term's
+    coupling), or shape (0, 3) for none.
 
     Returns ``p · ap``.
     """
     pap = 0.0
+    has_extra = extra.shape[0] > 0
     for i in range(p.shape[0]):
         p0 = z[i, 0] + cg_beta * p[i, 0]
         p1 = z[i, 1] + cg_beta * p[i, 1]
@@ -117,6 +121,10 @@ def forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap
         w0 = p0 - d0 + acc[i, 0]
         w1 = p1 - d1 + acc[i, 1]
         w2 = p2 - d2 + acc[i, 2]
+        if has_extra:
+            w0 += extra[i, 0]
+            w1 += extra[i, 1]
+            w2 += extra[i, 2]
         acc[i, 0] = 0.0
         acc[i, 1] = 0.0
         acc[i, 2] = 0.0
@@ -204,18 +212,18 @@ def sgs_apply(ptr, cols, springs, block, dinv, r, out, work):
     _zero(out)
     rhat, z, p, t, acc, x = work[0], work[1], work[2], work[3], work[4], work[5]
     # rhat = (D + L)⁻¹ r, from the forward sweep with p = r and t = 0.
-    forward_sweep(ptr, cols, springs, block, dinv, r, out, 0.0, p, t, acc, rhat)
+    forward_sweep(ptr, cols, springs, block, dinv, r, out, 0.0, p, t, acc, rhat, np.zeros((0, 3)))
     backward_sweep(ptr, cols, springs, block, dinv, 0.0, x, t, rhat, acc, z, out)
 
 
 @njit(**_OPTS)
-def _residual(b, x, diag, ptr, cols, springs, free, xf, r):
+def _residual(b, x, diag, ptr, cols, springs, free, xf, r, tets, tetg):
     """r = b - A x on the free nodes (x's fixed rows count as zero); returns |r|₂."""
     n = b.shape[0]
     for i in range(n):
         for c in range(3):
             xf[i, c] = x[i, c] if free[i] else 0.0
-    matvec_rows(xf, diag, ptr, cols, springs, free, r)
+    matvec_rows(xf, diag, ptr, cols, springs, free, r, tets, tetg)
     rr = 0.0
     for i in range(n):
         for c in range(3):
@@ -286,13 +294,18 @@ def residual_forward(b, xf, diag, ptr, cols, springs, free, dinv, acc_r, acc_u, 
 
 
 @njit(**_OPTS)
-def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol, maxiter, work):
+def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol, maxiter, work, tets, tetg):
     """Symmetric block Gauss–Seidel preconditioned CG for ``A x = b`` on the free nodes.
 
     The arguments and stopping tests are those of :func:`heartsteer.dynamics._kernels.pcg`
     with the springs packed (``ptr``, ``cols``, ``springs``: see the module docstring)
     and the diagonal blocks ``block`` (n, 6); ``ztol``
-    bounds ``max_i |(M⁻¹ r)_i|``. ``work`` is scratch of shape (8, n, 3).
+    bounds ``max_i |(M⁻¹ r)_i|``. ``work`` is scratch of shape (10, n, 3).
+
+    A volume term (``tets`` (m, 4), ``tetg`` (m, 4, 3), m = 0 for none) adds its diagonal
+    blocks to ``block`` and couples the nodes of each tetrahedron: the preconditioner
+    ``M`` keeps the springs' L and U only, while Eisenstat's product takes the coupling
+    ``T`` in, ``Â p̂ = t + (D + L)⁻¹(p̂ - D t + T t)``, so CG solves the whole system.
 
     Returns
     -------
@@ -316,18 +329,29 @@ def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol,
                 x[i, 2] = 0.0
         return 0, 0.0
     tol = max(rtol * bnorm, atol)
+    has_tets = tets.shape[0] > 0
+    tn, extra = work[8], work[9]
     # r = b - A x and rhat = (D + L)⁻¹ r; x's fixed rows count as zero.
     for i in range(n):
         for c in range(3):
             ap[i, c] = x[i, c] if free[i] else 0.0
+    bt = b
+    if has_tets:   # b - T_full x, the tetrahedra's whole part of A x moved to the right
+        _zero(extra)
+        add_volume_product(ap, tets, tetg, extra)
+        for i in range(n):
+            for c in range(3):
+                tn[i, c] = b[i, c] - extra[i, c]
+        bt = tn
     _zero(z)
     _zero(acc)
-    rnorm = np.sqrt(residual_forward(b, ap, diag, ptr, cols, springs, free, dinv, z, acc, r,
+    rnorm = np.sqrt(residual_forward(bt, ap, diag, ptr, cols, springs, free, dinv, z, acc, r,
                                      rhat))
     if rnorm <= tol:
         return 0, rnorm / bnorm
-    for k in range(2, 8):
+    for k in range(2, 10):
         _zero(work[k])
+    no_extra = np.zeros((0, 3))
     # z = D rhat, tz = M⁻¹ r.
     rz, zmax = backward_sweep(ptr, cols, springs, block, dinv, 0.0, x, t, rhat, ap, z, tz)
     if zmax <= ztol or rz <= 0.0:
@@ -339,7 +363,15 @@ def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol,
     it = 0
     while it < maxiter:
         it += 1
-        pap = forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap)
+        if has_tets:   # T t at the new t = tz + cg_beta t, before the sweep that makes it
+            for i in range(n):
+                for c in range(3):
+                    tn[i, c] = tz[i, c] + cg_beta * t[i, c]
+                    extra[i, c] = 0.0
+            add_volume_offdiagonal(tn, tets, tetg, extra)
+            pap = forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap, extra)
+        else:
+            pap = forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap, no_extra)
         if pap <= 0.0:
             break
         rz_new, zmax = backward_sweep(ptr, cols, springs, block, dinv, rz / pap, x, t, rhat,
@@ -349,7 +381,7 @@ def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol,
             break
         estimate = scale * np.sqrt(max(rz_new, 0.0))
         if estimate <= tol:
-            rnorm = _residual(b, x, diag, ptr, cols, springs, free, ap, r)
+            rnorm = _residual(b, x, diag, ptr, cols, springs, free, ap, r, tets, tetg)
             estimate = rnorm
             if rnorm <= tol:
                 break
@@ -362,8 +394,10 @@ def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol,
 
 
 @njit(**_OPTS)
-def matvec_rows(x, diag, ptr, cols, springs, free, y):
+def matvec_rows(x, diag, ptr, cols, springs, free, y, tets, tetg):
     """``y = A x`` on the free nodes, row by row over the packed springs; returns ``x·y``.
+    ``tets`` (m, 4) and ``tetg`` (m, 4, 3) are the volume term's blocks
+    (:mod:`heartsteer.dynamics._volume`; m = 0 for none), added before the rows.
 
     The same product as :func:`heartsteer.dynamics._kernels.matvec` (up to the order
     of the sums): node i's own row is summed in registers and written once, and
@@ -376,6 +410,7 @@ def matvec_rows(x, diag, ptr, cols, springs, free, y):
         y[i, 0] = d * x[i, 0]
         y[i, 1] = d * x[i, 1]
         y[i, 2] = d * x[i, 2]
+    add_volume_product(x, tets, tetg, y)
     xy = 0.0
     for i in range(n):
         x0 = x[i, 0]
@@ -413,7 +448,7 @@ def matvec_rows(x, diag, ptr, cols, springs, free, y):
 
 
 @njit(**_OPTS)
-def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, maxiter, work, ax):
+def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, maxiter, work, ax, tets, tetg):
     """Block-Jacobi preconditioned CG for ``A x = b``: the algorithm and stopping tests of
     :func:`heartsteer.dynamics._kernels.pcg`, on the packed springs (row by row, the
     product's dot product fused into it). ``work`` is scratch of shape (4, n, 3).
@@ -421,6 +456,8 @@ def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, max
     ``ax`` (n, 3) is the springs' part of ``A x`` at the warm start (x's fixed rows
     counting as zero), as :func:`heartsteer.dynamics._kernels.linearize` adds it, which
     spares the first product (it is overwritten); pass shape (0, 3) to have it computed.
+    ``tets``, ``tetg``: the volume term's blocks, as for :func:`matvec_rows` (``ax`` then
+    includes their part, as :func:`heartsteer.dynamics._volume.volume_terms` adds it).
     """
     r = work[0]
     z = work[1]
@@ -441,7 +478,7 @@ def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, max
     else:
         xf = work[1]  # x with fixed rows zeroed, for the first residual
         _free_rows(x, free, xf)
-        matvec_rows(xf, diag, ptr, cols, springs, free, ap)
+        matvec_rows(xf, diag, ptr, cols, springs, free, ap, tets, tetg)
         rr, rz, zmax = _cg_start(x, b, free, r, p, ap, z, dinv)
     rnorm = np.sqrt(rr)
     if rnorm <= tol or zmax <= ztol:
@@ -449,7 +486,7 @@ def pcg_jacobi(ptr, cols, springs, diag, free, dinv, b, x, rtol, atol, ztol, max
     it = 0
     while it < maxiter:
         it += 1
-        pap = matvec_rows(p, diag, ptr, cols, springs, free, ap)
+        pap = matvec_rows(p, diag, ptr, cols, springs, free, ap, tets, tetg)
         if pap <= 0.0:
             break
         rr, rz_new, zmax = _update(x, r, p, ap, z, dinv, rz / pap)

@@ -23,7 +23,9 @@ chosen step by step from the last step's iteration count (see
 ``v_{n+1} = v_n + h M⁻¹ F(q_n, v_n)``, ``q_{n+1} = q_n + h v_{n+1}``.
 
 The force composer adds, in this order: springs (with the heartbeat's rest
-lengths at t_{n+1}), gravity, drag, anchors, then the control forces.
+lengths at t_{n+1}), gravity, drag, anchors, the control forces, then the volume
+floor of a model with a bulk modulus (:mod:`heartsteer.dynamics._volume`), whose
+Gauss–Newton stiffness enters the matrix.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from numpy.typing import NDArray
 
 from heartsteer.dynamics import _kernels as K
 from heartsteer.dynamics import _sgs
+from heartsteer.dynamics import _volume as V
 from heartsteer.dynamics.model import Control, Model, State
 from heartsteer.errors import DivergenceError, InputError
 from heartsteer.mesh.quality import first_inverted_tet, signed_volumes
@@ -121,10 +124,15 @@ class _Workspace:
 
     n: int
     s: int
+    v: int = 0
     forces: NDArray[np.float64] = field(init=False)
 
     def __post_init__(self) -> None:
         n, s = self.n, self.s
+        #: The tetrahedra below their volume floor this step (the first rows), and their
+        #: blocks of A, sqrt(b c) ∂V/∂x (see ``_volume``).
+        self.active_tets = np.zeros((self.v, 4), np.int64)
+        self.tetg = np.zeros((self.v, 4, 3))
         self.forces = np.zeros((n, 3))
         self.w = np.zeros((n, 3))
         self.p = np.zeros((n, 3))
@@ -146,7 +154,7 @@ class _Workspace:
         self.dinv = np.zeros((n, 3, 3))
         self.diag = np.zeros(n)
         self.work = np.zeros((4, n, 3))
-        self.sgs_work = np.zeros((8, n, 3))
+        self.sgs_work = np.zeros((10, n, 3))
         self.rest = np.zeros(s)
         self.hinted = np.zeros(n, np.bool_)
 
@@ -162,7 +170,9 @@ class StepSystem:
     (xx, xy, xz, yy, yz, zz), ``dinv`` that block's inverse (the block-Jacobi
     preconditioner), ``rhs`` the step's right-hand side without a control force.
     ``springs`` packs (beta, alpha, nx, ny, nz) per spring, the layout of the
-    Gauss–Seidel sweeps (``alpha``, ``beta`` and ``normal`` are views of it)."""
+    Gauss–Seidel sweeps (``alpha``, ``beta`` and ``normal`` are views of it).
+    ``tets`` (k, 4) are the tetrahedra below their volume floor and ``tetg`` (k, 4, 3) their
+    blocks of A, ``tetg[t] tetg[t]ᵀ`` (:mod:`heartsteer.dynamics._volume`)."""
 
     springs: NDArray[np.float64]
     alpha: NDArray[np.float64]
@@ -172,17 +182,19 @@ class StepSystem:
     block: NDArray[np.float64]
     dinv: NDArray[np.float64]
     rhs: NDArray[np.float64]
+    tets: NDArray[np.int64]
+    tetg: NDArray[np.float64]
 
     @classmethod
-    def over(cls, springs, diag, block, dinv, rhs) -> StepSystem:
+    def over(cls, springs, diag, block, dinv, rhs, tets, tetg) -> StepSystem:
         """The system over these arrays, ``alpha``, ``beta`` and ``normal`` as views of ``springs``."""
         return cls(springs=springs, alpha=springs[:, 1], beta=springs[:, 0], normal=springs[:, 2:5], diag=diag,
-                   block=block, dinv=dinv, rhs=rhs)
+                   block=block, dinv=dinv, rhs=rhs, tets=tets, tetg=tetg)
 
     def copy(self) -> StepSystem:
         """A copy that keeps the matrix past the integrator's next step (the same layout)."""
         return StepSystem.over(self.springs.copy(), self.diag.copy(), self.block.copy(), self.dinv.copy(),
-                               self.rhs.copy())
+                               self.rhs.copy(), self.tets.copy(), self.tetg.copy())
 
     def solve(self, model: Model, b, x, rtol: float, atol: float, ztol: float, max_iterations: int,
               work) -> int:
@@ -191,7 +203,7 @@ class StepSystem:
         ``|r| <= max(rtol |b|, atol)`` or, with ``ztol > 0``, when every node's
         preconditioned residual is below it. Returns the iterations."""
         it, _ = K.pcg(self.diag, model.spring_index, self.alpha, self.beta, self.normal, ~model.fixed, self.dinv,
-                      b, x, rtol, atol, ztol, max_iterations, work)
+                      b, x, rtol, atol, ztol, max_iterations, work, self.tets, self.tetg)
         return int(it)
 
 
@@ -203,9 +215,8 @@ class Integrator:
     def __init__(self, model: Model, options: SolverOptions | None = None) -> None:
         self.model = model
         self.options = options or SolverOptions()
-        self.ws = _Workspace(model.n_nodes, model.n_springs)
-        ws = self.ws
-        self._system = StepSystem.over(ws.springs, ws.diag, ws.block, ws.dinv, ws.rhs)
+        self.ws = _Workspace(model.n_nodes, model.n_springs, len(model.volume_cells))
+        self._system = self._over(0)
         self.free = ~model.fixed
         self._has_fixed = bool(model.fixed.any())
         self._anchors_unique = len(np.unique(model.anchor_nodes)) == len(model.anchor_nodes)
@@ -226,6 +237,12 @@ class Integrator:
         self.last_residual = 0.0
         #: Seconds spent assembling (forces, linearization) and solving, summed over steps.
         self.timings = {"assemble": 0.0, "solve": 0.0}
+
+    def _over(self, n_active: int) -> StepSystem:
+        """The workspace's system with the first ``n_active`` volume tetrahedra."""
+        ws = self.ws
+        return StepSystem.over(ws.springs, ws.diag, ws.block, ws.dinv, ws.rhs, ws.active_tets[:n_active],
+                               ws.tetg[:n_active])
 
     # -- the force composer -------------------------------------------------
     def rest_lengths(self, t: float) -> NDArray[np.float64]:
@@ -256,6 +273,7 @@ class Integrator:
         f = np.zeros((m.n_nodes, 3))
         self.node_forces(q, v, control, f)
         K.spring_forces(q, v, m.spring_index, self.rest_lengths(t), m.stiffness, m.damping, f)
+        V.volume_forces(q, m.volume_cells, m.volume_floor, m.volume_stiffness, f)
         return f
 
     def check(self, state: State) -> None:
@@ -296,12 +314,13 @@ class Integrator:
         """Block-Jacobi CG for ``A x = b`` with the last step's matrix (x: warm start in, solution
         out): on the packed springs when they are sorted, else on the spring list.
         ``ax`` is the springs' part of A x at the warm start, if known (see ``_sgs.pcg_jacobi``)."""
-        ws, m = self.ws, self.model
+        ws, m, system = self.ws, self.model, self._system
         if len(self._rows):
             return _sgs.pcg_jacobi(self._rows, self._cols, ws.springs, ws.diag, self.free, ws.dinv,
-                                   b, x, rtol, atol, ztol, self.options.max_iterations, work, ax)
+                                   b, x, rtol, atol, ztol, self.options.max_iterations, work, ax,
+                                   system.tets, system.tetg)
         return K.pcg(ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal, self.free, ws.dinv,
-                     b, x, rtol, atol, ztol, self.options.max_iterations, work)
+                     b, x, rtol, atol, ztol, self.options.max_iterations, work, system.tets, system.tetg)
 
 
 class BDF2(Integrator):
@@ -365,6 +384,12 @@ class BDF2(Integrator):
         K.linearize(ws.packed, m.spring_index, m.rest_length, m.activation_strain,
                     m.activation_at(t1), m.stiffness, m.damping, a, b, ws.forces, ws.springs,
                     ws.block, ws.ax)
+        if len(m.volume_cells):
+            k = V.volume_terms(ws.packed, m.volume_cells, m.volume_floor, m.volume_stiffness, b, self.free,
+                               ws.forces, ws.block, ws.ax, ws.active_tets, ws.tetg)
+            if k != len(self._system.tets):
+                self._system = self._over(k)
+        system = self._system
         K.invert_blocks(ws.block, self.free, ws.dinv)
         # rhs = c1 M Δv_{n-1} + a g
         K.add_scaled(ws.rhs, ws.forces, a)
@@ -379,7 +404,7 @@ class BDF2(Integrator):
             ws.fixed_dv[:] = 0.0
             ws.fixed_dv[fixed] = v_fixed - v[fixed]
             K.matvec(ws.fixed_dv, ws.diag, m.spring_index, ws.alpha, ws.beta, ws.normal,
-                     self.free, ws.tmp)
+                     self.free, ws.tmp, system.tets, system.tetg)
             ws.rhs -= ws.tmp
             ws.rhs[fixed] = 0.0
             ws.dv[fixed] = ws.fixed_dv[fixed]
@@ -388,7 +413,8 @@ class BDF2(Integrator):
         if self.preconditioner == "sgs":
             it, res = _sgs.pcg_sgs(self._rows, self._cols, ws.springs, ws.diag, ws.block,
                                    ws.dinv, self.free, ws.rhs, ws.dv, opts.rtol, opts.atol,
-                                   opts.position_tol / a, opts.max_iterations, ws.sgs_work)
+                                   opts.position_tol / a, opts.max_iterations, ws.sgs_work,
+                                   system.tets, system.tetg)
         else:
             it, res = self.solve_jacobi(ws.rhs, ws.dv, opts.rtol, opts.atol, opts.position_tol / a,
                                         ws.work, ws.ax)
@@ -442,6 +468,7 @@ class SymplecticEuler(Integrator):
         self.node_forces(q, v, control, ws.forces)
         K.spring_forces(q, v, m.spring_index, self.rest_lengths(state_in.t), m.stiffness,
                         m.damping, ws.forces)
+        V.volume_forces(q, m.volume_cells, m.volume_floor, m.volume_stiffness, ws.forces)
         v1 = v + (h / m.mass)[:, None] * ws.forces
         if self._has_fixed:
             q_fixed, v_fixed = m.prescribed(state_in.t + h)
@@ -482,7 +509,7 @@ def make_integrator(name: str, model: Model, options: SolverOptions | None = Non
 
 
 def energy(model: Model, q: NDArray[np.float64], v: NDArray[np.float64], t: float = 0.0) -> dict:
-    """Kinetic, spring and gravitational energy (g·mm²/s²) of a configuration."""
+    """Kinetic, spring (with the volume term's) and gravitational energy (g·mm²/s²) of a configuration."""
     kinetic = 0.5 * float(np.sum(model.mass * np.einsum("ij,ij->i", v, v)))
     i, j = model.spring_index[:, 0], model.spring_index[:, 1]
     a = model.activation_at(t)
@@ -492,6 +519,7 @@ def energy(model: Model, q: NDArray[np.float64], v: NDArray[np.float64], t: floa
     if len(model.anchor_nodes):
         d = q[model.anchor_nodes] - model.anchor_points
         springs += 0.5 * model.anchor_stiffness * float(np.sum(d * d))
+    springs += float(V.volume_energy(q, model.volume_cells, model.volume_floor, model.volume_stiffness))
     gravity = -float(np.sum(model.mass * (q @ model.gravity)))
     return {"kinetic": kinetic, "springs": springs, "gravity": gravity,
             "total": kinetic + springs + gravity}

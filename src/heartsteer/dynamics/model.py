@@ -50,6 +50,13 @@ class Model:
         Heartbeat a(t) in [0, 1]; ``None`` means no active springs.
     kinematics : Kinematics or None
         Prescribed motion of the fixed nodes.
+    volume_cells : ndarray of shape (v, 4), int64
+        Tetrahedra with a volume floor (none unless ``build_model``'s ``bulk_modulus``).
+    volume_floor : ndarray of shape (v,), mm³
+        Their floors F = φ V⁰, signed as their rest volumes V⁰.
+    volume_stiffness : ndarray of shape (v,), g/(mm⁴·s²)
+        ``c = κ / |V⁰|`` of each: the energy ``½ c min(0, σ (V - F))²`` (see
+        :mod:`heartsteer.dynamics._volume`).
     """
 
     rest_points: _F
@@ -72,6 +79,9 @@ class Model:
     activation: Activation | None = None
     kinematics: Kinematics | None = None
     name: str = "model"
+    volume_cells: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 4), np.int64))
+    volume_floor: _F = field(default_factory=lambda: np.zeros(0))
+    volume_stiffness: _F = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_nodes(self) -> int:
@@ -181,6 +191,8 @@ def build_model(
     activation: Activation | None = None,
     activation_strain: ArrayLike | None = None,
     mass: ArrayLike | None = None,
+    bulk_modulus: float = 0.0,
+    volume_floor: float = 0.8,
 ) -> Model:
     """Assign material to a mesh and freeze it into a :class:`Model`.
 
@@ -213,6 +225,10 @@ def build_model(
         anchored node.
     activation, activation_strain
         Heartbeat a(t) and each spring's fractional rest-length change at a = 1.
+    bulk_modulus, volume_floor : float
+        κ, Pa, and φ: each tetrahedron of a volume mesh squeezed below φ of its rest
+        volume resists with the energy ``½ κ |V⁰| (V/V⁰ - φ)²`` (κ = 0: none). Springs
+        alone let a thin wall of tetrahedra flatten at little cost.
     """
     if not (np.isfinite(density) and density > 0):
         raise InputError(f"density must be > 0, got {density}")
@@ -267,6 +283,22 @@ def build_model(
         raise InputError(f"damping_ratio must be >= 0, got {damping_ratio}")
     k_d = damping_ratio * critical_damping(k_s, m, index)
 
+    if not (np.isfinite(bulk_modulus) and bulk_modulus >= 0):
+        raise InputError(f"bulk_modulus must be >= 0, got {bulk_modulus}")
+    if not (0 < volume_floor <= 1):
+        raise InputError(f"volume_floor must be in (0, 1], got {volume_floor}")
+    cells = np.asarray(mesh.cells, np.int64)
+    volume_cells = np.zeros((0, 4), np.int64)
+    rest_volume = np.zeros(0)
+    if bulk_modulus > 0 and cells.ndim == 2 and cells.shape[1] == 4:
+        from heartsteer.dynamics._volume import volumes
+
+        volume_cells = np.ascontiguousarray(cells)
+        rest_volume = volumes(np.ascontiguousarray(mesh.points, float), volume_cells)
+        if np.any(rest_volume == 0):
+            raise InputError("a tetrahedron of zero volume cannot carry a volume floor")
+    volume_stiffness = float(bulk_modulus) / np.abs(rest_volume) if len(rest_volume) else np.zeros(0)
+
     anchors = np.asarray(mesh.anchors, np.int64)
     a_damp = 0.0
     if len(anchors) and anchor_stiffness > 0:
@@ -294,6 +326,9 @@ def build_model(
         activation=activation,
         kinematics=mesh.kinematics,
         name=mesh.name,
+        volume_cells=volume_cells,
+        volume_floor=float(volume_floor) * rest_volume,
+        volume_stiffness=volume_stiffness,
     )
 
 

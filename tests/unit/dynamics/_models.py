@@ -15,11 +15,19 @@ def two_masses(*, k=1000.0, m1=1.0, m2=1.0, zeta=0.0, length=10.0):
     return build_model(mesh, density=1.0, mass=[m1, m2], stiffness={0: k}, damping_ratio=zeta)
 
 
-def tetra_cluster(*, k=800.0, zeta=0.05, gravity=(0.0, 0.0, 0.0)):
-    """Five nodes, ten springs: a small, genuinely 3-D nonlinear network."""
+def tetra_cluster(*, k=800.0, zeta=0.05, gravity=(0.0, 0.0, 0.0), bulk_modulus=0.0):
+    """Five nodes, ten springs: a small, genuinely 3-D nonlinear network (two tetrahedra,
+    which carry a volume term when ``bulk_modulus`` > 0)."""
     pts = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10], [8, 8, 8]], float)
     springs = np.array([[i, j] for i in range(5) for j in range(i + 1, 5)])
-    mesh = Mesh(points=pts, cells=np.array([[0, 1, 2, 3]]), springs=springs,
+    mesh = Mesh(points=pts, cells=np.array([[0, 1, 2, 3], [1, 2, 3, 4]]), springs=springs,
                 spring_kind=np.zeros(len(springs), np.int8), name="cluster")
     return build_model(mesh, density=1.0, mass=[1.0, 0.7, 1.3, 0.9, 1.1], stiffness={0: k},
-                       damping_ratio=zeta, gravity=gravity)
+                       damping_ratio=zeta, gravity=gravity, bulk_modulus=bulk_modulus)
+
+
+def diagonal_blocks(A: np.ndarray, n: int) -> np.ndarray:
+    """Each node's 3×3 diagonal block of a dense (3n × 3n) matrix, packed (xx, xy, xz, yy, yz, zz)."""
+    return np.array([[A[3 * i, 3 * i], A[3 * i, 3 * i + 1], A[3 * i, 3 * i + 2],
+                      A[3 * i + 1, 3 * i + 1], A[3 * i + 1, 3 * i + 2], A[3 * i + 2, 3 * i + 2]]
+                     for i in range(n)])

@@ -12,7 +12,10 @@ from heartsteer.errors import InputError
 from heartsteer.mesh import thin_shell
 from heartsteer.mesh._mesh import Mesh, SpringKind
 
-from ._models import tetra_cluster
+from ._models import diagonal_blocks, tetra_cluster
+
+#: The kernels' arguments for no volume term.
+_NO_VOLUME = (np.zeros((0, 4), np.int64), np.zeros((0, 4, 3)))
 
 
 def _spring_system(seed=1, n=14, pairs=45, fixed=(3,)):
@@ -36,9 +39,7 @@ def _spring_system(seed=1, n=14, pairs=45, fixed=(3,)):
         A[3 * j:3 * j + 3, 3 * j:3 * j + 3] += S
         A[3 * i:3 * i + 3, 3 * j:3 * j + 3] -= S
         A[3 * j:3 * j + 3, 3 * i:3 * i + 3] -= S
-    block = np.array([[A[3 * i, 3 * i], A[3 * i, 3 * i + 1], A[3 * i, 3 * i + 2],
-                       A[3 * i + 1, 3 * i + 1], A[3 * i + 1, 3 * i + 2], A[3 * i + 2, 3 * i + 2]]
-                      for i in range(n)])
+    block = diagonal_blocks(A, n)
     dinv = np.zeros((n, 3, 3))
     K.invert_blocks(block, free, dinv)
     dof = np.repeat(free, 3)
@@ -85,16 +86,16 @@ def test_cg_converges_to_the_dense_solution(solver):
     if solver == "sgs":
         it, res = _sgs.pcg_sgs(sys["ptr"], sys["cols"], sys["springs"], sys["diag"],
                                sys["block"], sys["dinv"], free, b, x, 1e-12, 0.0, 0.0, 200,
-                               np.zeros((8, n, 3)))
+                               np.zeros((10, n, 3)), *_NO_VOLUME)
     elif solver == "jacobi_packed":
         it, res = _sgs.pcg_jacobi(sys["ptr"], sys["cols"], sys["springs"], sys["diag"], free,
                                   sys["dinv"], b, x, 1e-12, 0.0, 0.0, 200, np.zeros((4, n, 3)),
-                                  np.zeros((0, 3)))
+                                  np.zeros((0, 3)), *_NO_VOLUME)
     else:
         sp = sys["springs"]
         it, res = K.pcg(sys["diag"], sys["index"], sp[:, 1].copy(), sp[:, 0].copy(),
                         sp[:, 2:].copy(), free, sys["dinv"], b, x, 1e-12, 0.0, 0.0, 200,
-                        np.zeros((4, n, 3)))
+                        np.zeros((4, n, 3)), *_NO_VOLUME)
     A, bf = sys["A"], b[free].ravel()
     exact = np.linalg.solve(A, bf)
     true_res = np.linalg.norm(bf - A @ x[free].ravel()) / np.linalg.norm(bf)
@@ -111,7 +112,7 @@ def test_row_product_matches_dense():
     x = rng.normal(size=(n, 3))
     x[~free] = 0.0
     y = np.zeros((n, 3))
-    xy = _sgs.matvec_rows(x, sys["diag"], sys["ptr"], sys["cols"], sys["springs"], free, y)
+    xy = _sgs.matvec_rows(x, sys["diag"], sys["ptr"], sys["cols"], sys["springs"], free, y, *_NO_VOLUME)
     expected = sys["A"] @ x[free].ravel()
     np.testing.assert_allclose(y[free].ravel(), expected, rtol=0, atol=1e-13 * np.abs(expected).max())
     assert np.all(y[~free] == 0.0)
@@ -124,9 +125,9 @@ def test_gauss_seidel_needs_fewer_iterations_than_jacobi():
     b = rng.normal(size=(n, 3))
     x1, x2 = np.zeros((n, 3)), np.zeros((n, 3))
     it_sgs, _ = _sgs.pcg_sgs(sys["ptr"], sys["cols"], sp, sys["diag"], sys["block"],
-                             sys["dinv"], free, b, x1, 1e-10, 0.0, 0.0, 500, np.zeros((8, n, 3)))
+                             sys["dinv"], free, b, x1, 1e-10, 0.0, 0.0, 500, np.zeros((10, n, 3)), *_NO_VOLUME)
     it_jac, _ = K.pcg(sys["diag"], sys["index"], sp[:, 1].copy(), sp[:, 0].copy(), sp[:, 2:].copy(),
-                      free, sys["dinv"], b, x2, 1e-10, 0.0, 0.0, 500, np.zeros((4, n, 3)))
+                      free, sys["dinv"], b, x2, 1e-10, 0.0, 0.0, 500, np.zeros((4, n, 3)), *_NO_VOLUME)
     assert it_sgs < it_jac, (it_sgs, it_jac)
     np.testing.assert_allclose(x1, x2, rtol=0, atol=1e-8 * np.abs(x2).max())
 
@@ -139,7 +140,7 @@ def test_position_stop_bounds_the_preconditioned_residual():
     x = np.zeros((n, 3))
     ztol = 1e-4
     it, _ = _sgs.pcg_sgs(sys["ptr"], sys["cols"], sys["springs"], sys["diag"], sys["block"],
-                         sys["dinv"], free, b, x, 1e-14, 0.0, ztol, 200, np.zeros((8, n, 3)))
+                         sys["dinv"], free, b, x, 1e-14, 0.0, ztol, 200, np.zeros((10, n, 3)), *_NO_VOLUME)
     r = np.zeros((n, 3))
     r[free] = (b[free].ravel() - sys["A"] @ x[free].ravel()).reshape(-1, 3)
     z = np.zeros((n, 3))
