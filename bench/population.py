@@ -32,6 +32,9 @@ runs it into ``DIR/results/popNNN`` against its true contours. Per case:
   ``contour_distance_mm_per_frame``) at ED and at ES, and ES over ED; the summary's
   ``sparse_es_over_ed`` takes the controlled ratio over the two-frame cases, against issue
   #21's goal for a study of ED and ES only (ES at most 1.5 times ED on each);
+- ``targets`` and ``windows``: metrics.json's targets and the control windows' count and how
+  many ran as planned; the summary's ``controller`` gives the fraction of steered targets
+  reached and of windows as planned, median and lowest;
 - ``inverted`` elements of the controlled run, ``wall_s`` (phantom and run), the stages'
   seconds, and ``error`` (the failing stage's one line) for a case that did not run through.
 
@@ -342,6 +345,22 @@ def _stat(values: list, goal: list | None = None, *, absolute: bool = False) -> 
     return _r(out)
 
 
+def _fraction_stat(values: list) -> dict:
+    """Median and lowest of fractions (higher is better), over the values given."""
+    v = [x for x in values if x is not None]
+    return _r({"n": len(v), "median": float(np.median(v)), "lowest": float(np.min(v))}) if v else {"n": 0}
+
+
+def controller_figures(cases: list[dict]) -> dict:
+    """How the controller ran over the cases that ran: the fraction of steered targets reached and
+    the fraction of windows that ran as planned (not on a gentler fallback), median and lowest."""
+    ran = [c for c in cases if "error" not in c]
+    reached = [(c.get("targets") or {}).get("steered_reached_fraction") for c in ran]
+    windows = [c["windows"]["as_planned"] / c["windows"]["count"] for c in ran
+               if (c.get("windows") or {}).get("count")]
+    return {"steered_reached": _fraction_stat(reached), "windows_as_planned": _fraction_stat(windows)}
+
+
 def summarize(cases: list[dict]) -> dict:
     ran = [c for c in cases if "error" not in c]
     out: dict = {"cases": len(cases), "ran": len(ran),
@@ -371,6 +390,7 @@ def summarize(cases: list[dict]) -> dict:
     two = [c["sparse"]["controlled"] for c in ran if c.get("sparse") and (c.get("drawn") or {}).get("frames") == 2]
     out["sparse_es_over_ed"] = {t: _stat([(r.get(t) or {}).get("es_over_ed") for r in two],
                                          GOALS["sparse_es_over_ed"]) for t in TYPES}
+    out["controller"] = controller_figures(cases)
     inv = [c["inverted"] for c in ran if "inverted" in c]
     out["inverted"] = {"cases_with_any": sum(i > 0 for i in inv), "max": max(inv) if inv else None}
     out["wall_s"] = _stat([c.get("wall_s") for c in cases])

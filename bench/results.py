@@ -143,6 +143,11 @@ def _population(r: dict) -> list[str]:
             if e and e.get("n"):
                 rows.append([f"two-frame studies ({e['n']})", f"{name} ES / ED distance", _f(e.get("median")),
                              _f(e.get("worst")), _goal(e.get("goal"))])
+        for key, name in (("steered_reached", "steered targets reached"),
+                          ("windows_as_planned", "windows run as planned")):
+            e = (s.get("controller") or {}).get(key)
+            if e and e.get("n"):
+                rows.append(["controller", name, _f(e.get("median")), _f(e.get("lowest")), "–"])
         cov = s.get("segmentation_lv_coverage")
         if cov:
             rows.append(["segmentation", "LV slice-frames covered", _f(cov.get("median")), _f(cov.get("lowest")),

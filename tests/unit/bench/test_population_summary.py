@@ -1,5 +1,6 @@
 """bench/population.py's figures for a study of ED and ES only (issue #21, item 5): the
-distance at ES over that at ED, per case and over the two-frame cases."""
+distance at ES over that at ED, per case and over the two-frame cases; and how the
+controller ran (targets reached, windows as planned)."""
 
 from __future__ import annotations
 
@@ -50,3 +51,27 @@ def test_the_summary_judges_the_two_frame_cases_only(population):
     s = population.summarize([case(1, 2, 1.2), case(2, 2, 1.6)])["sparse_es_over_ed"]
     assert s["rv_endo"]["met"] is False and s["rv_endo"]["worst"] == 1.6
     assert population.summarize([case(3, 30, 9.0)])["sparse_es_over_ed"]["lv_endo"] == {"n": 0}
+
+
+def test_the_summary_gives_how_the_controller_ran(population):
+    def case(seed, reached, planned, count):
+        return {"seed": seed, "targets": {"steered_reached_fraction": reached},
+                "windows": {"count": count, "as_planned": planned}}
+
+    cases = [case(1, 0.9, 3, 4), case(2, 0.5, 0, 1), case(3, 1.0, 10, 10),
+             {"seed": 4, "error": "segmentation failed"}]
+    c = population.summarize(cases)["controller"]
+    assert c["steered_reached"] == {"n": 3, "median": 0.9, "lowest": 0.5}
+    assert c["windows_as_planned"] == {"n": 3, "median": 0.75, "lowest": 0.0}
+    assert population.summarize([{"seed": 4, "error": "x"}])["controller"]["steered_reached"] == {"n": 0}
+
+
+def test_the_results_page_shows_the_controller_rows():
+    spec = importlib.util.spec_from_file_location("bench_results", ROOT / "bench" / "results.py")
+    results = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(results)
+    lines = results._population({"summary": {"tune": {"cases": 2, "ran": 2, "controller": {
+        "steered_reached": {"n": 2, "median": 0.98, "lowest": 0.75},
+        "windows_as_planned": {"n": 2, "median": 1.0, "lowest": 0.71}}}}})
+    assert "| controller | steered targets reached | 0.98 | 0.75 | – |" in lines
+    assert "| controller | windows run as planned | 1.00 | 0.71 | – |" in lines
