@@ -36,7 +36,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from heartsteer.config import load_config
+from heartsteer.config import deep_merge, load_config
 from heartsteer.dynamics import State
 from heartsteer.dynamics.integrators import make_integrator
 from heartsteer.scenes import build_scene
@@ -55,8 +55,6 @@ FLOOR_VARIANTS = {"plain": {}, "floor": {"material": {"bulk_ratio": 1.0}}}
 
 
 def heart_scene(resolution: float, overrides: dict | None = None):
-    from heartsteer.config import deep_merge
-
     config = load_config(scene="heart", overrides=deep_merge({"mesh": {"resolution": resolution}}, overrides or {}))
     return config, build_scene(config)
 
@@ -139,8 +137,6 @@ def main() -> None:
             per_round = [a[key] / b[key] for a, b in zip(rounds[name], rounds["previous"])]
             ratios[f"{name}_over_previous_{key}"] = {"per_round": per_round,
                                                      "median": float(np.median(per_round))}
-    from heartsteer.config import deep_merge
-
     hard = {name: heart_scene(1.0, deep_merge(HARD, over))[1] for name, over in FLOOR_VARIANTS.items()}
     floor_rounds = {name: [] for name in hard}
     for _ in range(args.rounds):

@@ -351,7 +351,7 @@ def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol,
         return 0, rnorm / bnorm
     for k in range(2, 10):
         _zero(work[k])
-    no_extra = np.zeros((0, 3))
+    coupling = extra if has_tets else np.zeros((0, 3))   # T t, before each forward sweep
     # z = D rhat, tz = M⁻¹ r.
     rz, zmax = backward_sweep(ptr, cols, springs, block, dinv, 0.0, x, t, rhat, ap, z, tz)
     if zmax <= ztol or rz <= 0.0:
@@ -363,15 +363,13 @@ def pcg_sgs(ptr, cols, springs, diag, block, dinv, free, b, x, rtol, atol, ztol,
     it = 0
     while it < maxiter:
         it += 1
-        if has_tets:   # T t at the new t = tz + cg_beta t, before the sweep that makes it
+        if has_tets:   # at the new t = tz + cg_beta t, which the sweep makes
             for i in range(n):
                 for c in range(3):
                     tn[i, c] = tz[i, c] + cg_beta * t[i, c]
                     extra[i, c] = 0.0
             add_volume_offdiagonal(tn, tets, tetg, extra)
-            pap = forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap, extra)
-        else:
-            pap = forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap, no_extra)
+        pap = forward_sweep(ptr, cols, springs, block, dinv, z, tz, cg_beta, p, t, acc, ap, coupling)
         if pap <= 0.0:
             break
         rz_new, zmax = backward_sweep(ptr, cols, springs, block, dinv, rz / pap, x, t, rhat,

@@ -198,8 +198,8 @@ def volume_terms(packed, tets, floor, coef, b, free, g_out, block, ax, active, t
 
 @njit(**_OPTS)
 def _product(x, tets, tetg, y, own):
-    """``y += Σ_t tetg[t] (tetg[t] · x)``, with each node's own term ``tetg[t, k] (tetg[t, k] · x_k)``
-    weighted by ``own`` (1: the whole product; 0: the coupling between nodes only)."""
+    """``y += Σ_t tetg[t] (tetg[t] · x)``; without ``own``, less each node's own term
+    ``tetg[t, k] (tetg[t, k] · x_k)`` (the coupling between nodes only)."""
     for t in range(tets.shape[0]):
         s = 0.0
         for k in range(4):
@@ -208,8 +208,8 @@ def _product(x, tets, tetg, y, own):
         for k in range(4):
             a = tets[t, k]
             r = s
-            if own != 1.0:
-                r -= (1.0 - own) * (tetg[t, k, 0] * x[a, 0] + tetg[t, k, 1] * x[a, 1] + tetg[t, k, 2] * x[a, 2])
+            if not own:
+                r -= tetg[t, k, 0] * x[a, 0] + tetg[t, k, 1] * x[a, 1] + tetg[t, k, 2] * x[a, 2]
             y[a, 0] += r * tetg[t, k, 0]
             y[a, 1] += r * tetg[t, k, 1]
             y[a, 2] += r * tetg[t, k, 2]
@@ -219,7 +219,7 @@ def _product(x, tets, tetg, y, own):
 def add_volume_product(x, tets, tetg, y):
     """``y += Σ_t tetg[t] (tetg[t] · x)``: the tetrahedra's part of ``A x`` (every row;
     the callers zero the fixed ones)."""
-    _product(x, tets, tetg, y, 1.0)
+    _product(x, tets, tetg, y, True)
 
 
 @njit(**_OPTS)
@@ -227,5 +227,5 @@ def add_volume_offdiagonal(x, tets, tetg, y):
     """``y += (Σ_t tetg[t] tetg[t]ᵀ - its diagonal blocks) x``: the tetrahedra's part of
     ``A x`` that couples nodes, which Gauss–Seidel's sweeps add to the springs' (the
     diagonal blocks are in the sweeps' ``D`` already)."""
-    _product(x, tets, tetg, y, 0.0)
+    _product(x, tets, tetg, y, False)
 

@@ -26,6 +26,26 @@ def tetra_cluster(*, k=800.0, zeta=0.05, gravity=(0.0, 0.0, 0.0), bulk_modulus=0
                        damping_ratio=zeta, gravity=gravity, bulk_modulus=bulk_modulus)
 
 
+def hard_beat(gain: float, **overrides) -> tuple[float, float, object]:
+    """(smallest tetrahedron volume ratio over a beat, LV ejection fraction, scene) of the
+    generic heart at a coarse resolution, its LV and septum beating ``gain`` times harder;
+    ``overrides`` are config sections merged in (e.g. ``material={"bulk_ratio": 1.0}``)."""
+    from heartsteer.clinical.volumes import cavity_volumes_ml, heart_parts, tet_volumes
+    from heartsteer.config import deep_merge, load_config
+    from heartsteer.dynamics import simulate
+    from heartsteer.scenes import build_scene
+
+    over = deep_merge({"mesh": {"resolution": 0.6},
+                       "heartbeat": {"gains": {"lv_free_wall": gain, "septum": gain}}}, overrides)
+    cfg = load_config(scene="heart", overrides=over)
+    scene = build_scene(cfg)
+    traj = simulate(scene.model, dt=2e-3, duration=cfg["heartbeat"]["period"], solver=scene.solver, output_every=5)
+    v0 = tet_volumes(traj.positions[0], scene.mesh.cells)
+    ratio = min(float((tet_volumes(x, scene.mesh.cells) / v0).min()) for x in traj.positions)
+    lv = cavity_volumes_ml(traj.positions, heart_parts(scene.mesh).lv_endo)
+    return ratio, float((lv[0] - lv.min()) / lv[0]), scene
+
+
 def diagonal_blocks(A: np.ndarray, n: int) -> np.ndarray:
     """Each node's 3×3 diagonal block of a dense (3n × 3n) matrix, packed (xx, xy, xz, yy, yz, zz)."""
     return np.array([[A[3 * i, 3 * i], A[3 * i, 3 * i + 1], A[3 * i, 3 * i + 2],

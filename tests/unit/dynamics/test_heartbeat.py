@@ -8,6 +8,8 @@ from heartsteer.dynamics import Activation, simulate
 from heartsteer.dynamics.physiology import beat_metrics
 from heartsteer.scenes import build_scene
 
+from ._models import hard_beat
+
 
 @pytest.fixture(scope="module")
 def heart():
@@ -138,17 +140,8 @@ def test_transmural_gradient_scales_the_endocardium_up_and_the_epicardium_down()
 
 
 def _min_volume_ratio_and_ef(transmural: float, gain: float) -> tuple[float, float]:
-    from heartsteer.clinical.volumes import cavity_volumes_ml, heart_parts, tet_volumes
-
-    cfg = load_config(scene="heart", overrides={
-        "mesh": {"resolution": 0.6}, "heartbeat": {"transmural": transmural,
-                                                   "gains": {"lv_free_wall": gain, "septum": gain}}})
-    scene = build_scene(cfg)
-    traj = simulate(scene.model, dt=2e-3, duration=cfg["heartbeat"]["period"], solver=scene.solver, output_every=5)
-    v0 = tet_volumes(traj.positions[0], scene.mesh.cells)
-    ratio = min(float((tet_volumes(x, scene.mesh.cells) / v0).min()) for x in traj.positions)
-    lv = cavity_volumes_ml(traj.positions, heart_parts(scene.mesh).lv_endo)
-    return ratio, (lv[0] - lv.min()) / lv[0]
+    ratio, ef, _ = hard_beat(gain, heartbeat={"transmural": transmural})
+    return ratio, ef
 
 
 def test_the_transmural_gradient_keeps_a_strongly_ejecting_wall_intact():

@@ -10,7 +10,7 @@ from heartsteer.dynamics.integrators import make_integrator
 from heartsteer.errors import InputError
 from heartsteer.mesh._mesh import Mesh
 
-from ._models import diagonal_blocks, tetra_cluster
+from ._models import diagonal_blocks, hard_beat, tetra_cluster
 
 KAPPA = 400.0
 FLOOR = 0.8
@@ -309,22 +309,7 @@ def test_preconditioners_give_the_same_trajectory_with_a_volume_term():
 
 
 def _heart_beat(gain: float, bulk_ratio: float) -> tuple[float, float, object]:
-    """(smallest tetrahedron volume ratio over a beat, LV ejection fraction, scene) of the
-    generic heart at a coarse resolution, its LV and septum beating ``gain`` times harder."""
-    from heartsteer.clinical.volumes import cavity_volumes_ml, heart_parts, tet_volumes
-    from heartsteer.config import load_config
-    from heartsteer.scenes import build_scene
-
-    cfg = load_config(scene="heart", overrides={
-        "mesh": {"resolution": 0.6}, "material": {"bulk_ratio": bulk_ratio},
-        "heartbeat": {"gains": {"lv_free_wall": gain, "septum": gain}}})
-    scene = build_scene(cfg)
-    traj = simulate(scene.model, dt=2e-3, duration=cfg["heartbeat"]["period"], solver=scene.solver,
-                    output_every=5)
-    v0 = tet_volumes(traj.positions[0], scene.mesh.cells)
-    ratio = min(float((tet_volumes(x, scene.mesh.cells) / v0).min()) for x in traj.positions)
-    lv = cavity_volumes_ml(traj.positions, heart_parts(scene.mesh).lv_endo)
-    return ratio, float((lv[0] - lv.min()) / lv[0]), scene
+    return hard_beat(gain, material={"bulk_ratio": bulk_ratio})
 
 
 def test_the_floor_keeps_a_hard_beating_heart_from_squeezing_its_walls_and_leaves_the_beat():
