@@ -253,7 +253,7 @@ def compare_with_reference(
         :data:`COMPARED_KINDS`. A reference may be open (biv-me's LV
         epicardium leaves out the septum; some RV free walls start mid-way).
     produced : dict
-        Same keys, our closed contours.
+        Same keys, our contours: closed, or open arcs (a basal slice's).
     spacing : dict
         ``{slice_id: (Δr, Δc)}`` mm, to measure in mm.
     centres : dict
@@ -278,7 +278,8 @@ def compare_with_reference(
         sid, frame = key[0], key[1]
         sp = np.asarray(spacing[sid], float)
         closed = is_closed_polyline(ref)
-        d_ro = directed_contour_distance(ref, ours, b_closed=True, spacing=sp)
+        # ours is closed but for the open endocardial arcs of a basal slice that the valve plane cuts
+        d_ro = directed_contour_distance(ref, ours, b_closed=is_closed_polyline(ours), spacing=sp)
         mine = np.asarray(ours, float)
         if not closed:
             c = centres.get((sid, frame), np.asarray(ours, float).mean(axis=0))

@@ -193,3 +193,68 @@ def ellipsoid_study(
                            meta={"view": "LAX"}))
     stack = SliceStack(sax, patient_id="synthetic", ed_frame=0)
     return stack, views, lambda f: _ellipsoid_lv(f, n_frames, a=a, c=c, wall=wall)
+
+
+def open_base_stack(
+    *,
+    n_slices: int = 4,
+    n_frames: int = 8,
+    shape: tuple[int, int] = (96, 96),
+    spacing: float = 1.5,
+    r_ed: float = 16.0,
+    r_es: float = 11.0,
+    wall: float = 8.0,
+    gap_deg: float = 80.0,
+    gap_frames: tuple[int, ...] | None = None,
+    gap_level: float = BLOOD,
+    base_shift: float = 0.0,
+    taper: float = 0.03,
+    noise: float = 0.02,
+    seed: int = 1,
+    supersample: int = 4,
+) -> tuple[SliceStack, dict]:
+    """A disc-and-ring stack whose basal slice (id 1) the valve plane cuts: over ``gap_deg``
+    about the direction (row -1, col +1) its myocardium is missing and tissue of intensity
+    ``gap_level`` runs on outward to the image edge (blood: an outflow tract; greyer: the valve
+    leaflets' partial volume), in the frames ``gap_frames`` (default all). ``base_shift``
+    moves the basal slice's ring off the others' (a fraction of its end-diastolic cavity radius);
+    ``taper``: how much smaller each slice is than the one above it (fraction).
+
+    Returns the stack and ``{(slice_id, frame): {"centre", "endo", "epi", "gap"}}`` (pixels;
+    ``gap``: whether the ring is open in that frame).
+    """
+    rng = np.random.default_rng(seed)
+    rows, cols = shape
+    centre = np.array([rows / 2 + 2.3, cols / 2 + 1.7])
+    s = supersample
+    sub = (np.arange(s) + 0.5) / s - 0.5
+    rr = (np.arange(rows)[:, None] + sub[None, :]).reshape(-1)
+    cc = (np.arange(cols)[:, None] + sub[None, :]).reshape(-1)
+    R, C = np.meshgrid(rr, cc, indexing="ij")
+    gap_dir = np.arctan2(-1.0, 1.0)
+    slices, truth = [], {}
+    for k in range(n_slices):
+        c = centre + (np.array([0.0, base_shift * r_ed / spacing]) if k == 0 else 0.0)
+        images = np.empty((n_frames, rows, cols), np.float32)
+        for f in range(n_frames):
+            phase = 0.5 * (1 - np.cos(2 * np.pi * f / n_frames))
+            r0 = (1.0 - taper * k) * r_ed / spacing
+            r_endo = r0 * (1.0 - (1.0 - r_es / r_ed) * phase)
+            r_epi = float(np.sqrt(r_endo**2 + (r0 + wall / spacing) ** 2 - r0**2))
+            open_here = k == 0 and (gap_frames is None or f in gap_frames)
+            d = np.hypot(R - c[0], C - c[1])
+            th = np.arctan2(R - c[0], C - c[1])
+            in_gap = np.abs(np.angle(np.exp(1j * (th - gap_dir)))) < np.radians(gap_deg) / 2
+            img = np.full(R.shape, TISSUE)
+            img[d < r_epi] = MYO
+            if open_here:
+                img[in_gap & (d >= r_endo)] = gap_level
+            img[d < r_endo] = BLOOD
+            img = img.reshape(rows, s, cols, s).mean(axis=(1, 3))
+            images[f] = (img + rng.normal(0, noise, img.shape)) * 400.0
+            truth[(k + 1, f)] = {"centre": c.copy(), "endo": r_endo, "epi": r_epi, "gap": open_here}
+        slices.append(Slice(slice_id=k + 1, images=images,
+                            position=np.array([-cols / 2 * spacing, -rows / 2 * spacing, -10.0 * k]),
+                            orientation=np.array([1.0, 0, 0, 0, 1.0, 0]), pixel_spacing=np.array([spacing, spacing]),
+                            frame_times=np.arange(n_frames) * (0.8 / n_frames), source=f"synthetic slice {k + 1}"))
+    return SliceStack(slices, patient_id="synthetic", ed_frame=0), truth

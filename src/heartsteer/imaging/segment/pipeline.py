@@ -12,7 +12,9 @@ Method
    beats; bright round blobs near it are LV candidates (a blob with a comparable
    one beside it on its LV side, across the septum, counts as the RV), and a
    RANSAC line through one candidate per slice of one run of consecutive slices
-   is the LV long axis (slices with no blob on it, such as the valve plane, get no LV).
+   is the LV long axis. A slice with no blob near it (a basal pool merged with the
+   outflow tract or an atrium, a faint apical one) is tried from the line's point, and
+   kept only where it continues a neighbour's ring (step 6).
 2. *End-diastolic LV*, in polar coordinates about the LV centre, found again
    about the cavity's area centroid until that stays put (the long axis may
    cross a slice well off its cavity). The thresholded blood pool (holes
@@ -44,9 +46,14 @@ Method
    blood, myocardium and wall; the view adds the apex beyond the last short-axis
    slice, the walls between slices and the walls above the most basal one up to
    the valves' annulus (:mod:`heartsteer.imaging.segment.lax`).
-6. *Checks.* A frame whose myocardial ring is broken (valve plane, outflow
-   tract) or whose cavity wandered off gets no contours, and so does one that
-   is not joined to end-diastole by found frames (a basal slice's atrium in
+6. *Checks.* A basal slice whose end-diastolic myocardial ring the valve plane
+   opens (``min_ring_fraction``) keeps, in every frame, its LV endocardium alone, as an
+   open arc over the rays where the wall runs unbroken (``min_arc_fraction``), when
+   that arc continues a closed ring at most two slices away (its centre and radius,
+   :func:`_check_arcs`); the epicardium of such an obliquely cut wall and the RV are
+   not drawn. On a slice closed at end-diastole, a frame whose ring breaks (the base
+   leaving it in systole) or whose cavity wandered off gets no contours, and so does
+   one that is not joined to end-diastole by found frames (a basal slice's atrium in
    systole); a slice with no usable end-diastolic LV, or whose end-diastolic
    cavity is far greyer than the stack's (the cavity's tip beyond the apex), is
    skipped with the reason. Too few usable slices raise
@@ -199,6 +206,14 @@ class SegmentOptions:
         "Fraction of rays that must find a dark myocardial wall beyond the cavity; below it the frame is at the "
         "valves or outflow tract.",
         minimum=0, maximum=1)
+    min_arc_fraction: float = opt(0.6,
+        "A slice whose end-diastolic ring is broken (below min_ring_fraction: the valve plane cuts it, the cavity"
+        " opens into the atrium or the outflow tract) keeps its LV endocardium, alone, as an open arc over the"
+        " rays that find the wall when they run unbroken over at least this fraction of the rays (as biv-me"
+        " contours it), in every frame where that holds, and only where the arc continues the closed ring of a"
+        " slice at most two away (centre and radius). Below it the slice (or frame) is skipped; a ring that"
+        " breaks only after end-diastole is never drawn open. At min_ring_fraction or above: no arcs.",
+        minimum=0, maximum=1)
     max_centre_shift: float = opt(0.5,
         "Largest in-plane move of the LV cavity centre from end-diastole, as a fraction of the end-diastolic "
         "cavity radius.")
@@ -322,7 +337,10 @@ class SliceSegmentation:
         Per frame, contour kind (:data:`CONTOUR_KINDS`) to ``(n, 2)`` pixel
         ``(row, col)`` points; a frame without ventricles has an empty dict.
     frame_notes : list of str
-        Per frame, why contours are missing ('' when complete).
+        Per frame, why contours are missing or open ('' when complete).
+    open_lv : list of bool
+        Per frame, whether its LV endocardium is an open arc (a basal slice that the valve
+        plane cuts: :attr:`SegmentOptions.min_arc_fraction`); empty: none is.
     """
 
     slice_id: int
@@ -331,6 +349,11 @@ class SliceSegmentation:
     labels: NDArray[np.uint8]
     contours: list[dict[str, NDArray[np.float64]]]
     frame_notes: list[str] = field(default_factory=list)
+    open_lv: list[bool] = field(default_factory=list)
+
+    def lv_open(self, frame: int) -> bool:
+        """Whether frame ``frame``'s LV contours are open arcs."""
+        return frame < len(self.open_lv) and bool(self.open_lv[frame])
 
     @property
     def ok(self) -> bool:
@@ -393,16 +416,18 @@ class _SliceWork:
     rv_masks: list[NDArray[np.uint8] | None]
     notes: list[str]
     smoothed: list[NDArray[np.float32]]
+    arcs: list[NDArray[np.bool_] | None]
+    from_line: bool = False   # started from the long axis's point, no blob found there
 
 
-#: How far beyond the endocardium (px) :func:`_ring_fraction` starts to look for the wall.
+#: How far beyond the endocardium (px) :func:`_ring_rays` starts to look for the wall.
 RING_SKIP_PX = 1.25
 
 
-def _ring_fraction(
+def _ring_rays(
     sm: NDArray[np.float32], lv: LvFrame, angles, px_mm: float, opts: SegmentOptions, levels: tuple[float, float]
-) -> float:
-    """Fraction of rays with a dark myocardial wall just beyond the endocardium.
+) -> NDArray[np.bool_]:
+    """The rays with a dark myocardial wall just beyond the endocardium.
 
     ``levels`` are the (blood, myocardium) intensities of end-diastole, so
     that a grey ring of other tissue (atria, vessels above the base) does
@@ -420,7 +445,69 @@ def _ring_fraction(
     band = (radii[None, :] >= start[:, None]) & (radii[None, :] <= start[:, None] + opts.min_wall_mm / px_mm)
     n = np.maximum(band.sum(axis=1), 1)
     dark = ((prof < level) & band).sum(axis=1) / n
-    return float((dark >= 0.6).mean())
+    return dark >= 0.6
+
+
+#: Gaps of at most this many rays inside a basal arc's wall are noise, not the valve plane.
+ARC_GAP_RAYS = 2
+
+
+def wall_arc(rays: NDArray[np.bool_], min_fraction: float) -> NDArray[np.bool_] | None:
+    """The rays of the longest unbroken run of wall rays, going round (gaps of at most
+    :data:`ARC_GAP_RAYS` rays bridged), when it covers at least ``min_fraction`` of the
+    rays; else None. All rays: all of them."""
+    rays = np.asarray(rays, bool)
+    n = len(rays)
+    if rays.all():
+        return rays.copy()
+    k = int(np.flatnonzero(~rays)[0])
+    r = np.roll(rays, -k)            # starts on a ray without wall: no run wraps round
+    idx = np.flatnonzero(r)
+    for a, b in zip(idx[:-1], idx[1:]):
+        if b - a <= ARC_GAP_RAYS + 1:
+            r[a:b] = True
+    best, i = (0, 0), 0
+    while i < n:
+        if r[i]:
+            j = i
+            while j < n and r[j]:
+                j += 1
+            if j - i > best[1] - best[0]:
+                best = (i, j)
+            i = j
+        else:
+            i += 1
+    if best[1] - best[0] < max(min_fraction * n, 2):
+        return None
+    out = np.zeros(n, bool)
+    out[best[0]:best[1]] = True
+    return np.roll(out, k)
+
+
+def arc_order(arc: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """The rays of a :func:`wall_arc` in order round it, from one end to the other."""
+    n = len(arc)
+    if arc.all():
+        return np.arange(n)
+    start = int(np.flatnonzero(arc & ~np.roll(arc, 1))[0])
+    return (start + np.arange(int(arc.sum()))) % n
+
+
+def _bridge_gap(lv: LvFrame, arc: NDArray[np.bool_]) -> None:
+    """Across the rays off a basal arc (the valve plane's gap), the endo- and epicardial radii
+    linear in angle between the arc's ends, in place: the blood beyond the gap (atrium, outflow
+    tract) is not the LV's, and the smoothing over the cycle and the later frames' priors are
+    then not pulled by it."""
+    order = arc_order(arc)
+    n, m = len(arc), len(order)
+    if m == n:
+        return
+    gap = (order[-1] + 1 + np.arange(n - m)) % n
+    t = (np.arange(n - m) + 1.0) / (n - m + 1.0)
+    for name in ("endo", "epi"):
+        r = getattr(lv, name).copy()
+        r[gap] = (1 - t) * r[order[-1]] + t * r[order[0]]
+        setattr(lv, name, r)
 
 
 def _cavity_level(sm: NDArray[np.float32], lv: LvFrame, angles) -> float:
@@ -517,9 +604,14 @@ def _segment_slice(
             break
         lv_ed = lv2
     ed_levels = (lv_ed.blood, lv_ed.myo)
-    ring = _ring_fraction(sm_all[ed], lv_ed, angles, px, opts, ed_levels)
-    if ring < opts.min_ring_fraction:
-        return None, f"no closed myocardial ring in end-diastole ({ring:.0%} of rays; valve plane or outflow tract)"
+    arcs: list[NDArray[np.bool_] | None] = [None] * n_f
+    rays = _ring_rays(sm_all[ed], lv_ed, angles, px, opts, ed_levels)
+    if rays.mean() < opts.min_ring_fraction:
+        arcs[ed] = wall_arc(rays, opts.min_arc_fraction)
+        if arcs[ed] is None:
+            return None, (f"no closed myocardial ring in end-diastole ({rays.mean():.0%} of rays; valve plane or "
+                          "outflow tract)")
+        _bridge_gap(lv_ed, arcs[ed])
     wall_area = ndimage.gaussian_filter1d(lv_ed.epi**2 - lv_ed.endo**2, 4.0, mode="wrap")
     lvs: list[LvFrame | None] = [None] * n_f
     notes = [""] * n_f
@@ -535,10 +627,15 @@ def _segment_slice(
             if shift > opts.max_centre_shift * float(np.mean(lv_ed.endo)):
                 notes[f] = f"LV cavity {shift * px:.0f} mm away from its end-diastolic place: not the ventricle"
                 continue
-            ring = _ring_fraction(sm_all[f], lv, angles, px, opts, ed_levels)
-            if ring < opts.min_ring_fraction:
-                notes[f] = f"myocardial ring broken ({ring:.0%} of rays): valve plane or outflow tract"
-                continue
+            rays = _ring_rays(sm_all[f], lv, angles, px, opts, ed_levels)
+            if rays.mean() < opts.min_ring_fraction:
+                # only a slice the valve plane cuts at end-diastole is contoured open: one whose ring
+                # breaks later is one the base leaves in systole (the real study's Se1)
+                arcs[f] = wall_arc(rays, opts.min_arc_fraction) if arcs[ed] is not None else None
+                if arcs[f] is None:
+                    notes[f] = f"myocardial ring broken ({rays.mean():.0%} of rays): valve plane or outflow tract"
+                    continue
+                _bridge_gap(lv, arcs[f])
             # a large cavity of grey blood is a chamber cut across the valve plane, not the LV
             # (a small apical cavity in systole is grey from partial volume and is kept)
             level = _cavity_level(sm_all[f], lv, angles)
@@ -547,6 +644,12 @@ def _segment_slice(
                 notes[f] = "cavity not bright like the end-diastolic blood: valve plane"
                 continue
         lvs[f] = lv
+    for f in range(n_f):
+        if lvs[f] is None:
+            arcs[f] = None
+        elif arcs[f] is not None:
+            notes[f] = (f"LV ring open at the valve plane ({arcs[f].mean():.0%} of rays): its endocardium "
+                        "is an open arc; no epicardium or RV drawn")
     _keep_run_through_ed(lvs, notes, ed, opts.periodic)
     weights = _slice_time_weights(sl, opts)
     _smooth_lv(lvs, weights)
@@ -555,14 +658,15 @@ def _segment_slice(
     rv_masks: list[NDArray[np.uint8] | None] = [None] * n_f
     lv_e = lvs[ed]
     rv_ed = None
-    if lv_e is not None:
+    if lv_e is not None and arcs[ed] is None:
         rv_ed = segment_rv_frame(sm_all[ed], lv_e.centre, lv_e.epi, angles, blood=lv_e.blood, myo=lv_e.myo,
                                  px_mm=px, prior=None, direction=direction, opts=opts)
     for f in range(n_f):
         lv = lvs[f]
-        if lv is None or rv_ed is None:
-            if lv is not None:
-                notes[f] = "no RV found"
+        if lv is None or rv_ed is None or arcs[f] is not None:
+            if lv is not None and arcs[f] is None:
+                notes[f] = ("no RV found" if arcs[ed] is None
+                            else "the end-diastolic LV ring is open: no epicardium or RV drawn")
             continue
         rv = rv_ed if f == ed else segment_rv_frame(
             sm_all[f], lv.centre, lv.epi, angles, blood=lv.blood, myo=lv.myo, px_mm=px, prior=rv_ed,
@@ -573,7 +677,70 @@ def _segment_slice(
             continue
         rv_masks[f] = rv
     rv_masks = _smooth_masks(rv_masks, weights)
-    return _SliceWork(lvs, rv_masks, notes, sm_all), ""
+    return _SliceWork(lvs, rv_masks, notes, sm_all, [a if lv is not None else None for a, lv in zip(arcs, lvs)]), ""
+
+
+#: An open basal arc (or a slice found from the long axis's point) is kept only next to a closed
+#: ring, at most this many slices away in the same frame, that it continues: its centre within
+#: :data:`ARC_CENTRE_TOLERANCE` of that ring's mean endocardial radius, and its radius (mean over
+#: the arc's rays) at most :data:`ARC_RADIUS_RATIO` times that ring's. Chosen on the tune seeds
+#: 1-20 (bench/population.py --segment-only): on the arcs more than 1 mm from the truth the centre
+#: lay a median 0.37 radii off and the radius was 1.16 times the ring's, against 0.13 and 0.99
+#: on those within 1 mm.
+ARC_NEIGHBOUR_SLICES = 2
+ARC_CENTRE_TOLERANCE = 0.3
+ARC_RADIUS_RATIO = 1.1
+
+
+def _arc_mismatch(stack: SliceStack, i: int, j: int, lv: LvFrame, arc: NDArray[np.bool_], ring: LvFrame) -> str:
+    """Why slice ``i``'s open arc ``lv`` does not continue slice ``j``'s closed ``ring`` ('' when it does)."""
+    a, b = stack.slices[i], stack.slices[j]
+    pa, pb = float(np.mean(a.pixel_spacing)), float(np.mean(b.pixel_spacing))
+    d = a.pixel_to_patient(lv.centre[None])[0] - b.pixel_to_patient(ring.centre[None])[0]
+    n = b.normal
+    shift = float(np.linalg.norm(d - (d @ n) * n))
+    r_ring = float(np.mean(ring.endo)) * pb
+    r_arc = float(np.mean(lv.endo[arc])) * pa
+    if shift > ARC_CENTRE_TOLERANCE * r_ring:
+        return f"its centre {shift:.0f} mm off the next closed ring's"
+    if r_arc > ARC_RADIUS_RATIO * r_ring:
+        return f"its radius {r_arc:.0f} mm against the next closed ring's {r_ring:.0f}"
+    return ""
+
+
+def _check_arcs(works: list[tuple[_SliceWork | None, str]], stack: SliceStack, ed: int) -> None:
+    """Drop, in place, the open basal arcs that do not continue a closed ring next to them
+    (:data:`ARC_NEIGHBOUR_SLICES`); a slice whose end-diastolic arc is dropped is skipped."""
+    def closed(j: int, f: int) -> LvFrame | None:
+        w = works[j][0]
+        ok = w is not None and not w.from_line and w.lv[f] is not None and w.arcs[f] is None
+        return w.lv[f] if ok else None
+
+    drops: dict[int, dict[int, str]] = {}
+    for i, (w, _) in enumerate(works):
+        if w is None:
+            continue
+        for f, arc in enumerate(w.arcs):
+            if w.lv[f] is None or (arc is None and not (w.from_line and f == ed)):
+                continue
+            if arc is None:
+                arc = np.ones(len(w.lv[f].endo), bool)
+            near = sorted((j for j in range(len(works)) if 0 < abs(j - i) <= ARC_NEIGHBOUR_SLICES),
+                          key=lambda j: abs(j - i))
+            ring = next(((j, r) for j in near if (r := closed(j, f)) is not None), None)
+            why = ("no closed ring within two slices" if ring is None
+                   else _arc_mismatch(stack, i, ring[0], w.lv[f], arc, ring[1]))
+            if why:
+                drops.setdefault(i, {})[f] = why
+    for i, frames in drops.items():
+        w = works[i][0]
+        if ed in frames:
+            works[i] = (None, f"myocardial ring open in end-diastole and not the LV's: {frames[ed]}")
+            continue
+        for f, why in frames.items():
+            w.lv[f], w.arcs[f] = None, None
+            w.rv_masks[f] = None
+            w.notes[f] = f"myocardial ring open and not the LV's: {why}"
 
 
 def _drop_grey_cavities(works: list[tuple[_SliceWork | None, str]], ed: int, opts: SegmentOptions) -> None:
@@ -687,15 +854,32 @@ def frame_contours(
     px_mm: float,
     opts: SegmentOptions,
     image: NDArray[np.float32] | None = None,
+    arc: NDArray[np.bool_] | None = None,
+    endo_only: bool = False,
 ) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.uint8], str]:
     """Contours and the label map of one frame from its LV radii and RV mask.
 
     With ``image`` (the smoothed, normalized frame) the RV free wall is placed
-    on the blood-to-wall edge of the contour convention.
+    on the blood-to-wall edge of the contour convention. ``endo_only`` (a basal slice
+    whose ring the valve plane opens): the LV endocardium alone, an open arc over the
+    rays ``arc`` (:func:`wall_arc`) when given and not all of them, and the cavity
+    labelled up to the chord between its ends. The epicardium there is not drawn: the
+    plane cuts the base's wall obliquely, and the edge found inside it was measured
+    7 mm off on the tune seeds.
     """
     labels = np.zeros(shape, np.uint8)
     out: dict[str, NDArray[np.float64]] = {}
     if lv is None:
+        return out, labels, ""
+    if endo_only:
+        if arc is not None and not arc.all():
+            order = arc_order(arc)
+            pts = polar_to_points(lv.centre, angles[order], lv.endo[order])
+            out["lv_endocardium"] = resample_open(pts)
+        else:
+            pts = polar_to_points(lv.centre, angles, lv.endo)
+            out["lv_endocardium"] = resample_closed(pts)
+        labels[fill_polygon(shape, pts) > 0] = LABEL_LV
         return out, labels, ""
     endo_pts = polar_to_points(lv.centre, angles, lv.endo)
     epi = lv.epi.copy()
@@ -800,7 +984,22 @@ def segment_stack(
             works.append((None, "no LV blood pool on the long axis"))
             continue
         works.append(_segment_slice(sl, normalized[i], axis.centres[i], axis.radii[i], ed, opts))
+    for i, sl in enumerate(stack.slices):
+        # no blob near the line (a basal pool merged with the outflow tract or an atrium, a small
+        # apical one): try the line's point, with the nearest found slice's radius
+        if axis.found[i]:
+            continue
+        found = [j for j in range(len(stack)) if axis.found[j] and works[j][0] is not None]
+        if not found:
+            continue
+        j = min(found, key=lambda j: abs(j - i))
+        r = axis.radii[j] * float(np.mean(stack.slices[j].pixel_spacing)) / float(np.mean(sl.pixel_spacing))
+        work, _ = _segment_slice(sl, normalized[i], axis.centres[i], r, ed, opts)
+        if work is not None:
+            work.from_line = True
+            works[i] = (work, "")
     _drop_grey_cavities(works, ed, opts)
+    _check_arcs(works, stack, ed)
     for sl, (work, reason) in zip(stack.slices, works):
         shape = sl.shape
         empty = np.zeros((sl.n_frames,) + shape, np.uint8)
@@ -812,12 +1011,15 @@ def segment_stack(
         contours, labels, notes = [], empty, list(work.notes)
         for f in range(sl.n_frames):
             c, lab, note = frame_contours(work.lv[f], work.rv_masks[f], angles, shape, px_mm=px, opts=opts,
-                                          image=work.smoothed[f])
+                                          image=work.smoothed[f], arc=work.arcs[f],
+                                          endo_only=work.arcs[ed] is not None or work.arcs[f] is not None)
             contours.append(c)
             labels[f] = lab
             if note and not notes[f]:
                 notes[f] = note
-        results.append(SliceSegmentation(sl.slice_id, "ok", "", labels, contours, notes))
+        open_lv = [a is not None and not a.all() and bool(c) for a, c in zip(work.arcs, contours)]
+        results.append(SliceSegmentation(sl.slice_id, "ok", "", labels, contours, notes,
+                                         open_lv if any(open_lv) else []))
     if progress is not None:
         progress(len(stack), len(stack))
     _check_enough(stack, results, opts.min_slices)
@@ -874,7 +1076,7 @@ def segment_long_axis(
         contours, notes = [], []
         for f in range(n_f):
             rings = [{k: segmentation.contour(s.slice_id, f, k, space="patient") for k in kinds}
-                     for s in segmentation.slices if s.ok]
+                     for s in segmentation.slices if s.ok and not s.lv_open(f)]
             rings = [{k: v for k, v in r.items() if v is not None} for r in rings]
             c, note = segment_lax_frame(image[f], Crossings.from_rings(view, rings), px_mm=px, opts=opts)
             contours.append(c)
