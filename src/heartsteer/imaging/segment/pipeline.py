@@ -352,7 +352,7 @@ class SliceSegmentation:
     open_lv: list[bool] = field(default_factory=list)
 
     def lv_open(self, frame: int) -> bool:
-        """Whether frame ``frame``'s LV contours are open arcs."""
+        """Whether frame ``frame``'s LV endocardium is an open arc."""
         return frame < len(self.open_lv) and bool(self.open_lv[frame])
 
     @property
@@ -710,7 +710,8 @@ def _arc_mismatch(stack: SliceStack, i: int, j: int, lv: LvFrame, arc: NDArray[n
 
 def _check_arcs(works: list[tuple[_SliceWork | None, str]], stack: SliceStack, ed: int) -> None:
     """Drop, in place, the open basal arcs that do not continue a closed ring next to them
-    (:data:`ARC_NEIGHBOUR_SLICES`); a slice whose end-diastolic arc is dropped is skipped."""
+    (:data:`ARC_NEIGHBOUR_SLICES`), and the slices found from the long axis's point whose
+    end-diastolic ring does not; a slice whose end-diastolic arc is dropped is skipped."""
     def closed(j: int, f: int) -> LvFrame | None:
         w = works[j][0]
         ok = w is not None and not w.from_line and w.lv[f] is not None and w.arcs[f] is None
