@@ -225,3 +225,9 @@ def test_a_ring_that_opens_only_in_systole_is_not_drawn_open():
             assert not s1.contours[f], f
         else:
             assert "lv_epicardium" in s1.contours[f] and not s1.lv_open(f), f
+
+
+def test_a_small_hole_at_the_first_ray_is_bridged_too():
+    # the hole is the first ray without wall: the rays are read from the longest gap on
+    arc = wall_arc(_rays((0, ARC_GAP_RAYS), (40, 60)), 0.6)
+    assert arc.sum() == N - 20 and arc[0] and arc[ARC_GAP_RAYS - 1]

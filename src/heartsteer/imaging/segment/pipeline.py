@@ -460,8 +460,14 @@ def wall_arc(rays: NDArray[np.bool_], min_fraction: float) -> NDArray[np.bool_] 
     n = len(rays)
     if rays.all():
         return rays.copy()
-    k = int(np.flatnonzero(~rays)[0])
-    r = np.roll(rays, -k)            # starts on a ray without wall: no run wraps round
+    if not rays.any():
+        return None
+    # start at the longest run without wall: no wall run wraps round, and no hole is cut in two
+    off = ~rays
+    starts = np.flatnonzero(off & ~np.roll(off, 1))
+    lengths = [int(np.argmin(np.roll(off, -a))) for a in starts]
+    k = int(starts[int(np.argmax(lengths))])
+    r = np.roll(rays, -k)
     idx = np.flatnonzero(r)
     for a, b in zip(idx[:-1], idx[1:]):
         if b - a <= ARC_GAP_RAYS + 1:
