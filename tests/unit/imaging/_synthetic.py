@@ -18,8 +18,18 @@ from heartsteer.imaging.stack import Slice, SliceStack
 BLOOD, MYO, TISSUE = 1.0, 0.25, 0.5
 
 
-def _lv_radii(k: int, f: int, n_frames: int, *, r_ed: float, r_es: float, wall: float) -> tuple[float, float]:
-    apex = 1.0 - 0.12 * k  # smaller toward the apex
+def _fine_grid(shape: tuple[int, int], supersample: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column coordinates of ``supersample`` × ``supersample`` samples per pixel."""
+    rows, cols = shape
+    sub = (np.arange(supersample) + 0.5) / supersample - 0.5
+    rr = (np.arange(rows)[:, None] + sub[None, :]).reshape(-1)
+    cc = (np.arange(cols)[:, None] + sub[None, :]).reshape(-1)
+    return np.meshgrid(rr, cc, indexing="ij")
+
+
+def _lv_radii(k: int, f: int, n_frames: int, *, r_ed: float, r_es: float, wall: float,
+              taper: float = 0.12) -> tuple[float, float]:
+    apex = 1.0 - taper * k  # smaller toward the apex
     phase = 0.5 * (1 - np.cos(2 * np.pi * f / n_frames))  # 0 at ED (frame 0), 1 at mid-cycle
     r_endo = apex * (r_ed - (r_ed - r_es) * phase)
     r0 = apex * r_ed
@@ -57,10 +67,7 @@ def ring_stack(
     centre = np.array([rows / 2 + 4.3, cols / 2 + 6.7])
     u = np.array([-1.0, -1.0]) / np.sqrt(2)  # RV side: patient right-anterior in this geometry
     s = supersample
-    sub = (np.arange(s) + 0.5) / s - 0.5
-    rr = (np.arange(rows)[:, None] + sub[None, :]).reshape(-1)
-    cc = (np.arange(cols)[:, None] + sub[None, :]).reshape(-1)
-    R, C = np.meshgrid(rr, cc, indexing="ij")
+    R, C = _fine_grid(shape, s)
     Rc, Cc = np.meshgrid(np.arange(rows, dtype=float), np.arange(cols, dtype=float), indexing="ij")
     slices, labels, truth = [], np.zeros((n_slices, n_frames, rows, cols), np.uint8), {}
 
@@ -227,20 +234,15 @@ def open_base_stack(
     rows, cols = shape
     centre = np.array([rows / 2 + 2.3, cols / 2 + 1.7])
     s = supersample
-    sub = (np.arange(s) + 0.5) / s - 0.5
-    rr = (np.arange(rows)[:, None] + sub[None, :]).reshape(-1)
-    cc = (np.arange(cols)[:, None] + sub[None, :]).reshape(-1)
-    R, C = np.meshgrid(rr, cc, indexing="ij")
+    R, C = _fine_grid(shape, s)
     gap_dir = np.arctan2(-1.0, 1.0)
     slices, truth = [], {}
     for k in range(n_slices):
         c = centre + (np.array([0.0, base_shift * r_ed / spacing]) if k == 0 else 0.0)
         images = np.empty((n_frames, rows, cols), np.float32)
         for f in range(n_frames):
-            phase = 0.5 * (1 - np.cos(2 * np.pi * f / n_frames))
-            r0 = (1.0 - taper * k) * r_ed / spacing
-            r_endo = r0 * (1.0 - (1.0 - r_es / r_ed) * phase)
-            r_epi = float(np.sqrt(r_endo**2 + (r0 + wall / spacing) ** 2 - r0**2))
+            r_endo, r_epi = _lv_radii(k, f, n_frames, r_ed=r_ed / spacing, r_es=r_es / spacing, wall=wall / spacing,
+                                      taper=taper)
             open_here = k == 0 and (gap_frames is None or f in gap_frames)
             d = np.hypot(R - c[0], C - c[1])
             th = np.arctan2(R - c[0], C - c[1])

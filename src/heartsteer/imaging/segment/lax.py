@@ -50,6 +50,7 @@ from heartsteer.imaging.contours import resample_closed
 from heartsteer.imaging.metrics import point_to_polyline
 from heartsteer.imaging.segment.lv import endo_from_epi, epicardium_dp, refine_rising_edge
 from heartsteer.imaging.segment.masks import mask_outline
+from heartsteer.imaging.segment.polar import longest_run
 from heartsteer.imaging.stack import Slice
 
 __all__ = ["Crossings", "plane_crossings", "segment_lax_frame"]
@@ -313,15 +314,8 @@ def segment_lax_frame(
 
 
 def _longest_run(flags: NDArray[np.bool_]) -> slice | None:
-    best, start, run = None, None, 0
-    for i, f in enumerate(np.append(flags, False)):
-        if f and start is None:
-            start = i
-        elif not f and start is not None:
-            if i - start > run:
-                best, run = slice(start, i), i - start
-            start = None
-    return best if run >= 4 else None
+    run = longest_run(flags)
+    return run if run is not None and run.stop - run.start >= 4 else None
 
 
 def _rv(sm, pairs, epi, endo, myo, px_mm, opts):

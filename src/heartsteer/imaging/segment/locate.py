@@ -71,7 +71,7 @@ def robust_scale(images: NDArray[np.floating]) -> float:
     return v if v > 0 else 1.0
 
 
-def _in_plane(sl: Slice, ref: Slice, rc: NDArray[np.float64]) -> NDArray[np.float64]:
+def slice_to_slice(sl: Slice, ref: Slice, rc: NDArray[np.float64]) -> NDArray[np.float64]:
     """Map pixel (row, col) of ``sl`` to pixel coordinates of ``ref`` (projection on its plane)."""
     return ref.patient_to_pixel(sl.pixel_to_patient(rc))
 
@@ -259,7 +259,7 @@ def locate_long_axis(
     for sl, h in zip(stack.slices, harmonics):
         hb = cv2.GaussianBlur(h, (0, 0), 4.0 / float(np.mean(sl.pixel_spacing)))
         hb = hb / (float(hb.max()) + 1e-9)
-        if sl.shape == ref.shape and np.allclose(_in_plane(sl, ref, np.zeros(2)), 0, atol=0.5):
+        if sl.shape == ref.shape and np.allclose(slice_to_slice(sl, ref, np.zeros(2)), 0, atol=0.5):
             acc += hb
         else:
             rr, cc = np.mgrid[0 : ref.shape[0], 0 : ref.shape[1]]

@@ -78,10 +78,11 @@ from heartsteer.errors import ConfigError, InputError
 from heartsteer.imaging.contours import resample_closed, resample_open
 from heartsteer.imaging.metrics import join_open_arcs
 from heartsteer.imaging.segment.lax import Crossings, segment_lax_frame
-from heartsteer.imaging.segment.locate import in_plane_direction, locate_long_axis, robust_scale
+from heartsteer.imaging.segment.locate import in_plane_direction, locate_long_axis, robust_scale, slice_to_slice
 from heartsteer.imaging.segment.lv import LvFrame, segment_lv_frame
 from heartsteer.imaging.segment.masks import fill_polygon, mask_outline
 from heartsteer.imaging.segment.polar import (
+    longest_run,
     points_to_polar,
     polar_centroid,
     polar_sample,
@@ -472,21 +473,11 @@ def wall_arc(rays: NDArray[np.bool_], min_fraction: float) -> NDArray[np.bool_] 
     for a, b in zip(idx[:-1], idx[1:]):
         if b - a <= ARC_GAP_RAYS + 1:
             r[a:b] = True
-    best, i = (0, 0), 0
-    while i < n:
-        if r[i]:
-            j = i
-            while j < n and r[j]:
-                j += 1
-            if j - i > best[1] - best[0]:
-                best = (i, j)
-            i = j
-        else:
-            i += 1
-    if best[1] - best[0] < max(min_fraction * n, 2):
+    best = longest_run(r)
+    if best is None or best.stop - best.start < max(min_fraction * n, 2):
         return None
     out = np.zeros(n, bool)
-    out[best[0]:best[1]] = True
+    out[best] = True
     return np.roll(out, k)
 
 
@@ -702,9 +693,7 @@ def _arc_mismatch(stack: SliceStack, i: int, j: int, lv: LvFrame, arc: NDArray[n
     """Why slice ``i``'s open arc ``lv`` does not continue slice ``j``'s closed ``ring`` ('' when it does)."""
     a, b = stack.slices[i], stack.slices[j]
     pa, pb = float(np.mean(a.pixel_spacing)), float(np.mean(b.pixel_spacing))
-    d = a.pixel_to_patient(lv.centre[None])[0] - b.pixel_to_patient(ring.centre[None])[0]
-    n = b.normal
-    shift = float(np.linalg.norm(d - (d @ n) * n))
+    shift = float(np.linalg.norm(slice_to_slice(a, b, lv.centre) - ring.centre)) * pb
     r_ring = float(np.mean(ring.endo)) * pb
     r_arc = float(np.mean(lv.endo[arc])) * pa
     if shift > ARC_CENTRE_TOLERANCE * r_ring:
@@ -991,13 +980,11 @@ def segment_stack(
             works.append((None, "no LV blood pool on the long axis"))
             continue
         works.append(_segment_slice(sl, normalized[i], axis.centres[i], axis.radii[i], ed, opts))
+    found = [j for j in range(len(stack)) if axis.found[j] and works[j][0] is not None]
     for i, sl in enumerate(stack.slices):
         # no blob near the line (a basal pool merged with the outflow tract or an atrium, a small
         # apical one): try the line's point, with the nearest found slice's radius
-        if axis.found[i]:
-            continue
-        found = [j for j in range(len(stack)) if axis.found[j] and works[j][0] is not None]
-        if not found:
+        if axis.found[i] or not found:
             continue
         j = min(found, key=lambda j: abs(j - i))
         r = axis.radii[j] * float(np.mean(stack.slices[j].pixel_spacing)) / float(np.mean(sl.pixel_spacing))

@@ -151,3 +151,17 @@ def smooth_periodic(values: NDArray[np.floating], sigma: float, axis: int = -1) 
     if sigma <= 0:
         return np.asarray(values, float)
     return ndimage.gaussian_filter1d(np.asarray(values, float), sigma, axis=axis, mode="wrap")
+
+
+def longest_run(flags: NDArray[np.bool_]) -> slice | None:
+    """The longest run of True in ``flags`` (the first of equal ones), read as an open
+    sequence; None when there is none."""
+    best, start, run = None, None, 0
+    for i, f in enumerate(np.append(np.asarray(flags, bool), False)):
+        if f and start is None:
+            start = i
+        elif not f and start is not None:
+            if i - start > run:
+                best, run = slice(start, i), i - start
+            start = None
+    return best
